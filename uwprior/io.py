@@ -1,0 +1,405 @@
+"""Image, depth and dataset-folder I/O, and atomic writes: the one place files are touched.
+
+Conventions
+-----------
+* Images are returned as float32 HxWx3 **RGB** in [0, 1] (never BGR). 8-bit is divided by 255,
+  16-bit by 65535; float images must already lie in [0, 1]. RGBA drops alpha. Gray images are
+  refused with :class:`~uwprior.errors.InputError` unless ``gray="replicate"`` is passed, which
+  copies the gray level into R, G and B (that image then carries no colour, so no attenuation cue).
+* Depth maps are returned as float32 HxW **metric depth in metres** along the optical axis (not
+  disparity). Invalid pixels (0, NaN, inf, negative in the file) are returned as 0; use
+  :func:`valid_mask`.
+* Dataset folders: ``rgb/<stem>.<ext>``, ``depth/<stem>.<ext>`` with the same stem, optional
+  ``sparse/<stem>.csv`` (``row,col,depth_m`` at full-resolution pixel coordinates) and
+  ``dataset.json`` whose ``depth_scale`` divides integer depth into metres (1000 for mm).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
+
+
+# ----------------------------------------------------------------------------------- images
+def as_float_rgb(image: np.ndarray, *, gray: str = "error", name: str = "image") -> np.ndarray:
+    """Convert an RGB(A) array to float32 HxWx3 in [0, 1].
+
+    Parameters
+    ----------
+    image : ndarray
+        HxWx3 or HxWx4 (alpha dropped), uint8, uint16 or float in [0, 1]. HxW or HxWx1 gray only
+        with ``gray="replicate"``.
+    gray : {"error", "replicate"}
+        What to do with a single-channel image.
+    name : str
+        Used in error messages.
+
+    Returns
+    -------
+    ndarray
+        float32 HxWx3, RGB, [0, 1]. A float32 input that is already valid is returned without a copy.
+    """
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim == 2:
+        if gray != "replicate":
+            raise InputError(
+                f"{name}: gray image (shape {image.shape}); colour is needed to read attenuation "
+                "(pass gray='replicate' / --gray replicate to copy it into R, G, B)"
+            )
+        image = np.repeat(image[..., None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise InputError(f"{name}: expected an HxWx3 RGB image, got shape {image.shape}")
+    if image.shape[2] == 4:
+        image = image[..., :3]
+    if image.shape[0] < 1 or image.shape[1] < 1:
+        raise InputError(f"{name}: empty image, shape {image.shape}")
+    if image.dtype == np.uint8:
+        out = image.astype(np.float32) / np.float32(255.0)
+    elif image.dtype == np.uint16:
+        out = image.astype(np.float32) / np.float32(65535.0)
+    elif np.issubdtype(image.dtype, np.floating):
+        out = image.astype(np.float32, copy=False)
+        if not np.all(np.isfinite(out)):
+            raise InputError(f"{name}: image contains NaN or inf")
+        lo, hi = float(out.min()), float(out.max())
+        if lo < -1e-3 or hi > 1.0 + 1e-3:
+            raise InputError(f"{name}: float image must lie in [0, 1], got [{lo:.3g}, {hi:.3g}]")
+        if lo < 0.0 or hi > 1.0:
+            out = np.clip(out, 0.0, 1.0)
+    else:
+        raise InputError(f"{name}: unsupported image dtype {image.dtype}")
+    return np.ascontiguousarray(out)
+
+
+def _imread_unchanged(path: Path) -> np.ndarray:
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if not path.is_file():
+        raise InputError(f"{path}: not a file")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if arr is None and path.suffix.lower() in (".tif", ".tiff"):
+        # OpenCV's libtiff reads LZW/Deflate and float TIFFs; tifffile covers the rest.
+        import tifffile
+
+        try:
+            return np.ascontiguousarray(tifffile.imread(str(path)))  # already RGB order
+        except Exception as exc:  # tifffile raises many types for corrupt files
+            raise InputError(f"{path}: cannot read TIFF ({type(exc).__name__}: {exc})") from None
+    if arr is None:
+        raise InputError(f"{path}: not a readable image (corrupt or unsupported format)")
+    if arr.ndim == 3 and arr.shape[2] == 3:
+        arr = arr[..., ::-1]  # OpenCV decodes to BGR
+    elif arr.ndim == 3 and arr.shape[2] == 4:
+        arr = arr[..., [2, 1, 0, 3]]
+    return np.ascontiguousarray(arr)
+
+
+def read_rgb(path: str | os.PathLike, *, gray: str = "error") -> np.ndarray:
+    """Read an image file as float32 HxWx3 RGB in [0, 1].
+
+    PNG, JPEG, TIFF (8/16-bit and float), BMP, WebP. RGBA drops alpha; gray is refused unless
+    ``gray="replicate"``. Raises :class:`InputError` for missing, corrupt or unsupported files.
+    """
+    path = Path(path)
+    return as_float_rgb(_imread_unchanged(path), gray=gray, name=str(path))
+
+
+def read_depth(path: str | os.PathLike, *, scale: float | None = None) -> np.ndarray:
+    """Read a depth map as float32 HxW metres, invalid = 0.
+
+    Parameters
+    ----------
+    path : path
+        PNG/TIFF (integer or float) or ``.npy``.
+    scale : float, optional
+        Integer depth is divided by ``scale`` (1000 for millimetres, 5000 for TUM). Float files
+        are taken to be metres already unless ``scale`` is given.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        if not path.is_file():
+            raise InputError(f"{path}: no such file")
+        try:
+            arr = np.load(str(path), allow_pickle=False)
+        except Exception as exc:
+            raise InputError(f"{path}: cannot read .npy ({exc})") from None
+    else:
+        arr = _imread_unchanged(path)
+    arr = np.asarray(arr)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[..., 0]
+    if arr.ndim != 2:
+        raise InputError(f"{path}: depth must be a single-channel HxW map, got shape {arr.shape}")
+    if np.issubdtype(arr.dtype, np.integer):
+        if scale is None:
+            raise InputError(f"{path}: integer depth needs a depth_scale (e.g. 1000 for mm)")
+        depth = arr.astype(np.float32) / np.float32(scale)
+    elif np.issubdtype(arr.dtype, np.floating):
+        depth = arr.astype(np.float32)
+        if scale is not None:
+            depth = depth / np.float32(scale)
+    else:
+        raise InputError(f"{path}: unsupported depth dtype {arr.dtype}")
+    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    return depth
+
+
+def valid_mask(depth: np.ndarray, *, max_depth: float | None = None) -> np.ndarray:
+    """Boolean HxW: finite, > 0 and (optionally) <= ``max_depth`` metres."""
+    depth = np.asarray(depth)
+    m = np.isfinite(depth) & (depth > 0)
+    if max_depth is not None:
+        m &= depth <= max_depth
+    return m
+
+
+def check_depth(depth: np.ndarray, *, name: str = "depth") -> np.ndarray:
+    """Validate a depth map given to an estimator: float32 HxW, finite everywhere.
+
+    NaN or inf is refused with :class:`InputError` (mask them to 0 first if they mean "invalid").
+    """
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise InputError(f"{name}: expected an HxW depth map, got shape {depth.shape}")
+    if not np.all(np.isfinite(depth)):
+        raise InputError(f"{name}: depth contains NaN or inf")
+    return depth.astype(np.float32, copy=False)
+
+
+def read_sparse(path: str | os.PathLike) -> np.ndarray:
+    """Read sparse ranges: CSV with header ``row,col,depth_m`` -> float64 (N, 3) array.
+
+    Rows with non-finite or non-positive depth are dropped; an empty result is an error.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        arr = np.loadtxt(str(path), delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+    except Exception as exc:
+        raise InputError(f"{path}: not a row,col,depth_m CSV ({exc})") from None
+    if arr.shape[1] != 3:
+        raise InputError(f"{path}: expected 3 columns row,col,depth_m, got {arr.shape[1]}")
+    arr = arr[np.isfinite(arr).all(axis=1) & (arr[:, 2] > 0)]
+    if len(arr) == 0:
+        raise InputError(f"{path}: no valid sparse depth samples")
+    return arr
+
+
+# --------------------------------------------------------------------------- dataset folders
+@dataclass
+class Sample:
+    """One dataset item: RGB float32 HxWx3, depth float32 HxW metres (0 = invalid) or None."""
+
+    stem: str
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    sparse: np.ndarray | None = None
+
+
+@dataclass
+class Dataset:
+    """A dataset folder (``rgb/``, ``depth/``, optional ``sparse/``, ``dataset.json``).
+
+    Items are sorted by stem. Only stems present in ``rgb/`` count; a missing depth for a stem is
+    an error when ``require_depth`` is set.
+    """
+
+    root: Path
+    meta: dict = field(default_factory=dict)
+    stems: list = field(default_factory=list)
+    rgb_paths: dict = field(default_factory=dict)
+    depth_paths: dict = field(default_factory=dict)
+    sparse_paths: dict = field(default_factory=dict)
+
+    @property
+    def depth_scale(self) -> float | None:
+        s = self.meta.get("depth_scale")
+        return float(s) if s is not None else None
+
+    @property
+    def intrinsics(self) -> dict | None:
+        return self.meta.get("intrinsics")
+
+    def __len__(self) -> int:
+        return len(self.stems)
+
+    def load(self, index: int | str) -> Sample:
+        stem = self.stems[index] if isinstance(index, int) else index
+        rgb = read_rgb(self.rgb_paths[stem])
+        depth = None
+        if stem in self.depth_paths:
+            depth = read_depth(self.depth_paths[stem], scale=self.depth_scale)
+            if depth.shape != rgb.shape[:2]:
+                raise InputError(
+                    f"{self.depth_paths[stem]}: depth shape {depth.shape} != image shape {rgb.shape[:2]}"
+                )
+        sparse = read_sparse(self.sparse_paths[stem]) if stem in self.sparse_paths else None
+        return Sample(stem=stem, rgb=rgb, depth=depth, sparse=sparse)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.load(i)
+
+
+def _by_stem(folder: Path, exts: Iterable[str]) -> dict:
+    out = {}
+    if folder.is_dir():
+        for p in sorted(folder.iterdir()):
+            if p.is_file() and p.suffix.lower() in exts:
+                out[p.stem] = p
+    return out
+
+
+def open_dataset(root: str | os.PathLike, *, require_depth: bool = True) -> Dataset:
+    """Open a dataset folder; raises :class:`InputError` if it is missing or empty."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(f"{root}: no such dataset folder")
+    meta = {}
+    meta_path = root / "dataset.json"
+    if meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{meta_path}: invalid JSON ({exc})") from None
+    rgb = _by_stem(root / "rgb", IMAGE_EXTS)
+    if not rgb:
+        raise InputError(f"{root}: no images in {root / 'rgb'} (expected rgb/<stem>.png etc.)")
+    depth = _by_stem(root / "depth", IMAGE_EXTS + (".npy",))
+    sparse = _by_stem(root / "sparse", (".csv",))
+    stems = sorted(rgb)
+    if require_depth:
+        missing = [s for s in stems if s not in depth]
+        if missing:
+            raise InputError(f"{root}: no depth for {len(missing)} image(s), e.g. '{missing[0]}'")
+    return Dataset(root=root, meta=meta, stems=stems, rgb_paths=rgb, depth_paths=depth,
+                   sparse_paths=sparse)
+
+
+def list_images(inputs: Iterable[str | os.PathLike], *, allow_video: bool = False) -> list[Path]:
+    """Expand files and folders into a sorted list of image (and optionally video) files.
+
+    Raises :class:`InputError` for a missing path, an unsupported file or an empty result.
+    """
+    exts = IMAGE_EXTS + (VIDEO_EXTS if allow_video else ())
+    out: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in exts)
+            if not found:
+                raise InputError(f"{p}: folder holds no images ({', '.join(exts)})")
+            out.extend(found)
+        elif p.is_file():
+            if p.suffix.lower() not in exts:
+                raise InputError(f"{p}: not an image file (expected one of {', '.join(exts)})")
+            out.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    if not out:
+        raise InputError("no input images given")
+    return out
+
+
+# ---------------------------------------------------------------------------- atomic writes
+def check_writable(paths: Iterable[str | os.PathLike], *, overwrite: bool) -> None:
+    """Refuse, before any work starts, to overwrite existing outputs without ``overwrite``."""
+    if overwrite:
+        return
+    for p in paths:
+        if Path(p).exists():
+            raise InputError(f"{p}: exists (pass --overwrite to replace it)")
+
+
+def atomic_write(path: str | os.PathLike, writer: Callable[[str], None], *,
+                 overwrite: bool = False) -> Path:
+    """Write a file through a temporary name in the same folder, then rename it into place.
+
+    ``writer(tmp_path)`` must create the file at ``tmp_path``. A failure leaves no partial output.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise InputError(f"{path}: exists (pass --overwrite to replace it)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def save_npy(path, array: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Save an array as ``.npy`` atomically."""
+    def w(tmp):
+        with open(tmp, "wb") as f:
+            np.save(f, array, allow_pickle=False)
+    return atomic_write(path, w, overwrite=overwrite)
+
+
+def save_image(path, image: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Save an RGB image (uint8/uint16 HxWx3, or float in [0, 1] -> uint8) or a 2-D map atomically."""
+    image = np.asarray(image)
+    if np.issubdtype(image.dtype, np.floating):
+        image = np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
+    if image.ndim == 3:
+        image = np.ascontiguousarray(image[..., ::-1])
+    ext = Path(path).suffix
+
+    def w(tmp):
+        ok, buf = cv2.imencode(ext, image)
+        if not ok:
+            raise OSError(f"cannot encode {path}")
+        buf.tofile(tmp)
+    return atomic_write(path, w, overwrite=overwrite)
+
+
+def save_depth_png16(path, depth_m: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Save metric depth as a 16-bit PNG in **millimetres** (0 = invalid, saturates at 65.535 m)."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    mm = np.where(np.isfinite(d) & (d > 0), np.round(d * 1000.0), 0)
+    return save_image(path, np.clip(mm, 0, 65535).astype(np.uint16), overwrite=overwrite)
+
+
+def save_tiff(path, array: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Save a float array as a TIFF (e.g. float32 metric depth) atomically."""
+    import tifffile
+
+    return atomic_write(path, lambda tmp: tifffile.imwrite(tmp, np.asarray(array)), overwrite=overwrite)
+
+
+def save_json(path, obj, *, overwrite: bool = False) -> Path:
+    """Save JSON atomically (indented, keys in insertion order)."""
+    def w(tmp):
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1)
+            f.write("\n")
+    return atomic_write(path, w, overwrite=overwrite)
+
+
+def save_text(path, text: str, *, overwrite: bool = False) -> Path:
+    """Save a text file atomically."""
+    def w(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+    return atomic_write(path, w, overwrite=overwrite)
