@@ -119,9 +119,10 @@ class BetaCheck:
         Median over dark pixels of beta_map / d: estimates of beta_G - beta_R and beta_B - beta_R
         (1/depth unit; metres if ``depth`` is metric). Negative when the prior holds.
     depth_agreement : float
-        Spearman rank correlation, over dark pixels, between the depth map and -beta_rg - beta_rb.
-        Under the model -beta^{c,R} = (beta_R - beta_c) d grows with d, so a depth map that
-        agrees with the image scores near +1; an inverted one scores negative.
+        Spearman rank correlation, over the dark pixels that obey the ordering, between the depth
+        map and -beta_rg - beta_rb. Under the model -beta^{c,R} = (beta_R - beta_c) d grows with d,
+        so a depth map that agrees with the image scores near +1. NaN when fewer than 3 dark
+        pixels obey the ordering (then ``violation_fraction`` already says the depth disagrees).
     """
 
     background: np.ndarray
@@ -197,12 +198,12 @@ def beta_check(image: np.ndarray, depth: np.ndarray, *, discard: float = 0.0005,
         delta = np.array([np.median(br[pos] / d[pos]) if pos.any() else np.nan,
                           np.median(bb[pos] / d[pos]) if pos.any() else np.nan])
     agreement = np.nan
-    if ok.sum() >= 3:
+    if holds.sum() >= 3:
         from scipy.stats import spearmanr
 
-        s = -(br[ok] + bb[ok])
-        if np.ptp(s) > 0 and np.ptp(d[ok]) > 0:
-            agreement = float(spearmanr(d[ok], s).statistic)
+        s = -(br[holds] + bb[holds])
+        if np.ptp(s) > 0 and np.ptp(d[holds]) > 0:
+            agreement = float(spearmanr(d[holds], s).statistic)
     return BetaCheck(background=B, dark_index=dark, beta_rg=beta_rg, beta_rb=beta_rb,
                      violation_fraction=float(1.0 - holds.mean()),
                      undefined_fraction=float(1.0 - ok.mean()),

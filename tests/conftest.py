@@ -1,0 +1,46 @@
+"""Shared fixtures: scenes rendered from the image formation model with known depth, B and beta."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
+
+# Ocean-like water: red attenuated most (1/m), blue-green veiling light.
+OCEAN_BETA = np.array([0.45, 0.12, 0.08], np.float32)
+OCEAN_B = np.array([0.05, 0.35, 0.45], np.float32)
+
+
+def smooth_depth(h: int, w: int, *, near: float = 0.5, far: float = 10.0, seed: int = 0) -> np.ndarray:
+    """A ramp (far at the top, like a seabed) plus low-frequency bumps, in metres."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    ramp = 1.0 - yy / (h - 1)
+    bumps = sum(rng.uniform(-0.08, 0.08) * np.sin(2 * np.pi * (xx * rng.uniform(0.5, 2) / w + rng.uniform()))
+                for _ in range(3))
+    d = np.clip(ramp + bumps, 0, 1)
+    return (near + (far - near) * d).astype(np.float32)
+
+
+def textured_radiance(h: int, w: int, *, seed: int = 0, dark_every: int = 8) -> np.ndarray:
+    """Grey-ish scene radiance with texture and a dark (shadow) pixel in every ``dark_every`` block,
+    so that dark-channel-type assumptions hold (J ~ 0 somewhere in every patch)."""
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(0.35, 0.85, size=(h, w, 1)).astype(np.float32)
+    tint = rng.uniform(0.85, 1.0, size=(h, w, 3)).astype(np.float32)
+    J = base * tint
+    J[::dark_every, ::dark_every] = 0.0
+    return J
+
+
+@pytest.fixture
+def ocean_scene():
+    h, w = 64, 96
+    d = smooth_depth(h, w)
+    J = textured_radiance(h, w)
+    from uwprior.formation import render
+
+    return render(J, d, OCEAN_BETA, OCEAN_B), d, J
