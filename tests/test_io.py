@@ -42,9 +42,9 @@ def test_float_tiff(tmp_path):
     import tifffile
 
     rgb = np.random.default_rng(0).uniform(size=(6, 5, 3)).astype(np.float32)
-    tifffile.imwrite(tmp_path / "f.tif", rgb)
+    tifffile.imwrite(tmp_path / "f.tif", rgb, photometric="rgb")
     np.testing.assert_allclose(read_rgb(tmp_path / "f.tif"), rgb, atol=1e-7)
-    tifffile.imwrite(tmp_path / "g.tif", rgb * 4)
+    tifffile.imwrite(tmp_path / "g.tif", rgb * 4, photometric="rgb")
     with pytest.raises(InputError, match=r"\[0, 1\]"):
         read_rgb(tmp_path / "g.tif")
 

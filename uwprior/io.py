@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -190,9 +191,13 @@ def read_sparse(path: str | os.PathLike) -> np.ndarray:
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     try:
-        arr = np.loadtxt(str(path), delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": handled below
+            arr = np.loadtxt(str(path), delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
     except Exception as exc:
         raise InputError(f"{path}: not a row,col,depth_m CSV ({exc})") from None
+    if arr.size == 0:
+        raise InputError(f"{path}: no sparse depth samples")
     if arr.shape[1] != 3:
         raise InputError(f"{path}: expected 3 columns row,col,depth_m, got {arr.shape[1]}")
     arr = arr[np.isfinite(arr).all(axis=1) & (arr[:, 2] > 0)]

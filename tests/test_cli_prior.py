@@ -1,0 +1,121 @@
+"""End-to-end tests of `uwdepth prior` and `uwdepth inspect`, in-process."""
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import SAMPLES
+from uwdepth.cli.main import main
+
+UW = SAMPLES / "underwater"
+
+
+def run_cli(capsys, *argv):
+    rc = main([str(a) for a in argv])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def assert_one_line_error(rc, err, needle):
+    assert rc == 2
+    assert "Traceback" not in err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], err
+
+
+def test_prior_writes_npy_and_png(tmp_path, capsys):
+    rc, out, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "ulad,ais", "--out", tmp_path)
+    assert rc == 0, err
+    d = np.load(tmp_path / "0000_ulad.npy")
+    assert d.dtype == np.float32 and d.shape == (304, 484) and np.isfinite(d).all()
+    png = cv2.imread(str(tmp_path / "0000_ulad.png"))
+    assert png.shape[0] == 304 and png.shape[1] > 484  # colour bar appended
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0000_ais.npy", "0000_ais.png", "0000_ulad.npy", "0000_ulad.png"]
+    # no overwrite without --overwrite, and nothing touched
+    before = (tmp_path / "0000_ulad.npy").stat().st_mtime_ns
+    rc, _, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "ulad", "--out", tmp_path)
+    assert_one_line_error(rc, err, "--overwrite")
+    assert (tmp_path / "0000_ulad.npy").stat().st_mtime_ns == before
+    rc, _, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "ulad", "--out", tmp_path, "--overwrite")
+    assert rc == 0
+
+
+def test_prior_folder_with_workers(tmp_path, capsys):
+    rc, _, err = run_cli(capsys, "prior", UW / "rgb", "--method", "ulad", "--out", tmp_path, "--workers", "2")
+    assert rc == 0, err
+    assert len(list(tmp_path.glob("*_ulad.npy"))) == 3
+
+
+def _img(path, arr):
+    assert cv2.imwrite(str(path), arr)
+    return path
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("missing", "no such file"),
+    ("empty_dir", "no images"),
+    ("corrupt", "not a readable image"),
+    ("text", "not an image file"),
+    ("gray", "gray image"),
+    ("small", "smaller than"),
+    ("black", "constant"),
+    ("saturated", "constant"),
+    ("method", "unknown method"),
+])
+def test_prior_bad_input(tmp_path, capsys, case, needle):
+    src = tmp_path / "in"
+    src.mkdir()
+    out = tmp_path / "out"
+    method = "ulad"
+    if case == "missing":
+        target = src / "nope.png"
+    elif case == "empty_dir":
+        target = src
+    elif case == "corrupt":
+        target = src / "bad.png"
+        target.write_bytes(b"\x89PNG\r\n\x1a\ntruncated")
+    elif case == "text":
+        target = src / "notes.txt"
+        target.write_text("hello")
+    elif case == "gray":
+        target = _img(src / "g.png", np.full((40, 40), 100, np.uint8))
+    elif case == "small":
+        target = _img(src / "s.png", np.random.default_rng(0).integers(0, 255, (8, 8, 3), dtype=np.uint8))
+    elif case == "black":
+        target = _img(src / "k.png", np.zeros((40, 40, 3), np.uint8))
+    elif case == "saturated":
+        target = _img(src / "w.png", np.full((40, 40, 3), 255, np.uint8))
+    else:
+        target, method = UW / "rgb" / "0000.png", "nope"
+    rc, _, err = run_cli(capsys, "prior", target, "--method", method, "--out", out)
+    assert_one_line_error(rc, err, needle)
+    assert not out.exists() or not any(out.iterdir())  # no partial output
+
+
+def test_prior_16bit_and_rgba_accepted(tmp_path, capsys):
+    rgb = cv2.imread(str(UW / "rgb" / "0002.png"))
+    _img(tmp_path / "a16.png", rgb.astype(np.uint16) * 257)
+    _img(tmp_path / "b4.png", np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]))
+    rc, _, err = run_cli(capsys, "prior", tmp_path / "a16.png", tmp_path / "b4.png", "--method", "ulad",
+                         "--out", tmp_path / "o")
+    assert rc == 0, err
+    np.testing.assert_allclose(np.load(tmp_path / "o" / "a16_ulad.npy"), np.load(tmp_path / "o" / "b4_ulad.npy"),
+                               atol=1e-6)
+
+
+def test_inspect_figure(tmp_path, capsys):
+    out = tmp_path / "fig.png"
+    rc, stdout, err = run_cli(capsys, "inspect", UW / "rgb" / "0000.png", "--depth", UW / "depth" / "0000.tif",
+                              "--methods", "ulad,ais", "--out", out)
+    assert rc == 0, err
+    assert "violation fraction" in stdout
+    fig = cv2.imread(str(out))
+    assert fig is not None and fig.shape[0] > 300
+    rc, _, err = run_cli(capsys, "inspect", UW / "rgb" / "0000.png", "--methods", "ulad", "--out", out)
+    assert_one_line_error(rc, err, "--overwrite")
+    rc, _, err = run_cli(capsys, "inspect", UW / "rgb" / "0000.png", "--depth", UW / "depth" / "0002.tif",
+                         "--methods", "ulad", "--out", tmp_path / "f2.png")
+    assert rc == 0  # same size frames: allowed (a mismatched depth is the user's choice)
+    rc, _, err = run_cli(capsys, "inspect", tmp_path / "nope.png", "--out", tmp_path / "f3.png")
+    assert_one_line_error(rc, err, "no such file")
+    assert not (tmp_path / "f3.png").exists()
