@@ -1,0 +1,520 @@
+"""Depth metrics and the alignment of a prediction to ground truth (NumPy/SciPy only).
+
+Conventions
+-----------
+* Ground truth ``gt`` is **metric depth in metres** along the optical axis; a pixel is valid when it
+  is finite and > 0 (and <= ``max_depth`` when given), as :func:`uwprior.io.valid_mask`.
+* A prediction is **relative depth** (larger = farther, arbitrary scale and offset, the
+  :class:`uwprior.PriorResult` convention) unless it is declared metric; relative predictions are
+  brought to metres by :func:`align` before the error metrics are computed.
+* The metric functions (:func:`abs_rel` ... :func:`spearman`) take two equal-shape arrays holding
+  only the pixels to score (``pred[valid]``, ``gt[valid]``) in metres; log metrics need pred > 0,
+  which :func:`evaluate_depth` ensures by clipping the aligned prediction to ``[min_depth, ...]``.
+* Every metric is the value for **one image**. Means over a dataset are means of the per-image
+  values (this is what reproduces the reference table in ``data/README.md``; pooling all pixels
+  of all images does not).
+
+References
+----------
+.. [1] Eigen, Puhrsch, Fergus, "Depth map prediction from a single image using a multi-scale deep
+   network", NeurIPS 2014 (abs_rel, sq_rel, rmse, rmse_log, delta thresholds; scale-invariant
+   error, Eq. 1).
+.. [2] ULAD-Depth (seed 000), Eq. 5: SILog with alpha = 10, lambda = 0.85 (following AdaBins).
+.. [3] Yang et al. 2022, self-supervised underwater depth (seed 001), Sec. 4.2: Pearson rho and
+   SI-MSE "as in UW-Net" [4].
+.. [4] Gupta & Mitra, "Unsupervised single image underwater depth estimation" (UW-Net), ICIP 2019,
+   and its released ``evaluate_metrics.py``: SI-MSE = 1/(2n) sum (log p - log g + a)^2 with
+   a = mean(log g - log p), i.e. Eigen's Eq. 1; Pearson r of prediction and ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage, stats
+
+from .errors import InputError
+
+#: Alignment methods of :func:`align`.
+ALIGNMENTS = ("none", "median", "lstsq", "lstsq-disp", "sparse")
+#: Metric keys returned by :func:`compute_metrics`, in table order.
+METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "silog",
+                "a1", "a2", "a3", "pearson", "si_mse", "spearman")
+#: Which way is better for each metric: -1 lower, +1 higher.
+BETTER = {"abs_rel": -1, "sq_rel": -1, "rmse": -1, "rmse_log": -1, "log10": -1, "silog": -1,
+          "a1": 1, "a2": 1, "a3": 1, "pearson": 1, "si_mse": -1, "spearman": 1}
+#: Smallest depth in metres a prediction is clipped to after alignment, so that the log metrics and
+#: the ratio thresholds are defined (1 mm: no underwater camera sees closer).
+MIN_DEPTH = 1e-3
+#: SILog constants of seed 000 Eq. 5, which takes them from AdaBins: lambda = 0.85, alpha = 10.
+SILOG_LAMBDA = 0.85
+SILOG_ALPHA = 10.0
+#: Trimmed least squares for sparse alignment: points with |residual| > this many robust sigmas
+#: (1.4826 MAD, the normal-consistent MAD) are dropped before the refit.
+SPARSE_TRIM_SIGMAS = 3.0
+
+
+# ------------------------------------------------------------------------------------ metrics
+def _pair(pred, gt) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(pred, dtype=np.float64).ravel()
+    g = np.asarray(gt, dtype=np.float64).ravel()
+    if p.shape != g.shape:
+        raise ValueError(f"pred and gt must hold the same number of pixels, got {p.shape} and {g.shape}")
+    if p.size == 0:
+        raise ValueError("no pixels to score")
+    return p, g
+
+
+def _positive(p: np.ndarray, g: np.ndarray, name: str) -> None:
+    if not (np.all(p > 0) and np.all(g > 0)):
+        raise ValueError(f"{name} needs pred > 0 and gt > 0 (clip the aligned prediction first)")
+
+
+def abs_rel(pred, gt) -> float:
+    """Absolute relative error mean(|p - g| / g) [1]. Unitless; lower is better."""
+    p, g = _pair(pred, gt)
+    return float(np.mean(np.abs(p - g) / g))
+
+
+def sq_rel(pred, gt) -> float:
+    """Squared relative error mean((p - g)^2 / g) [1]. In metres; lower is better."""
+    p, g = _pair(pred, gt)
+    return float(np.mean((p - g) ** 2 / g))
+
+
+def rmse(pred, gt) -> float:
+    """Root mean squared error sqrt(mean((p - g)^2)) [1]. In metres; lower is better."""
+    p, g = _pair(pred, gt)
+    return float(np.sqrt(np.mean((p - g) ** 2)))
+
+
+def rmse_log(pred, gt) -> float:
+    """sqrt(mean((ln p - ln g)^2)) [1], natural log. Unitless; lower is better."""
+    p, g = _pair(pred, gt)
+    _positive(p, g, "rmse_log")
+    return float(np.sqrt(np.mean((np.log(p) - np.log(g)) ** 2)))
+
+
+def log10(pred, gt) -> float:
+    """Mean absolute log10 error mean(|log10 p - log10 g|). Unitless; lower is better."""
+    p, g = _pair(pred, gt)
+    _positive(p, g, "log10")
+    return float(np.mean(np.abs(np.log10(p) - np.log10(g))))
+
+
+def silog(pred, gt, *, lam: float = SILOG_LAMBDA, alpha: float = SILOG_ALPHA) -> float:
+    """Scale-invariant log error of seed 000 Eq. 5 [2].
+
+    ``alpha * sqrt(mean(d^2) - lam * mean(d)^2)`` with ``d = ln p - ln g`` (natural log) over the
+    K scored pixels; defaults ``alpha = 10``, ``lam = 0.85`` as in Eq. 5, so the value equals that
+    training loss. (The KITTI benchmark's "SILog" is ``alpha = 100, lam = 1``.) Unitless; lower
+    is better. For ``lam = 1`` it is invariant to a global scale of ``p``.
+    """
+    p, g = _pair(pred, gt)
+    _positive(p, g, "silog")
+    d = np.log(p) - np.log(g)
+    return float(alpha * np.sqrt(max(np.mean(d ** 2) - lam * np.mean(d) ** 2, 0.0)))
+
+
+def si_mse(pred, gt) -> float:
+    """Scale-invariant MSE in log space, as used by seed 001 (Sec. 4.2) following UW-Net [3, 4].
+
+    ``1/(2n) * sum_i (ln p_i - ln g_i + a)^2`` with ``a = mean(ln g - ln p)``, which is
+    ``0.5 * var(ln p - ln g)`` (Eigen et al. [1] Eq. 1 with its factor 1/2; UW-Net's released
+    ``sq_sinv`` computes exactly this, per image). Invariant to a global scale of ``p``. Natural
+    log, unitless; lower is better.
+    """
+    p, g = _pair(pred, gt)
+    _positive(p, g, "si_mse")
+    d = np.log(p) - np.log(g)
+    return float(0.5 * np.mean((d - d.mean()) ** 2))
+
+
+def threshold_accuracy(pred, gt, *, power: int = 1) -> float:
+    """delta < 1.25^power: fraction of pixels with max(p/g, g/p) < 1.25^power [1].
+
+    In [0, 1]; higher is better. ``a1``, ``a2``, ``a3`` are powers 1, 2, 3.
+    """
+    p, g = _pair(pred, gt)
+    _positive(p, g, "threshold_accuracy")
+    ratio = np.maximum(p / g, g / p)
+    return float(np.mean(ratio < 1.25 ** power))
+
+
+def pearson(pred, gt) -> float:
+    """Pearson correlation r of p and g (seed 001 "rho", UW-Net's ``pearsonr``) [3, 4].
+
+    In [-1, 1]; higher is better; invariant to a positive affine map of ``p`` (so to lstsq
+    alignment, up to a sign flip). **0.0, not NaN**, when ``p`` or ``g`` is constant: a constant
+    prediction carries no ordering information, and a finite value keeps dataset means defined
+    (the reference table gives the constant baseline a correlation of 0.00).
+    """
+    p, g = _pair(pred, gt)
+    p = p - p.mean()
+    g = g - g.mean()
+    den = np.sqrt(np.sum(p * p) * np.sum(g * g))
+    if not den > 1e-300 * p.size:
+        return 0.0
+    return float(np.clip(np.sum(p * g) / den, -1.0, 1.0))
+
+
+def spearman(pred, gt) -> float:
+    """Spearman rank correlation: Pearson r of the ranks (ties get their average rank).
+
+    In [-1, 1]; higher is better; invariant to any increasing map of ``p``. 0.0 (not NaN) when
+    ``p`` or ``g`` is constant, as :func:`pearson`.
+    """
+    p, g = _pair(pred, gt)
+    return pearson(stats.rankdata(p), stats.rankdata(g))
+
+
+def compute_metrics(pred, gt, *, order=None) -> dict:
+    """All metrics of one image as a dict (keys :data:`METRIC_NAMES`).
+
+    Parameters
+    ----------
+    pred, gt : array_like
+        The scored pixels only: aligned prediction and ground truth, metres, both > 0.
+    order : array_like, optional
+        What the correlations (``pearson``, ``spearman``) compare with ``gt``: by default ``pred``.
+        :func:`evaluate_depth` passes the prediction **before** alignment, oriented as depth, so
+        that an inverted prior scores a negative correlation instead of being flipped by a
+        negative lstsq scale.
+    """
+    p, g = _pair(pred, gt)
+    o = p if order is None else _pair(order, gt)[0]
+    return {
+        "abs_rel": abs_rel(p, g),
+        "sq_rel": sq_rel(p, g),
+        "rmse": rmse(p, g),
+        "rmse_log": rmse_log(p, g),
+        "log10": log10(p, g),
+        "silog": silog(p, g),
+        "a1": threshold_accuracy(p, g, power=1),
+        "a2": threshold_accuracy(p, g, power=2),
+        "a3": threshold_accuracy(p, g, power=3),
+        "pearson": pearson(o, g),
+        "si_mse": si_mse(p, g),
+        "spearman": spearman(o, g),
+    }
+
+
+# ---------------------------------------------------------------------------------- alignment
+@dataclass
+class Alignment:
+    """An aligned prediction.
+
+    Attributes
+    ----------
+    depth : ndarray
+        float32, the prediction's shape: metric depth in metres, ``scale * pred + shift`` (or
+        ``1 / (scale * pred + shift)`` for ``"lstsq-disp"``), clipped to ``[min_depth, max_depth]``.
+    method : str
+        One of :data:`ALIGNMENTS`.
+    scale, shift : float
+        The fitted map (shift 0 for "none", "median" and scale-only sparse fits).
+    info : dict
+        Details, e.g. the number of sparse points used and kept as inliers.
+    """
+
+    depth: np.ndarray
+    method: str
+    scale: float
+    shift: float
+    info: dict = field(default_factory=dict)
+
+
+def _lstsq_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares y ~ s x + t. For constant x: s = 0, t = mean(y)."""
+    mx, my = x.mean(), y.mean()
+    dx = x - mx
+    sxx = float(np.sum(dx * dx))
+    if not sxx > 0.0:
+        return 0.0, float(my)
+    s = float(np.sum(dx * (y - my)) / sxx)
+    return s, float(my - s * mx)
+
+
+def sample_at(image: np.ndarray, rows, cols, *, shape: tuple | None = None,
+              mode: str = "bilinear") -> np.ndarray:
+    """Sample a 2-D map at (row, col) coordinates given in another (full) resolution.
+
+    Parameters
+    ----------
+    image : ndarray
+        HxW map (e.g. a prediction at network resolution).
+    rows, cols : array_like
+        Pixel coordinates (float) in a ``shape`` frame, pixel centres at integers.
+    shape : (H0, W0), optional
+        The frame the coordinates refer to; default ``image.shape``. Coordinates are mapped with
+        pixel-centre alignment, ``r' = (r + 0.5) * h / H0 - 0.5`` (what ``cv2.resize`` does).
+    mode : {"bilinear", "nearest"}
+        Interpolation. Points outside the image are clamped to the border pixel.
+
+    Returns
+    -------
+    ndarray
+        float64 (N,) values.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim != 2:
+        raise ValueError(f"sample_at needs an HxW map, got shape {img.shape}")
+    h, w = img.shape
+    h0, w0 = (h, w) if shape is None else (int(shape[0]), int(shape[1]))
+    r = (np.asarray(rows, dtype=np.float64) + 0.5) * (h / h0) - 0.5
+    c = (np.asarray(cols, dtype=np.float64) + 0.5) * (w / w0) - 0.5
+    r = np.clip(r, 0, h - 1)
+    c = np.clip(c, 0, w - 1)
+    if mode == "nearest":
+        return img[np.rint(r).astype(np.intp), np.rint(c).astype(np.intp)]
+    if mode == "bilinear":
+        return ndimage.map_coordinates(img, [r, c], order=1, mode="nearest")
+    raise ValueError(f"mode must be 'bilinear' or 'nearest', got {mode!r}")
+
+
+def _trimmed_lstsq(x: np.ndarray, y: np.ndarray, *, iterations: int = 10) -> tuple[float, float, np.ndarray]:
+    """Robust y ~ s x + t: start from the median ratio, then refit least squares on the points
+    within ``SPARSE_TRIM_SIGMAS`` robust sigmas of the current fit until the inliers settle."""
+    pos = x > 0
+    s = float(np.median(y[pos] / x[pos])) if pos.any() else 0.0
+    t = float(np.median(y - s * x))
+    inl = np.ones(x.size, bool)
+    for _ in range(iterations):
+        res = y - (s * x + t)
+        sigma = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+        # floor: a fit that is exact on most points must not reject the rest for rounding noise
+        sigma = max(sigma, 1e-6 * max(float(np.median(np.abs(y))), 1e-12))
+        new = np.abs(res) <= SPARSE_TRIM_SIGMAS * sigma
+        if new.sum() < 2:
+            break
+        s, t = _lstsq_fit(x[new], y[new])
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    return s, t, inl
+
+
+def align_sparse(pred, points, *, shape: tuple | None = None, shift: bool = True,
+                 sample: str = "bilinear") -> tuple[float, float, dict]:
+    """Fit metric scale (and shift) of a relative prediction to sparse ranges.
+
+    Parameters
+    ----------
+    pred : ndarray
+        HxW relative depth (larger = farther), any resolution.
+    points : ndarray
+        (N, 3) ``row, col, depth_m`` at full-resolution pixel coordinates (as
+        :func:`uwprior.io.read_sparse` returns).
+    shape : (H0, W0), optional
+        The full resolution the coordinates refer to; default ``pred.shape``.
+    shift : bool
+        True: fit ``depth = s * pred + t`` by trimmed least squares (start at the median ratio,
+        drop points beyond 3 robust sigmas = 3 * 1.4826 * MAD of the residuals, refit, repeat until
+        the inlier set is stable, at most 10 times); tolerates a minority of gross outliers.
+        False: scale only, ``s = median(depth_i / pred_i)`` over points with pred > 0 (breakdown
+        point 50 %).
+    sample : {"bilinear", "nearest"}
+        How the prediction is read at the points (:func:`sample_at`).
+
+    Returns
+    -------
+    scale, shift : float
+    info : dict
+        ``n_points`` used and ``n_inliers``.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"sparse points must be an (N, 3) row,col,depth_m array, got shape {pts.shape}")
+    pred = np.asarray(pred)
+    h0, w0 = pred.shape if shape is None else shape
+    ok = (np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0) & (pts[:, 0] >= -0.5) & (pts[:, 0] <= h0 - 0.5)
+          & (pts[:, 1] >= -0.5) & (pts[:, 1] <= w0 - 0.5))
+    pts = pts[ok]
+    x = sample_at(pred, pts[:, 0], pts[:, 1], shape=(h0, w0), mode=sample) if len(pts) else np.zeros(0)
+    fin = np.isfinite(x)
+    x, y = x[fin], pts[fin, 2]
+    if shift:
+        if x.size < 2:
+            raise InputError(f"sparse alignment with shift needs >= 2 points inside the image, got {x.size}")
+        s, t, inl = _trimmed_lstsq(x, y)
+        return s, t, {"n_points": int(x.size), "n_inliers": int(inl.sum())}
+    pos = x > 0
+    if not pos.any():
+        raise InputError("sparse scale alignment: the prediction is <= 0 at every sparse point")
+    return float(np.median(y[pos] / x[pos])), 0.0, {"n_points": int(x.size), "n_inliers": int(pos.sum())}
+
+
+def align(pred, gt=None, *, method: str = "lstsq", valid=None, sparse=None, shape: tuple | None = None,
+          sparse_shift: bool = True, sample: str = "bilinear", min_depth: float = MIN_DEPTH,
+          max_depth: float | None = None) -> Alignment:
+    """Map a prediction to metric depth.
+
+    Parameters
+    ----------
+    pred : ndarray
+        HxW prediction: relative depth (larger = farther) for "median", "lstsq" and "sparse";
+        disparity-like (larger = nearer, ~ 1/depth up to scale and shift) for "lstsq-disp"; metric
+        depth for "none".
+    gt : ndarray, optional
+        HxW ground-truth metres, same shape as ``pred``; needed by all but "none" and "sparse".
+    method : str
+        "none": use ``pred`` as metres. "median": ``s = median(gt) / median(pred)`` over valid
+        pixels (median scaling, Eigen et al.; pred must have a positive median). "lstsq":
+        least-squares scale and shift in depth, ``min sum (s pred + t - gt)^2`` over valid pixels
+        (a constant prediction gets s = 0, t = mean(gt)). "lstsq-disp": least squares in inverse
+        depth, ``min sum (s pred + t - 1/gt)^2``, depth = 1 / (s pred + t). "sparse": scale (and
+        shift) from ``sparse`` points, see :func:`align_sparse`; uses no dense ground truth.
+    valid : ndarray of bool, optional
+        Pixels of ``gt`` to fit on; default: finite, > 0 and <= ``max_depth``.
+    sparse : ndarray, optional
+        (N, 3) ``row, col, depth_m`` for "sparse", coordinates in the ``shape`` frame.
+    shape : (H0, W0), optional
+        Frame of the sparse coordinates; default ``gt.shape`` if given, else ``pred.shape``.
+    sparse_shift, sample :
+        Passed to :func:`align_sparse` as ``shift`` and ``sample``.
+    min_depth, max_depth : float
+        The aligned depth is clipped to ``[min_depth, max_depth]`` metres (no upper clip when
+        ``max_depth`` is None). For "lstsq-disp" the aligned inverse depth is clipped to
+        ``[1 / max_depth, 1 / min_depth]`` first, where ``max_depth`` defaults to the largest valid
+        ground-truth depth, so that non-positive disparities do not become infinite depth.
+
+    Returns
+    -------
+    Alignment
+    """
+    if method not in ALIGNMENTS:
+        raise InputError(f"unknown alignment {method!r}; choose from {', '.join(ALIGNMENTS)}")
+    p = np.asarray(pred, dtype=np.float64)
+    if p.ndim != 2:
+        raise InputError(f"prediction must be an HxW map, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError("prediction contains NaN or inf")
+    info: dict = {}
+    needs_gt = method in ("median", "lstsq", "lstsq-disp")
+    if needs_gt:
+        if gt is None:
+            raise InputError(f"alignment {method!r} needs ground truth")
+        g_full = np.asarray(gt, dtype=np.float64)
+        if g_full.shape != p.shape:
+            raise InputError(f"prediction shape {p.shape} != ground-truth shape {g_full.shape}")
+        m = _valid(g_full, valid, max_depth)
+        if not m.any():
+            raise InputError("no valid ground-truth pixels to align on")
+        x, y = p[m], g_full[m]
+    hi = np.inf if max_depth is None else float(max_depth)
+    if method == "none":
+        s, t = 1.0, 0.0
+        out = p
+    elif method == "median":
+        mp = float(np.median(x))
+        if not mp > 0:
+            raise InputError(f"median scaling needs a prediction with positive median, got {mp:.3g} "
+                             "(use lstsq alignment for relative depth with an offset)")
+        s, t = float(np.median(y)) / mp, 0.0
+        out = s * p
+    elif method == "lstsq":
+        s, t = _lstsq_fit(x, y)
+        out = s * p + t
+    elif method == "lstsq-disp":
+        s, t = _lstsq_fit(x, 1.0 / y)
+        cap = hi if np.isfinite(hi) else float(y.max())
+        out = 1.0 / np.clip(s * p + t, 1.0 / cap, 1.0 / min_depth)
+        info["disparity_clip"] = [1.0 / cap, 1.0 / min_depth]
+    else:
+        if sparse is None:
+            raise InputError("alignment 'sparse' needs sparse points (a sparse/<stem>.csv per image)")
+        if shape is None:
+            shape = p.shape if gt is None else np.asarray(gt).shape
+        s, t, info = align_sparse(p, sparse, shape=shape, shift=sparse_shift, sample=sample)
+        out = s * p + t
+    out = np.clip(out, min_depth, hi).astype(np.float32)
+    return Alignment(out, method, float(s), float(t), info)
+
+
+# evaluate_depth's keyword ``align`` (the method name) shadows the function inside it.
+_align = align
+
+
+def _valid(gt: np.ndarray, valid, max_depth: float | None) -> np.ndarray:
+    m = np.isfinite(gt) & (gt > 0)
+    if max_depth is not None:
+        m &= gt <= max_depth
+    if valid is not None:
+        valid = np.asarray(valid, dtype=bool)
+        if valid.shape != gt.shape:
+            raise InputError(f"valid mask shape {valid.shape} != ground-truth shape {gt.shape}")
+        m &= valid
+    return m
+
+
+def resize_to(pred: np.ndarray, shape: tuple) -> np.ndarray:
+    """Bilinear resize of an HxW map to ``shape`` (pixel-centre aligned, like ``cv2.resize``)."""
+    import cv2
+
+    pred = np.asarray(pred, dtype=np.float32)
+    if pred.shape == tuple(shape):
+        return pred
+    return cv2.resize(pred, (int(shape[1]), int(shape[0])), interpolation=cv2.INTER_LINEAR)
+
+
+def evaluate_depth(pred, gt, *, align: str = "lstsq", valid=None, max_depth: float | None = None,
+                   min_depth: float = MIN_DEPTH, sparse=None, sparse_shift: bool = True,
+                   sample: str = "bilinear", disparity: bool | None = None,
+                   return_aligned: bool = False):
+    """Align a prediction to ground truth and compute every metric of one image.
+
+    Parameters
+    ----------
+    pred : ndarray
+        HxW prediction, relative depth (larger = farther) unless ``align="none"`` (metric metres)
+        or ``"lstsq-disp"`` (disparity-like). Another resolution than ``gt`` is resized bilinearly
+        to ``gt``'s shape first; sparse coordinates refer to ``gt``'s frame.
+    gt : ndarray
+        HxW ground-truth depth in metres; invalid pixels 0, NaN or inf.
+    align : str
+        One of :data:`ALIGNMENTS` (see :func:`align`).
+    valid : ndarray of bool, optional
+        Extra mask ANDed with "gt finite and > 0 (and <= max_depth)".
+    max_depth, min_depth : float
+        Ground truth beyond ``max_depth`` is not scored; the aligned prediction is clipped to
+        ``[min_depth, max_depth]``.
+    sparse, sparse_shift, sample :
+        For ``align="sparse"`` (:func:`align_sparse`).
+    disparity : bool, optional
+        Whether ``pred`` is disparity-like, for orienting the correlations; default: True exactly
+        for ``align="lstsq-disp"``.
+    return_aligned : bool
+        Also return the aligned float32 depth map (``gt``'s shape).
+
+    Returns
+    -------
+    dict
+        :data:`METRIC_NAMES` plus ``n_valid`` (scored pixels), ``scale``, ``shift`` and ``align``.
+        The error metrics compare the aligned, clipped prediction with ``gt`` on the valid pixels;
+        ``pearson`` and ``spearman`` compare the prediction **before alignment** (negated when it
+        is disparity-like) with ``gt``, so they measure the ordering the method itself produced:
+        an inverted prior scores below 0 and a constant one scores 0.0.
+    """
+    g = np.asarray(gt, dtype=np.float64)
+    if g.ndim != 2:
+        raise InputError(f"ground truth must be an HxW map, got shape {g.shape}")
+    p = np.asarray(pred)
+    if p.ndim != 2:
+        raise InputError(f"prediction must be an HxW map, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError("prediction contains NaN or inf")
+    p = resize_to(p, g.shape).astype(np.float64)
+    m = _valid(g, valid, max_depth)
+    if not m.any():
+        raise InputError("ground truth has no valid pixels (all 0, NaN, inf or beyond max_depth)")
+    al = _align(p, g, method=align, valid=m, sparse=sparse, shape=g.shape, sparse_shift=sparse_shift,
+                sample=sample, min_depth=min_depth, max_depth=max_depth)
+    if disparity is None:
+        disparity = align == "lstsq-disp"
+    order = -p[m] if disparity else p[m]
+    out = compute_metrics(al.depth[m], g[m], order=order)
+    out.update(n_valid=int(m.sum()), scale=al.scale, shift=al.shift, align=align)
+    if return_aligned:
+        return out, al.depth
+    return out
