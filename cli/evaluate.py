@@ -301,8 +301,8 @@ def _figure(path: Path, rows: list[dict], summary: dict, overwrite: bool) -> Non
     ncol = 2 + len(names)
     fig, axes = plt.subplots(len(rows), ncol, figsize=(2.3 * ncol + 0.6, 1.9 * len(rows) + 0.6),
                              squeeze=False, constrained_layout=True)
-    cmap = matplotlib.colormaps["viridis_r"].copy()  # toolkit convention: near yellow, far dark blue
-    cmap.set_bad("black")
+    # toolkit convention: near yellow, far dark blue, invalid black
+    cmap = matplotlib.colormaps["viridis_r"].with_extremes(bad="black")
     for i, r in enumerate(rows):
         fig_data = r["figure"]
         gt = fig_data["gt"].astype(np.float64)

@@ -1,0 +1,132 @@
+"""``uwdepth evaluate`` end to end on the bundled samples, in-process, with fast methods."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uwdepth.cli.main import main
+
+SAMPLES = Path(__file__).resolve().parent.parent / "data_samples" / "underwater"
+OUTPUTS = ("results.md", "results.csv", "results.json", "figure.png")
+
+
+def _one_line_error(capsys, rc):
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_end_to_end_writes_tables_and_figure(tmp_path, capsys):
+    out = tmp_path / "ev"
+    rc = main(["evaluate", "--data", str(SAMPLES), "--methods", "row,constant", "--out", str(out)])
+    assert rc == 0
+    folder = out / "underwater"
+    for name in OUTPUTS:
+        assert (folder / name).stat().st_size > 0
+    assert (folder / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    doc = json.loads((folder / "results.json").read_text())
+    assert list(doc["methods"]) == ["row", "constant"] and doc["n_images"] == 3
+    row = doc["methods"]["row"]
+    assert [r["image"] for r in row["images"]] == ["0000", "0002", "0005"]
+    # the summary is the mean over images of the per-image values
+    assert row["mean"]["abs_rel"] == pytest.approx(np.mean([r["abs_rel"] for r in row["images"]]))
+    assert doc["methods"]["constant"]["mean"]["spearman"] == 0.0
+    assert row["mean"]["spearman"] > 0.3  # the seabed recedes upward in these frames
+    with open(folder / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 4 and {r["image"] for r in rows} == {"mean", "0000", "0002", "0005"}
+    md = (folder / "results.md").read_text()
+    assert "mean over images" in md and "| row |" in md
+
+    # refuses to overwrite, before computing, leaving the files alone
+    before = (folder / "results.json").stat().st_mtime_ns
+    capsys.readouterr()
+    rc = main(["evaluate", "--data", str(SAMPLES), "--methods", "row", "--out", str(out)])
+    assert "--overwrite" in _one_line_error(capsys, rc)
+    assert (folder / "results.json").stat().st_mtime_ns == before
+    assert main(["evaluate", "--data", str(SAMPLES), "--methods", "row", "--out", str(out), "--overwrite"]) == 0
+    assert list(json.loads((folder / "results.json").read_text())["methods"]) == ["row"]
+
+
+def test_sparse_alignment_and_workers_agree(tmp_path):
+    args = ["evaluate", "--data", str(SAMPLES), "--methods", "row", "--align", "sparse"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b"), "--workers", "2"]) == 0
+    a = json.loads((tmp_path / "a" / "underwater" / "results.json").read_text())["methods"]["row"]
+    b = json.loads((tmp_path / "b" / "underwater" / "results.json").read_text())["methods"]["row"]
+    assert a["align"] == "sparse" and a["images"] == b["images"]
+    assert 0 < a["mean"]["abs_rel"] < 1
+
+
+def test_missing_folder(tmp_path, capsys):
+    rc = main(["evaluate", "--data", str(tmp_path / "nope"), "--methods", "row", "--out", str(tmp_path / "o")])
+    assert "no such dataset folder" in _one_line_error(capsys, rc)
+
+
+def test_empty_folder(tmp_path, capsys):
+    (tmp_path / "empty" / "rgb").mkdir(parents=True)
+    rc = main(["evaluate", "--data", str(tmp_path / "empty"), "--methods", "row", "--out", str(tmp_path / "o")])
+    assert "no images" in _one_line_error(capsys, rc)
+
+
+def _copy_samples(tmp_path) -> Path:
+    data = tmp_path / "data"
+    shutil.copytree(SAMPLES, data)
+    return data
+
+
+def test_missing_depth(tmp_path, capsys):
+    data = _copy_samples(tmp_path)
+    (data / "depth" / "0002.tif").unlink()
+    rc = main(["evaluate", "--data", str(data), "--methods", "row", "--out", str(tmp_path / "o")])
+    assert "no depth" in _one_line_error(capsys, rc)
+
+
+def test_nan_depth(tmp_path, capsys):
+    import tifffile
+
+    data = _copy_samples(tmp_path)
+    tifffile.imwrite(data / "depth" / "0002.tif", np.full((304, 484), np.nan, np.float32))
+    rc = main(["evaluate", "--data", str(data), "--methods", "row", "--out", str(tmp_path / "o")])
+    err = _one_line_error(capsys, rc)
+    assert "0002" in err and "no valid depth" in err
+    assert not any((tmp_path / "o").rglob("results.*"))  # no half-written output
+
+
+def test_corrupt_image(tmp_path, capsys):
+    data = _copy_samples(tmp_path)
+    (data / "rgb" / "0005.png").write_bytes(b"not a png at all")
+    rc = main(["evaluate", "--data", str(data), "--methods", "row", "--out", str(tmp_path / "o")])
+    assert "0005" in _one_line_error(capsys, rc)
+
+
+def test_unknown_method_lists_known_names(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "uwdepth.refine.methods", None)  # hook absent, as today
+    rc = main(["evaluate", "--data", str(SAMPLES), "--methods", "row,bogus", "--out", str(tmp_path / "o")])
+    err = _one_line_error(capsys, rc)
+    assert "bogus" in err and "ulad" in err and "constant" in err
+
+
+def test_network_hook(tmp_path, monkeypatch):
+    """A network method from the refine hook, returning half-resolution relative depth."""
+    def half_row(rgb):
+        h, w = rgb.shape[0] // 2, rgb.shape[1] // 2
+        return np.repeat(np.arange(h - 1, -1, -1, dtype=np.float32)[:, None], w, 1), "relative"
+
+    hook = types.ModuleType("uwdepth.refine.methods")
+    hook.evaluation_methods = lambda: {"halfrow": half_row}
+    monkeypatch.setitem(sys.modules, "uwdepth.refine.methods", hook)
+    out = tmp_path / "o"
+    assert main(["evaluate", "--data", str(SAMPLES), "--methods", "halfrow,row", "--out", str(out)]) == 0
+    doc = json.loads((out / "underwater" / "results.json").read_text())["methods"]
+    assert doc["halfrow"]["source"] == "network" and doc["halfrow"]["kind"] == "relative"
+    assert doc["halfrow"]["mean"]["abs_rel"] == pytest.approx(doc["row"]["mean"]["abs_rel"], abs=0.01)
