@@ -58,6 +58,9 @@ def add_arguments(p) -> None:
                    help="clip aligned predictions to >= M metres (default 0.001)")
     p.add_argument("--patch", type=int, default=None,
                    help="patch size for the priors that take one (default: each prior's own)")
+    p.add_argument("--refine", choices=("none", "guided", "fast"), default=None,
+                   help="transmission/depth refinement for the priors that take one (default: each "
+                        "prior's own); the reference table in data/README.md is unrefined (none)")
     p.add_argument("--figure-rows", type=int, default=6,
                    help="images shown in figure.png, evenly spaced (default 6)")
     p.add_argument("--out", required=True, help="output folder (one subfolder per dataset)")
@@ -131,17 +134,20 @@ def resolve_methods(spec: str) -> tuple[list[tuple[str, str]], list[str]]:
     return out, []
 
 
-def _predictor(name: str, source: str, patch: int | None, nets: dict | None):
-    """callable(rgb) -> (depth float32 HxW, kind) for one resolved method (``nets``: the hook's)."""
+def _predictor(name: str, source: str, options: dict, nets: dict | None):
+    """callable(rgb) -> (depth float32 HxW, kind) for one resolved method.
+
+    ``options`` (e.g. patch, refine; None = the prior's default) go to the priors whose function
+    takes them; ``nets`` is the refine hook's dict.
+    """
     import uwprior
     from uwprior.baselines import estimate_baseline
 
     if source == "baseline":
         return lambda rgb: (estimate_baseline(rgb, name).depth, "relative")
     if source == "prior":
-        opts = {}
-        if patch is not None and "patch" in inspect.signature(uwprior.get_method(name)).parameters:
-            opts["patch"] = patch
+        params = inspect.signature(uwprior.get_method(name)).parameters
+        opts = {k: v for k, v in options.items() if v is not None and k in params}
         return lambda rgb: (uwprior.estimate(rgb, name, **opts).depth, "relative")
     return nets[name]
 
@@ -158,7 +164,7 @@ def _init_worker(config: dict) -> None:
     _STATE["config"] = config
     _STATE["datasets"] = [open_dataset(root) for root in config["roots"]]
     nets = _network_methods() if any(s == "network" for _, s in config["methods"]) else None
-    _STATE["predictors"] = {n: _predictor(n, s, config["patch"], nets) for n, s in config["methods"]}
+    _STATE["predictors"] = {n: _predictor(n, s, config["prior_options"], nets) for n, s in config["methods"]}
 
 
 def _panel(a, shape, *, rgb: bool = False):
@@ -249,6 +255,8 @@ def _markdown(name: str, root: str, summary: dict, settings: dict, command: str)
         f"(> 0, finite{', <= %g m' % settings['max_depth'] if settings['max_depth'] else ''}); "
         f"relative predictions aligned by `{settings['align']}`, metric ones by `{settings['align_metric']}`; "
         f"aligned depth clipped to [{settings['min_depth']:g}, {settings['max_depth'] or 'inf'}] m",
+        f"- prior options: patch {settings['patch'] or 'default'}, refine {settings['refine'] or 'default'} "
+        "(default = each prior's own)",
         "- pearson/spearman: correlation of the prediction *before* alignment with ground truth "
         "(an inverted method scores < 0; a constant one 0); silog = 10 sqrt(mean d² - 0.85 mean(d)²), "
         "si_mse = 0.5 var(d), d = ln pred - ln gt (see `uwprior.metrics`)", "",
@@ -338,7 +346,8 @@ def _command(args) -> str:
     parts += ["--methods", args.methods, "--align", args.align, "--align-metric", args.align_metric]
     if args.align == "sparse" or args.align_metric == "sparse":
         parts += ["--sparse-fit", args.sparse_fit]
-    for flag, v in (("--max-depth", args.max_depth), ("--min-depth", args.min_depth), ("--patch", args.patch)):
+    for flag, v in (("--max-depth", args.max_depth), ("--min-depth", args.min_depth), ("--patch", args.patch),
+                    ("--refine", args.refine)):
         if v is not None:
             parts += [flag, str(v)]
     parts += ["--out", args.out]
@@ -381,10 +390,12 @@ def run(args) -> int:
         raise InputError(f"{out}: exists and is not a folder")
     check_writable([out / n / f for n in names for f in OUTPUTS], overwrite=args.overwrite)
 
-    config = {"roots": [str(ds.root) for ds in datasets], "methods": methods, "patch": args.patch,
+    config = {"roots": [str(ds.root) for ds in datasets], "methods": methods,
+              "prior_options": {"patch": args.patch, "refine": args.refine},
               "align": args.align, "align_metric": align_metric, "max_depth": args.max_depth,
               "min_depth": min_depth, "sparse_shift": args.sparse_fit == "scale-shift"}
-    settings = {k: config[k] for k in ("align", "align_metric", "max_depth", "min_depth", "patch")}
+    settings = {k: config[k] for k in ("align", "align_metric", "max_depth", "min_depth")}
+    settings.update(patch=args.patch, refine=args.refine)
     settings["sparse_fit"] = args.sparse_fit
     settings["aggregation"] = "mean over images of per-image metrics (valid ground-truth pixels only)"
     command = _command(args)

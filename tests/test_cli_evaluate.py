@@ -130,3 +130,25 @@ def test_network_hook(tmp_path, monkeypatch):
     doc = json.loads((out / "underwater" / "results.json").read_text())["methods"]
     assert doc["halfrow"]["source"] == "network" and doc["halfrow"]["kind"] == "relative"
     assert doc["halfrow"]["mean"]["abs_rel"] == pytest.approx(doc["row"]["mean"]["abs_rel"], abs=0.01)
+
+
+def test_prior_options_reach_only_priors_that_take_them():
+    import uwprior
+    from uwdepth.cli.evaluate import _predictor
+
+    rgb = uwprior.read_rgb(SAMPLES / "rgb" / "0000.png")[:64, :96]
+    opts = {"patch": 7, "refine": "none"}
+    depth, kind = _predictor("ulad", "prior", opts, None)(rgb)
+    np.testing.assert_array_equal(depth, uwprior.estimate(rgb, "ulad", patch=7, refine="none").depth)
+    assert not np.array_equal(depth, uwprior.estimate(rgb, "ulad").depth) and kind == "relative"
+    assert _predictor("row", "baseline", opts, None)(rgb)[0].shape == (64, 96)
+
+
+def test_all_means_available_priors_and_baselines():
+    import uwprior
+    from uwdepth.cli.evaluate import resolve_methods
+
+    methods, skipped = resolve_methods("all")
+    names = [m for m, _ in methods]
+    assert names[-2:] == ["row", "constant"] and "ulad" in names
+    assert sorted(names[:-2] + skipped) == sorted(uwprior.METHODS)
