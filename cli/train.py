@@ -1,0 +1,93 @@
+"""``uwdepth train``: supervised training of the refine network on dataset folders.
+
+Example (the shipped model was made by ``refine/weights/train_default.sh``)::
+
+    uwdepth train --data runs/synth_a,runs/synth_b --val data/underwater/flsea_dev --out runs/fused
+
+The same command under ``torchrun --nproc_per_node N`` trains with DistributedDataParallel
+(gloo on CPU, nccl on GPU). Files written to the run folder: see :mod:`uwdepth.refine.train`.
+Validation folders are only scored, never trained on.
+"""
+
+from __future__ import annotations
+
+HELP = "train the fusion network on dataset folders (resumable, DDP under torchrun)"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--data", action="append", required=True, metavar="DIR[,DIR...]",
+                   help="training dataset folder(s); comma-separated and/or repeated")
+    p.add_argument("--val", default=None, metavar="DIR", help="dataset folder scored after every epoch")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder (checkpoints, log)")
+    p.add_argument("--variant", default="fused", help="fused (default), rgb, prior or ulad-paper")
+    p.add_argument("--prior-maps", default=None,
+                   help="comma-separated prior maps for the prior encoder (default: ais)")
+    p.add_argument("--fusion-16", action="store_true", help="also fuse at 1/16 resolution")
+    p.add_argument("--input-size", default=None, metavar="HxW",
+                   help="network input (and training crop) size (default 240x320)")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-4, the paper's)")
+    p.add_argument("--weight-decay", type=float, default=None, help="AdamW weight decay (default 5e-3)")
+    p.add_argument("--warmup", type=int, default=100, help="linear warm-up steps before the cosine decay")
+    p.add_argument("--steps-per-epoch", type=int, default=0, help="cap steps per epoch (0 = one pass)")
+    p.add_argument("--loss-weight", action="append", default=[], metavar="NAME=W",
+                   help="override a loss weight of Eq. 11 (l2, silog, attenuation, edge)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=0, help="data-loader worker processes")
+    p.add_argument("--threads", type=int, default=0, help="torch threads per process (0 = default)")
+    p.add_argument("--val-max", type=int, default=50, help="score at most this many validation images")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    p.add_argument("--overwrite", action="store_true", help="start over in a non-empty --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--save-rank-weights", action="store_true",
+                   help="each process also saves its final weights as RUN/rank<r>.pt (DDP checks)")
+
+
+def run(args) -> int:
+    from uwprior.errors import InputError
+    from uwdepth.refine.train import DEFAULT_LR, DEFAULT_WEIGHT_DECAY, TrainOptions, train
+
+    data = [d.strip() for item in args.data for d in item.split(",") if d.strip()]
+    if not data:
+        raise InputError("--data: no folder given")
+    model = {}
+    if args.prior_maps:
+        model["prior_maps"] = tuple(m.strip() for m in args.prior_maps.split(",") if m.strip())
+        import uwprior
+
+        for m in model["prior_maps"]:
+            if m != "ais" and m not in uwprior.METHODS:
+                raise InputError(f"--prior-maps: unknown map {m!r}; choose ais or one of "
+                                 f"{', '.join(uwprior.METHODS)}")
+    if args.input_size:
+        try:
+            h, w = (int(v) for v in args.input_size.lower().split("x"))
+        except ValueError:
+            raise InputError(f"--input-size {args.input_size!r}: expected HxW, e.g. 240x320") from None
+        model["input_size"] = (h, w)
+    if args.fusion_16:
+        model["fusion"] = ((16, 1), (32, 1))
+    weights = {}
+    for item in args.loss_weight:
+        name, _, val = item.partition("=")
+        try:
+            weights[name.strip()] = float(val)
+        except ValueError:
+            raise InputError(f"--loss-weight {item!r}: expected NAME=NUMBER") from None
+    opts = TrainOptions(data=data, out=args.out, val=args.val, variant=args.variant, model=model,
+                        epochs=args.epochs, batch=args.batch,
+                        lr=DEFAULT_LR if args.lr is None else args.lr,
+                        weight_decay=DEFAULT_WEIGHT_DECAY if args.weight_decay is None else args.weight_decay,
+                        warmup=args.warmup, steps_per_epoch=args.steps_per_epoch,
+                        loss_weights=weights, seed=args.seed, workers=args.workers,
+                        threads=args.threads, val_max=args.val_max, device=args.device,
+                        resume=args.resume, overwrite=args.overwrite,
+                        progress=not args.no_progress, save_rank_weights=args.save_rank_weights)
+    from uwdepth.refine.config import VARIANTS
+
+    if args.variant not in VARIANTS:
+        raise InputError(f"--variant: unknown {args.variant!r}; choose from {', '.join(VARIANTS)}")
+    train(opts)
+    return 0

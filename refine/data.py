@@ -1,0 +1,130 @@
+"""Training data: samples from dataset folders with physics-respecting augmentation.
+
+Any folder in the project's dataset layout works (:func:`uwprior.io.open_dataset`): synthetic
+renderings (``uwdepth simulate``) and real RGB-D folders alike. Several folders are concatenated.
+
+Augmentation keeps what the attenuation cue relies on: the **same** exposure gain and gamma for
+R, G and B (so the per-pixel channel order and hence the sign of beta^{c,R}, Eq. 8 of seed 000, is
+kept), sensor noise, horizontal flips, crops with mild aspect changes. No hue or per-channel
+jitter (it would break the attenuation ordering) and no vertical flips (the seabed recedes upward
+in the frame; a flip would teach a non-physical scene).
+
+Every random choice is drawn from ``numpy.random.default_rng((seed, epoch, index))``, so a sample
+is the same in every run, process and resumed run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from uwprior.errors import InputError
+from uwprior.io import open_dataset
+
+
+@dataclass(frozen=True)
+class Augment:
+    """Ranges of the physics-respecting augmentation (all channels alike)."""
+
+    crop_area: tuple = (0.55, 1.0)      # fraction of the image area kept
+    aspect_jitter: tuple = (0.8, 1.25)  # crop aspect / output aspect
+    gain: tuple = (0.7, 1.35)           # exposure gain, same for R, G, B
+    gamma: tuple = (0.85, 1.15)         # same for R, G, B: preserves each pixel's channel order
+    noise: tuple = (0.0, 0.015)         # std of additive Gaussian sensor noise
+    flip: float = 0.5                   # probability of a horizontal flip
+
+
+def _resize_pair(rgb, depth, size):
+    h, w = size
+    interp = cv2.INTER_AREA if rgb.shape[0] > h else cv2.INTER_LINEAR
+    rgb = cv2.resize(rgb, (w, h), interpolation=interp)
+    if depth is not None:
+        depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    return rgb, depth
+
+
+def augment_sample(rgb: np.ndarray, depth: np.ndarray, size: tuple, rng: np.random.Generator,
+                   aug: Augment = Augment()) -> tuple[np.ndarray, np.ndarray]:
+    """Random crop (then resize to ``size``), flip, gain, gamma, noise. Depth follows the geometry
+    with nearest-neighbour resizing (invalid 0 stays 0); photometric changes apply to RGB only."""
+    H, W = rgb.shape[:2]
+    h, w = size
+    area = rng.uniform(*aug.crop_area) * H * W
+    aspect = (w / h) * rng.uniform(*aug.aspect_jitter)
+    ch = int(round(min(H, np.sqrt(area / aspect))))
+    cw = int(round(min(W, ch * aspect)))
+    ch, cw = max(ch, 8), max(cw, 8)
+    y0 = int(rng.integers(0, H - ch + 1))
+    x0 = int(rng.integers(0, W - cw + 1))
+    rgb, depth = _resize_pair(rgb[y0:y0 + ch, x0:x0 + cw], depth[y0:y0 + ch, x0:x0 + cw], size)
+    if rng.random() < aug.flip:
+        rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+    gain = rng.uniform(*aug.gain)
+    gamma = rng.uniform(*aug.gamma)
+    rgb = np.clip(rgb * gain, 0.0, 1.0) ** gamma
+    sigma = rng.uniform(*aug.noise)
+    if sigma > 0:
+        rgb = rgb + rng.normal(0.0, sigma, rgb.shape)
+    return (np.ascontiguousarray(np.clip(rgb, 0.0, 1.0), dtype=np.float32),
+            np.ascontiguousarray(depth, dtype=np.float32))
+
+
+class DepthFolders(Dataset):
+    """RGB-D training samples from one or more dataset folders.
+
+    Parameters
+    ----------
+    roots : list of paths
+        Dataset folders (``rgb/``, ``depth/``, ``dataset.json``); every image needs a depth map.
+    preprocess : Preprocess
+        The model's preprocessing; computes the prior stack on the augmented image.
+    size : (H, W)
+        Training resolution.
+    augment : bool
+        Random augmentation (training) or a plain resize (validation).
+    seed : int
+        Base seed of the augmentation.
+
+    Items are dicts of float32 tensors: ``rgb`` (3, H, W) in [0, 1], ``prior`` (C, H, W) when the
+    model uses priors, ``depth`` (1, H, W) metres with 0 = invalid.
+    """
+
+    def __init__(self, roots, preprocess, *, size: tuple = (240, 320), augment: bool = True,
+                 seed: int = 0, aug: Augment = Augment()):
+        if isinstance(roots, (str, bytes)) or not hasattr(roots, "__iter__"):
+            roots = [roots]
+        self.datasets = [open_dataset(r, require_depth=True) for r in roots]
+        if not self.datasets:
+            raise InputError("no training data folders given")
+        self.index = [(i, s) for i, ds in enumerate(self.datasets) for s in ds.stems]
+        self.preprocess, self.size, self.augment, self.seed, self.aug = preprocess, tuple(size), augment, seed, aug
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Choose the epoch whose augmentation draws are used (call before each epoch)."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        di, stem = self.index[i]
+        s = self.datasets[di].load(stem)
+        depth = s.depth.astype(np.float32)
+        if self.augment:
+            rng = np.random.default_rng((self.seed, self.epoch, i))
+            rgb, depth = augment_sample(s.rgb, depth, self.size, rng, self.aug)
+        else:
+            rgb, depth = _resize_pair(s.rgb, depth, self.size)
+        out = self.preprocess(rgb, resize=False)
+        out["depth"] = torch.from_numpy(depth)[None]
+        return out
+
+
+def collate(items: list) -> dict:
+    """Stack a list of sample dicts into a batch dict."""
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}

@@ -1,0 +1,276 @@
+"""The depth network (ULAD-Depth seed 000, Sec. III-B), its preprocessing, factory and checkpoints.
+
+Data path::
+
+    RGB HxWx3 [0,1] --resize--> input_size --uwprior--> prior stack (AIS, ...)
+        RGB   -> Encoder ----\\
+                              FusionMamba at 1/32 (and 1/16) -> Decoder (skips) -> AdaptiveBins
+        prior -> Encoder ----/                                   -> relative depth in [1e-4, 1]
+
+Output depth is **relative**: larger = farther, in [min_depth, max_depth] = [1e-4, 1], trained
+against ground truth divided by its per-image maximum (see :mod:`uwdepth.refine.losses`). It is
+not metric; align it with known ranges (``uwdepth predict --sparse``) or a metric ground truth.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from uwprior.errors import InputError
+from uwprior.io import as_float_rgb, atomic_write
+
+from .bins import AdaptiveBins
+from .blocks import Decoder, Encoder
+from .config import PRIOR_CHANNELS, ModelConfig
+from .ssm import FusionMamba, SelfMamba
+
+CHECKPOINT_FORMAT = "uwdepth-refine"
+CHECKPOINT_VERSION = 1
+#: the shipped default model, found relative to this package (never the working directory)
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "fused.pt"
+_STRIDES = (2, 4, 8, 16, 32)
+
+
+# ------------------------------------------------------------------------------ preprocessing
+def prior_stack(rgb: np.ndarray, maps, *, patch: int = 7, ais_variant: str = "paper") -> np.ndarray:
+    """Stack prior maps of an RGB image as channels -> float32 (C, H, W).
+
+    ``"ais"`` gives the 3 AIS channels of :func:`uwprior.priors.ulad.ais` (AD, L, gradient; seed 000
+    Sec. III-A); any other name of :data:`uwprior.METHODS` gives that method's relative depth
+    (larger = farther) min-max stretched to [0, 1].
+    """
+    import uwprior
+    from uwprior.filters import stretch
+    from uwprior.priors.ulad import ais
+
+    chans = []
+    for name in maps:
+        if name == "ais":
+            chans.append(ais(rgb, patch=patch, variant=ais_variant).transpose(2, 0, 1))
+        else:
+            d = uwprior.estimate(rgb, name).depth
+            chans.append(stretch(np.nan_to_num(d.astype(np.float32)))[None])
+    return np.ascontiguousarray(np.concatenate(chans, axis=0), dtype=np.float32)
+
+
+class Preprocess:
+    """Turn an RGB image into the network's inputs (the factory's second return value).
+
+    ``pre(rgb)`` with rgb HxWx3 (float [0,1] or uint8/16) returns a dict of float32 tensors:
+    ``"rgb"`` (3, h, w) in [0, 1] resized to ``config.input_size`` (area interpolation), and,
+    where the variant uses priors, ``"prior"`` (C, h, w) computed on the resized image.
+    ``resize=False`` keeps the given size (training crops are already at the training size).
+    """
+
+    def __init__(self, config: ModelConfig):
+        self.config = config
+
+    def resize(self, rgb: np.ndarray) -> np.ndarray:
+        h, w = self.config.input_size
+        if rgb.shape[:2] == (h, w):
+            return rgb
+        interp = cv2.INTER_AREA if rgb.shape[0] > h else cv2.INTER_LINEAR
+        return cv2.resize(rgb, (w, h), interpolation=interp)
+
+    def __call__(self, rgb: np.ndarray, *, resize: bool = True) -> dict:
+        rgb = as_float_rgb(rgb)
+        if resize:
+            rgb = self.resize(rgb)
+        out = {"rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))}
+        if self.config.uses_prior:
+            c = self.config
+            out["prior"] = torch.from_numpy(prior_stack(rgb, c.prior_maps, patch=c.prior_patch,
+                                                        ais_variant=c.ais_variant))
+        return out
+
+
+# ------------------------------------------------------------------------------------ network
+class DepthNet(nn.Module):
+    """Two-encoder fusion network; the branches present depend on ``config.variant``.
+
+    ``forward(rgb, prior)`` (training): rgb (B, 3, H, W) in [0, 1], prior (B, C, H, W) or None;
+    returns ``{"depth": (B, 1, H, W), "depth_low": (B, 1, H/s, W/s), "centers": (B, N)}``,
+    relative depth in [min_depth, max_depth], larger = farther. ``infer(rgb)`` is the numpy
+    entry point for one image. Input normalisation happens inside.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = c = config
+        ssm = dict(d_state=c.d_state, expand=c.expand, d_conv=c.d_conv, chunk=c.scan_chunk)
+        self.rgb_encoder = Encoder(3, width=c.rgb_width) if c.uses_rgb else None
+        self.prior_encoder = Encoder(c.prior_channels, width=c.prior_width) if c.uses_prior else None
+        rc = self.rgb_encoder.channels if c.uses_rgb else [0] * 5
+        pc = self.prior_encoder.channels if c.uses_prior else [0] * 5
+        fusion_at = dict(c.fusion)
+        self.fusion = nn.ModuleDict()
+        dec_in = []
+        for i, s in enumerate(_STRIDES):
+            if s in fusion_at and c.variant in ("fused", "ulad-paper"):
+                layers = [FusionMamba(rc[i], pc[i], **ssm)]
+                layers += [FusionMamba(rc[i], rc[i], **ssm) for _ in range(fusion_at[s] - 1)]
+                self.fusion[str(s)] = nn.ModuleList(layers)
+                dec_in.append(rc[i])
+            elif s in fusion_at:
+                ch = rc[i] or pc[i]
+                self.fusion[str(s)] = nn.ModuleList(SelfMamba(ch, **ssm) for _ in range(fusion_at[s]))
+                dec_in.append(ch)
+            else:
+                dec_in.append(rc[i] + pc[i])
+        self.decoder = Decoder(dec_in, channels=c.decoder_channels, conv=c.decoder_conv)
+        self.head = AdaptiveBins(self.decoder.out_channels, bins=c.bins, embed=c.bins_embed,
+                                 queries=c.bins_queries, patch=c.bins_patch, layers=c.bins_layers,
+                                 heads=c.bins_heads, min_depth=c.min_depth, max_depth=c.max_depth)
+        self.preprocess = Preprocess(c)
+
+    def _features(self, rgb, prior):
+        c = self.config
+        fr = self.rgb_encoder((rgb - 0.5) / 0.25) if c.uses_rgb else None
+        fp = self.prior_encoder((prior - 0.5) / 0.25) if c.uses_prior else None
+        feats = []
+        for i, s in enumerate(_STRIDES):
+            layers = self.fusion[str(s)] if str(s) in self.fusion else None
+            if layers is not None and fr is not None and fp is not None:
+                x = layers[0](fr[i], fp[i])
+                for layer in layers[1:]:
+                    x = layer(x, x)
+            elif layers is not None:
+                x = fr[i] if fr is not None else fp[i]
+                for layer in layers:
+                    x = layer(x)
+            else:
+                x = torch.cat([f[i] for f in (fr, fp) if f is not None], dim=1)
+            feats.append(x)
+        return feats
+
+    def forward(self, rgb: torch.Tensor | None, prior: torch.Tensor | None = None) -> dict:
+        c = self.config
+        ref = rgb if rgb is not None else prior
+        if ref is None or ref.ndim != 4:
+            raise ValueError(f"expected (B, C, H, W) inputs, got {None if ref is None else tuple(ref.shape)}")
+        if c.uses_rgb and (rgb is None or rgb.shape[1] != 3):
+            raise ValueError(f"variant {c.variant!r} needs rgb (B, 3, H, W), got "
+                             f"{None if rgb is None else tuple(rgb.shape)}")
+        if c.uses_prior and (prior is None or prior.shape[1] != c.prior_channels):
+            raise ValueError(f"variant {c.variant!r} needs prior (B, {c.prior_channels}, H, W), got "
+                             f"{None if prior is None else tuple(prior.shape)}")
+        low, centers = self.head(self.decoder(self._features(rgb, prior)))
+        depth = F.interpolate(low, size=ref.shape[-2:], mode="bilinear", align_corners=False)
+        return {"depth": depth, "depth_low": low, "centers": centers}
+
+    @torch.inference_mode()
+    def infer(self, rgb: np.ndarray) -> dict:
+        """Depth of one image.
+
+        Parameters
+        ----------
+        rgb : ndarray
+            HxWx3 RGB, float in [0, 1] or uint8/uint16.
+
+        Returns
+        -------
+        dict
+            ``"depth"``: float32 HxW (the input's size) **relative depth**, larger = farther, in
+            [min_depth, max_depth]; ``"kind"``: ``"relative"``.
+        """
+        was_training = self.training
+        self.eval()
+        rgb = as_float_rgb(rgb)
+        x = self.preprocess(rgb)
+        dev = next(self.parameters()).device
+        out = self(x["rgb"][None].to(dev) if self.config.uses_rgb else None,
+                   x["prior"][None].to(dev) if "prior" in x else None)["depth"]
+        h, w = rgb.shape[:2]
+        if out.shape[-2:] != (h, w):
+            out = F.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
+        self.train(was_training)
+        return {"depth": out[0, 0].float().cpu().numpy().astype(np.float32), "kind": "relative"}
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of parameters (all are on the forward path)."""
+    return sum(p.numel() for p in model.parameters())
+
+
+def create_model(config: ModelConfig | None = None) -> tuple[DepthNet, Preprocess]:
+    """Build a randomly initialised network and its preprocessing for ``config`` (default: fused)."""
+    config = config or ModelConfig()
+    model = DepthNet(config)
+    return model, model.preprocess
+
+
+# -------------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: str | os.PathLike, model: DepthNet, *, extra: dict | None = None,
+                    half: bool = False) -> Path:
+    """Save weights with their config (atomically). ``half`` stores float16 (halves the size)."""
+    sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().contiguous()
+          for k, v in model.state_dict().items()}
+    obj = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+           "config": model.config.to_dict(), "state_dict": sd, **(extra or {})}
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp), overwrite=True)
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """Load a checkpoint dict, refusing missing, corrupt or foreign files with :class:`InputError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such checkpoint file")
+    try:
+        obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated or foreign files
+        raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path}: not a uwdepth refine checkpoint")
+    if obj.get("version") != CHECKPOINT_VERSION:
+        raise InputError(f"{path}: checkpoint version {obj.get('version')} is not supported "
+                         f"(expected {CHECKPOINT_VERSION})")
+    return obj
+
+
+def load_model(path: str | os.PathLike | None = None, *, config: ModelConfig | None = None,
+               device: str = "cpu") -> tuple[DepthNet, Preprocess]:
+    """Build the network stored in a checkpoint (default: the shipped ``fused`` model).
+
+    Parameters
+    ----------
+    path : path, optional
+        Checkpoint file; ``None`` loads :data:`DEFAULT_WEIGHTS` from inside the package.
+    config : ModelConfig, optional
+        If given, the checkpoint's config must equal it, else :class:`InputError` names the
+        differing fields (a checkpoint from another config is refused).
+    """
+    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+    obj = read_checkpoint(path)
+    try:
+        ck_config = ModelConfig.from_dict(obj["config"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: invalid model config in checkpoint ({exc})") from None
+    if config is not None and config != ck_config:
+        diff = ", ".join(f"{k}: checkpoint {a!r} vs requested {b!r}"
+                         for k, (a, b) in ck_config.diff(config).items())
+        raise InputError(f"{path}: checkpoint was trained with another config ({diff})")
+    model = DepthNet(ck_config)
+    sd = obj.get("state_dict")
+    if not isinstance(sd, dict):
+        raise InputError(f"{path}: checkpoint holds no state_dict")
+    sd = {k: v.float() if v.is_floating_point() else v for k, v in sd.items()}
+    try:
+        model.load_state_dict(sd, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"{path}: weights do not match the checkpoint's config ({first})") from None
+    model.to(device).eval()
+    return model, model.preprocess
+
+
+__all__ = ["DepthNet", "Preprocess", "create_model", "load_model", "save_checkpoint",
+           "read_checkpoint", "prior_stack", "count_parameters", "DEFAULT_WEIGHTS", "WEIGHTS_DIR",
+           "PRIOR_CHANNELS"]

@@ -1,0 +1,271 @@
+"""Supervised training loop (ULAD-Depth seed 000, Sec. III-C and IV-A-2), resumable, DDP-ready.
+
+``train(TrainOptions(...))`` or ``uwdepth train --data DIR[,DIR] --val DIR --out RUN``:
+
+* AdamW (weight decay 5e-3), learning rate 1e-4 with linear warm-up and cosine decay, as in the
+  paper; loss Eq. (11) on relative depth (ground truth / its per-image max, see
+  :func:`uwdepth.refine.losses.relative_target`).
+* A run folder ``RUN/`` holds ``options.json``, ``log.jsonl`` (one line per epoch: losses and
+  validation metrics after least-squares alignment), ``last.pt`` (everything needed to resume)
+  and ``model.pt`` (weights + config only: the file to ship or pass to ``--model``), both
+  rewritten atomically after every epoch. ``--resume`` continues from ``last.pt`` after a kill
+  (at the start of the epoch that was interrupted).
+* Seeded: the model init, the sample order (per epoch) and every augmentation draw derive from
+  ``seed``; a resumed run gives the same weights as an uninterrupted one.
+* Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) the same loop runs with
+  DistributedDataParallel, gloo on CPU and nccl on GPU; rank 0 validates and writes files,
+  buffers (BatchNorm statistics) are broadcast from rank 0 after every epoch so all ranks hold
+  identical weights.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+from torch.utils.data.distributed import DistributedSampler
+
+from uwprior.errors import InputError
+from uwprior.io import open_dataset, save_json
+
+from .config import ModelConfig, config_for
+from .data import DepthFolders, collate
+from .losses import LOSS_WEIGHTS, relative_target, total_loss
+from .model import DepthNet, count_parameters, read_checkpoint, save_checkpoint
+
+#: AdamW settings of the paper (seed 000 Sec. IV-A-2: lr 1e-4, cosine schedule; wd 5e-3)
+DEFAULT_LR = 1e-4
+DEFAULT_WEIGHT_DECAY = 5e-3
+
+
+@dataclass
+class TrainOptions:
+    """Options of one training run (stored in ``RUN/options.json``).
+
+    ``data``: training dataset folders; ``val``: a dataset folder scored after every epoch
+    (at most ``val_max`` images, full resolution through ``model.infer``, lstsq alignment);
+    ``out``: the run folder. ``steps_per_epoch`` = 0 means one pass over the data per epoch.
+    ``model`` holds :class:`ModelConfig` field overrides for ``variant``.
+    """
+
+    data: list
+    out: str
+    val: str | None = None
+    variant: str = "fused"
+    model: dict = field(default_factory=dict)
+    epochs: int = 10
+    batch: int = 8
+    lr: float = DEFAULT_LR
+    weight_decay: float = DEFAULT_WEIGHT_DECAY
+    warmup: int = 100
+    steps_per_epoch: int = 0
+    seed: int = 0
+    workers: int = 0
+    threads: int = 0
+    val_max: int = 50
+    loss_weights: dict = field(default_factory=dict)
+    resume: bool = False
+    overwrite: bool = False
+    progress: bool = True
+    device: str = "auto"
+    save_rank_weights: bool = False
+
+    def model_config(self) -> ModelConfig:
+        return config_for(self.variant, **self.model)
+
+
+def _dist_env() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _lr_lambda(warmup: int, total: int):
+    def f(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        p = min(1.0, (step - warmup) / max(1, total - warmup))
+        return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * p))
+    return f
+
+
+def validate(model: DepthNet, root: str, *, max_images: int = 50) -> dict:
+    """Mean metrics over a dataset folder: ``model.infer`` at full resolution, least-squares
+    scale-and-shift alignment (:func:`uwprior.metrics.evaluate_depth`)."""
+    from uwprior.metrics import evaluate_depth
+
+    ds = open_dataset(root, require_depth=True)
+    rows = []
+    for stem in ds.stems[:max_images]:
+        s = ds.load(stem)
+        if not (s.depth > 0).any():
+            continue
+        pred = model.infer(s.rgb)["depth"]
+        rows.append(evaluate_depth(pred, s.depth, align="lstsq"))
+    if not rows:
+        return {}
+    keys = ("abs_rel", "rmse", "a1", "spearman")
+    return {k: float(np.mean([r[k] for r in rows])) for k in keys} | {"n": len(rows)}
+
+
+def _prepare_run(opts: TrainOptions, rank: int) -> Path:
+    out = Path(opts.out)
+    if rank == 0 and not opts.resume and out.exists() and any(out.iterdir()) and not opts.overwrite:
+        raise InputError(f"{out}: run folder exists and is not empty (pass --resume to continue "
+                         "it or --overwrite to start over)")
+    if opts.resume and not (out / "last.pt").is_file():
+        raise InputError(f"{out / 'last.pt'}: nothing to resume")
+    return out
+
+
+def _broadcast_buffers(model: torch.nn.Module) -> None:
+    for b in model.buffers():
+        dist.broadcast(b, src=0)
+
+
+def train(opts: TrainOptions) -> dict:
+    """Run (or resume) a training run; returns the last epoch's log record."""
+    rank, world, local_rank = _dist_env()
+    distributed = world > 1
+    if opts.threads > 0:
+        torch.set_num_threads(opts.threads)
+    use_cuda = opts.device == "cuda" or (opts.device == "auto" and torch.cuda.is_available())
+    device = torch.device(f"cuda:{local_rank}" if use_cuda else "cpu")
+    if distributed and not dist.is_initialized():
+        dist.init_process_group("nccl" if use_cuda else "gloo")
+    try:
+        return _train(opts, rank, world, device, distributed)
+    finally:
+        if distributed and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _train(opts, rank, world, device, distributed) -> dict:
+    if opts.batch < 1 or opts.epochs < 1:
+        raise InputError("--batch and --epochs must be >= 1")
+    unknown = set(opts.loss_weights) - set(LOSS_WEIGHTS)
+    if unknown:
+        raise InputError(f"unknown loss weights {sorted(unknown)}; choose from {list(LOSS_WEIGHTS)}")
+    out = _prepare_run(opts, rank)
+    try:
+        cfg = opts.model_config()
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"invalid model options: {exc}") from None
+    state = None
+    if opts.resume:
+        state = read_checkpoint(out / "last.pt")
+        ck_cfg = ModelConfig.from_dict(state["config"])
+        if ck_cfg != cfg:
+            diff = ", ".join(f"{k}: {a!r} in the run vs {b!r} now" for k, (a, b) in ck_cfg.diff(cfg).items())
+            raise InputError(f"{out / 'last.pt'}: run was trained with another config ({diff})")
+        if state["train"]["batch"] != opts.batch or state["train"]["seed"] != opts.seed:
+            raise InputError(f"{out}: --batch/--seed differ from the run being resumed "
+                             f"({state['train']['batch']}/{state['train']['seed']})")
+    torch.manual_seed(opts.seed)
+    model = DepthNet(cfg).to(device)
+    size = tuple(cfg.input_size)
+    train_ds = DepthFolders(opts.data, model.preprocess, size=size, augment=True, seed=opts.seed)
+    if len(train_ds) < opts.batch * world:
+        raise InputError(f"{len(train_ds)} training images are fewer than one batch of "
+                         f"{opts.batch} x {world} process(es)")
+    if opts.val is not None:
+        open_dataset(opts.val, require_depth=True)  # fail early on a bad folder
+    sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
+                                 seed=opts.seed, drop_last=True)
+    loader = DataLoader(train_ds, batch_size=opts.batch, sampler=sampler, drop_last=True,
+                        num_workers=opts.workers, collate_fn=collate,
+                        persistent_workers=opts.workers > 0)
+    steps_per_epoch = len(loader) if opts.steps_per_epoch <= 0 else min(opts.steps_per_epoch, len(loader))
+    total = steps_per_epoch * opts.epochs
+    opt = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(min(opts.warmup, total // 4 + 1), total))
+    start_epoch, step = 0, 0
+    if state is not None:
+        model.load_state_dict(state["state_dict"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start_epoch, step = state["train"]["epoch"] + 1, state["train"]["step"]
+        torch.set_rng_state(state["train"]["torch_rng"])
+    net = model
+    if distributed:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        if state is None:
+            save_json(out / "options.json", {"options": asdict(opts), "model": cfg.to_dict(),
+                                             "world_size": world,
+                                             "parameters": count_parameters(model),
+                                             "command": " ".join(sys.argv)}, overwrite=True)
+    weights = {**LOSS_WEIGHTS, **opts.loss_weights}
+    record = {}
+    from tqdm import tqdm
+
+    for epoch in range(start_epoch, opts.epochs):
+        t0 = time.time()
+        sampler.set_epoch(epoch)
+        train_ds.set_epoch(epoch)
+        net.train()
+        sums: dict = {}
+        bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{opts.epochs}", unit="step",
+                   disable=rank != 0 or not opts.progress, mininterval=2.0, file=sys.stderr)
+        for i, batch in enumerate(loader):
+            if i >= steps_per_epoch:
+                break
+            rgb = batch["rgb"].to(device) if cfg.uses_rgb else None
+            prior = batch["prior"].to(device) if cfg.uses_prior else None
+            depth = batch["depth"].to(device)
+            image = batch["rgb"].to(device)
+            mask = depth > 0
+            target = relative_target(depth, mask)
+            pred = net(rgb, prior)["depth"]
+            loss, parts = total_loss(image, pred, target, mask, weights=weights)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            for k, v in {"loss": float(loss.detach()), **parts}.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.update(1)
+            bar.set_postfix(loss=f"{sums['loss'] / (i + 1):.3f}", refresh=False)
+        bar.close()
+        if distributed:
+            _broadcast_buffers(model)
+        record = {"epoch": epoch + 1, "step": step, "lr": sched.get_last_lr()[0],
+                  "train_seconds": round(time.time() - t0, 1),
+                  **{f"train_{k}": v / steps_per_epoch for k, v in sums.items()}}
+        if rank == 0:
+            if opts.val is not None:
+                model.eval()
+                record.update({f"val_{k}": v for k, v in validate(model, opts.val, max_images=opts.val_max).items()})
+            _save(out, model, opt, sched, opts, epoch, step)
+            with open(out / "log.jsonl", "a") as f:
+                f.write(json.dumps(record) + "\n")
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                           for k, v in record.items()), flush=True)
+        if distributed:
+            dist.barrier()
+    if opts.save_rank_weights:
+        torch.save(model.state_dict(), out / f"rank{rank}.pt")
+    return record
+
+
+def _save(out: Path, model, opt, sched, opts, epoch: int, step: int) -> None:
+    train_state = {"epoch": epoch, "step": step, "batch": opts.batch, "seed": opts.seed,
+                   "torch_rng": torch.get_rng_state()}
+    save_checkpoint(out / "last.pt", model, extra={"optimizer": opt.state_dict(),
+                                                  "scheduler": sched.state_dict(),
+                                                  "train": train_state})
+    save_checkpoint(out / "model.pt", model, extra={"trained": {
+        "epochs": epoch + 1, "steps": step, "data": [str(d) for d in opts.data],
+        "command": " ".join(sys.argv)}})
