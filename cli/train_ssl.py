@@ -1,0 +1,98 @@
+"""``uwdepth train-ssl``: self-supervised depth from monocular underwater video (seed 001).
+
+Writes into ``--out RUN``: ``model.pt`` (DepthNet, loadable by ``uwdepth predict --model`` via
+:func:`uwdepth.refine.ssl.load_depthnet`; output relative depth, larger = farther, no metric
+scale), ``checkpoint.pt`` (both networks + optimiser, for ``--resume``), ``config.json`` and
+``log.jsonl`` (loss terms every 10 steps).
+"""
+
+from __future__ import annotations
+
+HELP = "self-supervised depth network from monocular video or frames (Yang et al. 2022)"
+
+
+def _size(text: str) -> tuple[int, int]:
+    import argparse
+
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: expected HxW, e.g. 128x160") from None
+    return h, w
+
+
+def add_arguments(p) -> None:
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--video", metavar="FILE", help="a video file (mp4, avi, ...)")
+    src.add_argument("--frames", metavar="DIR",
+                     help="a folder of frames, a dataset folder (rgb/ + dataset.json) or a folder of dataset folders")
+    p.add_argument("--intrinsics", metavar="fx,fy,cx,cy",
+                   help="pinhole intrinsics in pixels at the original frame size (required unless "
+                        "dataset.json provides them)")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder")
+    p.add_argument("--stride", type=int, default=1, help="keep every N-th frame (default 1)")
+    p.add_argument("--max-frames", type=int, default=None, help="at most this many frames per sequence (after --stride)")
+    p.add_argument("--size", type=_size, default=(128, 160), help="training size HxW, multiples of 32 (default 128x160)")
+    p.add_argument("--steps", type=int, default=2000, help="optimiser steps (default 2000)")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
+                   help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")
+    p.add_argument("--enh-fp", action="store_true", help="also feed CLAHE-enhanced frames to the networks (ablation)")
+    p.add_argument("--no-enh-bp", action="store_true", help="compute the loss on raw frames instead of CLAHE-enhanced")
+    p.add_argument("--no-consistency", action="store_true", help="drop the depth/flow consistency term and mask M")
+    p.add_argument("--no-gradient", action="store_true", help="drop the Sobel gradient term")
+    p.add_argument("--flow", choices=("dis", "farneback"), default="dis", help="OpenCV optical flow (default dis)")
+    p.add_argument("--save-every", type=int, default=200, help="checkpoint every N steps")
+    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+                   help="stop (after saving) once this many minutes have passed")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt")
+    p.add_argument("--overwrite", action="store_true", help="start afresh in an existing RUN folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from uwprior.errors import InputError
+
+    out = Path(args.out)
+    if args.resume and args.overwrite:
+        raise InputError("--resume and --overwrite exclude each other")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    if not args.resume and not args.overwrite and any((out / n).exists() for n in ("checkpoint.pt", "model.pt")):
+        raise InputError(f"{out}: holds a run already (pass --resume to continue or --overwrite to restart)")
+    if args.stride < 1:
+        raise InputError(f"--stride must be >= 1, got {args.stride}")
+    if args.threads < 1:
+        raise InputError(f"--threads must be >= 1, got {args.threads}")
+
+    import torch
+    from tqdm import tqdm
+
+    from uwdepth.refine.ssl.data import TripletSet, load_sequences
+    from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig, PoseNetConfig
+    from uwdepth.refine.ssl.train import TrainConfig, train
+
+    torch.set_num_threads(args.threads)
+    h, w = args.size
+    model = ModelConfig(depth=DepthNetConfig(encoder=args.encoder), pose=PoseNetConfig(encoder=args.encoder))
+    cfg = TrainConfig(height=h, width=w, batch_size=args.batch_size, steps=args.steps, lr=args.lr,
+                      seed=args.seed, stride=args.stride, enh_bp=not args.no_enh_bp, enh_fp=args.enh_fp,
+                      consistency=not args.no_consistency, gradient=not args.no_gradient,
+                      flow_method=args.flow, save_every=args.save_every, model=model)
+    seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
+                          stride=args.stride, max_frames=args.max_frames)
+    triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
+                          photo_th=cfg.photo_th,
+                          progress=None if args.quiet else (lambda s: tqdm(s, desc="flow", unit="seq")))
+    n_frames = sum(len(s.frames) for s in seqs)
+    print(f"train-ssl: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at {h}x{w}")
+    res = train(triplets, cfg, out, resume=args.resume, progress=not args.quiet,
+                time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit)
+    print(f"train-ssl: step {res['step']}, loss {res.get('loss', float('nan')):.4f}, "
+          f"{res['seconds']:.0f} s -> {out / 'model.pt'}")
+    return 0

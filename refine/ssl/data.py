@@ -1,0 +1,258 @@
+"""Frames, intrinsics and training triplets for self-supervised depth from monocular video.
+
+Sources: a video file, a folder of frames, a dataset folder (``rgb/`` + ``dataset.json`` with
+intrinsics), or a folder of such dataset folders (one sequence each). Frames are subsampled by a
+stride, resized to the training size, and grouped into triplets (previous, target, next) that
+never cross a sequence boundary. Everything the loss needs that does not depend on the networks
+is computed once here: the CLAHE-enhanced frames (seed 001 Sec. 3.2), the forward and backward
+optical flow between target and each source, and the occlusion mask M (Eq. 3).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from uwprior.errors import InputError
+from uwprior.io import IMAGE_EXTS, read_rgb
+
+from .flow import flow_pair
+from .geometry import scale_intrinsics
+from .losses import occlusion_mask
+
+#: CLAHE settings (Zuiderveld 1994) on the L channel of CIE-Lab: OpenCV's usual clip limit 2 and
+#: an 8x8 tile grid; seed 001 names CLAHE but not its parameters.
+CLAHE_CLIP = 2.0
+CLAHE_TILES = 8
+
+
+def parse_intrinsics(text: str | None) -> np.ndarray:
+    """``"fx,fy,cx,cy"`` (pixels, at the frames' original resolution) -> 3x3 float64 K."""
+    if text is None:
+        raise InputError("camera intrinsics are required: pass --intrinsics fx,fy,cx,cy (pixels, "
+                         "at the original frame size) or use a dataset folder whose dataset.json has them")
+    try:
+        vals = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        raise InputError(f"--intrinsics {text!r}: expected four numbers fx,fy,cx,cy") from None
+    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
+        raise InputError(f"--intrinsics {text!r}: expected four finite numbers fx,fy,cx,cy with fx, fy > 0")
+    fx, fy, cx, cy = vals
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
+
+
+def intrinsics_from_meta(meta: dict) -> np.ndarray | None:
+    """K from a ``dataset.json`` ``intrinsics`` entry (``{fx, fy, cx, cy}`` or a 3x3 ``K``), else None."""
+    k = meta.get("intrinsics") if meta else None
+    if not k:
+        return None
+    if isinstance(k, dict) and all(n in k for n in ("fx", "fy", "cx", "cy")):
+        return parse_intrinsics(f"{k['fx']},{k['fy']},{k['cx']},{k['cy']}")
+    if isinstance(k, dict) and "K" in k:
+        k = k["K"]
+    arr = np.asarray(k, dtype=np.float64)
+    if arr.shape == (3, 3):
+        return arr
+    raise InputError(f"dataset.json intrinsics not understood: {k!r} (want fx, fy, cx, cy or a 3x3 K)")
+
+
+def enhance(rgb: np.ndarray) -> np.ndarray:
+    """CLAHE on the L channel of Lab: float32 HxWx3 RGB [0, 1] -> same (seed 001 Sec. 3.2, ref. [59])."""
+    u8 = np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8)
+    lab = cv2.cvtColor(u8, cv2.COLOR_RGB2LAB)
+    clahe = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES))
+    lab[..., 0] = clahe.apply(lab[..., 0])
+    return cv2.cvtColor(lab, cv2.COLOR_LAB2RGB).astype(np.float32) / np.float32(255.0)
+
+
+def _resize(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    h, w = size
+    if rgb.shape[:2] == (h, w):
+        return rgb
+    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def read_video(path: str | Path, *, stride: int = 1, max_frames: int | None = None) -> list[np.ndarray]:
+    """Every ``stride``-th frame of a video as float32 HxWx3 RGB [0, 1]."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such video file")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise InputError(f"{path}: cannot open video (unsupported codec or not a video)")
+    frames, i = [], 0
+    try:
+        while max_frames is None or len(frames) < max_frames:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            if i % stride == 0:
+                frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / np.float32(255.0))
+            i += 1
+    finally:
+        cap.release()
+    if not frames:
+        raise InputError(f"{path}: no frames could be decoded")
+    return frames
+
+
+@dataclass
+class Sequence:
+    """One monocular sequence: frames (float32 HxWx3 RGB [0, 1], original size) and K (3x3, pixels)."""
+
+    name: str
+    frames: list
+    K: np.ndarray
+    stems: list | None = None
+    root: Path | None = None
+
+
+def _image_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
+
+
+def _folder_sequence(folder: Path, K: np.ndarray | None, stride: int, max_frames: int | None,
+                     name: str) -> Sequence:
+    meta = {}
+    img_dir = folder
+    if (folder / "rgb").is_dir():
+        img_dir = folder / "rgb"
+        if (folder / "dataset.json").is_file():
+            try:
+                meta = json.loads((folder / "dataset.json").read_text())
+            except json.JSONDecodeError as exc:
+                raise InputError(f"{folder / 'dataset.json'}: invalid JSON ({exc})") from None
+    files = _image_files(img_dir)[::stride]
+    if max_frames is not None:
+        files = files[:max_frames]
+    if not files:
+        raise InputError(f"{img_dir}: folder holds no images ({', '.join(IMAGE_EXTS)})")
+    if K is None:
+        K = intrinsics_from_meta(meta)
+    if K is None:
+        parse_intrinsics(None)
+    return Sequence(name=name, frames=[read_rgb(p) for p in files], K=K,
+                    stems=[p.stem for p in files], root=folder)
+
+
+def load_sequences(*, video: str | Path | None = None, frames: str | Path | None = None,
+                   intrinsics: str | None = None, stride: int = 1,
+                   max_frames: int | None = None) -> list[Sequence]:
+    """Read the training input given on the command line.
+
+    Parameters
+    ----------
+    video : path, optional
+        A video file.
+    frames : path, optional
+        A folder of frames, a dataset folder (``rgb/`` + ``dataset.json``), or a folder whose
+        subfolders are dataset folders (one sequence each).
+    intrinsics : str, optional
+        ``"fx,fy,cx,cy"`` at the original frame size; required unless every dataset folder's
+        ``dataset.json`` provides them (the command line wins).
+    stride : int
+        Keep every ``stride``-th frame (frames are consecutive after subsampling).
+    max_frames : int, optional
+        Per sequence, after subsampling.
+    """
+    if (video is None) == (frames is None):
+        raise InputError("give exactly one of --video FILE or --frames DIR")
+    if stride < 1:
+        raise InputError(f"--stride must be >= 1, got {stride}")
+    K = parse_intrinsics(intrinsics) if intrinsics is not None else None
+    if video is not None:
+        K = parse_intrinsics(intrinsics)
+        seqs = [Sequence(name=Path(video).stem, frames=read_video(video, stride=stride, max_frames=max_frames), K=K)]
+    else:
+        root = Path(frames)
+        if not root.is_dir():
+            raise InputError(f"{root}: no such folder")
+        subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "rgb").is_dir())
+        if (root / "rgb").is_dir() or not subs:
+            seqs = [_folder_sequence(root, K, stride, max_frames, root.name)]
+        else:
+            seqs = [_folder_sequence(p, K, stride, max_frames, p.name) for p in subs]
+    for s in seqs:
+        if len(s.frames) < 3:
+            raise InputError(f"{s.name}: {len(s.frames)} frame(s) after --stride {stride}; need at least 3")
+        shapes = {f.shape for f in s.frames}
+        if len(shapes) != 1:
+            raise InputError(f"{s.name}: frames differ in size ({sorted(shapes)[:3]})")
+    return seqs
+
+
+def _to_tensor(img: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+
+
+class TripletSet:
+    """Training triplets (previous, target, next) with precomputed enhancement, flow and masks.
+
+    Parameters
+    ----------
+    sequences : list of Sequence
+    size : (H, W)
+        Training size, multiples of 32.
+    flow_method : {"dis", "farneback"}
+    flow_th, photo_th : float
+        Thresholds of the occlusion mask M, see :func:`uwdepth.refine.ssl.losses.occlusion_mask`.
+    progress : callable, optional
+        Wraps the iteration over sequences (e.g. ``tqdm``).
+
+    Notes
+    -----
+    Item ``i`` is a dict of tensors: ``raw`` and ``enh`` (3, 3, H, W) = frames (prev, target,
+    next), raw and CLAHE-enhanced; ``flow`` (2, 2, H, W) = flow target -> prev and target -> next
+    in pixels; ``mask`` (2, 1, H, W) bool = M for those pairs; ``K`` (3, 3) at the training size.
+    Flow is computed on the enhanced frames (DIS needs the contrast).
+    """
+
+    def __init__(self, sequences: list[Sequence], size: tuple[int, int], *, flow_method: str = "dis",
+                 flow_th: float = 1.0, photo_th: float = 0.1, progress=None):
+        h, w = size
+        if h % 32 or w % 32 or h < 32 or w < 32:
+            raise InputError(f"training size must be positive multiples of 32, got {h}x{w}")
+        self.size = (h, w)
+        self.raw, self.enh, self.K, self.index = [], [], [], []
+        self.flow, self.mask = [], []
+        it = progress(sequences) if progress is not None else sequences
+        for si, seq in enumerate(it):
+            h0, w0 = seq.frames[0].shape[:2]
+            K = scale_intrinsics(np.asarray(seq.K, np.float64), from_size=(h0, w0), to_size=(h, w))
+            raw = [_resize(f, (h, w)) for f in seq.frames]
+            enh = [enhance(f) for f in raw]
+            self.raw.append(torch.stack([_to_tensor(f) for f in raw]))
+            self.enh.append(torch.stack([_to_tensor(f) for f in enh]))
+            self.K.append(torch.from_numpy(K.astype(np.float32)))
+            n = len(raw)
+            for t in range(1, n - 1):
+                flows, masks = [], []
+                for s in (t - 1, t + 1):
+                    fw, bw = flow_pair(enh[t], enh[s], method=flow_method)
+                    fw_t = torch.from_numpy(fw.transpose(2, 0, 1))[None]
+                    bw_t = torch.from_numpy(bw.transpose(2, 0, 1))[None]
+                    m = occlusion_mask(self.enh[si][t][None], self.enh[si][s][None], fw_t, bw_t,
+                                       flow_th=flow_th, photo_th=photo_th)
+                    flows.append(fw_t[0])
+                    masks.append(m[0])
+                self.index.append((si, t))
+                self.flow.append(torch.stack(flows))
+                self.mask.append(torch.stack(masks))
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        si, t = self.index[i]
+        return {"raw": self.raw[si][t - 1:t + 2], "enh": self.enh[si][t - 1:t + 2],
+                "flow": self.flow[i], "mask": self.mask[i], "K": self.K[si]}
+
+    def batch(self, indices) -> dict:
+        """Stack items into a batch: each tensor gains a leading batch axis."""
+        items = [self[int(i)] for i in indices]
+        return {k: torch.stack([it[k] for it in items]) for k in items[0]}

@@ -1,0 +1,307 @@
+"""The self-supervised training objective (seed 001 Eq. 8) and loop.
+
+``L = L_p + lambda_s L_s + lambda_c L_c + lambda_g L_g`` averaged over four disparity scales
+(each upsampled to the input size for the view-synthesis terms, as in Monodepth2), with the
+per-pixel minimum over the two source frames (previous and next) and auto-masking.
+
+Ablation switches of seed 001 Table 2 (:class:`TrainConfig`): ``enh_bp`` (CLAHE images in the
+loss), ``enh_fp`` (CLAHE images into the networks), ``consistency`` (Eqs. 5-6 and the occlusion
+mask M of Eq. 3 in the photometric terms), ``gradient`` (Eq. 7).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from uwprior.errors import InputError
+
+from .geometry import pose_to_matrix, rigid_correspondence, sample
+from .losses import (ALPHA, consistency, masked_mean, min_reprojection, photometric_error,
+                     smoothness, sobel_gradient)
+from .nets import DepthNet, ModelConfig, PoseNet, disp_to_depth
+
+#: Checkpoint ``kind`` understood by :func:`uwdepth.refine.ssl.load_depthnet`.
+CHECKPOINT_KIND = "ssl-depthnet"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a self-supervised run (stored in its checkpoints).
+
+    Loss weights are seed 001's (Sec. 3.4): lambda_s = 1e-4, lambda_c = 8e-3, lambda_g = 1;
+    alpha = 0.85 (Eq. 2); Th = 1 px for the forward-backward flow check (Eq. 3). The paper trains
+    with Adam at lr 1e-4 and 384x384; the defaults here are sized for a CPU.
+    """
+
+    height: int = 128
+    width: int = 160
+    batch_size: int = 4
+    steps: int = 2000
+    lr: float = 1e-4
+    seed: int = 0
+    stride: int = 1
+    enh_bp: bool = True
+    enh_fp: bool = False
+    consistency: bool = True
+    camera_space: bool = True
+    gradient: bool = True
+    occlusion: bool | None = None
+    auto_mask: bool = True
+    alpha: float = ALPHA
+    lambda_s: float = 1e-4
+    lambda_c: float = 8e-3
+    lambda_g: float = 1.0
+    flow_method: str = "dis"
+    flow_th: float = 1.0
+    photo_th: float = 0.1
+    save_every: int = 200
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+    def __post_init__(self):
+        if isinstance(self.model, dict):
+            self.model = ModelConfig.from_dict(self.model)
+        if self.occlusion is None:
+            # M comes from the same optical flow as L_c; the Table 2 rows without the consistency
+            # constraint are Monodepth2 + enhancement, which has no flow at all.
+            self.occlusion = self.consistency
+        if self.height % 32 or self.width % 32:
+            raise InputError(f"--size must be multiples of 32, got {self.height}x{self.width}")
+        if self.batch_size < 1 or self.steps < 1 or self.lr <= 0:
+            raise InputError("batch size, steps and learning rate must be positive")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["model"] = self.model.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        return cls(**d)
+
+
+@dataclass
+class LossTerms:
+    """Per-step loss components (already weighted sums are in ``total``)."""
+
+    total: torch.Tensor
+    photometric: float
+    smooth: float
+    consistency: float
+    gradient: float
+
+
+def predict_poses(pose_net: PoseNet, frames: torch.Tensor) -> list[torch.Tensor]:
+    """T_{t->s} (B, 4, 4) for s = previous, next; ``frames`` (B, 3, 3, H, W) = (prev, target, next)."""
+    target = frames[:, 1]
+    out = []
+    for j in (0, 2):
+        aa, tr = pose_net(target, frames[:, j])
+        out.append(pose_to_matrix(aa, tr))
+    return out
+
+
+def compute_losses(depth_net: DepthNet, pose_net: PoseNet, batch: dict, cfg: TrainConfig) -> LossTerms:
+    """Seed 001 Eq. 8 on one batch of triplets from :class:`uwdepth.refine.ssl.data.TripletSet`."""
+    net_in = batch["enh"] if cfg.enh_fp else batch["raw"]
+    img = batch["enh"] if cfg.enh_bp else batch["raw"]
+    K = batch["K"]
+    target = img[:, 1]
+    h, w = target.shape[-2:]
+    disps = depth_net(net_in[:, 1])
+    poses = predict_poses(pose_net, net_in)
+    sources = [img[:, 0], img[:, 2]]
+    occ = [batch["mask"][:, 0], batch["mask"][:, 1]] if cfg.occlusion else None
+    identity = [photometric_error(s, target, alpha=cfg.alpha) for s in sources] if cfg.auto_mask else None
+    g_target = sobel_gradient(target) if cfg.gradient else None
+    mc = cfg.model.depth
+    lp = ls = lc = lg = target.new_zeros(())
+    for s, disp in enumerate(disps):
+        disp_full = disp if s == 0 else F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
+        depth = disp_to_depth(disp_full, min_depth=mc.min_depth, max_depth=mc.max_depth)
+        errs, gerrs, masks, corr = [], [], [], []
+        for j, (src, T) in enumerate(zip(sources, poses)):
+            uv, pts, valid = rigid_correspondence(depth, T, K)
+            warped = sample(src, uv)
+            errs.append(photometric_error(warped, target, alpha=cfg.alpha))
+            if cfg.gradient:
+                gerrs.append(photometric_error(sobel_gradient(warped), g_target, alpha=cfg.alpha))
+            masks.append(valid if occ is None else valid & occ[j])
+            corr.append((uv, pts))
+        best, index, keep = min_reprojection(errs, identity, masks)
+        lp = lp + masked_mean(best, keep)
+        if cfg.gradient:
+            gbest = torch.cat(gerrs, 1).gather(1, index)
+            lg = lg + masked_mean(gbest, keep)
+        img_s = target if s == 0 else F.interpolate(target, size=disp.shape[-2:], mode="area")
+        ls = ls + smoothness(disp, img_s) / (2 ** s)
+        if cfg.consistency:
+            for j, (uv, pts) in enumerate(corr):
+                l_ci, l_cc = consistency(uv, pts, batch["flow"][:, j], K, masks[j],
+                                         camera_space=cfg.camera_space)
+                lc = lc + 0.5 * (l_ci + l_cc)
+    n = len(disps)
+    lp, ls, lc, lg = lp / n, ls / n, lc / n, lg / n
+    total = lp + cfg.lambda_s * ls
+    if cfg.consistency:
+        total = total + cfg.lambda_c * lc
+    if cfg.gradient:
+        total = total + cfg.lambda_g * lg
+    return LossTerms(total=total, photometric=float(lp.detach()), smooth=float(ls.detach()), consistency=float(lc.detach()),
+                     gradient=float(lg.detach()))
+
+
+def build_models(cfg: TrainConfig) -> tuple[DepthNet, PoseNet]:
+    torch.manual_seed(cfg.seed)
+    return DepthNet(cfg.model.depth), PoseNet(cfg.model.pose)
+
+
+def _batch_indices(n: int, step: int, batch_size: int, seed: int) -> np.ndarray:
+    """Deterministic shuffled batches: epoch e is a permutation seeded by (seed, e); resumable by step."""
+    per_epoch = max(1, n // batch_size) if n >= batch_size else 1
+    epoch, pos = divmod(step, per_epoch)
+    perm = np.random.default_rng([seed, epoch]).permutation(n)
+    if n < batch_size:
+        return np.resize(perm, batch_size)
+    return perm[pos * batch_size:(pos + 1) * batch_size]
+
+
+def checkpoint_dict(depth_net, pose_net, optimizer, cfg: TrainConfig, step: int, *, full: bool) -> dict:
+    """A self-describing checkpoint (``kind`` = :data:`CHECKPOINT_KIND`)."""
+    d = {
+        "kind": CHECKPOINT_KIND,
+        "version": CHECKPOINT_VERSION,
+        "output": "DepthNet sigmoid disparity -> depth = 1/(1/max_depth + (1/min_depth - 1/max_depth) disp); "
+                  "relative depth, larger = farther, scale unknown (self-supervised)",
+        "input": "RGB float [0, 1], (B, 3, H, W); trained at config.train.height x width "
+                 "(raw frames unless train.enh_fp)",
+        "config": {"model": cfg.model.to_dict(), "train": cfg.to_dict()},
+        "step": step,
+        "depth_state": depth_net.state_dict(),
+    }
+    if full:
+        d["pose_state"] = pose_net.state_dict()
+        d["optim_state"] = optimizer.state_dict()
+        d["torch_rng"] = torch.get_rng_state()
+    return d
+
+
+def _save(path: Path, obj: dict) -> None:
+    from uwprior.io import atomic_write
+
+    atomic_write(path, lambda tmp: torch.save(obj, tmp), overwrite=True)
+
+
+def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False,
+          progress: bool = True, time_limit_s: float | None = None, log=None) -> dict:
+    """Train DepthNet and PoseNet jointly with Adam (seed 001 Sec. 4.2).
+
+    Parameters
+    ----------
+    triplets : TripletSet
+    cfg : TrainConfig
+    out_dir : path
+        Receives ``checkpoint.pt`` (everything, for ``resume``), ``model.pt`` (DepthNet only, for
+        ``uwdepth predict --model``), ``config.json`` and ``log.jsonl`` (one line per logged step).
+    resume : bool
+        Continue from ``out_dir/checkpoint.pt`` (the stored config must match ``cfg`` except for
+        ``steps``).
+    time_limit_s : float, optional
+        Stop early (after saving) when this much wall time has passed.
+
+    Returns
+    -------
+    dict
+        ``step`` reached, ``seconds``, last loss terms.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "checkpoint.pt"
+    torch.manual_seed(cfg.seed)
+    depth_net, pose_net = build_models(cfg)
+    params = list(depth_net.parameters()) + list(pose_net.parameters())
+    optimizer = torch.optim.Adam(params, lr=cfg.lr)
+    step = 0
+    if resume:
+        if not ckpt_path.is_file():
+            raise InputError(f"{ckpt_path}: nothing to resume")
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if ck.get("kind") != CHECKPOINT_KIND:
+            raise InputError(f"{ckpt_path}: not an SSL checkpoint (kind {ck.get('kind')!r})")
+        old = dict(ck["config"]["train"])
+        new = cfg.to_dict()
+        old.pop("steps"), new.pop("steps")
+        if old != new:
+            diff = sorted(k for k in new if old.get(k) != new[k])
+            raise InputError(f"{ckpt_path}: --resume with a different configuration ({', '.join(diff)})")
+        depth_net.load_state_dict(ck["depth_state"])
+        pose_net.load_state_dict(ck["pose_state"])
+        optimizer.load_state_dict(ck["optim_state"])
+        torch.set_rng_state(ck["torch_rng"])
+        step = int(ck["step"])
+    from uwprior.io import save_json
+
+    save_json(out_dir / "config.json", cfg.to_dict(), overwrite=True)
+    depth_net.train()
+    pose_net.train()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, desc="train-ssl", unit="step", dynamic_ncols=True)
+    t0 = time.time()
+    last = {}
+    logf = open(out_dir / "log.jsonl", "a" if resume else "w")
+    try:
+        while step < cfg.steps:
+            batch = triplets.batch(_batch_indices(len(triplets), step, cfg.batch_size, cfg.seed))
+            terms = compute_losses(depth_net, pose_net, batch, cfg)
+            if not torch.isfinite(terms.total):
+                raise RuntimeError(f"non-finite loss at step {step}")
+            optimizer.zero_grad(set_to_none=True)
+            terms.total.backward()
+            optimizer.step()
+            step += 1
+            last = {"step": step, "loss": float(terms.total.detach()), "photometric": terms.photometric,
+                    "smooth": terms.smooth, "consistency": terms.consistency,
+                    "gradient": terms.gradient, "seconds": round(time.time() - t0, 2)}
+            if step % 10 == 0 or step == cfg.steps:
+                logf.write(json.dumps(last) + "\n")
+                logf.flush()
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{last['loss']:.4f}")
+            if log is not None:
+                log(last)
+            stop = time_limit_s is not None and time.time() - t0 > time_limit_s
+            if step % cfg.save_every == 0 or step == cfg.steps or stop:
+                _save(ckpt_path, checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=True))
+            if stop:
+                break
+    finally:
+        logf.close()
+        if bar is not None:
+            bar.close()
+    _save(out_dir / "model.pt", checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=False))
+    return {"step": step, "seconds": time.time() - t0, **last}
+
+
+def mean_loss(triplets, cfg: TrainConfig, depth_net: DepthNet, pose_net: PoseNet, *, n: int = 8) -> float:
+    """Mean total loss over the first ``n`` triplets in eval mode (a fixed yardstick for tests/benches)."""
+    depth_net.eval()
+    pose_net.eval()
+    with torch.no_grad():
+        idx = np.arange(min(n, len(triplets)))
+        torch.manual_seed(0)
+        val = float(compute_losses(depth_net, pose_net, triplets.batch(idx), cfg).total)
+    depth_net.train()
+    pose_net.train()
+    return val if math.isfinite(val) else float("nan")

@@ -1,0 +1,68 @@
+"""``uwdepth train-ssl`` end to end (tiny) and its bad-input errors: one line, exit 2."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import ssl_scene as sc
+from uwdepth.cli.main import main
+from uwprior.io import save_image
+
+
+def _one_line_error(capsys, rc):
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.fixture
+def frames_dir(tmp_path):
+    frames, _, K, _ = sc.sequence(4, 64, 96)
+    for i, f in enumerate(frames):
+        save_image(tmp_path / "plain" / f"{i:04d}.png", f)
+    return tmp_path / "plain", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+
+
+def test_train_ssl_runs_and_refuses_to_overwrite(frames_dir, tmp_path, capsys):
+    folder, intr = frames_dir
+    out = tmp_path / "run"
+    args = ["train-ssl", "--frames", str(folder), "--intrinsics", intr, "--out", str(out), "--size", "64x96",
+            "--steps", "2", "--batch-size", "1", "--quiet"]
+    assert main(args) == 0
+    assert (out / "model.pt").is_file() and (out / "checkpoint.pt").is_file()
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["height"] == 64 and cfg["enh_bp"] and not cfg["enh_fp"]
+    assert len((out / "log.jsonl").read_text().splitlines()) == 1
+    capsys.readouterr()
+    err = _one_line_error(capsys, main(args))
+    assert "--resume" in err and "--overwrite" in err
+    assert main(args[:-4] + ["4", "--batch-size", "1", "--quiet", "--resume"]) == 0
+    assert json.loads((out / "log.jsonl").read_text().splitlines()[-1])["step"] == 4
+
+
+def test_missing_intrinsics(frames_dir, tmp_path, capsys):
+    folder, _ = frames_dir
+    err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--out", str(tmp_path / "r")]))
+    assert "intrinsics are required" in err
+    err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", "1,2",
+                                        "--out", str(tmp_path / "r")]))
+    assert "fx,fy,cx,cy" in err
+
+
+def test_unreadable_video(tmp_path, capsys):
+    bad = tmp_path / "clip.mp4"
+    bad.write_bytes(b"\x00garbage" * 50)
+    err = _one_line_error(capsys, main(["train-ssl", "--video", str(bad), "--intrinsics", "80,80,47.5,31.5",
+                                        "--out", str(tmp_path / "r")]))
+    assert "clip.mp4" in err
+    assert not (tmp_path / "r" / "model.pt").exists()
+
+
+def test_bad_size(frames_dir, tmp_path, capsys):
+    folder, intr = frames_dir
+    err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", intr,
+                                        "--out", str(tmp_path / "r"), "--size", "60x96"]))
+    assert "multiples of 32" in err

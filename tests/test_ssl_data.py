@@ -1,0 +1,101 @@
+"""Frames/video/dataset-folder reading, intrinsics, CLAHE and the triplet set."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import ssl_scene as sc
+from uwdepth.refine.ssl.data import (TripletSet, enhance, intrinsics_from_meta, load_sequences,
+                                     parse_intrinsics, read_video)
+from uwprior.errors import InputError
+from uwprior.io import save_image
+
+
+def _write_frames(folder, n=5, h=64, w=96, dataset=True):
+    frames, _, K, _ = sc.sequence(n, h, w)
+    rgb = folder / "rgb" if dataset else folder
+    for i, f in enumerate(frames):
+        save_image(rgb / f"{i:04d}.png", f)
+    if dataset:
+        (folder / "dataset.json").write_text(json.dumps(
+            {"intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}}))
+    return frames, K
+
+
+def test_parse_intrinsics():
+    K = parse_intrinsics("100,110,30.5,20")
+    np.testing.assert_array_equal(K, [[100, 0, 30.5], [0, 110, 20], [0, 0, 1]])
+    for bad in ("100,110,30", "a,b,c,d", "0,1,2,3", "nan,1,2,3"):
+        with pytest.raises(InputError, match="intrinsics"):
+            parse_intrinsics(bad)
+    with pytest.raises(InputError, match="required"):
+        parse_intrinsics(None)
+    assert intrinsics_from_meta({"intrinsics": {"K": K.tolist()}}).tolist() == K.tolist()
+    assert intrinsics_from_meta({"intrinsics": None}) is None
+
+
+def test_dataset_folder_and_plain_folder(tmp_path):
+    frames, K = _write_frames(tmp_path / "seq")
+    seqs = load_sequences(frames=tmp_path / "seq", stride=2)
+    assert len(seqs) == 1 and len(seqs[0].frames) == 3 and seqs[0].stems == ["0000", "0002", "0004"]
+    np.testing.assert_allclose(seqs[0].K, K)
+    # a folder of dataset folders gives one sequence each
+    _write_frames(tmp_path / "seq2")
+    assert [s.name for s in load_sequences(frames=tmp_path)] == ["seq", "seq2"]
+    # plain frames need --intrinsics
+    _write_frames(tmp_path / "plain", dataset=False)
+    with pytest.raises(InputError, match="intrinsics are required"):
+        load_sequences(frames=tmp_path / "plain")
+    s = load_sequences(frames=tmp_path / "plain", intrinsics="80,80,47.5,31.5")
+    assert s[0].K[0, 0] == 80
+    with pytest.raises(InputError, match="need at least 3"):
+        load_sequences(frames=tmp_path / "plain", intrinsics="80,80,47.5,31.5", stride=3)
+
+
+def test_video_reading_and_errors(tmp_path):
+    frames, _, _, _ = sc.sequence(6, 64, 96)
+    path = tmp_path / "clip.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (96, 64))
+    assert vw.isOpened()
+    for f in frames:
+        vw.write(cv2.cvtColor((f * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    vw.release()
+    got = read_video(path, stride=2)
+    assert len(got) == 3 and got[0].shape == (64, 96, 3) and got[0].dtype == np.float32
+    assert np.abs(got[1] - frames[2]).mean() < 0.05
+    with pytest.raises(InputError, match="intrinsics are required"):
+        load_sequences(video=path)
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"not a video at all" * 10)
+    with pytest.raises(InputError, match="broken.mp4"):
+        load_sequences(video=broken, intrinsics="80,80,47.5,31.5")
+    with pytest.raises(InputError, match="no such video"):
+        load_sequences(video=tmp_path / "missing.mp4", intrinsics="80,80,47.5,31.5")
+
+
+def test_enhance_raises_contrast_of_hazy_frame():
+    frames, _, _, _ = sc.sequence(1, 64, 96)
+    hazy = (0.35 + 0.2 * frames[0]).astype(np.float32)  # low contrast, like veiling light
+    out = enhance(hazy)
+    assert out.shape == hazy.shape and out.dtype == np.float32
+    assert out.std() > 1.5 * hazy.std()
+
+
+def test_triplet_set(tmp_path):
+    _write_frames(tmp_path / "a", n=4)
+    _write_frames(tmp_path / "b", n=3)
+    seqs = load_sequences(frames=tmp_path)
+    ts = TripletSet(seqs, (32, 64))
+    assert len(ts) == 2 + 1  # triplets never cross the boundary between sequences
+    b = ts.batch([0, 2])
+    assert b["raw"].shape == (2, 3, 3, 32, 64) and b["enh"].shape == (2, 3, 3, 32, 64)
+    assert b["flow"].shape == (2, 2, 2, 32, 64) and b["mask"].dtype == torch.bool
+    assert torch.allclose(b["K"][0, 0, 0], torch.tensor(seqs[0].K[0, 0] * 64 / 96, dtype=torch.float32))
+    assert b["mask"].float().mean() > 0.5
+    with pytest.raises(InputError, match="multiples of 32"):
+        TripletSet(seqs, (30, 64))
