@@ -1,0 +1,74 @@
+"""Maximum intensity prior (Carlevaris-Bianco, Mohan & Eustice 2010).
+
+Red light is absorbed much faster than green and blue, so the difference between the largest red
+value in a patch and the largest green/blue value there shrinks with range.
+
+Reference
+---------
+N. Carlevaris-Bianco, A. Mohan, R. M. Eustice, "Initial Results in Underwater Single Image
+Dehazing", OCEANS 2010 (Eq. 6 the maximum intensity difference D, Eq. 7 t = D + 1 - max D, the
+background light at the pixel of least transmission).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _kernels
+from ..filters import max_filter, refine_map
+from ..result import PriorResult
+from ._common import check_range, prepare
+
+
+def mip_difference(image: np.ndarray, *, patch: int = 15) -> np.ndarray:
+    """D = max over the patch of R - max over the patch of max(G, B) (Eq. 6) -> float32 HxW in
+    [-1, 1]; large = red still present = near."""
+    img = prepare(image, patch)
+    return _difference(img, patch)[0]
+
+
+def _difference(img, patch):
+    both = max_filter(_kernels.red_and_max_gb(img), patch)  # HxWx2, one dilation for both
+    red_max = np.ascontiguousarray(both[..., 0])
+    return red_max - both[..., 1], red_max
+
+
+def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
+        refine: str | None = None) -> PriorResult:
+    """Maximum intensity prior depth.
+
+    Parameters
+    ----------
+    image : ndarray
+        HxWx3 RGB, float32 in [0, 1] (uint8/uint16 converted).
+    patch : int
+        Window side (15).
+    t_min : float
+        t = D + (1 - max D) can reach 0 or below where D spans more than 1; it is clipped to
+        [t_min, 1] so that ``-log t`` is finite (0.01: only clips what is already at the far end).
+    refine : {None, "none", "guided", "fast"}
+        Refinement of t: None (default, unrefined, as the project's reference numbers),
+        "guided" (colour guided filter r=50, eps=1e-3) or "fast" (the same at 1/4 resolution).
+
+    Returns
+    -------
+    PriorResult
+        ``depth``: float32 HxW, -log t, relative depth (larger = farther). ``transmission``:
+        float32 HxW in [t_min, 1], high = near. ``background``: the colour of the pixel of least
+        (unrefined) transmission. ``extras``: ``"mip_difference"`` (D, Eq. 6).
+    """
+    img = prepare(image, patch)
+    t_min = check_range("t_min", t_min, 1e-6, 1.0 - 1e-6)
+    diff, _ = _difference(img, patch)
+    d_max = float(diff.max())
+    # t = D + (1 - max D) is smallest where D is: the background light needs no t map.
+    B = img.reshape(-1, 3)[int(np.argmin(diff))].copy()
+    t, depth = _kernels.affine_clip_neglog(diff, np.float32(1.0 - d_max), np.float32(1.0),
+                                           np.float32(t_min), np.float32(1.0))
+    if refine not in (None, "none"):
+        t, depth = _kernels.affine_clip_neglog(
+            np.ascontiguousarray(refine_map(img, t, refine), np.float32), np.float32(0.0),
+            np.float32(1.0), np.float32(t_min), np.float32(1.0))
+    return PriorResult("mip", depth, transmission=t, background=B,
+                       extras={"mip_difference": diff},
+                       params={"patch": patch, "t_min": t_min, "refine": refine})

@@ -1,0 +1,131 @@
+"""Underwater light attenuation prior, ULAP (Song, Wang, Zhao & Liu 2018).
+
+Scene depth is a linear function of the difference between the brightest of G, B and the red
+channel, with coefficients fitted by the authors on 500 hand-labelled depth maps.
+
+Reference
+---------
+W. Song, Y. Wang, D. Huang, D. Tjondronegoro, "A Rapid Scene Depth Estimation Model Based on
+Underwater Light Attenuation Prior for Underwater Image Restoration", PCM 2018 (Eq. 9 the linear
+model and its coefficients; Sec. 3.2 stretching and guided-filter refinement; Sec. 3.3 background
+light from the farthest 0.1 %; Eq. 14-17 nearest point d_0, d_f = D_inf (d + d_0) and the
+transmissions from the residual energy ratios).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _kernels
+from ..background import top_fraction
+from ..filters import refine_map
+from ..result import PriorResult
+from ._common import check_range, prepare
+
+#: mu_0, mu_1 (for max(G, B)), mu_2 (for R), Song et al. 2018 Eq. 9, on intensities in [0, 1]
+ULAP_COEF = (0.51157954, 0.50516165, -0.90511117)
+#: residual energy ratios Nrer of R, G, B per metre (Song et al. 2018, Sec. 3.4; ocean water)
+NRER = (0.83, 0.95, 0.97)
+#: D_inf, the assumed distance in metres of the farthest scene point (Eq. 15)
+D_INF = 8.0
+
+
+def linear_depth(image: np.ndarray) -> np.ndarray:
+    """ULAP Eq. 9: d = mu_0 + mu_1 max(G, B) + mu_2 R -> float32 HxW, larger = farther, unscaled."""
+    img = prepare(image)
+    return _linear(img)
+
+
+def _linear(img):
+    coef = np.array([ULAP_COEF[0], ULAP_COEF[2], ULAP_COEF[1]], np.float32)  # c0, R, max(G,B)
+    return _kernels.linear_red_maxgb(img, coef)
+
+
+def _quantile_pair(x: np.ndarray, q: float) -> tuple[float, float]:
+    """np.quantile(x, [q, 1 - q]) (linear interpolation) with two O(n) selections."""
+    x = x.ravel()
+    n = x.size
+    out = []
+    for p in (q, 1.0 - q):
+        pos = p * (n - 1)
+        k = int(np.floor(pos))
+        frac = pos - k
+        if k + 1 >= n:
+            out.append(float(x.max()))
+            continue
+        part = np.partition(x, k)
+        a = float(part[k])
+        b = float(part[k + 1:].min())
+        out.append(a + (b - a) * frac if frac < 0.5 else b - (b - a) * (1.0 - frac))
+    return out[0], out[1]
+
+
+def tail_stretch(m: np.ndarray, tail: float = 0.0005) -> np.ndarray:
+    """Clip the lowest and highest ``tail`` (0.05 %) and stretch to [0, 1] (Song et al. 2018,
+    Sec. 3.2). A constant map gives zeros."""
+    m = np.ascontiguousarray(m, dtype=np.float32)
+    lo, hi = _quantile_pair(m, tail)
+    if hi - lo <= 1e-12:
+        return np.zeros_like(m)
+    return _kernels.affine_clip(m, np.float32(-lo / (hi - lo)), np.float32(1.0 / (hi - lo)),
+                                np.float32(0.0), np.float32(1.0))
+
+
+def nearest_point(image: np.ndarray, B: np.ndarray) -> float:
+    """d_0 = 1 - max over x, c of |B_c - I_c(x)| / max(B_c, 1 - B_c) (Song et al. 2018 Eq. 14;
+    also Peng & Cosman 2017 Eq. 23): the relative distance of the nearest scene point, in [0, 1].
+    The peer's bug (an image row used as a channel, d_0 = 0) is not reproduced."""
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    B = np.asarray(B, np.float32)
+    scale = (1.0 / np.maximum(np.maximum(B, 1.0 - B), 1e-6)).astype(np.float32)
+    return float(1.0 - _kernels.max_abs_diff_scaled(img, B, scale).max())
+
+
+def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: float = 0.0005,
+         d_inf: float = D_INF, refine: str | None = None) -> PriorResult:
+    """ULAP depth, background light and per-channel transmissions.
+
+    Parameters
+    ----------
+    image : ndarray
+        HxWx3 RGB, float32 in [0, 1] (uint8/uint16 converted).
+    patch : int
+        Unused by ULAP's per-pixel model itself; kept so that every prior takes the same options,
+        and the image must still be at least this large.
+    fraction : float
+        B is chosen among the farthest ``fraction`` (0.1 %) of the unrefined linear depth: the
+        pixel of largest RGB norm.
+    tail : float
+        Fraction clipped at each end before stretching to [0, 1] (0.05 %).
+    d_inf : float
+        D_inf in metres (8), the scale of ``extras["d_f"]`` and of the transmissions.
+    refine : {None, "none", "guided", "fast"}
+        Refinement of the stretched depth: None (default), "guided" (colour guided filter r=50,
+        eps=1e-3, as in the paper) or "fast" (the same at 1/4 resolution).
+
+    Returns
+    -------
+    PriorResult
+        ``depth``: float32 HxW in [0, 1], the stretched (and refined) ULAP depth, relative, larger
+        = farther. ``transmission``: float32 HxWx3 (R, G, B) = Nrer_c ** d_f, high = near.
+        ``background``: B (3,). ``extras``: ``"linear_depth"`` (Eq. 9, unstretched), ``"d_f"``
+        (D_inf (d + d_0), metres only if D_inf is right), ``"d_0"`` (scalar array).
+    """
+    img = prepare(image, patch)
+    tail = check_range("tail", tail, 0.0, 0.49)
+    d_inf = check_range("d_inf", d_inf, 1e-6, 1e6)
+    d_lin = _linear(img)
+    d = tail_stretch(d_lin, tail)
+    if refine not in (None, "none"):
+        d = np.clip(refine_map(img, d, refine), 0.0, 1.0).astype(np.float32)
+    idx = top_fraction(d_lin, fraction, largest=True)
+    flat = img.reshape(-1, 3)
+    B = flat[_kernels.argmax_power_at(flat, idx, 2)].copy()
+    d0 = nearest_point(img, B)
+    d_f = (np.float32(d_inf) * (d + np.float32(d0))).astype(np.float32)
+    beta = (-np.log(np.asarray(NRER, np.float64))).astype(np.float32)
+    t = _kernels.exp_transmission(d_f, beta)
+    return PriorResult("ulap", d, transmission=t, background=B,
+                       extras={"linear_depth": d_lin, "d_f": d_f, "d_0": np.float32(d0)},
+                       params={"patch": patch, "fraction": fraction, "tail": tail,
+                               "d_inf": d_inf, "refine": refine})
