@@ -1,0 +1,148 @@
+"""Rendering views of procedural seabed scenes: camera placement, z-buffer, shading, water.
+
+:func:`render_view` turns one (scene, camera, pose) into an image with exact ground truth;
+:func:`render_procedural` draws a whole random sample from a seed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..water import WaterType, sample_water
+from .camera import Camera, pose as make_pose
+from .raycast import rasterize, shade, to_camera
+from .render import Effects, artificial_light, camera_effects, daylight_colour, get_effects, lambert, water_image
+from .seabed import Mesh, Scene, make_scene
+
+VIEW_MODES = ("forward", "down")
+ALTITUDE_M = (0.5, 5.0)     # camera height above the seabed, as AUVs fly
+FORWARD_TILT_DEG = (0.0, 40.0)
+DOWN_TILT_DEG = (70.0, 90.0)
+FOV_DEG = (50.0, 80.0)      # horizontal field of view
+
+
+def sample_light_dir(rng: np.random.Generator) -> np.ndarray:
+    """Unit direction towards the daylight: within 40 degrees of the zenith."""
+    zen, az = np.radians(rng.uniform(0, 40)), rng.uniform(0, 2 * np.pi)
+    return np.array([np.sin(zen) * np.cos(az), np.sin(zen) * np.sin(az), np.cos(zen)])
+
+
+def sample_view(rng: np.random.Generator, scene: Scene, size: tuple[int, int], *,
+                mode: str | None = None, fov_deg: float | None = None, heading_deg: float = 0.0,
+                centre=(0.0, 0.0), altitude_m: float | None = None) -> tuple[Camera, np.ndarray, dict]:
+    """A random camera over ``scene``: altitude 0.5-5 m above whatever is below it, forward-
+    looking (tilt 0-40 deg down) or down-looking (70-90 deg), FOV 50-80 deg, heading within
+    30 deg of ``heading_deg``. Returns (camera, camera-to-world pose, description)."""
+    mode = mode or ("forward" if rng.random() < 0.7 else "down")
+    if mode not in VIEW_MODES:
+        raise InputError(f"view mode must be one of {VIEW_MODES}, got {mode!r}")
+    fov = float(fov_deg if fov_deg is not None else rng.uniform(*FOV_DEG))
+    cam = Camera.from_fov(size, fov)
+    xy = np.asarray(centre, float) + rng.uniform(-1.0, 1.0, 2)
+    alt = float(altitude_m if altitude_m is not None else np.exp(rng.uniform(*np.log(ALTITUDE_M))))
+    z = scene.ground(xy[0], xy[1]) + alt
+    tilt = float(rng.uniform(*(FORWARD_TILT_DEG if mode == "forward" else DOWN_TILT_DEG)))
+    yaw = float(heading_deg + rng.uniform(-30, 30))
+    roll = float(rng.normal(0, 3))
+    T = make_pose((xy[0], xy[1], z), yaw, tilt, roll)
+    return cam, T, {"mode": mode, "fov_deg": fov, "altitude_m": alt, "tilt_deg": tilt, "yaw_deg": yaw,
+                    "roll_deg": roll}
+
+
+def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: WaterType,
+                effects: Effects, rng: np.random.Generator, *, light_dir=None,
+                extra: Mesh | None = None) -> dict:
+    """Render one view of ``scene`` (plus an optional moving ``extra`` mesh, e.g. a fish).
+
+    Returns
+    -------
+    dict
+        ``rgb`` float32 HxWx3 linear [0, 1] (the camera image); ``depth`` float32 HxW z-depth (m,
+        along the optical axis, 0 = open water); ``range`` float32 HxW distance along the ray
+        (m, 0 = none); ``transmission`` float32 HxWx3 exp(-beta range) (0 = none); ``J`` scene
+        radiance before the water; ``albedo``; ``normal`` (world, unit, facing the camera);
+        ``position`` (world, m); ``face`` int32 triangle index (-1 none; faces of ``extra`` come
+        after the scene's); ``backscatter``.
+    """
+    mesh = scene.mesh
+    normals = scene.normals
+    if extra is not None:
+        from .seabed import vertex_normals
+
+        mesh = Mesh.concat([mesh, extra])
+        normals = np.concatenate([normals, vertex_normals(extra.vertices, extra.faces)])
+    vc = to_camera(mesh.vertices, cam_to_world)
+    depth, face, bary = rasterize(vc, mesh.faces, camera)
+    pos, nrm, alb = shade(face, bary, depth, mesh.faces, mesh.vertices, normals, mesh.tint,
+                          mesh.materials, scene.textures, scene.tile_m, camera, atlas=scene.atlas)
+    valid = face >= 0
+    # two-sided surfaces: the normal faces the camera
+    view = np.asarray(cam_to_world, np.float64)[:3, 3][None, None] - pos
+    flip = (view * nrm).sum(2) < 0
+    nrm[flip] *= -1
+    ld = sample_light_dir(rng) if light_dir is None else np.asarray(light_dir, float)
+    sun = effects.daylight * daylight_colour(water, effects.daylight_tint)
+    J = alb * lambert(nrm, ld)[..., None] * sun[None, None]
+    if effects.light_power > 0:
+        J = J + alb * artificial_light(pos, nrm, cam_to_world, water.beta, power=effects.light_power,
+                                       spot_power=effects.light_spot_power, offset_m=effects.light_offset_m)
+    J = np.where(valid[..., None], np.clip(J, 0, 1), 0).astype(np.float32)
+    rng_m = (depth * camera.range_per_z()).astype(np.float32)
+    w = water_image(J, rng_m, water, model=effects.model, forward_scatter=effects.forward_scatter)
+    rgb = camera_effects(w["image"], camera, effects, rng)
+    return {"rgb": rgb, "depth": depth, "range": rng_m, "transmission": w["transmission"], "J": J,
+            "albedo": alb, "normal": nrm, "position": pos, "face": face,
+            "backscatter": w["backscatter"], "light_dir": ld}
+
+
+def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="random",
+                      effects="random", kind: str | None = None, mode: str | None = None,
+                      fov_deg: float | None = None, crops: list | None = None) -> dict:
+    """One random procedural seabed sample, reproducible from ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+    size : (H, W)
+    water : "random", a Jerlov name ("I" ... "9C"), a dict(beta=..., B_inf=...) or WaterType
+    effects : "random", "none", "default", dict or :class:`Effects`
+    kind : scene kind (see :data:`uwprior.synth.seabed.SCENE_KINDS`), None = random
+    mode : "forward", "down" or None = random
+    fov_deg : horizontal field of view, None = random in 50-80
+    crops : in-air sRGB images to texture the "crop" material from
+
+    Returns
+    -------
+    dict
+        The keys of :func:`render_view` plus ``camera`` (:class:`Camera`), ``pose`` (4x4
+        camera-to-world), ``water`` (:class:`WaterType`), ``effects`` (:class:`Effects`),
+        ``scene`` (:class:`Scene`) and ``meta`` (JSON-ready ground truth and provenance).
+    """
+    rng = np.random.default_rng(int(seed))
+    heading = float(rng.uniform(0, 360))
+    scene = make_scene(rng, kind=kind, heading_deg=heading, crops=crops)
+    cam, T, view = sample_view(rng, scene, size, mode=mode, fov_deg=fov_deg, heading_deg=heading)
+    w = sample_water(rng, water)
+    fx = get_effects(effects, rng)
+    out = render_view(scene, cam, T, w, fx, rng)
+    out.update(camera=cam, pose=T, water=w, effects=fx, scene=scene)
+    out["meta"] = frame_meta(seed=int(seed), kind="procedural", scene_kind=scene.kind, camera=cam, pose=T,
+                             water=w, effects=fx, view=view, light_dir=out["light_dir"],
+                             valid_fraction=float((out["depth"] > 0).mean()))
+    return out
+
+
+def frame_meta(*, seed, kind, camera: Camera, pose, water: WaterType, effects: Effects, **extra) -> dict:
+    """JSON-ready per-frame ground truth (units in the key names)."""
+    from .camera import pose_line
+
+    meta = {"seed": seed, "kind": kind, "water": water.to_dict(), "effects": effects.to_dict(),
+            "intrinsics": camera.to_dict(),
+            "pose_cam_to_world": None if pose is None else [[float(v) for v in row] for row in np.asarray(pose)],
+            "pose_tum": None if pose is None else pose_line(np.asarray(pose))}
+    for k, v in extra.items():
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        meta[k] = v
+    return meta

@@ -1,0 +1,137 @@
+"""Underwater renderings of in-air RGB-D frames (any dataset folder: rgb/, depth/, dataset.json).
+
+The in-air depth is mapped by a random scale and offset, d' = a d + b, so that indoor scenes
+(0.5-5 m) land between 0.5 and 20 m; a pure scale keeps the geometry similar, the offset (at
+most 3 m) moves it away from the camera without changing the image. Holes in the in-air depth
+are filled from the nearest valid pixel for rendering only; the depth written keeps them at 0.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from ..errors import InputError
+from ..io import Sample, open_dataset
+from ..water import WaterType, sample_water
+from .camera import Camera
+from .render import Effects, artificial_light, camera_effects, daylight_colour, get_effects, water_image
+from .seabed import srgb_to_linear
+
+NEAR_M, FAR_M = 0.5, 20.0       # where the mapped depth lands
+MAX_OFFSET_M = 3.0
+ASSUMED_FOV_DEG = 60.0          # for folders without intrinsics (Kinect-like sensors, ~57-62 deg)
+
+
+def depth_mapping(rng: np.random.Generator, depth: np.ndarray) -> tuple[float, float]:
+    """Random (a, b) with a d + b inside [0.5, 20] m for the 1st-99th percentile of valid d."""
+    d = depth[depth > 0]
+    if d.size == 0:
+        raise InputError("depth map has no valid pixel")
+    lo, hi = np.percentile(d, [1, 99])
+    lo, hi = max(float(lo), 1e-3), max(float(hi), float(lo) + 1e-3)
+    a_max = FAR_M / hi
+    a_min = min(a_max, max(NEAR_M / lo, 0.25 * a_max))
+    a = float(np.exp(rng.uniform(np.log(a_min), np.log(a_max))))
+    b = float(rng.uniform(0.0, max(0.0, min(MAX_OFFSET_M, FAR_M - a * hi))))
+    return a, b
+
+
+def _fit(rgb: np.ndarray, depth: np.ndarray, cam: Camera, size) -> tuple[np.ndarray, np.ndarray, Camera]:
+    """Centre-crop to the aspect of ``size`` and resize (RGB by area, depth by nearest)."""
+    if size is None:
+        return rgb, depth, cam
+    h, w = depth.shape
+    th, tw = int(size[0]), int(size[1])
+    if h * tw > w * th:  # too tall
+        ch, cw = int(round(w * th / tw)), w
+    else:
+        ch, cw = h, int(round(h * tw / th))
+    i0, j0 = (h - ch) // 2, (w - cw) // 2
+    rgb = rgb[i0:i0 + ch, j0:j0 + cw]
+    depth = depth[i0:i0 + ch, j0:j0 + cw]
+    cam = Camera(width=cw, height=ch, fx=cam.fx, fy=cam.fy, cx=cam.cx - j0, cy=cam.cy - i0)
+    interp = cv2.INTER_AREA if ch >= th else cv2.INTER_LINEAR
+    rgb = cv2.resize(np.ascontiguousarray(rgb), (tw, th), interpolation=interp)
+    depth = cv2.resize(np.ascontiguousarray(depth), (tw, th), interpolation=cv2.INTER_NEAREST)
+    return rgb, depth, cam.scaled(th / ch, tw / cw)
+
+
+def camera_for(meta_intrinsics: dict | None, shape) -> tuple[Camera, bool]:
+    """Camera from a dataset.json ``intrinsics`` dict, or an assumed 60-degree one.
+    Returns (camera, assumed?)."""
+    h, w = shape
+    if meta_intrinsics:
+        k = meta_intrinsics
+        return Camera(width=w, height=h, fx=float(k["fx"]), fy=float(k["fy"]), cx=float(k["cx"]),
+                      cy=float(k["cy"])), False
+    return Camera.from_fov((h, w), ASSUMED_FOV_DEG), True
+
+
+def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Generator, *,
+                camera: Camera, size=None, water="random", effects="random") -> dict:
+    """Render an in-air RGB-D frame in water.
+
+    Parameters
+    ----------
+    rgb_srgb : float32 HxWx3
+        In-air image, sRGB-encoded, [0, 1] (as :func:`uwprior.io.read_rgb` returns it).
+    depth_m : float32 HxW
+        In-air z-depth in metres, 0 = invalid.
+    camera : Camera
+        Intrinsics of the frame at its own size.
+    size : (H, W), optional
+        Output size (centre crop to its aspect, then resize); None keeps the frame's size.
+
+    Returns
+    -------
+    dict with ``rgb`` (linear), ``depth`` (mapped z-depth, m, 0 = invalid), ``range``,
+    ``transmission``, ``J``, ``camera``, ``water``, ``effects``, ``depth_scale_a``,
+    ``depth_offset_b_m``.
+    """
+    rgb, depth, cam = _fit(np.asarray(rgb_srgb, np.float32), np.asarray(depth_m, np.float32), camera, size)
+    valid = depth > 0
+    if not valid.any():
+        raise InputError("depth map has no valid pixel")
+    a, b = depth_mapping(rng, depth)
+    idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    filled = depth[idx[0], idx[1]] * a + b  # holes filled for rendering only
+    w = sample_water(rng, water)
+    fx = get_effects(effects, rng)
+    J = srgb_to_linear(rgb) * fx.daylight * daylight_colour(w, fx.daylight_tint)
+    rays = cam.rays()
+    if fx.light_power > 0:
+        pos = rays * filled[..., None]
+        gy, gx = np.gradient(pos, axis=(0, 1))
+        nrm = np.cross(gx, gy)
+        nrm /= np.linalg.norm(nrm, axis=2, keepdims=True) + 1e-12
+        nrm[(nrm * pos).sum(2) > 0] *= -1  # facing the camera
+        J = J + srgb_to_linear(rgb) * artificial_light(pos, nrm, np.eye(4), w.beta, power=fx.light_power,
+                                                       spot_power=fx.light_spot_power,
+                                                       offset_m=fx.light_offset_m)
+    J = np.clip(J, 0, 1).astype(np.float32)
+    rng_m = (filled * cam.range_per_z()).astype(np.float32)
+    out = water_image(J, rng_m, w, model=fx.model, forward_scatter=fx.forward_scatter)
+    image = camera_effects(out["image"], cam, fx, rng)
+    depth_out = np.where(valid, depth * a + b, 0.0).astype(np.float32)
+    t = out["transmission"]
+    return {"rgb": image, "depth": depth_out, "range": np.where(valid, rng_m, 0).astype(np.float32),
+            "transmission": np.where(valid[..., None], t, 0).astype(np.float32), "J": J, "camera": cam,
+            "water": w, "effects": fx, "depth_scale_a": a, "depth_offset_b_m": b}
+
+
+class RGBDSource:
+    """In-air frames of one dataset folder, loaded lazily and cycled through."""
+
+    def __init__(self, root):
+        self.dataset = open_dataset(root, require_depth=True)
+        self.root = self.dataset.root
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def load(self, index: int) -> tuple[Sample, Camera, bool]:
+        s = self.dataset.load(index % len(self.dataset))
+        cam, assumed = camera_for(self.dataset.intrinsics, s.depth.shape)
+        return s, cam, assumed
