@@ -58,6 +58,8 @@ _JERLOV_KD = {
 DEFAULT_LIGHT_DEPTH_M = 5.0
 DEFAULT_BRIGHTNESS = 0.5
 DEFAULT_FLATTEN = 0.3
+#: Probability of each Jerlov type (in JERLOV_TYPES order) when a water is drawn at random.
+RANDOM_WEIGHTS = (0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.08, 0.05, 0.03)
 
 
 def _vec3(x, name: str, *, lo: float | None = None, hi: float | None = None) -> np.ndarray:
@@ -187,21 +189,36 @@ def get_water(spec) -> WaterType:
     raise InputError(f"cannot make a water type from {spec!r}")
 
 
-def sample_water(rng: np.random.Generator, spec="random") -> WaterType:
+def sample_water(rng: np.random.Generator, spec="random", *,
+                 median_range_m: float | None = None) -> WaterType:
     """Draw a water for one rendering.
 
-    ``spec="random"`` picks a Jerlov type uniformly, a light depth of 1-20 m, a brightness of
-    0.2-0.8, a backscatter flattening 0-0.6, and scales beta by 0.7-1.4 (natural variation within
-    a type). A name keeps that type's beta and draws B_inf the same way; a WaterType or dict is
-    returned as it is.
+    ``spec="random"`` picks a Jerlov type with :data:`RANDOM_WEIGHTS` (clear and moderately
+    turbid water more often than the very turbid 5C-9C, in which little is visible beyond a few
+    metres), a light depth of up to 20 m, a brightness of 0.2-0.8, a backscatter flattening 0-0.6,
+    and scales beta by 0.6-1.3 (natural variation within a type). A name keeps that type's beta
+    and draws B_inf the same way; a WaterType or dict is returned as it is.
+
+    The light depth is at most 3 / max(beta) so that every channel of the daylight keeps >= e^-3 (5 %)
+    (deeper, B_inf turns into an implausibly saturated single colour).
+
+    With ``median_range_m`` (the median distance of the scene, m) a random water's beta scale is
+    instead drawn so that the optical depth of the clearest channel at that distance,
+    min(beta) * median_range_m, is uniform in [0.15, 2.5] (scale clipped to [0.25, 2]): the
+    scene is then neither invisible nor unattenuated. The scale is recorded in ``params``.
     """
     if isinstance(spec, (WaterType, dict)):
         return get_water(spec)
     name = str(spec)
     scale = 1.0
     if name.lower() == "random":
-        name = JERLOV_TYPES[int(rng.integers(len(JERLOV_TYPES)))]
-        scale = float(rng.uniform(0.7, 1.4))
-    return jerlov(name, light_depth_m=float(rng.uniform(1.0, 20.0)),
+        p = np.asarray(RANDOM_WEIGHTS, float)
+        name = JERLOV_TYPES[int(rng.choice(len(JERLOV_TYPES), p=p / p.sum()))]
+        scale = float(rng.uniform(0.6, 1.3))
+        if median_range_m is not None and median_range_m > 0:
+            tau = float(rng.uniform(0.15, 2.5))
+            scale = float(np.clip(tau / (min(_JERLOV_KD[name]) * median_range_m), 0.25, 2.0))
+    max_depth = 3.0 / (max(_JERLOV_KD[name]) * scale)
+    return jerlov(name, light_depth_m=float(rng.uniform(0.2, 1.0) * min(20.0, max_depth)),
                   brightness=float(rng.uniform(0.2, 0.8)), flatten=float(rng.uniform(0.0, 0.6)),
                   beta_scale=scale)

@@ -12,7 +12,8 @@ from ..errors import InputError
 from ..water import WaterType, sample_water
 from .camera import Camera, pose as make_pose
 from .raycast import rasterize, shade, to_camera
-from .render import Effects, artificial_light, camera_effects, daylight_colour, get_effects, lambert, water_image
+from .render import (Effects, artificial_light, camera_effects, daylight_colour, expose, get_effects, lambert,
+                     water_image)
 from .seabed import Mesh, Scene, make_scene
 
 VIEW_MODES = ("forward", "down")
@@ -61,7 +62,10 @@ def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: W
         ``rgb`` float32 HxWx3 linear [0, 1] (the camera image); ``depth`` float32 HxW z-depth (m,
         along the optical axis, 0 = open water); ``range`` float32 HxW distance along the ray
         (m, 0 = none); ``transmission`` float32 HxWx3 exp(-beta range) (0 = none); ``J`` scene
-        radiance before the water; ``albedo``; ``normal`` (world, unit, facing the camera);
+        radiance before the water (times the exposure gain, so it may exceed 1 where the image
+        clips); ``B`` (3,) the background light
+        in the image's units (B_inf times the exposure gain ``exposure_gain``), so that
+        I = J t + B (1 - t) holds for the simplified model before noise; ``albedo``; ``normal`` (world, unit, facing the camera);
         ``position`` (world, m); ``face`` int32 triangle index (-1 none; faces of ``extra`` come
         after the scene's); ``backscatter``.
     """
@@ -75,7 +79,8 @@ def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: W
     vc = to_camera(mesh.vertices, cam_to_world)
     depth, face, bary = rasterize(vc, mesh.faces, camera)
     pos, nrm, alb = shade(face, bary, depth, mesh.faces, mesh.vertices, normals, mesh.tint,
-                          mesh.materials, scene.textures, scene.tile_m, camera, atlas=scene.atlas)
+                          mesh.materials, scene.textures, scene.tile_m, camera,
+                          np.asarray(cam_to_world)[:3, 3], atlas=scene.atlas)
     valid = face >= 0
     # two-sided surfaces: the normal faces the camera
     view = np.asarray(cam_to_world, np.float64)[:3, 3][None, None] - pos
@@ -90,15 +95,27 @@ def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: W
     J = np.where(valid[..., None], np.clip(J, 0, 1), 0).astype(np.float32)
     rng_m = (depth * camera.range_per_z()).astype(np.float32)
     w = water_image(J, rng_m, water, model=effects.model, forward_scatter=effects.forward_scatter)
+    w, J, gain = expose(w, J, water, effects.exposure)
     rgb = camera_effects(w["image"], camera, effects, rng)
     return {"rgb": rgb, "depth": depth, "range": rng_m, "transmission": w["transmission"], "J": J,
-            "albedo": alb, "normal": nrm, "position": pos, "face": face,
-            "backscatter": w["backscatter"], "light_dir": ld}
+            "B": w["B"], "exposure_gain": gain, "albedo": alb, "normal": nrm, "position": pos,
+            "face": face, "backscatter": w["backscatter"], "light_dir": ld}
+
+
+def median_range(scene: Scene, camera: Camera, cam_to_world: np.ndarray, *, step: int = 8) -> float | None:
+    """Median distance (m) to the scene over a coarse grid of pixels (None if all miss)."""
+    small = Camera(width=max(1, camera.width // step), height=max(1, camera.height // step),
+                   fx=camera.fx / step, fy=camera.fy / step, cx=(camera.cx + 0.5) / step - 0.5,
+                   cy=(camera.cy + 0.5) / step - 0.5)
+    depth, _, _ = rasterize(to_camera(scene.mesh.vertices, cam_to_world), scene.mesh.faces, small)
+    r = (depth * small.range_per_z())[depth > 0]
+    return float(np.median(r)) if r.size else None
 
 
 def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="random",
                       effects="random", kind: str | None = None, mode: str | None = None,
-                      fov_deg: float | None = None, crops: list | None = None) -> dict:
+                      fov_deg: float | None = None, crops: list | None = None,
+                      visibility: bool = True) -> dict:
     """One random procedural seabed sample, reproducible from ``seed``.
 
     Parameters
@@ -111,6 +128,9 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     mode : "forward", "down" or None = random
     fov_deg : horizontal field of view, None = random in 50-80
     crops : in-air sRGB images to texture the "crop" material from
+    visibility : bool
+        With ``water="random"``, scale beta to the scene's median distance so that it is
+        neither invisible nor clear (see :func:`uwprior.water.sample_water`).
 
     Returns
     -------
@@ -123,13 +143,15 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     heading = float(rng.uniform(0, 360))
     scene = make_scene(rng, kind=kind, heading_deg=heading, crops=crops)
     cam, T, view = sample_view(rng, scene, size, mode=mode, fov_deg=fov_deg, heading_deg=heading)
-    w = sample_water(rng, water)
+    med = median_range(scene, cam, T) if visibility and isinstance(water, str) and water == "random" else None
+    w = sample_water(rng, water, median_range_m=med)
     fx = get_effects(effects, rng)
     out = render_view(scene, cam, T, w, fx, rng)
     out.update(camera=cam, pose=T, water=w, effects=fx, scene=scene)
     out["meta"] = frame_meta(seed=int(seed), kind="procedural", scene_kind=scene.kind, camera=cam, pose=T,
                              water=w, effects=fx, view=view, light_dir=out["light_dir"],
-                             valid_fraction=float((out["depth"] > 0).mean()))
+                             valid_fraction=float((out["depth"] > 0).mean()),
+                             B_image=out["B"], exposure_gain=out["exposure_gain"])
     return out
 
 

@@ -265,7 +265,7 @@ def _sample(atlas, m, level, offs, size0, s, t, out, wgt):
 
 @nb.njit(cache=True, nogil=True)
 def _shade(fid, b1, b2, depth, faces, vpos, vnrm, vtint, vmat, atlas, offs, size0, nlev,
-           tex_m, inv_f, pos, nrm, alb):
+           tex_m, inv_f, eye, pos, nrm, alb):
     h, w = fid.shape
     nm = vmat.shape[1]
     col = np.zeros(3, np.float64)
@@ -301,7 +301,13 @@ def _shade(fid, b1, b2, depth, faces, vpos, vnrm, vtint, vmat, atlas, offs, size
             tw2 = nrm[y, x, 2] ** 4 / ax
             for c in range(3):
                 col[c] = 0.0
-            footprint = depth[y, x] * inv_f  # metres per pixel at the surface
+            # metres per pixel on the surface, stretched by 1/cos of the viewing angle (clamped)
+            vx = pos[y, x, 0] - eye[0]
+            vy = pos[y, x, 1] - eye[1]
+            vz = pos[y, x, 2] - eye[2]
+            vl = np.sqrt(vx * vx + vy * vy + vz * vz) + 1e-12
+            cosv = abs(vx * nrm[y, x, 0] + vy * nrm[y, x, 1] + vz * nrm[y, x, 2]) / vl
+            footprint = depth[y, x] * inv_f / max(cosv, 0.25)
             for m in range(nm):
                 wm = wa * vmat[a, m] + wb * vmat[b, m] + wc * vmat[cc, m]
                 if wm < 0.02:
@@ -309,7 +315,7 @@ def _shade(fid, b1, b2, depth, faces, vpos, vnrm, vtint, vmat, atlas, offs, size
                 texel = tex_m[m] / size0
                 lev = 0
                 ratio = footprint / texel
-                while ratio > 2.0 and lev < nlev - 1:
+                while ratio > 1.0 and lev < nlev - 1:
                     ratio *= 0.5
                     lev += 1
                 px = pos[y, x, 0] / tex_m[m]
@@ -368,7 +374,7 @@ def _check_shade_inputs(face, bary, depth, faces, vpos, vnrm, vtint, vmat, textu
 
 def shade(face: np.ndarray, bary: np.ndarray, depth: np.ndarray, faces: np.ndarray,
           vertices: np.ndarray, normals: np.ndarray, tint: np.ndarray, materials: np.ndarray,
-          textures: np.ndarray, tile_m: np.ndarray, camera: Camera,
+          textures: np.ndarray, tile_m: np.ndarray, camera: Camera, eye,
           *, atlas=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Surface point, unit normal and albedo at every pixel hit by :func:`rasterize`.
 
@@ -386,6 +392,9 @@ def shade(face: np.ndarray, bary: np.ndarray, depth: np.ndarray, faces: np.ndarr
         One tileable texture per material, linear RGB.
     tile_m : (M,) float
         World size (m) of one texture tile.
+    camera : Camera
+    eye : (3,) float
+        Camera centre in world coordinates (m).
     atlas : tuple, optional
         A precomputed :func:`mip_atlas` of ``textures`` (reused across the frames of a scene).
 
@@ -398,7 +407,8 @@ def shade(face: np.ndarray, bary: np.ndarray, depth: np.ndarray, faces: np.ndarr
     -----
     Texture coordinates are triplanar (world y-z, x-z, x-y planes weighted by n^4), so steep
     walls are not smeared; the mip level follows the pixel footprint z / f so distant texture
-    is averaged, not aliased.
+    is averaged, not aliased: the level is the first whose texel is at least the pixel's
+    footprint on the surface, (z / f) / max(|cos(view, normal)|, 0.25).
     """
     faces = np.ascontiguousarray(faces, np.int32)
     vpos, vnrm = np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(normals, np.float64)
@@ -415,12 +425,12 @@ def shade(face: np.ndarray, bary: np.ndarray, depth: np.ndarray, faces: np.ndarr
     _shade(np.ascontiguousarray(face, np.int32), np.ascontiguousarray(bary[..., 0], np.float64),
            np.ascontiguousarray(bary[..., 1], np.float64), np.ascontiguousarray(depth, np.float64),
            faces, vpos, vnrm, vtint, vmat, at, offs, textures.shape[1], nlev, tex_m, inv_f,
-           pos, nrm, alb)
+           np.asarray(eye, np.float64).reshape(3), pos, nrm, alb)
     return pos, nrm, alb
 
 
 def shade_reference(face, bary, depth, faces, vertices, normals, tint, materials, textures,
-                    tile_m, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    tile_m, camera: Camera, eye) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Plain NumPy twin of :func:`shade` (vectorised over pixels, same sampling rules)."""
     faces = np.asarray(faces, np.int64)
     textures = np.asarray(textures, np.float32)
@@ -441,14 +451,16 @@ def shade_reference(face, bary, depth, faces, vertices, normals, tint, materials
     n = n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
     tw = n ** 4 / (n ** 4).sum(1, keepdims=True)
     mw = interp(materials)
-    foot = depth[hit].astype(np.float64) * 2.0 / (camera.fx + camera.fy)
+    view = p - np.asarray(eye, np.float64).reshape(1, 3)
+    cosv = np.abs((view * n).sum(1)) / (np.linalg.norm(view, axis=1) + 1e-12)
+    foot = depth[hit].astype(np.float64) * 2.0 / (camera.fx + camera.fy) / np.maximum(cosv, 0.25)
     col = np.zeros((len(f), 3))
     planes = ((1, 2), (0, 2), (0, 1))
     for m in range(textures.shape[0]):
         ratio = foot / (tile_m[m] / s0)
         lev = np.zeros(len(f), np.int64)
         for _ in range(nlev - 1):
-            more = (ratio > 2.0) & (lev < nlev - 1)
+            more = (ratio > 1.0) & (lev < nlev - 1)
             ratio = np.where(more, ratio * 0.5, ratio)
             lev += more
         for ax, (i, j) in enumerate(planes):

@@ -46,7 +46,9 @@ class Effects:
     ``vignetting`` the relative darkening at the image corner (0 = off); ``light_power`` the
     artificial light's irradiance at 1 m on axis (0 = off); ``daylight_tint`` how much the
     daylight reaching the scene is coloured by the water above (0 = white, 1 = the colour of
-    B_inf); ``quantize`` rounds to 8 bits.
+    B_inf); ``exposure`` is an auto-exposure target (0 = off): the whole image (hence J and B
+    alike, so the model still holds with B scaled) is multiplied by a gain g in [0.5, 4] that
+    brings its 97th percentile to ``exposure``; ``quantize`` rounds to 8 bits.
     """
 
     model: str = "simplified"
@@ -59,18 +61,19 @@ class Effects:
     light_offset_m: tuple = (0.0, 0.25, 0.0)
     daylight: float = 1.0
     daylight_tint: float = 0.0
+    exposure: float = 0.0
     quantize: bool = True
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise InputError(f"water model must be one of {MODELS}, got {self.model!r}")
         for name in ("forward_scatter", "noise_shot", "noise_read", "vignetting", "light_power",
-                     "daylight", "daylight_tint"):
+                     "daylight", "daylight_tint", "exposure"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise InputError(f"effect {name} must be >= 0, got {v}")
-        if self.vignetting >= 1 or self.daylight_tint > 1:
-            raise InputError("vignetting must be < 1 and daylight_tint <= 1")
+        if self.vignetting >= 1 or self.daylight_tint > 1 or self.exposure > 1:
+            raise InputError("vignetting must be < 1, daylight_tint and exposure <= 1")
 
     @classmethod
     def none(cls) -> "Effects":
@@ -89,8 +92,9 @@ class Effects:
                    light_power=float(rng.uniform(0.5, 3.0)) if light else 0.0,
                    light_spot_power=float(rng.uniform(1.0, 10.0)),
                    light_offset_m=tuple(float(v) for v in rng.uniform([-0.3, 0.0, 0.0], [0.3, 0.4, 0.1])),
-                   daylight=float(rng.uniform(0.05, 0.5)) if light else float(rng.uniform(0.6, 1.2)),
+                   daylight=float(rng.uniform(0.05, 0.5)) if light else float(rng.uniform(0.8, 1.6)),
                    daylight_tint=float(rng.uniform(0.0, 1.0)) if rng.random() < 0.5 else 0.0,
+                   exposure=float(rng.uniform(0.55, 0.95)) if rng.random() < 0.9 else 0.0,
                    quantize=True)
 
     def to_dict(self) -> dict:
@@ -199,6 +203,20 @@ def water_image(J: np.ndarray, range_m: np.ndarray, water: WaterType, *,
         direct = _forward_scatter(direct, r, forward_scatter)
     return {"image": np.clip(direct + back, 0.0, 1.0).astype(np.float32), "transmission": t,
             "backscatter": back.astype(np.float32)}
+
+
+def expose(result: dict, J: np.ndarray, water: WaterType, target: float) -> tuple[dict, np.ndarray, float]:
+    """Auto-exposure: scale the image of :func:`water_image` (and J, backscatter and B_inf
+    with it) by g in [0.5, 4] so that its 97th percentile becomes ``target``. Returns
+    (result with ``B`` = g B_inf added, g J, g). ``target`` 0 = off (g = 1)."""
+    g = 1.0
+    if target > 0:
+        g = float(np.clip(target / max(float(np.percentile(result["image"], 97)), 1e-6), 0.5, 4.0))
+    out = dict(result)
+    out["image"] = np.clip(result["image"] * g, 0, 1).astype(np.float32)
+    out["backscatter"] = (result["backscatter"] * g).astype(np.float32)
+    out["B"] = (water.B_inf * g).astype(np.float32)
+    return out, (J * g).astype(np.float32), g
 
 
 def _forward_scatter(direct: np.ndarray, range_m: np.ndarray, k: float) -> np.ndarray:

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..io import Sample, open_dataset
 from ..water import WaterType, sample_water
 from .camera import Camera
-from .render import Effects, artificial_light, camera_effects, daylight_colour, get_effects, water_image
+from .render import artificial_light, camera_effects, daylight_colour, expose, get_effects, water_image
 from .seabed import srgb_to_linear
 
 NEAR_M, FAR_M = 0.5, 20.0       # where the mapped depth lands
@@ -87,7 +87,7 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
     Returns
     -------
     dict with ``rgb`` (linear), ``depth`` (mapped z-depth, m, 0 = invalid), ``range``,
-    ``transmission``, ``J``, ``camera``, ``water``, ``effects``, ``depth_scale_a``,
+    ``transmission``, ``J`` and ``B`` (both times the exposure gain), ``exposure_gain``, ``camera``, ``water``, ``effects``, ``depth_scale_a``,
     ``depth_offset_b_m``.
     """
     rgb, depth, cam = _fit(np.asarray(rgb_srgb, np.float32), np.asarray(depth_m, np.float32), camera, size)
@@ -113,12 +113,14 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
     J = np.clip(J, 0, 1).astype(np.float32)
     rng_m = (filled * cam.range_per_z()).astype(np.float32)
     out = water_image(J, rng_m, w, model=fx.model, forward_scatter=fx.forward_scatter)
+    out, J, gain = expose(out, J, w, fx.exposure)
     image = camera_effects(out["image"], cam, fx, rng)
     depth_out = np.where(valid, depth * a + b, 0.0).astype(np.float32)
     t = out["transmission"]
     return {"rgb": image, "depth": depth_out, "range": np.where(valid, rng_m, 0).astype(np.float32),
-            "transmission": np.where(valid[..., None], t, 0).astype(np.float32), "J": J, "camera": cam,
-            "water": w, "effects": fx, "depth_scale_a": a, "depth_offset_b_m": b}
+            "transmission": np.where(valid[..., None], t, 0).astype(np.float32), "J": J, "B": out["B"],
+            "exposure_gain": gain, "camera": cam, "water": w, "effects": fx, "depth_scale_a": a,
+            "depth_offset_b_m": b}
 
 
 class RGBDSource:

@@ -409,14 +409,21 @@ class Scene:
             self._atlas = mip_atlas(self.textures)
         return self._atlas
 
-    def ground(self, x: float, y: float) -> float:
-        """Top of the scene under (x, y): terrain height, or the top of an obstacle there."""
-        z = float(self.terrain.height(np.array([x]), np.array([y]))[0])
-        for ox, oy, oz, r in self.obstacles:
-            d2 = (x - ox) ** 2 + (y - oy) ** 2
-            if d2 < r * r:
-                z = max(z, oz + np.sqrt(r * r - d2))
-        return z
+    def ground(self, x: float, y: float, *, radius: float = 0.3) -> float:
+        """Highest point of the scene within ``radius`` (m) of (x, y), seen from above: the
+        mesh is z-buffered by a narrow 7x7-pixel camera looking straight down, so rocks, walls
+        and overhangs count exactly. Falls back to the terrain height where nothing is hit."""
+        from .camera import Camera, pose
+        from .raycast import rasterize, to_camera
+
+        z_terrain = float(self.terrain.height(np.array([x]), np.array([y]))[0])
+        top = float(self.mesh.vertices[:, 2].max()) + 1.0
+        h = max(top - z_terrain, 1.0)
+        cam = Camera.from_fov((7, 7), float(np.degrees(2 * np.arctan(radius / h))))
+        T = pose((x, y, top), 0.0, 90.0)
+        depth, _, _ = rasterize(to_camera(self.mesh.vertices, T), self.mesh.faces, cam)
+        hit = depth > 0
+        return float(top - depth[hit].min()) if hit.any() else z_terrain
 
 
 def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3, -3), (3, 3)),
@@ -459,7 +466,7 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
 
     def place_rocks(count, size_lo, size_hi, spread, ahead, level):
         for _ in range(count):
-            r = rng.uniform(size_lo, size_hi) * (rng.pareto(3.0) * 0.5 + 1)
+            r = rng.uniform(size_lo, size_hi) * min(rng.pareto(3.0) * 0.5 + 1, 2.5)
             pos = centre + fwd * rng.uniform(-spread * 0.3, spread) * ahead + side * rng.normal(0, spread * 0.5)
             pos = pos + rng.normal(0, spread * 0.3, 2) * (1 - ahead)
             sz = np.array([r * rng.uniform(0.7, 1.4), r * rng.uniform(0.7, 1.4), r * rng.uniform(0.4, 0.9)])

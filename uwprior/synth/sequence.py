@@ -113,5 +113,6 @@ def render_sequence(seed: int, n_frames: int = 5, size: tuple[int, int] = (240, 
         out["meta"] = frame_meta(seed=int(seed), kind="sequence", scene_kind=scene.kind, camera=cam,
                                  pose=poses[k], water=w, effects=fx, frame=k, light_dir=light,
                                  speed_m=speed_m, fish=bool(fish),
-                                 valid_fraction=float((out["depth"] > 0).mean()))
+                                 valid_fraction=float((out["depth"] > 0).mean()),
+                                 B_image=out["B"], exposure_gain=out["exposure_gain"])
         yield out

@@ -1,0 +1,178 @@
+"""``uwdepth simulate``: synthetic underwater data with exact ground truth, or a teaching figure.
+
+Data: ``--procedural N`` (N independent procedural seabed views), ``--sequence N`` (one camera
+path of N frames with ``poses.txt``) or ``--rgbd DIR`` (the in-air RGB-D frames of a dataset
+folder rendered in water), written to ``--out DIR`` in the dataset-folder layout (``rgb/``,
+``depth/`` float32 TIFF z-depth in metres, ``transmission/``, ``meta/``, ``dataset.json``).
+
+Figure: ``--teach IMAGE --depth DEPTH --out FILE.png``: one scene at several distances in several
+water types, transmission per channel against distance, and the attenuation degree AD against
+depth (the idea behind ULAD-Depth's Fig. 2).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+HELP = "render synthetic underwater data (procedural seabed, sequences, RGB-D) or a teaching figure"
+
+
+def add_arguments(p) -> None:
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--procedural", type=int, metavar="N", help="N independent procedural seabed views")
+    src.add_argument("--sequence", type=int, metavar="N", help="one camera sequence of N frames (with poses.txt)")
+    src.add_argument("--rgbd", metavar="DIR", help="in-air RGB-D dataset folder to render in water")
+    src.add_argument("--teach", metavar="IMAGE", help="in-air image for the teaching figure (needs --depth)")
+    p.add_argument("--out", required=True, help="output dataset folder (or FILE.png with --teach)")
+    p.add_argument("--water", default="random",
+                   help="Jerlov type I, IA, IB, II, III, 1C, 3C, 5C, 7C, 9C, or 'random' (default); "
+                        "with --teach a comma-separated list")
+    p.add_argument("--beta", metavar="R,G,B", help="custom attenuation (1/m); needs --binf, replaces --water")
+    p.add_argument("--binf", metavar="R,G,B", help="custom background light B_inf in [0, 1]")
+    p.add_argument("--n", type=int, default=None, help="--rgbd: number of frames (default: every frame once)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; everything is reproducible (default 0)")
+    p.add_argument("--size", default="240x320", help="HxW of the frames (default 240x320; --rgbd: 'native' keeps it)")
+    p.add_argument("--effects", default="random", choices=("random", "none", "default"),
+                   help="camera/water effects: random per frame (default), none, or the defaults "
+                        "(water only, 8-bit rounding)")
+    p.add_argument("--model", choices=("simplified", "revised"), default=None,
+                   help="force the image formation model (default: as --effects draws it)")
+    p.add_argument("--kind", default=None, help="procedural scene kind: rocks, boulders, canyon, wall, reef, "
+                                                "pilings, flat (default random)")
+    p.add_argument("--mode", choices=("forward", "down"), default=None, help="camera looks forward or down")
+    p.add_argument("--fish", action="store_true", help="--sequence: add a moving fish and moving/ masks")
+    p.add_argument("--speed", type=float, default=0.15, help="--sequence: metres between frames (default 0.15)")
+    p.add_argument("--crops", metavar="DIR", help="folder of in-air images whose crops texture the seabed")
+    p.add_argument("--encoding", choices=("linear", "srgb"), default="linear",
+                   help="8-bit RGB encoding: linear light (default, matches the model) or sRGB")
+    p.add_argument("--no-transmission", action="store_true", help="do not write transmission/")
+    p.add_argument("--depth", metavar="DEPTH", help="--teach: depth map of IMAGE (metres or integer + --depth-scale)")
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="--teach: integer depth / scale = metres (default: from the folder's dataset.json)")
+    p.add_argument("--distances", default="1,3,6,12", help="--teach: median scene distances in metres")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+
+
+def _size(spec: str, allow_native: bool):
+    from uwprior.errors import InputError
+
+    if allow_native and spec == "native":
+        return None
+    try:
+        h, w = (int(v) for v in spec.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size must be HxW like 240x320, got {spec!r}") from None
+    if h < 8 or w < 8 or h > 4096 or w > 4096:
+        raise InputError(f"--size must be between 8 and 4096 pixels per side, got {spec!r}")
+    return h, w
+
+
+def _floats(spec: str, name: str, n: int | None = 3) -> list:
+    from uwprior.errors import InputError
+
+    try:
+        vals = [float(v) for v in spec.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"{name} must be comma-separated numbers, got {spec!r}") from None
+    if n is not None and len(vals) not in (1, n):
+        raise InputError(f"{name} needs 1 or {n} values, got {spec!r}")
+    return vals
+
+
+def _water(args):
+    from uwprior.errors import InputError
+    from uwprior.water import custom, get_water
+
+    if args.beta or args.binf:
+        if not (args.beta and args.binf):
+            raise InputError("--beta and --binf go together")
+        w = custom(_floats(args.beta, "--beta"), _floats(args.binf, "--binf"))
+        return {"beta": w.beta.tolist(), "B_inf": w.B_inf.tolist()}
+    if args.water.lower() == "random":
+        return "random"
+    get_water(args.water)  # validate the name now, before any work
+    return args.water
+
+
+def _teach_depth_scale(args):
+    if args.depth_scale is not None:
+        return args.depth_scale
+    meta = Path(args.depth).resolve().parent.parent / "dataset.json"
+    if meta.is_file():
+        try:
+            return json.loads(meta.read_text()).get("depth_scale")
+        except json.JSONDecodeError:
+            return None
+    return None
+
+
+def _run_teach(args) -> int:
+    from uwprior.errors import InputError
+    from uwprior.io import check_writable, read_depth, read_rgb
+    from uwprior.synth.teach import teaching_figure
+
+    if not args.depth:
+        raise InputError("--teach needs --depth DEPTH (the depth map of the image)")
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise InputError(f"--teach writes a PNG figure; --out must end in .png, got {out}")
+    check_writable([out], overwrite=args.overwrite)
+    rgb = read_rgb(args.teach)
+    depth = read_depth(args.depth, scale=_teach_depth_scale(args))
+    waters = [w.strip() for w in args.water.split(",") if w.strip()]
+    if waters == ["random"]:
+        waters = None
+    teaching_figure(rgb, depth, out, waters=waters, distances_m=_floats(args.distances, "--distances", None),
+                    overwrite=args.overwrite)
+    print(f"wrote {out}")
+    return 0
+
+
+def run(args) -> int:
+    from uwprior.errors import InputError
+    from uwprior.synth import write_dataset
+
+    if args.teach:
+        return _run_teach(args)
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise InputError(f"{out}: exists (pass --overwrite to replace it)")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    water = _water(args)
+    effects = args.effects
+    if args.model is not None:
+        import numpy as np
+
+        from uwprior.synth.render import Effects
+
+        if effects == "random":
+            raise InputError("--model needs --effects none or default (random effects draw the model per frame)")
+        base = Effects.none() if effects == "none" else Effects()
+        effects = dict(base.to_dict(), model=args.model)
+        effects["light_offset_m"] = tuple(np.asarray(effects["light_offset_m"]).tolist())
+    if args.kind is not None:
+        from uwprior.synth.seabed import SCENE_KINDS
+
+        if args.kind not in SCENE_KINDS:
+            raise InputError(f"--kind must be one of {', '.join(SCENE_KINDS)}, got {args.kind!r}")
+    if args.speed <= 0:
+        raise InputError(f"--speed must be > 0, got {args.speed}")
+    common = dict(water=water, effects=effects, seed=args.seed, encoding=args.encoding,
+                  transmission=not args.no_transmission, crops_dir=args.crops, scene_kind=args.kind,
+                  mode=args.mode, overwrite=args.overwrite, progress=True)
+    if args.procedural is not None:
+        path = write_dataset(out, kind="procedural", n=args.procedural, size=_size(args.size, False), **common)
+        n = args.procedural
+    elif args.sequence is not None:
+        path = write_dataset(out, kind="sequence", n=args.sequence, size=_size(args.size, False), fish=args.fish,
+                             speed_m=args.speed, **common)
+        n = args.sequence
+    else:
+        from uwprior.io import open_dataset
+
+        n = args.n if args.n is not None else len(open_dataset(args.rgbd, require_depth=True))
+        path = write_dataset(out, kind="rgbd", n=n, size=_size(args.size, True), rgbd_dir=args.rgbd, **common)
+    print(f"wrote {n} frame(s) to {path}")
+    return 0

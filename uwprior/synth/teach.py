@@ -1,0 +1,162 @@
+"""A lecture figure: what water does to an image, and why colour tells distance.
+
+Panels: (a) one in-air scene moved to several distances in several Jerlov water types (the
+simplified model, ULAD-Depth Eq. 1-2); (b) transmission t_c = exp(-beta_c d) per channel against
+distance; (c) the mean attenuation degree AD (ULAD-Depth Eq. 3) of the rendered scene against its
+distance -- it grows with distance, which is the idea behind ULAD-Depth's Fig. 2; (d) AD per
+pixel against true depth for one rendering, with the Spearman rank correlation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..formation import render
+from ..io import atomic_write, check_depth, valid_mask
+from ..priors.ulad import attenuation_degree
+from ..water import jerlov
+from .seabed import linear_to_srgb, srgb_to_linear
+
+DEFAULT_WATERS = ("I", "III", "3C", "7C")
+DEFAULT_DISTANCES_M = (1.0, 3.0, 6.0, 12.0)
+AD_PATCH = 15  # ULAD-Depth's patch for the minima of Eq. 3
+
+
+def extreme_colour(J: np.ndarray, *, patch: int = AD_PATCH) -> np.ndarray:
+    """bool HxW: pixels whose in-air patch is near white (min channel > 0.6), near black (max
+    channel < 0.03) or vivid (channel spread > 0.3), all in linear radiance over a ``patch``
+    neighbourhood -- where AD says more about the object's colour than about the water."""
+    import cv2
+
+    k = np.ones((patch, patch), np.uint8)
+    lo = cv2.erode(J.min(axis=2), k)
+    hi = cv2.dilate(J.max(axis=2), k)
+    spread = cv2.dilate(J.max(axis=2) - J.min(axis=2), k)
+    return (lo > 0.6) | (hi < 0.03) | (spread > 0.3)
+
+
+def _scaled(depth: np.ndarray, valid: np.ndarray, median_m: float) -> np.ndarray:
+    d = depth * (median_m / float(np.median(depth[valid])))
+    return np.where(valid, d, median_m).astype(np.float32)  # holes at the median for display only
+
+
+def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, waters=None,
+                    distances_m=None, overwrite: bool = False, dpi: int = 110) -> Path:
+    """Write the teaching figure for an in-air image and its depth.
+
+    Parameters
+    ----------
+    rgb_srgb : float32 HxWx3
+        In-air image, sRGB-encoded, [0, 1] (decoded to linear radiance J here).
+    depth_m : float32 HxW
+        Its depth (any metric scale, 0 = invalid); the scene is rescaled so its median depth is
+        each of ``distances_m`` in turn, keeping its relative shape.
+    waters : list of Jerlov names, default ("I", "III", "3C", "7C")
+    distances_m : list of float, default (1, 3, 6, 12)
+    out_png : path of the PNG to write (atomically; refused if it exists unless ``overwrite``)
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.stats import spearmanr
+
+    depth = check_depth(depth_m)
+    rgb = np.asarray(rgb_srgb, np.float32)
+    if rgb.shape[:2] != depth.shape:
+        raise InputError(f"image {rgb.shape[:2]} and depth {depth.shape} differ in size")
+    valid = valid_mask(depth)
+    if valid.mean() < 0.05:
+        raise InputError("depth map has fewer than 5 % valid pixels")
+    waters = [jerlov(w) for w in (waters or DEFAULT_WATERS)]
+    dists = [float(d) for d in (distances_m or DEFAULT_DISTANCES_M)]
+    if not dists or min(dists) <= 0:
+        raise InputError(f"distances must be > 0 m, got {dists}")
+    # keep the figure light: work on at most 240 rows
+    step = max(1, int(np.ceil(rgb.shape[0] / 240)))
+    J = srgb_to_linear(rgb[::step, ::step])
+    depth, valid = depth[::step, ::step], valid[::step, ::step]
+
+    nw, nd = len(waters), len(dists)
+    aspect = J.shape[0] / J.shape[1]
+    fig = plt.figure(figsize=(2.2 * (nd + 1), 2.2 * aspect * nw + 3.4))
+    gs = fig.add_gridspec(nw + 1, nd + 1, height_ratios=[1] * nw + [1.6])
+    ax = fig.add_subplot(gs[0, 0])
+    ax.imshow(linear_to_srgb(J))
+    ax.set_title("in air", fontsize=9)
+    ax.axis("off")
+    for i, w in enumerate(waters):
+        for j, d in enumerate(dists):
+            I = render(J, _scaled(depth, valid, d), w.beta, w.B_inf)
+            a = fig.add_subplot(gs[i, j + 1])
+            a.imshow(linear_to_srgb(I))
+            a.set_xticks([])
+            a.set_yticks([])
+            if i == 0:
+                a.set_title(f"median {d:g} m", fontsize=9)
+            if j == 0:
+                a.set_ylabel(f"Jerlov {w.name}", fontsize=9)
+    for i in range(1, nw):
+        fig.add_subplot(gs[i, 0]).axis("off")
+
+    r = np.linspace(0, 20, 200)
+    styles = ["-", "--", ":", "-."]
+    ax_t = fig.add_subplot(gs[nw, 0:max(1, (nd + 1) // 3)])
+    for k, w in enumerate(waters):
+        t = w.transmission(r)
+        for c, col in enumerate(("tab:red", "tab:green", "tab:blue")):
+            ax_t.plot(r, t[:, c], styles[k % 4], color=col, lw=1.2, label=f"{w.name}" if c == 0 else None)
+    ax_t.set_xlabel("distance d (m)")
+    ax_t.set_ylabel("t = exp(-beta d)")
+    ax_t.set_title("(b) transmission per channel", fontsize=9)
+    ax_t.legend(fontsize=7, title="colour: channel\nline: type", title_fontsize=7)
+
+    c0 = max(1, (nd + 1) // 3)
+    c1 = max(c0 + 1, 2 * (nd + 1) // 3)
+    ax_ad = fig.add_subplot(gs[nw, c0:c1])
+    dgrid = np.geomspace(0.3, 20, 14)
+    for k, w in enumerate(waters):
+        mean_ad = [float(attenuation_degree(render(J, _scaled(depth, valid, d), w.beta, w.B_inf),
+                                            patch=AD_PATCH)[valid].mean()) for d in dgrid]
+        ax_ad.plot(dgrid, mean_ad, styles[k % 4], color="k", lw=1.2, label=w.name)
+    ax_ad.set_xscale("log")
+    ax_ad.set_xlabel("median scene distance (m)")
+    ax_ad.set_ylabel("mean AD")
+    ax_ad.set_title("(c) attenuation degree grows with distance", fontsize=9)
+    ax_ad.legend(fontsize=7)
+
+    ax_sc = fig.add_subplot(gs[nw, c1:])
+    w = waters[min(1, nw - 1)]
+    d = _scaled(depth, valid, dists[min(1, nd - 1)])
+    ad = attenuation_degree(render(J, d, w.beta, w.B_inf), patch=AD_PATCH)
+    # ULAD-Depth's stated limitation (Sec. III-A, Fig. 2): white, black and vivid objects
+    odd = extreme_colour(J)
+    for group, colour, label in ((valid & ~odd, "k", "other"), (valid & odd, "tab:red", "white/black/vivid")):
+        sel = np.flatnonzero(group.ravel())
+        if sel.size < 3:
+            continue
+        rho = float(spearmanr(d.ravel()[sel], ad.ravel()[sel]).statistic)
+        sel = sel[:: max(1, sel.size // 3000)]
+        ax_sc.scatter(d.ravel()[sel], ad.ravel()[sel], s=2, alpha=0.3, color=colour,
+                      label=f"{label}: Spearman {rho:.2f}")
+    ax_sc.set_xlabel("true depth (m)")
+    ax_sc.set_ylabel("AD per pixel")
+    ax_sc.set_title(f"(d) AD vs depth, Jerlov {w.name}", fontsize=9)
+    ax_sc.legend(fontsize=7, markerscale=4)
+
+    fig.suptitle("(a) the same scene in water: I = J t + B(1 - t), t = exp(-beta d) (ULAD-Depth Eq. 1-2); "
+                 "AD = |(R-G, R-B)| of patch minima (Eq. 3)", fontsize=9)
+    fig.tight_layout()
+    out = Path(out_png)
+
+    def write(tmp):
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+    try:
+        atomic_write(out, write, overwrite=overwrite)
+    finally:
+        plt.close(fig)
+    return out
