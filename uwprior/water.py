@@ -123,6 +123,16 @@ def _flatten(beta: np.ndarray, s: float) -> np.ndarray:
     return ((1.0 - s) * beta + s * beta.mean()).astype(np.float32)
 
 
+def _key(name) -> str:
+    key = str(name).strip().upper()
+    if len(key) == 2 and key[0] == "C" and key[1].isdigit():
+        key = key[1] + "C"
+    if key not in _JERLOV_KD:
+        raise InputError(f"unknown water type {name!r}; choose from {', '.join(JERLOV_TYPES)}, "
+                         "'random' or give beta and B_inf")
+    return key
+
+
 def jerlov(name: str, *, light_depth_m: float = DEFAULT_LIGHT_DEPTH_M,
            brightness: float = DEFAULT_BRIGHTNESS, flatten: float = DEFAULT_FLATTEN,
            beta_scale: float = 1.0) -> WaterType:
@@ -141,12 +151,7 @@ def jerlov(name: str, *, light_depth_m: float = DEFAULT_LIGHT_DEPTH_M,
     beta_scale : float
         Multiplies the table's beta (natural variation within a type); 1 = the table.
     """
-    key = str(name).strip().upper()
-    if len(key) == 2 and key[0] == "C" and key[1].isdigit():
-        key = key[1] + "C"
-    if key not in _JERLOV_KD:
-        raise InputError(f"unknown water type {name!r}; choose from {', '.join(JERLOV_TYPES)}, "
-                         "'random' or give beta and B_inf")
+    key = _key(name)
     if not light_depth_m >= 0:
         raise InputError(f"light_depth_m must be >= 0, got {light_depth_m}")
     if not 0 < brightness <= 1:
@@ -218,6 +223,7 @@ def sample_water(rng: np.random.Generator, spec="random", *,
         if median_range_m is not None and median_range_m > 0:
             tau = float(rng.uniform(0.15, 2.5))
             scale = float(np.clip(tau / (min(_JERLOV_KD[name]) * median_range_m), 0.25, 2.0))
+    name = _key(name)
     max_depth = 3.0 / (max(_JERLOV_KD[name]) * scale)
     return jerlov(name, light_depth_m=float(rng.uniform(0.2, 1.0) * min(20.0, max_depth)),
                   brightness=float(rng.uniform(0.2, 0.8)), flatten=float(rng.uniform(0.0, 0.6)),

@@ -170,6 +170,11 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         raise InputError(f"size must be (H, W) with both >= 8, got {size}")
     if size is None and kind != "rgbd":
         raise InputError("size=None (keep the frame size) is only for kind='rgbd'")
+    from ..water import sample_water
+    from .render import get_effects
+
+    sample_water(np.random.default_rng(0), water)  # refuse a bad water or effects before any work
+    get_effects(effects, np.random.default_rng(0))
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise InputError(f"{out}: exists (pass --overwrite to replace it)")

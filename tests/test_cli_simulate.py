@@ -1,0 +1,63 @@
+"""Tests for ``uwdepth simulate``: each source writes a readable folder; bad input is one line
+and exit 2 with nothing written."""
+
+from pathlib import Path
+
+import pytest
+
+from uwdepth.cli.main import main
+from uwprior.io import open_dataset
+
+SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
+
+
+def test_procedural_and_sequence(tmp_path, capsys):
+    assert main(["simulate", "--procedural", "2", "--size", "24x32", "--out", str(tmp_path / "p")]) == 0
+    assert len(open_dataset(tmp_path / "p")) == 2
+    assert main(["simulate", "--sequence", "3", "--size", "24x32", "--water", "3C", "--fish",
+                 "--effects", "none", "--out", str(tmp_path / "s")]) == 0
+    assert (tmp_path / "s" / "poses.txt").read_text().count("\n") == 3
+    assert "wrote 3 frame(s)" in capsys.readouterr().out
+
+
+def test_rgbd_custom_water_and_model(tmp_path):
+    assert main(["simulate", "--rgbd", str(SAMPLES / "inair"), "--size", "24x32", "--beta", "0.5,0.1,0.08",
+                 "--binf", "0.05,0.3,0.4", "--effects", "default", "--model", "revised",
+                 "--out", str(tmp_path / "r")]) == 0
+    ds = open_dataset(tmp_path / "r")
+    assert len(ds) == 1 and ds.meta["water"]["name"] == "custom"
+
+
+def test_teach(tmp_path):
+    out = tmp_path / "fig.png"
+    assert main(["simulate", "--teach", str(SAMPLES / "inair" / "rgb" / "1.png"), "--depth",
+                 str(SAMPLES / "inair" / "depth" / "1.png"), "--water", "I,7C", "--distances", "2,8",
+                 "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--procedural", "2", "--water", "IV"], "unknown water type"),
+    (["--procedural", "2", "--size", "big"], "--size"),
+    (["--procedural", "0"], "at least 1"),
+    (["--procedural", "1", "--beta", "0.1,0.2,0.3"], "--beta and --binf"),
+    (["--procedural", "1", "--kind", "volcano"], "--kind"),
+    (["--procedural", "1", "--model", "revised"], "--model"),
+    (["--rgbd", "/nonexistent/folder"], "no such dataset folder"),
+    (["--teach", "x.png"], "--depth"),
+])
+def test_bad_input_one_line_exit_2(tmp_path, capsys, args, msg):
+    out = tmp_path / ("o.png" if "--teach" in args else "o")
+    assert main(["simulate", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_refuses_overwrite(tmp_path, capsys):
+    (tmp_path / "o").mkdir()
+    assert main(["simulate", "--procedural", "1", "--size", "16x16", "--out", str(tmp_path / "o")]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["simulate", "--procedural", "1", "--size", "16x16", "--out", str(tmp_path / "o"),
+                 "--overwrite"]) == 0

@@ -1,0 +1,104 @@
+"""Tests for uwprior.synth.dataset and rgbd: folder layout readable by open_dataset, stated
+units, reproducibility, atomic writing, RGB-D depth mapping."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uwprior.errors import InputError
+from uwprior.io import open_dataset, read_depth, read_rgb
+from uwprior.synth import read_frame_meta, read_poses, write_dataset
+from uwprior.synth.rgbd import FAR_M, NEAR_M, depth_mapping, render_rgbd
+from uwprior.synth.camera import Camera
+
+SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
+SIZE = (32, 40)
+
+
+def test_procedural_folder(tmp_path):
+    out = write_dataset(tmp_path / "p", kind="procedural", n=3, seed=5, size=SIZE)
+    ds = open_dataset(out)
+    assert len(ds) == 3 and ds.stems == ["000000", "000001", "000002"]
+    meta = json.loads((out / "dataset.json").read_text())
+    assert meta["depth_units"] == "m" and meta["depth_kind"] == "z" and meta["rgb_encoding"] == "linear"
+    assert "range along" in meta["transmission_distance"]
+    s = ds.load(1)
+    assert s.rgb.shape == SIZE + (3,) and s.depth.dtype == np.float32
+    fm = read_frame_meta(out, "000001")
+    assert set(fm["water"]) >= {"name", "beta_per_m", "B_inf"} and len(fm["B_image"]) == 3
+    # transmission written = exp(-beta * range), range = z * |ray|
+    t = read_rgb(out / "transmission" / "000001.png")
+    cam = Camera(**{k: fm["intrinsics"][k] for k in ("width", "height", "fx", "fy", "cx", "cy")})
+    r = s.depth * cam.range_per_z()
+    expect = np.exp(-r[..., None] * np.array(fm["water"]["beta_per_m"]))
+    valid = s.depth > 0
+    np.testing.assert_allclose(t[valid], expect[valid], atol=2e-4)
+    assert np.all(t[~valid] == 0)
+    assert not list(tmp_path.glob(".p.*"))  # no temporary folders left
+
+
+def test_reproducible_and_refuses_overwrite(tmp_path):
+    a = write_dataset(tmp_path / "a", n=2, seed=9, size=SIZE)
+    b = write_dataset(tmp_path / "b", n=2, seed=9, size=SIZE)
+    for sub in ("rgb/000001.png", "depth/000001.tif"):
+        assert (a / sub).read_bytes() == (b / sub).read_bytes()
+    with pytest.raises(InputError, match="exists"):
+        write_dataset(a, n=1, seed=1, size=SIZE)
+    write_dataset(a, n=1, seed=1, size=SIZE, overwrite=True)
+    assert len(open_dataset(a)) == 1
+
+
+def test_failure_leaves_nothing(tmp_path):
+    with pytest.raises(InputError):
+        write_dataset(tmp_path / "x", kind="rgbd", n=2, rgbd_dir=tmp_path / "missing", size=SIZE)
+    with pytest.raises(InputError):
+        write_dataset(tmp_path / "y", kind="procedural", n=2, water="IV", size=SIZE)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError):
+        write_dataset(tmp_path / "z", kind="bogus")
+    with pytest.raises(InputError):
+        write_dataset(tmp_path / "z", n=0)
+
+
+def test_sequence_folder(tmp_path):
+    out = write_dataset(tmp_path / "s", kind="sequence", n=3, seed=2, size=SIZE, fish=True, water="III",
+                        encoding="srgb")
+    meta = json.loads((out / "dataset.json").read_text())
+    assert meta["rgb_encoding"] == "srgb" and "poses.txt" in meta["poses"]
+    assert meta["intrinsics"]["fx"] > 0 and meta["water"]["name"] == "III"
+    poses = read_poses(out / "poses.txt")
+    assert poses.shape == (3, 4, 4)
+    np.testing.assert_allclose(poses[2], np.array(read_frame_meta(out, "000002")["pose_cam_to_world"]), atol=1e-6)
+    assert len(list((out / "moving").glob("*.png"))) == 3
+
+
+def test_rgbd_folder_from_samples(tmp_path):
+    out = write_dataset(tmp_path / "r", kind="rgbd", n=2, seed=0, size=(48, 64), rgbd_dir=SAMPLES / "inair")
+    ds = open_dataset(out)
+    fm = read_frame_meta(out, "000000")
+    src = read_depth(SAMPLES / "inair" / "depth" / "1.png", scale=5000)
+    d = ds.load(0).depth
+    assert fm["source_stem"] == "1" and fm["intrinsics_assumed"] is False
+    assert (d == 0).any() == (src == 0).any()  # holes stay holes
+    v = d[d > 0]
+    assert v.min() >= NEAR_M * 0.5 and np.percentile(v, 99) <= FAR_M * 1.05
+    assert ds.intrinsics["fx"] == pytest.approx(520.9 * 64 / 640, rel=1e-3)
+
+
+def test_depth_mapping_and_render_rgbd():
+    rng = np.random.default_rng(0)
+    depth = np.linspace(0.8, 4.0, 200, dtype=np.float32).reshape(10, 20)
+    for _ in range(20):
+        a, b = depth_mapping(rng, depth)
+        lo, hi = a * np.percentile(depth, 1) + b, a * np.percentile(depth, 99) + b
+        assert NEAR_M * 0.99 <= lo and hi <= FAR_M * 1.0001 and a > 0 and 0 <= b <= 3.0
+    rgb = rng.uniform(0, 1, (10, 20, 3)).astype(np.float32)
+    depth[0, :5] = 0
+    out = render_rgbd(rgb, depth, rng, camera=Camera.from_fov((10, 20), 60), water="II", effects="none")
+    assert np.all(out["depth"][0, :5] == 0) and np.all(out["depth"][1:] > 0)
+    np.testing.assert_allclose(out["depth"][1:], depth[1:] * out["depth_scale_a"] + out["depth_offset_b_m"],
+                               rtol=1e-5)
+    with pytest.raises(InputError):
+        depth_mapping(rng, np.zeros((4, 4), np.float32))
