@@ -100,9 +100,15 @@ def beta_ratio_maps(img, idx, b, eps):
 
 
 # ------------------------------------------------------------------ kernels of the classical priors
-# All take C-contiguous float32 arrays; small per-channel parameters are float32 (3,) arrays so
-# that the arithmetic stays in float32 and matches the NumPy twins in uwprior.reference bit for bit
-# wherever a result feeds a discrete choice (top-k, argmin).
+# Conventions: images are C-contiguous float32 HxWx3 and are walked as one flat array with the
+# three channels unrolled (4x faster than a nested loop over channels, which LLVM cannot
+# vectorise); small per-channel parameters are float32 (3,) arrays, so the arithmetic stays in
+# float32 and matches the NumPy twins in uwprior.reference bit for bit wherever a result feeds a
+# discrete choice (top-k, argmin). Transcendentals (log, exp) and plain min/max/sum reductions
+# are left to NumPy, whose SIMD versions are several times faster than Numba's scalar loops.
+# Reductions inside kernels use _REDUCE fast-math flags (reassociation, no NaN/inf: the priors'
+# inputs are checked finite); element-wise kernels use none, so no FMA contraction changes rounding.
+_REDUCE = {"reassoc", "nnan", "ninf", "nsz"}
 
 
 @nb.njit(cache=True, nogil=True)
@@ -111,81 +117,89 @@ def min_channels_affine(img, scale, offset):
 
     A dark channel before the patch minimum: scale = 1/A and offset = 0 for the channels used,
     scale = 0 and offset = +inf for the others (He et al. 2009 Eq. 9; Drews et al. 2013)."""
-    h, w, nc = img.shape
-    out = np.empty((h, w), np.float32)
-    for i in range(h):
-        for j in range(w):
-            m = img[i, j, 0] * scale[0] + offset[0]
-            for c in range(1, nc):
-                v = img[i, j, c] * scale[c] + offset[c]
-                m = min(m, v)
-            out[i, j] = m
-    return out
+    h, w, _ = img.shape
+    f = img.reshape(-1)
+    out = np.empty(h * w, np.float32)
+    s0, s1, s2 = scale[0], scale[1], scale[2]
+    o0, o1, o2 = offset[0], offset[1], offset[2]
+    for p in range(h * w):
+        out[p] = min(f[3 * p] * s0 + o0, min(f[3 * p + 1] * s1 + o1, f[3 * p + 2] * s2 + o2))
+    return out.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)
 def red_and_max_gb(img):
     """HxWx2 float32 [R, max(G, B)] of an HxWx3 RGB array (the two sides of the MIP difference)."""
     h, w, _ = img.shape
-    out = np.empty((h, w, 2), np.float32)
-    for i in range(h):
-        for j in range(w):
-            out[i, j, 0] = img[i, j, 0]
-            out[i, j, 1] = max(img[i, j, 1], img[i, j, 2])
-    return out
+    f = img.reshape(-1)
+    out = np.empty(2 * h * w, np.float32)
+    for p in range(h * w):
+        out[2 * p] = f[3 * p]
+        out[2 * p + 1] = max(f[3 * p + 1], f[3 * p + 2])
+    return out.reshape(h, w, 2)
+
+
+@nb.njit(cache=True, nogil=True)
+def split_difference(both):
+    """(both[..., 0], both[..., 0] - both[..., 1]) of an HxWx2 array -> two HxW float32."""
+    h, w, _ = both.shape
+    f = both.reshape(-1)
+    first = np.empty(h * w, np.float32)
+    diff = np.empty(h * w, np.float32)
+    for p in range(h * w):
+        first[p] = f[2 * p]
+        diff[p] = f[2 * p] - f[2 * p + 1]
+    return first.reshape(h, w), diff.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)
 def linear_red_maxgb(img, coef):
     """coef[0] + coef[1] * R + coef[2] * max(G, B) per pixel -> HxW float32 (ULAP, UDepth)."""
     h, w, _ = img.shape
-    out = np.empty((h, w), np.float32)
+    f = img.reshape(-1)
+    out = np.empty(h * w, np.float32)
     c0, cr, cm = coef[0], coef[1], coef[2]
-    for i in range(h):
-        for j in range(w):
-            out[i, j] = c0 + cr * img[i, j, 0] + cm * max(img[i, j, 1], img[i, j, 2])
-    return out
+    for p in range(h * w):
+        out[p] = c0 + cr * f[3 * p] + cm * max(f[3 * p + 1], f[3 * p + 2])
+    return out.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)
 def weighted_channels(img, weight):
     """sum_c weight[c] * img[..., c] -> HxW float32 (luma / gray)."""
     h, w, _ = img.shape
-    out = np.empty((h, w), np.float32)
+    f = img.reshape(-1)
+    out = np.empty(h * w, np.float32)
     w0, w1, w2 = weight[0], weight[1], weight[2]
-    for i in range(h):
-        for j in range(w):
-            out[i, j] = w0 * img[i, j, 0] + w1 * img[i, j, 1] + w2 * img[i, j, 2]
-    return out
+    for p in range(h * w):
+        out[p] = w0 * f[3 * p] + w1 * f[3 * p + 1] + w2 * f[3 * p + 2]
+    return out.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)
 def rmi_map(img, luma):
     """UDepth RMI input space: HxWx3 float32 [R, max(G, B), luma . RGB]."""
     h, w, _ = img.shape
-    out = np.empty((h, w, 3), np.float32)
+    f = img.reshape(-1)
+    out = np.empty(3 * h * w, np.float32)
     w0, w1, w2 = luma[0], luma[1], luma[2]
-    for i in range(h):
-        for j in range(w):
-            r, g, b = img[i, j, 0], img[i, j, 1], img[i, j, 2]
-            out[i, j, 0] = r
-            out[i, j, 1] = max(g, b)
-            out[i, j, 2] = w0 * r + w1 * g + w2 * b
-    return out
+    for p in range(h * w):
+        r, g, b = f[3 * p], f[3 * p + 1], f[3 * p + 2]
+        out[3 * p] = r
+        out[3 * p + 1] = max(g, b)
+        out[3 * p + 2] = w0 * r + w1 * g + w2 * b
+    return out.reshape(h, w, 3)
 
 
 @nb.njit(cache=True, nogil=True)
-def affine_clip_neglog(x, a, b, lo, hi):
-    """t = clip(a + b * x, lo, hi) and -log(t) -> two HxW float32 maps (lo > 0)."""
-    h, w = x.shape
-    t = np.empty((h, w), np.float32)
-    d = np.empty((h, w), np.float32)
-    for i in range(h):
-        for j in range(w):
-            v = min(max(a + b * x[i, j], lo), hi)
-            t[i, j] = v
-            d[i, j] = -np.log(v)
-    return t, d
+def affine_clip(x, a, b, lo, hi):
+    """clip(a + b * x, lo, hi) -> float32 of x's shape (a min-max stretch with a = -min/span,
+    b = 1/span; a transmission 1 - omega * dark with a = 1, b = -omega)."""
+    f = x.reshape(-1)
+    out = np.empty(f.size, np.float32)
+    for p in range(f.size):
+        out[p] = min(max(a + b * f[p], lo), hi)
+    return out.reshape(x.shape)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -212,7 +226,7 @@ def indices_by_threshold(key, thr, k, largest):
 @nb.njit(cache=True, nogil=True)
 def argmax_power_at(img_flat, idx, power):
     """The index in idx whose row of an (N, C) array has the largest sum of |value|^power
-    (power 1: intensity R+G+B; power 2: squared RGB norm); the first one on ties."""
+    (power 1: intensity R+G+B; power 2: squared RGB norm), in float64; the first one on ties."""
     best = idx[0]
     best_v = -1.0
     for t in range(idx.size):
@@ -230,135 +244,135 @@ def argmax_power_at(img_flat, idx, power):
 @nb.njit(cache=True, nogil=True)
 def max_abs_diff_scaled(img, ref, scale):
     """max over c of |img[..., c] - ref[c]| * scale[c] -> HxW float32 (GDCP's transmission before
-    filtering; with scale = 1 / max(B, 1 - B) also Song 2018 / Peng 2017's nearest-point d_0)."""
-    h, w, nc = img.shape
-    out = np.empty((h, w), np.float32)
-    for i in range(h):
-        for j in range(w):
-            m = abs(img[i, j, 0] - ref[0]) * scale[0]
-            for c in range(1, nc):
-                m = max(m, abs(img[i, j, c] - ref[c]) * scale[c])
-            out[i, j] = m
-    return out
+    filtering; with scale = 1 / max(B, 1 - B) also the nearest point d_0 of ULAP and IBLA)."""
+    h, w, _ = img.shape
+    f = img.reshape(-1)
+    out = np.empty(h * w, np.float32)
+    r0, r1, r2 = ref[0], ref[1], ref[2]
+    s0, s1, s2 = scale[0], scale[1], scale[2]
+    for p in range(h * w):
+        out[p] = max(abs(f[3 * p] - r0) * s0,
+                     max(abs(f[3 * p + 1] - r1) * s1, abs(f[3 * p + 2] - r2) * s2))
+    return out.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)
 def abs_diff_channels(img, ref):
-    """|img[..., c] - ref[c]| per channel -> HxWxC float32."""
-    h, w, nc = img.shape
-    out = np.empty((h, w, nc), np.float32)
-    for i in range(h):
-        for j in range(w):
-            for c in range(nc):
-                out[i, j, c] = abs(img[i, j, c] - ref[c])
-    return out
+    """|img[..., c] - ref[c]| per channel -> HxWx3 float32."""
+    h, w, _ = img.shape
+    f = img.reshape(-1)
+    out = np.empty(3 * h * w, np.float32)
+    r0, r1, r2 = ref[0], ref[1], ref[2]
+    for p in range(h * w):
+        out[3 * p] = abs(f[3 * p] - r0)
+        out[3 * p + 1] = abs(f[3 * p + 1] - r1)
+        out[3 * p + 2] = abs(f[3 * p + 2] - r2)
+    return out.reshape(h, w, 3)
 
 
 @nb.njit(cache=True, nogil=True)
-def exp_transmission(d, beta):
-    """t_c = exp(-beta[c] * d) -> HxWx3 float32 (per-channel transmission from a depth map)."""
+def outer_scale(d, coef):
+    """coef[c] * d per channel -> HxWx3 float32 (the exponent -beta_c d of a transmission)."""
     h, w = d.shape
-    nc = beta.size
-    out = np.empty((h, w, nc), np.float32)
-    for i in range(h):
-        for j in range(w):
-            for c in range(nc):
-                out[i, j, c] = np.exp(-beta[c] * d[i, j])
-    return out
+    f = d.reshape(-1)
+    out = np.empty(3 * h * w, np.float32)
+    c0, c1, c2 = coef[0], coef[1], coef[2]
+    for p in range(h * w):
+        v = f[p]
+        out[3 * p] = c0 * v
+        out[3 * p + 1] = c1 * v
+        out[3 * p + 2] = c2 * v
+    return out.reshape(h, w, 3)
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, fastmath=_REDUCE)
 def channel_stats(img, thr):
-    """Per-channel mean and fraction of pixels above ``thr`` of an HxWxC array -> two (C,) float64."""
-    h, w, nc = img.shape
-    s = np.zeros(nc, np.float64)
-    above = np.zeros(nc, np.float64)
-    for i in range(h):
-        for j in range(w):
-            for c in range(nc):
-                v = img[i, j, c]
-                s[c] += v
-                if v > thr:
-                    above[c] += 1.0
-    n = max(h * w, 1)
-    return s / n, above / n
+    """Per-channel mean and fraction of pixels above ``thr`` of an HxWx3 array -> two (3,) float64."""
+    f = img.reshape(-1)
+    n = f.size // 3
+    s0 = s1 = s2 = 0.0
+    a0 = a1 = a2 = 0
+    for p in range(n):
+        v0, v1, v2 = f[3 * p], f[3 * p + 1], f[3 * p + 2]
+        s0 += v0
+        s1 += v1
+        s2 += v2
+        a0 += v0 > thr
+        a1 += v1 > thr
+        a2 += v2 > thr
+    m = max(n, 1)
+    return (np.array([s0, s1, s2]) / m, np.array([a0, a1, a2], np.float64) / m)
 
 
 @nb.njit(cache=True, nogil=True)
 def mean_abs_diff(gray, blurred):
     """(1/n) sum_i |gray - blurred[i]| over the n maps of an (n, H, W) stack -> HxW float32
-    (Peng & Cosman 2017 Eq. 7, the initial blurriness map)."""
+    (Peng & Cosman 2017 Eq. 7, the initial blurriness map); summed in order i = 0..n-1."""
     n, h, w = blurred.shape
-    out = np.empty((h, w), np.float32)
+    g = gray.reshape(-1)
+    b = blurred.reshape(-1)
+    m = h * w
+    out = np.empty(m, np.float32)
     inv = np.float32(1.0 / n)
-    for i in range(h):
-        for j in range(w):
-            s = np.float32(0.0)
-            g = gray[i, j]
-            for k in range(n):
-                s += abs(g - blurred[k, i, j])
-            out[i, j] = s * inv
-    return out
+    for p in range(m):
+        s = np.float32(0.0)
+        for k in range(n):
+            s += abs(g[p] - b[k * m + p])
+        out[p] = s * inv
+    return out.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)
-def _minmax_scale(x):
-    lo = x[0, 0]
-    hi = x[0, 0]
-    for i in range(x.shape[0]):
-        for j in range(x.shape[1]):
-            v = x[i, j]
-            lo = min(lo, v)
-            hi = max(hi, v)
-    span = hi - lo
-    return lo, (np.float32(1.0) / span) if span > 1e-12 else np.float32(0.0)
-
-
-@nb.njit(cache=True, nogil=True)
-def ibla_depth(red_max, mip_diff, sharp, theta_a, theta_b):
+def ibla_depth(red_max, mip_diff, sharp, lo, scale, theta_a, theta_b):
     """Peng & Cosman 2017 Eq. 18-21: d_n = theta_b (theta_a d_D + (1 - theta_a) d_R) +
-    (1 - theta_b) d_B with d_R = 1 - Fs(red_max), d_D = 1 - Fs(mip_diff), d_B = 1 - Fs(sharp),
-    Fs a min-max stretch (a constant map stretches to 0) -> HxW float32 in [0, 1]."""
-    h, w = red_max.shape
-    lr, sr = _minmax_scale(red_max)
-    ld, sd = _minmax_scale(mip_diff)
-    lb, sb = _minmax_scale(sharp)
+    (1 - theta_b) d_B with d_R = 1 - Fs(red_max), d_D = 1 - Fs(mip_diff), d_B = 1 - Fs(sharp).
+
+    Fs(x) = (x - lo) * scale is the min-max stretch; ``lo``/``scale`` are float32 (3,) for the
+    three maps in this order (scale 0 for a constant map) -> HxW float32 in [0, 1]."""
+    fr = red_max.reshape(-1)
+    fd = mip_diff.reshape(-1)
+    fb = sharp.reshape(-1)
+    lr, ld, lb = lo[0], lo[1], lo[2]
+    sr, sd, sb = scale[0], scale[1], scale[2]
     one = np.float32(1.0)
     ta = np.float32(theta_a)
     tb = np.float32(theta_b)
-    out = np.empty((h, w), np.float32)
-    for i in range(h):
-        for j in range(w):
-            d_r = one - (red_max[i, j] - lr) * sr
-            d_d = one - (mip_diff[i, j] - ld) * sd
-            d_b = one - (sharp[i, j] - lb) * sb
-            out[i, j] = tb * (ta * d_d + (one - ta) * d_r) + (one - tb) * d_b
-    return out
+    out = np.empty(fr.size, np.float32)
+    for p in range(fr.size):
+        d_r = one - (fr[p] - lr) * sr
+        d_d = one - (fd[p] - ld) * sd
+        d_b = one - (fb[p] - lb) * sb
+        out[p] = tb * (ta * d_d + (one - ta) * d_r) + (one - tb) * d_b
+    return out.reshape(red_max.shape)
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, fastmath=_REDUCE)
 def linear_fit_channels(x, img):
-    """Least-squares line img[..., c] ~ a_c + b_c x for each channel -> (C, 2) float64 [a, b]
+    """Least-squares line img[..., c] ~ a_c + b_c x for each channel -> (3, 2) float64 [a, b]
     (GDCP's intensity-vs-rough-depth fit); b = 0 where x is constant."""
-    h, w, nc = img.shape
-    n = h * w
-    sx = 0.0
-    sxx = 0.0
-    sy = np.zeros(nc, np.float64)
-    sxy = np.zeros(nc, np.float64)
-    for i in range(h):
-        for j in range(w):
-            v = np.float64(x[i, j])
-            sx += v
-            sxx += v * v
-            for c in range(nc):
-                y = np.float64(img[i, j, c])
-                sy[c] += y
-                sxy[c] += v * y
-    out = np.zeros((nc, 2), np.float64)
+    fx = x.reshape(-1)
+    f = img.reshape(-1)
+    n = fx.size
+    sx = sxx = 0.0
+    sy0 = sy1 = sy2 = 0.0
+    sxy0 = sxy1 = sxy2 = 0.0
+    for p in range(n):
+        v = np.float64(fx[p])
+        y0, y1, y2 = np.float64(f[3 * p]), np.float64(f[3 * p + 1]), np.float64(f[3 * p + 2])
+        sx += v
+        sxx += v * v
+        sy0 += y0
+        sy1 += y1
+        sy2 += y2
+        sxy0 += v * y0
+        sxy1 += v * y1
+        sxy2 += v * y2
     mx = sx / n
     var = sxx / n - mx * mx
-    for c in range(nc):
+    out = np.zeros((3, 2), np.float64)
+    sy = (sy0, sy1, sy2)
+    sxy = (sxy0, sxy1, sxy2)
+    for c in range(3):
         my = sy[c] / n
         b = (sxy[c] / n - mx * my) / var if var > 1e-12 else 0.0
         out[c, 0] = my - b * mx
@@ -411,36 +425,4 @@ def quadtree_region(key, min_size, variance, largest):
             c0 = cm
     out = np.empty(4, np.int64)
     out[0], out[1], out[2], out[3] = r0, r1, c0, c1
-    return out
-
-
-@nb.njit(cache=True, nogil=True)
-def channel_range(img):
-    """max over channels c of (max - min of img[..., c]) -> float; 0 for a one-colour image."""
-    h, w, nc = img.shape
-    lo = np.empty(nc, np.float32)
-    hi = np.empty(nc, np.float32)
-    for c in range(nc):
-        lo[c] = img[0, 0, c]
-        hi[c] = img[0, 0, c]
-    for i in range(h):
-        for j in range(w):
-            for c in range(nc):
-                v = img[i, j, c]
-                lo[c] = min(lo[c], v)
-                hi[c] = max(hi[c], v)
-    r = 0.0
-    for c in range(nc):
-        r = max(r, np.float64(hi[c] - lo[c]))
-    return r
-
-
-@nb.njit(cache=True, nogil=True)
-def affine_clip(x, a, b, lo, hi):
-    """clip(a + b * x, lo, hi) -> HxW float32 (a min-max stretch when a = -min/span, b = 1/span)."""
-    h, w = x.shape
-    out = np.empty((h, w), np.float32)
-    for i in range(h):
-        for j in range(w):
-            out[i, j] = min(max(a + b * x[i, j], lo), hi)
     return out

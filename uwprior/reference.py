@@ -94,11 +94,6 @@ def affine_clip(x, a, b, lo, hi):
     return np.clip(a + b * x, lo, hi).astype(np.float32)
 
 
-def affine_clip_neglog(x, a, b, lo, hi):
-    t = affine_clip(x, a, b, lo, hi)
-    return t, (-np.log(t)).astype(np.float32)
-
-
 def argmax_power_at(img_flat, idx, power):
     v = np.abs(img_flat[idx].astype(np.float64)) ** power
     return int(idx[np.argmax(v.sum(axis=1))])
@@ -112,8 +107,8 @@ def abs_diff_channels(img, ref):
     return np.abs(img - ref).astype(np.float32)
 
 
-def exp_transmission(d, beta):
-    return np.exp(-beta[None, None, :].astype(np.float64) * d[..., None]).astype(np.float32)
+def outer_scale(d, coef):
+    return (d[..., None] * coef).astype(np.float32)
 
 
 def channel_stats(img, thr):
@@ -126,17 +121,17 @@ def mean_abs_diff(gray, blurred):
             ).astype(np.float32)
 
 
-def _fs(x):
-    """Min-max stretch as the kernels do it (a constant map stretches to 0)."""
-    lo, hi = x.min(), x.max()
-    scale = np.float32(1.0) / (hi - lo) if hi - lo > 1e-12 else np.float32(0.0)
-    return (x - lo) * scale
-
-
-def ibla_depth(red_max, mip_diff, sharp, theta_a, theta_b):
+def ibla_depth(red_max, mip_diff, sharp, lo, scale, theta_a, theta_b):
     ta, tb = np.float32(theta_a), np.float32(theta_b)
-    d_r, d_d, d_b = 1 - _fs(red_max), 1 - _fs(mip_diff), 1 - _fs(sharp)
+    d_r, d_d, d_b = (1 - (m - lo[i]) * scale[i] for i, m in enumerate((red_max, mip_diff, sharp)))
     return (tb * (ta * d_d + (1 - ta) * d_r) + (1 - tb) * d_b).astype(np.float32)
+
+
+def _stretch_params(*maps):
+    lo = np.array([m.min() for m in maps], np.float32)
+    span = np.array([m.max() for m in maps], np.float32) - lo
+    scale = np.array([np.float32(1.0) / s if s > 1e-12 else 0.0 for s in span], np.float32)
+    return lo, scale
 
 
 def linear_fit_channels(x, img):
@@ -159,9 +154,8 @@ def quadtree_region(key, min_size, variance, largest):
     return np.array([r0, r1, c0, c1], np.int64)
 
 
-def channel_range(img):
-    flat = img.reshape(-1, img.shape[2])
-    return float(np.max(flat.max(axis=0) - flat.min(axis=0)))
+def split_difference(both):
+    return both[..., 0].copy(), (both[..., 0] - both[..., 1]).astype(np.float32)
 
 
 # ============================================================================ shared steps
@@ -297,7 +291,8 @@ def ibla(image, *, patch=15, fraction=0.001, min_size=16, d_inf=8.0, beta_r=1.0 
     B = (alpha * cands.max(axis=0) + (1 - alpha) * cands.min(axis=0)).astype(np.float32)
     theta_a = _sigmoid(float(B.mean()), 0.5)
     theta_b = _sigmoid(float(img[..., 0].astype(np.float64).mean()), 0.1)
-    d_n = ibla_depth(red_max, diff, sharp, theta_a, theta_b)
+    lo, scale = _stretch_params(red_max, diff, sharp)
+    d_n = ibla_depth(red_max, diff, sharp, lo, scale, theta_a, theta_b)
     if refine not in (None, "none"):
         d_n = np.clip(refine_map(img, d_n, refine), 0.0, 1.0).astype(np.float32)
     d_a = np.float32(d_inf) * (d_n + np.float32(nearest_point(img, B)))
@@ -332,9 +327,10 @@ def gdcp(image, *, patch=15, t0=0.2, fraction=0.001, trans_filter="median", refi
         q = np.rint(np.clip(raw, 0, 1) * 255.0).astype(np.uint8)
         T = ndi.median_filter(q, size=patch, mode="nearest").astype(np.float32) / 255.0
     lo, hi = float(T.min()), float(T.max())
-    t = (T - lo) / (hi - lo) * (hi - t0) + t0 if hi > lo else np.full_like(T, max(hi, t0))
-    t = np.clip(t, t0, 1.0).astype(np.float32)
-    t, depth = _refine_t(img, t, refine, t0, 1.0)
+    r_lo, r_hi = (t0, hi) if hi > t0 else ((t0 * hi, hi) if hi > 0 else (t0, t0))
+    t = (T - lo) / (hi - lo) * (r_hi - r_lo) + r_lo if hi > lo else np.full_like(T, r_hi)
+    t = np.clip(t, r_lo, 1.0).astype(np.float32)
+    t, depth = _refine_t(img, t, refine, r_lo, 1.0)
     return PriorResult("gdcp", depth, transmission=t, background=A,
                        extras={"generalized_dark_channel": D, "gradient": grad,
                                "fit": fit.astype(np.float32)})

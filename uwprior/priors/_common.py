@@ -15,17 +15,40 @@ def prepare(image: np.ndarray, patch: int | None = None) -> np.ndarray:
     than the patch, and a one-colour image (all black, saturated or uniform): with no contrast
     every prior is undefined.
     """
-    img = np.ascontiguousarray(as_float_rgb(image))
+    fast = (isinstance(image, np.ndarray) and image.dtype == np.float32 and image.ndim == 3
+            and image.shape[2] == 3 and image.shape[0] > 0 and image.shape[1] > 0)
+    img = np.ascontiguousarray(image if fast else as_float_rgb(image))
+    lo, hi = float(img.min()), float(img.max())  # NaN propagates into min/max
+    if fast:  # the checks of as_float_rgb, with two SIMD reductions instead of four passes
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise InputError("image: image contains NaN or inf")
+        if lo < -1e-3 or hi > 1.0 + 1e-3:
+            raise InputError(f"image: float image must lie in [0, 1], got [{lo:.3g}, {hi:.3g}]")
     if patch is not None:
         check_patch(img, patch)
-    if _kernels.channel_range(img) < 1e-6:
-        v = float(img[0, 0].max())
-        if v <= 1e-6:
+    first = np.ascontiguousarray(img[0, 0])
+    if float(_kernels.max_abs_diff_scaled(img, first, np.ones(3, np.float32)).max()) < 1e-6:
+        if hi <= 1e-6:
             raise InputError("image is all black: no light reaches the camera, no depth cue")
-        if float(img[0, 0].min()) >= 1.0 - 1e-6:
+        if lo >= 1.0 - 1e-6:
             raise InputError("image is saturated (all white): no depth cue")
         raise InputError("image is one colour everywhere: no contrast, no depth cue")
     return img
+
+
+def neg_log(t: np.ndarray) -> np.ndarray:
+    """-log(t) as float32 (t > 0); NumPy's SIMD log."""
+    d = np.log(t)
+    np.negative(d, out=d)
+    return d
+
+
+def exp_transmission(d: np.ndarray, beta) -> np.ndarray:
+    """t_c = exp(-beta_c d) -> float32 HxWx3 (R, G, B), d a float32 HxW range."""
+    e = _kernels.outer_scale(np.ascontiguousarray(d, np.float32),
+                             (-np.asarray(beta, np.float64)).astype(np.float32))
+    np.exp(e, out=e)
+    return e
 
 
 def check_patch(image: np.ndarray, patch: int) -> int:

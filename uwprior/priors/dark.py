@@ -20,19 +20,16 @@ from ..background import dark_channel, dark_channel_top
 from ..errors import InputError
 from ..filters import refine_map
 from ..result import PriorResult
-from ._common import check_range, prepare
+from ._common import check_range, neg_log, prepare
 
 
 def _transmission(image, dark_ia, *, omega, t_range, refine):
-    lo, hi = t_range
-    t, depth = _kernels.affine_clip_neglog(dark_ia, np.float32(1.0), np.float32(-omega),
-                                           np.float32(lo), np.float32(hi))
+    lo, hi = np.float32(t_range[0]), np.float32(t_range[1])
+    t = _kernels.affine_clip(dark_ia, np.float32(1.0), np.float32(-omega), lo, hi)
     if refine not in (None, "none"):
-        t_ref = refine_map(image, t, refine)
-        t, depth = _kernels.affine_clip_neglog(np.ascontiguousarray(t_ref, np.float32),
-                                               np.float32(0.0), np.float32(1.0),
-                                               np.float32(lo), np.float32(hi))
-    return t, depth
+        t = _kernels.affine_clip(np.ascontiguousarray(refine_map(image, t, refine), np.float32),
+                                 np.float32(0.0), np.float32(1.0), lo, hi)
+    return t, neg_log(t)
 
 
 def _check_t_range(t_range) -> tuple[float, float]:

@@ -22,7 +22,7 @@ from ..background import LUMA_BT601, mean_of, top_fraction
 from ..errors import InputError
 from ..filters import max_filter, min_filter, refine_map
 from ..result import PriorResult
-from ._common import check_range, prepare
+from ._common import check_range, neg_log, prepare
 
 
 def gradient_map(image: np.ndarray, *, patch: int = 15) -> np.ndarray:
@@ -56,7 +56,8 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
     3. generalised dark channel D = min_c( w_c min_patch |s_c - I_c| + 1 - w_c ) (large = far);
     4. ambient light A = mean colour of the largest ``fraction`` (0.1 %) of D;
     5. T = filter_patch( max_c |A_c - I_c| / max(A_c, 1 - A_c) );
-    6. t = (T - min T) / (max T - min T) (max T - t0) + t0.
+    6. t = (T - min T) / (max T - min T) (max T - t0) + t0, i.e. T stretched to [t0, max T]
+       (see :func:`rescale_range` for max T <= t0, where the released code inverts the map).
 
     Parameters
     ----------
@@ -77,7 +78,8 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
     -------
     PriorResult
         ``depth``: float32 HxW, -log t, relative depth (larger = farther). ``transmission``:
-        float32 HxW in [t0, 1], high = near. ``background``: A (3,). ``extras``:
+        float32 HxW in [t0, 1] (lower only if max T <= t0), high = near. ``background``: A (3,).
+        ``extras``:
         ``"generalized_dark_channel"`` (D), ``"gradient"`` (step 1), ``"fit"`` ((3, 2) [a, b]).
     """
     img = prepare(image, patch)
@@ -95,21 +97,32 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
     scale = (1.0 / np.maximum(np.maximum(A, 1.0 - A), 1e-6)).astype(np.float32)
     raw = _kernels.max_abs_diff_scaled(img, A, scale)
     T = transmission_filter(raw, patch, trans_filter)
+    lo, hi = rescale_range(T, t0)
     t_lo, t_hi = float(T.min()), float(T.max())
-    if t_hi - t_lo > 1e-12:
-        a = t0 - t_lo * (t_hi - t0) / (t_hi - t_lo)
-        b = (t_hi - t0) / (t_hi - t_lo)
-    else:
-        a, b = max(t_hi, t0), 0.0
-    t = _kernels.affine_clip(T, np.float32(a), np.float32(b), np.float32(t0), np.float32(1.0))
-    t, depth = _kernels.affine_clip_neglog(
-        np.ascontiguousarray(refine_map(img, t, refine), np.float32), np.float32(0.0),
-        np.float32(1.0), np.float32(t0), np.float32(1.0))
+    b = (hi - lo) / (t_hi - t_lo) if t_hi - t_lo > 1e-12 else 0.0
+    a = lo - t_lo * b if b > 0 else hi
+    t = _kernels.affine_clip(T, np.float32(a), np.float32(b), np.float32(lo), np.float32(1.0))
+    if refine not in (None, "none"):
+        t = _kernels.affine_clip(np.ascontiguousarray(refine_map(img, t, refine), np.float32),
+                                 np.float32(0.0), np.float32(1.0), np.float32(lo), np.float32(1.0))
+    depth = neg_log(t)
     return PriorResult("gdcp", depth, transmission=t, background=A,
                        extras={"generalized_dark_channel": D, "gradient": grad,
                                "fit": fit.astype(np.float32)},
                        params={"patch": patch, "t0": t0, "fraction": fraction,
                                "trans_filter": trans_filter, "refine": refine})
+
+
+def rescale_range(T: np.ndarray, t0: float) -> tuple[float, float]:
+    """The range [lo, hi] GDCP's step 6 stretches T to: [t0, max T]; where max T <= t0 (a scene
+    close to the ambient light everywhere) [t0 max T, max T] instead, which keeps the order of T
+    (the released code would invert it) and t > 0; [t0, t0] for T = 0 everywhere."""
+    t_hi = float(T.max())
+    if t_hi > t0:
+        return float(t0), t_hi
+    if t_hi > 0:
+        return float(t0) * t_hi, t_hi
+    return float(t0), float(t0)
 
 
 def transmission_filter(raw: np.ndarray, patch: int, kind: str = "median") -> np.ndarray:

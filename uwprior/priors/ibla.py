@@ -21,7 +21,7 @@ from .. import _kernels
 from ..background import LUMA_BT601, dark_channel, ibla_fusion, mean_of, quadtree, top_fraction
 from ..filters import max_filter, refine_map
 from ..result import PriorResult
-from ._common import check_range, prepare
+from ._common import check_range, exp_transmission, prepare
 from .mip import _difference
 from .ulap import nearest_point
 
@@ -115,18 +115,29 @@ def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_siz
     means, _ = _kernels.channel_stats(img, np.float32(0.5))
     theta_a = _sigmoid(float(B.mean()), 0.5)
     theta_b = _sigmoid(float(means[0]), 0.1)
-    d_n = _kernels.ibla_depth(red_max, diff, sharp, theta_a, theta_b)
+    lo, scale = stretch_params(red_max, diff, sharp)
+    d_n = _kernels.ibla_depth(red_max, diff, sharp, lo, scale, theta_a, theta_b)
     if refine not in (None, "none"):
         d_n = np.clip(refine_map(img, d_n, refine), 0.0, 1.0).astype(np.float32)
     d0 = nearest_point(img, B)
     d_a = (np.float32(d_inf) * (d_n + np.float32(d0))).astype(np.float32)
-    t = _kernels.exp_transmission(d_a, transmission_coefficients(B, beta_r))
+    t = exp_transmission(d_a, transmission_coefficients(B, beta_r))
     return PriorResult("ibla", d_n, transmission=t, background=B,
                        extras={"blurriness": sharp, "red_max": red_max, "mip_difference": diff,
                                "bl_candidates": cands.astype(np.float32),
                                "theta": np.array([theta_a, theta_b], np.float32), "d_a": d_a},
                        params={"patch": patch, "fraction": fraction, "min_size": min_size,
                                "d_inf": d_inf, "beta_r": beta_r, "refine": refine})
+
+
+def stretch_params(*maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, scale) float32 arrays of the min-max stretch Fs(x) = (x - lo) * scale of each map;
+    scale 0 for a constant map (it stretches to 0)."""
+    lo = np.array([m.min() for m in maps], np.float32)
+    span = np.array([m.max() for m in maps], np.float32) - lo
+    scale = np.where(span > 1e-12, np.float32(1.0) / np.maximum(span, np.float32(1e-30)),
+                     np.float32(0.0)).astype(np.float32)
+    return lo, scale
 
 
 def transmission_coefficients(B: np.ndarray, beta_r: float = BETA_R) -> np.ndarray:

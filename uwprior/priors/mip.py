@@ -17,7 +17,7 @@ import numpy as np
 from .. import _kernels
 from ..filters import max_filter, refine_map
 from ..result import PriorResult
-from ._common import check_range, prepare
+from ._common import check_range, neg_log, prepare
 
 
 def mip_difference(image: np.ndarray, *, patch: int = 15) -> np.ndarray:
@@ -29,8 +29,8 @@ def mip_difference(image: np.ndarray, *, patch: int = 15) -> np.ndarray:
 
 def _difference(img, patch):
     both = max_filter(_kernels.red_and_max_gb(img), patch)  # HxWx2, one dilation for both
-    red_max = np.ascontiguousarray(both[..., 0])
-    return red_max - both[..., 1], red_max
+    red_max, diff = _kernels.split_difference(both)
+    return diff, red_max
 
 
 def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
@@ -63,12 +63,12 @@ def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
     d_max = float(diff.max())
     # t = D + (1 - max D) is smallest where D is: the background light needs no t map.
     B = img.reshape(-1, 3)[int(np.argmin(diff))].copy()
-    t, depth = _kernels.affine_clip_neglog(diff, np.float32(1.0 - d_max), np.float32(1.0),
-                                           np.float32(t_min), np.float32(1.0))
+    lo, hi = np.float32(t_min), np.float32(1.0)
+    t = _kernels.affine_clip(diff, np.float32(1.0 - d_max), np.float32(1.0), lo, hi)
     if refine not in (None, "none"):
-        t, depth = _kernels.affine_clip_neglog(
-            np.ascontiguousarray(refine_map(img, t, refine), np.float32), np.float32(0.0),
-            np.float32(1.0), np.float32(t_min), np.float32(1.0))
+        t = _kernels.affine_clip(np.ascontiguousarray(refine_map(img, t, refine), np.float32),
+                                 np.float32(0.0), np.float32(1.0), lo, hi)
+    depth = neg_log(t)
     return PriorResult("mip", depth, transmission=t, background=B,
                        extras={"mip_difference": diff},
                        params={"patch": patch, "t_min": t_min, "refine": refine})

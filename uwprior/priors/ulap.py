@@ -20,7 +20,7 @@ from .. import _kernels
 from ..background import top_fraction
 from ..filters import refine_map
 from ..result import PriorResult
-from ._common import check_range, prepare
+from ._common import check_range, exp_transmission, prepare
 
 #: mu_0, mu_1 (for max(G, B)), mu_2 (for R), Song et al. 2018 Eq. 9, on intensities in [0, 1]
 ULAP_COEF = (0.51157954, 0.50516165, -0.90511117)
@@ -123,8 +123,7 @@ def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: f
     B = flat[_kernels.argmax_power_at(flat, idx, 2)].copy()
     d0 = nearest_point(img, B)
     d_f = (np.float32(d_inf) * (d + np.float32(d0))).astype(np.float32)
-    beta = (-np.log(np.asarray(NRER, np.float64))).astype(np.float32)
-    t = _kernels.exp_transmission(d_f, beta)
+    t = exp_transmission(d_f, -np.log(np.asarray(NRER, np.float64)))
     return PriorResult("ulap", d, transmission=t, background=B,
                        extras={"linear_depth": d_lin, "d_f": d_f, "d_0": np.float32(d0)},
                        params={"patch": patch, "fraction": fraction, "tail": tail,

@@ -1,0 +1,265 @@
+"""``uwdepth bench``: time every physics prior beside its plain NumPy/SciPy reference.
+
+Prints milliseconds per frame (median of ``--repeat`` runs after one warm-up call), the speed-up
+over :mod:`uwprior.reference`, the total over all methods, the cost of the guided-filter
+refinement, and the first-call cost in a fresh Python process (Numba kernels loaded from the
+on-disk cache; ``--compile`` also measures it with an empty cache, i.e. compilation).
+``bench/bench_priors.py`` runs the same code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HELP = "time the physics priors (ms per frame, one thread) beside their NumPy/SciPy references"
+
+#: the priors benchmarked by default, in table order
+DEFAULT_METHODS = ("dcp", "udcp", "mip", "ulap", "ibla", "gdcp", "rmi", "ulad", "ais")
+_SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "underwater" / "rgb" / "0000.png"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--size", default="480x640", metavar="HxW",
+                   help="frame size the image is resized to (default 480x640)")
+    p.add_argument("--repeat", type=int, default=7, metavar="N",
+                   help="timed runs per method after one warm-up; the median is shown (default 7)")
+    p.add_argument("--threads", type=int, default=1, metavar="N",
+                   help="Numba and OpenCV threads (default 1)")
+    p.add_argument("--methods", default="all",
+                   help=f"comma-separated methods (default all: {','.join(DEFAULT_METHODS)})")
+    p.add_argument("--image", default=None,
+                   help="RGB image to time on (default: the bundled sample "
+                        "data_samples/underwater/rgb/0000.png, or a synthetic render)")
+    p.add_argument("--refine", choices=("none", "guided", "fast"), default="none",
+                   help="refine option passed to the priors that take it (default none)")
+    p.add_argument("--no-reference", action="store_true", help="skip the NumPy/SciPy references")
+    p.add_argument("--no-cold", action="store_true",
+                   help="skip the first-call measurement in a fresh process")
+    p.add_argument("--compile", action="store_true",
+                   help="also measure the first call with an empty Numba cache (compilation)")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the numbers as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'480x640' -> (480, 640)."""
+    from uwprior.errors import InputError
+
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size must look like 480x640, got {text!r}") from None
+    if h < 16 or w < 16:
+        raise InputError(f"--size must be at least 16x16, got {text!r}")
+    return h, w
+
+
+def set_threads(n: int) -> int:
+    """Limit Numba and OpenCV to ``n`` threads (Numba cannot exceed its start-up maximum)."""
+    import cv2
+    import numba
+
+    n = max(1, min(int(n), numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    cv2.setNumThreads(n)
+    return n
+
+
+def bench_image(size: tuple[int, int], path: str | None = None):
+    """The frame to time on: ``path`` or the bundled sample resized to ``size`` (INTER_AREA);
+    without the sample (a wheel install) a synthetic render of a receding seabed."""
+    import cv2
+    import numpy as np
+
+    from uwprior.io import read_rgb
+
+    h, w = size
+    if path is not None or _SAMPLE.exists():
+        img = read_rgb(path or _SAMPLE)
+        return np.ascontiguousarray(cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)), \
+            str(path or _SAMPLE)
+    from uwprior.formation import render
+
+    rng = np.random.default_rng(0)
+    depth = np.linspace(8.0, 1.0, h, dtype=np.float32)[:, None].repeat(w, axis=1)
+    tex = cv2.GaussianBlur(rng.random((h, w, 3), dtype=np.float32), (0, 0), 3)
+    return render(np.clip(tex * 1.5, 0, 1), depth, (0.4, 0.12, 0.08), (0.05, 0.35, 0.45)), \
+        "synthetic render"
+
+
+def _median_ms(fn, repeat: int) -> float:
+    fn()  # warm-up: JIT/cache load, OpenCV buffers
+    times = []
+    for _ in range(max(1, repeat)):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    times.sort()
+    return 1e3 * times[len(times) // 2]
+
+
+def _options(method: str, refine: str) -> dict:
+    if method == "ais":
+        return {}
+    return {"refine": None if refine == "none" else refine}
+
+
+def measure(image, methods=DEFAULT_METHODS, *, repeat: int = 7, reference: bool = True,
+            refine: str = "none") -> list[dict]:
+    """Time each method's fast implementation (and its reference) on one frame.
+
+    Returns one dict per method: ``method``, ``fast_ms``, ``ref_ms`` (None without reference) and
+    ``speedup``.
+    """
+    import uwprior
+    from uwprior import reference as ref
+
+    rows = []
+    for m in methods:
+        opts = _options(m, refine)
+        fast = uwprior.get_method(m)
+        row = {"method": m, "fast_ms": _median_ms(lambda: fast(image, **opts), repeat),
+               "ref_ms": None, "speedup": None}
+        if reference:
+            fn = ref.PRIORS[m]
+            row["ref_ms"] = _median_ms(lambda: fn(image, **opts), max(1, min(repeat, 3)))
+            row["speedup"] = row["ref_ms"] / row["fast_ms"]
+        rows.append(row)
+    return rows
+
+
+def measure_refine(image, *, repeat: int = 7) -> dict:
+    """ms of one guided-filter refinement (r=50, eps=1e-3, colour guide) of an HxW map."""
+    import numpy as np
+
+    from uwprior.filters import refine_map
+
+    m = np.ascontiguousarray(image.mean(axis=2), dtype=np.float32)
+    return {r: _median_ms(lambda r=r: refine_map(image, m, r), repeat) for r in ("guided", "fast")}
+
+
+_COLD = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import numpy as np, uwprior
+t_import = time.perf_counter() - t0
+img = np.random.default_rng(0).random((%d, %d, 3), dtype=np.float32)
+out = {"import_s": t_import, "first_call_s": {}}
+for m in %r:
+    t = time.perf_counter()
+    uwprior.estimate(img, m)
+    out["first_call_s"][m] = time.perf_counter() - t
+out["total_s"] = time.perf_counter() - t0
+print(json.dumps(out))
+"""
+
+
+def cold_start(methods, size, *, empty_cache: bool = False, threads: int = 1) -> dict:
+    """Seconds to import uwprior and run each method once in a fresh interpreter.
+
+    ``empty_cache=True`` points NUMBA_CACHE_DIR at an empty folder, so every kernel compiles."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), NUMBA_NUM_THREADS=str(threads))
+    with tempfile.TemporaryDirectory() as tmp:
+        if empty_cache:
+            env["NUMBA_CACHE_DIR"] = tmp
+        code = _COLD % (size[0], size[1], tuple(methods))
+        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=False)
+    if res.returncode != 0:
+        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'method':<8}{'fast ms':>10}{'ref ms':>10}{'speed-up':>10}"]
+    for r in rows:
+        ref = f"{r['ref_ms']:10.2f}" if r["ref_ms"] is not None else f"{'-':>10}"
+        sp = f"{r['speedup']:9.1f}x" if r["speedup"] is not None else f"{'-':>10}"
+        lines.append(f"{r['method']:<8}{r['fast_ms']:10.2f}{ref}{sp}")
+    tot_f = sum(r["fast_ms"] for r in rows)
+    refs = [r["ref_ms"] for r in rows if r["ref_ms"] is not None]
+    tot_r = f"{sum(refs):10.2f}" if len(refs) == len(rows) else f"{'-':>10}"
+    sp = f"{sum(refs) / tot_f:9.1f}x" if len(refs) == len(rows) else f"{'-':>10}"
+    lines.append(f"{'total':<8}{tot_f:10.2f}{tot_r}{sp}")
+    return "\n".join(lines)
+
+
+def _methods(text: str) -> list[str]:
+    import uwprior
+    from uwprior.errors import InputError
+
+    if text == "all":
+        return list(DEFAULT_METHODS)
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in names if m not in uwprior.METHODS]
+    if bad or not names:
+        raise InputError(f"unknown method(s) {', '.join(bad) or text!r}; "
+                         f"choose from {', '.join(uwprior.METHODS)}")
+    return names
+
+
+def run(args) -> int:
+    import cv2
+    import numba
+    import numpy as np
+
+    size = parse_size(args.size)
+    if args.repeat < 1 or args.threads < 1:
+        from uwprior.errors import InputError
+
+        raise InputError("--repeat and --threads must be >= 1")
+    methods = _methods(args.methods)
+    if args.json:
+        from uwprior.io import check_writable
+
+        check_writable([args.json], overwrite=args.overwrite)
+    threads = set_threads(args.threads)
+    image, source = bench_image(size, args.image)
+    print(f"uwdepth bench: {image.shape[0]}x{image.shape[1]} frame from {source}; "
+          f"{threads} thread(s); median of {args.repeat} runs after warm-up; refine={args.refine}")
+    print(f"numpy {np.__version__}, numba {numba.__version__}, opencv {cv2.__version__}, "
+          f"python {sys.version.split()[0]}, {os.cpu_count()} CPU(s)")
+    rows = measure(image, methods, repeat=args.repeat, reference=not args.no_reference,
+                   refine=args.refine)
+    print(format_table(rows))
+    out = {"size": list(size), "threads": threads, "repeat": args.repeat, "source": source,
+           "refine": args.refine, "rows": rows}
+    rf = measure_refine(image, repeat=args.repeat)
+    out["refine_ms"] = rf
+    print(f"guided-filter refinement of one map (r=50, eps=1e-3): full resolution "
+          f"{rf['guided']:.2f} ms, 'fast' (1/4 resolution) {rf['fast']:.2f} ms")
+    if not args.no_cold:
+        cold = cold_start(methods, size, threads=threads)
+        out["cold"] = cold
+        print(_cold_line("fresh process, Numba cache filled", cold))
+        if args.compile:
+            comp = cold_start(methods, size, empty_cache=True, threads=threads)
+            out["compile"] = comp
+            print(_cold_line("fresh process, empty Numba cache (compiles)", comp))
+    if args.json:
+        from uwprior.io import save_json
+
+        save_json(args.json, out, overwrite=args.overwrite)
+    return 0
+
+
+def _cold_line(label: str, cold: dict) -> str:
+    if "error" in cold:
+        return f"{label}: failed ({cold['error']})"
+    worst = max(cold["first_call_s"].items(), key=lambda kv: kv[1])
+    return (f"{label}: import {cold['import_s']:.2f} s, import + one call of every method "
+            f"{cold['total_s']:.2f} s (slowest first call: {worst[0]} {worst[1]:.2f} s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``bench/bench_priors.py``): parse ``argv`` and :func:`run`."""
+    p = argparse.ArgumentParser(prog="bench_priors", description=HELP)
+    add_arguments(p)
+    return run(p.parse_args(argv))
