@@ -1,0 +1,108 @@
+"""Every Numba kernel in uwprior._kernels against its NumPy twin in uwprior.reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uwprior import _kernels as K
+from uwprior import reference as R
+
+RNG = np.random.default_rng(0)
+IMG = RNG.random((23, 31, 3)).astype(np.float32)  # odd sizes: no accidental symmetry
+MAP = RNG.random((23, 31)).astype(np.float32)
+F3 = lambda *v: np.array(v, np.float32)  # noqa: E731
+
+
+def _same(a, b, **tol):
+    if isinstance(a, tuple):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            _same(x, y, **tol)
+        return
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    if tol:
+        np.testing.assert_allclose(a, b, **tol)
+    else:
+        np.testing.assert_array_equal(a, b)
+
+
+def test_every_kernel_has_a_twin():
+    kernels = [n for n in dir(K) if not n.startswith("_") and hasattr(getattr(K, n), "py_func")]
+    missing = [n for n in kernels if not hasattr(R, n)]
+    assert kernels and not missing
+
+
+CASES = {
+    # the lead's kernels
+    "channel_min_scaled": (IMG, F3(2.0, 1.5, 1.0), np.array([True, False, True])),
+    "attenuation_degree": (IMG,),
+    "mean_at": (IMG.reshape(-1, 3), np.array([0, 5, 5, 700], np.int64)),
+    "beta_ratio_maps": (IMG.reshape(-1, 3), np.arange(IMG.shape[0] * IMG.shape[1]),
+                        F3(0.1, 0.5, 0.6), np.float32(1e-6)),
+    # the priors' kernels
+    "min_channels_affine": (IMG, F3(0.0, 2.0, 1.25), F3(np.inf, 0.0, 0.0)),
+    "red_and_max_gb": (IMG,),
+    "split_difference": (np.ascontiguousarray(IMG[..., :2]),),
+    "linear_red_maxgb": (IMG, F3(0.51157954, -0.90511117, 0.50516165)),
+    "weighted_channels": (IMG, F3(0.299, 0.587, 0.114)),
+    "rmi_map": (IMG, F3(0.299, 0.587, 0.114)),
+    "affine_clip": (MAP, np.float32(1.0), np.float32(-0.95), np.float32(0.1), np.float32(0.9)),
+    "argmax_power_at": (IMG.reshape(-1, 3), np.array([3, 9, 400, 2], np.int64), 2),
+    "max_abs_diff_scaled": (IMG, F3(0.1, 0.6, 0.7), F3(1 / 0.9, 1 / 0.6, 1 / 0.7)),
+    "abs_diff_channels": (IMG, F3(1.0, 0.0, 1.0)),
+    "outer_scale": (MAP, F3(-0.2, -0.05, -0.03)),
+    "mean_abs_diff": (MAP, RNG.random((4, 23, 31)).astype(np.float32)),
+    "ibla_depth": (MAP, MAP[::-1].copy(), MAP.T.copy().reshape(23, 31), F3(0.0, 0.1, 0.2),
+                   F3(1.0, 2.0, 0.0), 0.3, 0.8),
+    "quadtree_region": (MAP, 3, True, False),
+}
+# float reductions in a different order, or another log implementation, than NumPy's
+TOLERANT = {"mean_at": dict(rtol=1e-12), "ibla_depth": dict(atol=1e-6),
+            "beta_ratio_maps": dict(rtol=1e-6, atol=1e-6)}  # Numba vs NumPy log: 1 ulp
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_kernel_equals_reference(name):
+    args = CASES[name]
+    _same(getattr(K, name)(*args), getattr(R, name)(*args), **TOLERANT.get(name, {}))
+
+
+@pytest.mark.parametrize("largest", [True, False])
+def test_top_k_selection_with_ties(largest):
+    key = RNG.integers(0, 5, 200).astype(np.float32)  # many exact ties
+    for k in (1, 7, 40, 200):
+        expect = R.top_k_indices(key, k, largest)
+        _same(K.top_k_indices(key, k, largest), expect)
+        thr = np.sort(key)[::-1][k - 1] if largest else np.sort(key)[k - 1]
+        _same(K.indices_by_threshold(key, np.float32(thr), k, largest), expect)
+        assert len(set(expect.tolist())) == k
+
+
+def test_channel_stats_and_linear_fit():
+    m, above = K.channel_stats(IMG, np.float32(0.5))
+    rm, rabove = R.channel_stats(IMG, np.float32(0.5))
+    np.testing.assert_allclose(m, rm, rtol=1e-10)
+    np.testing.assert_array_equal(above, rabove)
+    x = RNG.random((23, 31)).astype(np.float32)
+    y = np.stack([0.2 + 0.5 * x, 0.9 - 0.3 * x, 0.4 + 0 * x], axis=2).astype(np.float32)
+    fit = K.linear_fit_channels(x, y)
+    np.testing.assert_allclose(fit, R.linear_fit_channels(x, y), atol=1e-6)
+    np.testing.assert_allclose(fit, [[0.2, 0.5], [0.9, -0.3], [0.4, 0.0]], atol=1e-6)
+    flat = K.linear_fit_channels(np.ones_like(x), y)  # constant x: slope 0, no NaN
+    np.testing.assert_array_equal(flat[:, 1], 0.0)
+
+
+@pytest.mark.parametrize("variance,largest", [(True, False), (False, True), (False, False)])
+def test_quadtree_region_variants(variance, largest):
+    key = RNG.random((64, 80)).astype(np.float32)
+    _same(K.quadtree_region(key, 4, variance, largest), R.quadtree_region(key, 4, variance, largest))
+    r0, r1, c0, c1 = K.quadtree_region(key, 4, variance, largest)
+    assert 4 <= r1 - r0 < 8 and 4 <= c1 - c0 < 10
+
+
+def test_kernels_keep_float32():
+    assert K.min_channels_affine(IMG, F3(1, 1, 1), F3(0, 0, 0)).dtype == np.float32
+    assert K.affine_clip(MAP, np.float32(0), np.float32(1), np.float32(0), np.float32(1)).dtype == np.float32
+    assert K.outer_scale(MAP, F3(1, 2, 3)).shape == MAP.shape + (3,)
