@@ -94,7 +94,8 @@ def bench_image(size: tuple[int, int], path: str | None = None):
         "synthetic render"
 
 
-def _median_ms(fn, repeat: int) -> float:
+def _times_ms(fn, repeat: int) -> tuple[float, float]:
+    """(median, best) milliseconds of ``repeat`` calls after one warm-up call."""
     fn()  # warm-up: JIT/cache load, OpenCV buffers
     times = []
     for _ in range(max(1, repeat)):
@@ -102,7 +103,7 @@ def _median_ms(fn, repeat: int) -> float:
         fn()
         times.append(time.perf_counter() - t)
     times.sort()
-    return 1e3 * times[len(times) // 2]
+    return 1e3 * times[len(times) // 2], 1e3 * times[0]
 
 
 def _options(method: str, refine: str) -> dict:
@@ -115,8 +116,10 @@ def measure(image, methods=DEFAULT_METHODS, *, repeat: int = 7, reference: bool 
             refine: str = "none") -> list[dict]:
     """Time each method's fast implementation (and its reference) on one frame.
 
-    Returns one dict per method: ``method``, ``fast_ms``, ``ref_ms`` (None without reference) and
-    ``speedup``.
+    Returns one dict per method: ``method``, ``fast_ms`` (median), ``fast_best_ms``, ``ref_ms``
+    (median; None without reference; at most 3 runs, the references are slow), ``ref_best_ms``
+    and ``speedup`` (ratio of the medians). On a shared machine the best time is the better
+    estimate of the cost itself; the median includes the other processes' interference.
     """
     import uwprior
     from uwprior import reference as ref
@@ -125,11 +128,13 @@ def measure(image, methods=DEFAULT_METHODS, *, repeat: int = 7, reference: bool 
     for m in methods:
         opts = _options(m, refine)
         fast = uwprior.get_method(m)
-        row = {"method": m, "fast_ms": _median_ms(lambda: fast(image, **opts), repeat),
-               "ref_ms": None, "speedup": None}
+        med, best = _times_ms(lambda: fast(image, **opts), repeat)
+        row = {"method": m, "fast_ms": med, "fast_best_ms": best, "ref_ms": None,
+               "ref_best_ms": None, "speedup": None}
         if reference:
             fn = ref.PRIORS[m]
-            row["ref_ms"] = _median_ms(lambda: fn(image, **opts), max(1, min(repeat, 3)))
+            row["ref_ms"], row["ref_best_ms"] = _times_ms(lambda: fn(image, **opts),
+                                                          max(1, min(repeat, 3)))
             row["speedup"] = row["ref_ms"] / row["fast_ms"]
         rows.append(row)
     return rows
@@ -142,7 +147,7 @@ def measure_refine(image, *, repeat: int = 7) -> dict:
     from uwprior.filters import refine_map
 
     m = np.ascontiguousarray(image.mean(axis=2), dtype=np.float32)
-    return {r: _median_ms(lambda r=r: refine_map(image, m, r), repeat) for r in ("guided", "fast")}
+    return {r: _times_ms(lambda r=r: refine_map(image, m, r), repeat)[0] for r in ("guided", "fast")}
 
 
 _COLD = r"""
@@ -178,16 +183,21 @@ def cold_start(methods, size, *, empty_cache: bool = False, threads: int = 1) ->
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'method':<8}{'fast ms':>10}{'ref ms':>10}{'speed-up':>10}"]
+    """The bench table: median and best ms of the fast and the reference implementation."""
+    def cell(v, fmt="10.2f"):
+        return f"{v:{fmt}}" if v is not None else f"{'-':>10}"
+
+    lines = [f"{'method':<8}{'fast ms':>10}{'(best)':>10}{'ref ms':>10}{'(best)':>10}{'speed-up':>10}"]
     for r in rows:
-        ref = f"{r['ref_ms']:10.2f}" if r["ref_ms"] is not None else f"{'-':>10}"
         sp = f"{r['speedup']:9.1f}x" if r["speedup"] is not None else f"{'-':>10}"
-        lines.append(f"{r['method']:<8}{r['fast_ms']:10.2f}{ref}{sp}")
-    tot_f = sum(r["fast_ms"] for r in rows)
-    refs = [r["ref_ms"] for r in rows if r["ref_ms"] is not None]
-    tot_r = f"{sum(refs):10.2f}" if len(refs) == len(rows) else f"{'-':>10}"
-    sp = f"{sum(refs) / tot_f:9.1f}x" if len(refs) == len(rows) else f"{'-':>10}"
-    lines.append(f"{'total':<8}{tot_f:10.2f}{tot_r}{sp}")
+        lines.append(f"{r['method']:<8}{cell(r['fast_ms'])}{cell(r['fast_best_ms'])}"
+                     f"{cell(r['ref_ms'])}{cell(r['ref_best_ms'])}{sp}")
+    total = {k: sum(r[k] for r in rows) if all(r[k] is not None for r in rows) else None
+             for k in ("fast_ms", "fast_best_ms", "ref_ms", "ref_best_ms")}
+    sp = (f"{total['ref_ms'] / total['fast_ms']:9.1f}x" if total["ref_ms"] is not None
+          else f"{'-':>10}")
+    lines.append(f"{'total':<8}{cell(total['fast_ms'])}{cell(total['fast_best_ms'])}"
+                 f"{cell(total['ref_ms'])}{cell(total['ref_best_ms'])}{sp}")
     return "\n".join(lines)
 
 

@@ -45,7 +45,7 @@ def test_transmission_filter_median_matches_scipy():
     rng = np.random.default_rng(0)
     raw = rng.random((40, 50)).astype(np.float32)
     q = np.rint(raw * 255).astype(np.uint8)
-    expect = ndi.median_filter(q, size=15, mode="nearest").astype(np.float32) / 255
+    expect = ndi.median_filter(q, size=15, mode="nearest").astype(np.float32) * np.float32(1 / 255)
     np.testing.assert_array_equal(gdcp.transmission_filter(raw, 15), expect)
     mx = gdcp.transmission_filter(raw, 15, "max")
     np.testing.assert_array_equal(mx, ndi.maximum_filter(raw, 15, mode="reflect"))

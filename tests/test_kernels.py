@@ -57,6 +57,7 @@ CASES = {
     "ibla_depth": (MAP, MAP[::-1].copy(), MAP.T.copy().reshape(23, 31), F3(0.0, 0.1, 0.2),
                    F3(1.0, 2.0, 0.0), 0.3, 0.8),
     "quadtree_region": (MAP, 3, True, False),
+    "quantize_u8": (np.concatenate([MAP.ravel(), F3(-0.1, 0.5 / 255, 1.5 / 255, 1.2)]),),
 }
 # float reductions in a different order, or another log implementation, than NumPy's
 TOLERANT = {"mean_at": dict(rtol=1e-12), "ibla_depth": dict(atol=1e-6),

@@ -426,3 +426,13 @@ def quadtree_region(key, min_size, variance, largest):
     out = np.empty(4, np.int64)
     out[0], out[1], out[2], out[3] = r0, r1, c0, c1
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def quantize_u8(x):
+    """round(clip(x, 0, 1) * 255) -> uint8 of x's shape (ties to even, as np.rint)."""
+    f = x.reshape(-1)
+    out = np.empty(f.size, np.uint8)
+    for p in range(f.size):
+        out[p] = np.uint8(np.rint(min(max(f[p], np.float32(0.0)), np.float32(1.0)) * np.float32(255.0)))
+    return out.reshape(x.shape)

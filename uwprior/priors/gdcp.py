@@ -133,5 +133,5 @@ def transmission_filter(raw: np.ndarray, patch: int, kind: str = "median") -> np
     ``"max"``: patch maximum (the paper's Eq.)."""
     if kind == "max":
         return np.clip(max_filter(raw, patch), 0.0, 1.0).astype(np.float32)
-    q = np.rint(np.clip(raw, 0.0, 1.0) * 255.0).astype(np.uint8)
-    return (cv2.medianBlur(q, patch).astype(np.float32) / np.float32(255.0)).astype(np.float32)
+    q = cv2.medianBlur(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), patch)
+    return q.astype(np.float32) * np.float32(1.0 / 255.0)
