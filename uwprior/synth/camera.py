@@ -19,6 +19,9 @@ import numpy as np
 from ..errors import InputError
 
 
+_CACHE: dict = {}
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole intrinsics for an image of ``height`` x ``width`` pixels (focal lengths in pixels)."""
@@ -56,7 +59,18 @@ class Camera:
                 "width": self.width, "height": self.height}
 
     def rays(self) -> np.ndarray:
-        """float32 HxWx3 ray directions (x, y, 1) in the camera frame (z component 1, not unit)."""
+        """float32 HxWx3 ray directions (x, y, 1) in the camera frame (z component 1, not unit).
+        Cached per camera (treat as read-only)."""
+        key = ("rays", self)
+        if key not in _CACHE:
+            if len(_CACHE) > 64:
+                _CACHE.clear()
+            arr = self._rays()
+            arr.flags.writeable = False
+            _CACHE[key] = arr
+        return _CACHE[key]
+
+    def _rays(self) -> np.ndarray:
         j = (np.arange(self.width, dtype=np.float32) - np.float32(self.cx)) / np.float32(self.fx)
         i = (np.arange(self.height, dtype=np.float32) - np.float32(self.cy)) / np.float32(self.fy)
         out = np.empty((self.height, self.width, 3), np.float32)
@@ -66,9 +80,15 @@ class Camera:
         return out
 
     def range_per_z(self) -> np.ndarray:
-        """float32 HxW |(x, y, 1)|: multiply a z-depth map by it to get the range along each ray."""
-        r = self.rays()
-        return np.sqrt((r * r).sum(axis=2)).astype(np.float32)
+        """float32 HxW |(x, y, 1)|: multiply a z-depth map by it to get the range along each ray.
+        Cached per camera (treat as read-only)."""
+        key = ("range", self)
+        if key not in _CACHE:
+            r = self.rays()
+            arr = np.sqrt((r * r).sum(axis=2)).astype(np.float32)
+            arr.flags.writeable = False
+            _CACHE[key] = arr
+        return _CACHE[key]
 
     def scaled(self, sy: float, sx: float) -> "Camera":
         """The same camera after resizing the image by factors (sy, sx) (pixel centres kept)."""

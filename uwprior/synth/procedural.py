@@ -51,6 +51,46 @@ def sample_view(rng: np.random.Generator, scene: Scene, size: tuple[int, int], *
                     "roll_deg": roll}
 
 
+def render_geometry(scene: Scene, camera: Camera, cam_to_world: np.ndarray, *,
+                    extra: Mesh | None = None) -> dict:
+    """The geometry pass of one view: z-buffer and shading look-ups, no light and no water.
+
+    Returns ``depth`` (float32 HxW z-depth, m, 0 = open water), ``range`` (m along the ray, 0 =
+    none), ``face`` (int32, -1 = none; faces of ``extra`` come after the scene's), ``position``
+    (world, m), ``normal`` (world, unit, facing the camera), ``albedo`` (linear RGB).
+    """
+    mesh = scene.mesh
+    if extra is not None:
+        mesh = Mesh.concat([mesh, extra])
+    vc = to_camera(mesh.vertices, cam_to_world)
+    depth, face, bary = rasterize(vc, mesh.faces, camera)
+    pos, nrm, alb = shade(face, bary, depth, mesh.faces, mesh.vertices, mesh.normals, mesh.tint,
+                          mesh.materials, scene.textures, scene.tile_m, camera,
+                          np.asarray(cam_to_world)[:3, 3], atlas=scene.atlas)
+    return {"depth": depth, "range": (depth * camera.range_per_z()).astype(np.float32), "face": face,
+            "position": pos, "normal": nrm, "albedo": alb}
+
+
+def finish_view(geom: dict, camera: Camera, cam_to_world: np.ndarray, water: WaterType,
+                effects: Effects, rng: np.random.Generator, *, light_dir=None) -> dict:
+    """Light, water and camera effects on a :func:`render_geometry` result (updated in place
+    and returned); see :func:`render_view` for the keys added."""
+    ld = sample_light_dir(rng) if light_dir is None else np.asarray(light_dir, float)
+    alb, nrm = geom["albedo"], geom["normal"]
+    sun = (effects.daylight * daylight_colour(water, effects.daylight_tint)).astype(np.float32)
+    J = alb * (lambert(nrm, ld)[..., None] * sun)
+    if effects.light_power > 0:
+        J += alb * artificial_light(geom["position"], nrm, cam_to_world, water.beta, power=effects.light_power,
+                                    spot_power=effects.light_spot_power, offset_m=effects.light_offset_m)
+    w = water_image(J, geom["range"], water, model=effects.model, forward_scatter=effects.forward_scatter)
+    w, J, gain = expose(w, J, water, effects.exposure)
+    J = np.clip(J, 0, None)
+    J[geom["face"] < 0] = 0.0
+    geom.update(rgb=camera_effects(w["image"], camera, effects, rng), transmission=w["transmission"], J=J,
+                B=w["B"], exposure_gain=gain, light_dir=ld)
+    return geom
+
+
 def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: WaterType,
                 effects: Effects, rng: np.random.Generator, *, light_dir=None,
                 extra: Mesh | None = None) -> dict:
@@ -63,53 +103,14 @@ def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: W
         along the optical axis, 0 = open water); ``range`` float32 HxW distance along the ray
         (m, 0 = none); ``transmission`` float32 HxWx3 exp(-beta range) (0 = none); ``J`` scene
         radiance before the water (times the exposure gain, so it may exceed 1 where the image
-        clips); ``B`` (3,) the background light
-        in the image's units (B_inf times the exposure gain ``exposure_gain``), so that
-        I = J t + B (1 - t) holds for the simplified model before noise; ``albedo``; ``normal`` (world, unit, facing the camera);
-        ``position`` (world, m); ``face`` int32 triangle index (-1 none; faces of ``extra`` come
-        after the scene's); ``backscatter``.
+        clips); ``B`` (3,) the background light in the image's units (B_inf times the exposure
+        gain ``exposure_gain``), so that I = J t + B (1 - t) holds for the simplified model
+        before noise; ``albedo``; ``normal`` (world, unit, facing the camera); ``position``
+        (world, m); ``face`` int32 triangle index (-1 none; faces of ``extra`` come after the
+        scene's); ``light_dir``.
     """
-    mesh = scene.mesh
-    normals = scene.normals
-    if extra is not None:
-        from .seabed import vertex_normals
-
-        mesh = Mesh.concat([mesh, extra])
-        normals = np.concatenate([normals, vertex_normals(extra.vertices, extra.faces)])
-    vc = to_camera(mesh.vertices, cam_to_world)
-    depth, face, bary = rasterize(vc, mesh.faces, camera)
-    pos, nrm, alb = shade(face, bary, depth, mesh.faces, mesh.vertices, normals, mesh.tint,
-                          mesh.materials, scene.textures, scene.tile_m, camera,
-                          np.asarray(cam_to_world)[:3, 3], atlas=scene.atlas)
-    valid = face >= 0
-    # two-sided surfaces: the normal faces the camera
-    view = np.asarray(cam_to_world, np.float64)[:3, 3][None, None] - pos
-    flip = (view * nrm).sum(2) < 0
-    nrm[flip] *= -1
-    ld = sample_light_dir(rng) if light_dir is None else np.asarray(light_dir, float)
-    sun = effects.daylight * daylight_colour(water, effects.daylight_tint)
-    J = alb * lambert(nrm, ld)[..., None] * sun[None, None]
-    if effects.light_power > 0:
-        J = J + alb * artificial_light(pos, nrm, cam_to_world, water.beta, power=effects.light_power,
-                                       spot_power=effects.light_spot_power, offset_m=effects.light_offset_m)
-    J = np.where(valid[..., None], np.clip(J, 0, 1), 0).astype(np.float32)
-    rng_m = (depth * camera.range_per_z()).astype(np.float32)
-    w = water_image(J, rng_m, water, model=effects.model, forward_scatter=effects.forward_scatter)
-    w, J, gain = expose(w, J, water, effects.exposure)
-    rgb = camera_effects(w["image"], camera, effects, rng)
-    return {"rgb": rgb, "depth": depth, "range": rng_m, "transmission": w["transmission"], "J": J,
-            "B": w["B"], "exposure_gain": gain, "albedo": alb, "normal": nrm, "position": pos,
-            "face": face, "backscatter": w["backscatter"], "light_dir": ld}
-
-
-def median_range(scene: Scene, camera: Camera, cam_to_world: np.ndarray, *, step: int = 8) -> float | None:
-    """Median distance (m) to the scene over a coarse grid of pixels (None if all miss)."""
-    small = Camera(width=max(1, camera.width // step), height=max(1, camera.height // step),
-                   fx=camera.fx / step, fy=camera.fy / step, cx=(camera.cx + 0.5) / step - 0.5,
-                   cy=(camera.cy + 0.5) / step - 0.5)
-    depth, _, _ = rasterize(to_camera(scene.mesh.vertices, cam_to_world), scene.mesh.faces, small)
-    r = (depth * small.range_per_z())[depth > 0]
-    return float(np.median(r)) if r.size else None
+    geom = render_geometry(scene, camera, cam_to_world, extra=extra)
+    return finish_view(geom, camera, cam_to_world, water, effects, rng, light_dir=light_dir)
 
 
 def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="random",
@@ -143,10 +144,13 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     heading = float(rng.uniform(0, 360))
     scene = make_scene(rng, kind=kind, heading_deg=heading, crops=crops)
     cam, T, view = sample_view(rng, scene, size, mode=mode, fov_deg=fov_deg, heading_deg=heading)
-    med = median_range(scene, cam, T) if visibility and isinstance(water, str) and water == "random" else None
+    geom = render_geometry(scene, cam, T)
+    med = None
+    if visibility and isinstance(water, str) and water == "random" and (geom["range"] > 0).any():
+        med = float(np.median(geom["range"][geom["range"] > 0]))
     w = sample_water(rng, water, median_range_m=med)
     fx = get_effects(effects, rng)
-    out = render_view(scene, cam, T, w, fx, rng)
+    out = finish_view(geom, cam, T, w, fx, rng)
     out.update(camera=cam, pose=T, water=w, effects=fx, scene=scene)
     out["meta"] = frame_meta(seed=int(seed), kind="procedural", scene_kind=scene.kind, camera=cam, pose=T,
                              water=w, effects=fx, view=view, light_dir=out["light_dir"],

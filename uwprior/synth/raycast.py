@@ -291,6 +291,12 @@ def _shade(fid, b1, b2, depth, faces, vpos, vnrm, vtint, vmat, atlas, offs, size
                 nrm[y, x, c] = nv
                 nl += nv * nv
             nl = np.sqrt(nl) + 1e-12
+            # two-sided surfaces: the normal faces the camera
+            vdot = 0.0
+            for c in range(3):
+                vdot += nrm[y, x, c] * (eye[c] - pos[y, x, c])
+            if vdot < 0:
+                nl = -nl
             ax = 0.0
             for c in range(3):
                 nrm[y, x, c] /= nl
@@ -400,8 +406,8 @@ def shade(face: np.ndarray, bary: np.ndarray, depth: np.ndarray, faces: np.ndarr
 
     Returns
     -------
-    position : float32 HxWx3 (world, m), normal : float32 HxWx3 (unit), albedo : float32 HxWx3
-        in [0, 1] (0 where no surface).
+    position : float32 HxWx3 (world, m), normal : float32 HxWx3 (unit, turned to face the
+        camera: surfaces are two-sided), albedo : float32 HxWx3 in [0, 1] (0 where no surface).
 
     Notes
     -----
@@ -411,8 +417,8 @@ def shade(face: np.ndarray, bary: np.ndarray, depth: np.ndarray, faces: np.ndarr
     footprint on the surface, (z / f) / max(|cos(view, normal)|, 0.25).
     """
     faces = np.ascontiguousarray(faces, np.int32)
-    vpos, vnrm = np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(normals, np.float64)
-    vtint, vmat = np.ascontiguousarray(tint, np.float64), np.ascontiguousarray(materials, np.float64)
+    vpos, vnrm = np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(normals, np.float32)
+    vtint, vmat = np.ascontiguousarray(tint, np.float32), np.ascontiguousarray(materials, np.float32)
     tex_m = np.ascontiguousarray(tile_m, np.float64).reshape(-1)
     textures = np.asarray(textures, np.float32)
     _check_shade_inputs(face, bary, depth, faces, vpos, vnrm, vtint, vmat, textures, tex_m)
@@ -443,12 +449,13 @@ def shade_reference(face, bary, depth, faces, vertices, normals, tint, materials
     wa = 1 - wb - wc
     tri = faces[f]
 
-    def interp(attr):
-        attr = np.asarray(attr, np.float64)
+    def interp(attr, dtype=np.float32):
+        attr = np.asarray(attr, dtype).astype(np.float64)  # the kernel reads attributes as float32
         return wa[:, None] * attr[tri[:, 0]] + wb[:, None] * attr[tri[:, 1]] + wc[:, None] * attr[tri[:, 2]]
 
-    p, n = interp(vertices), interp(normals)
+    p, n = interp(vertices, np.float64), interp(normals)
     n = n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-12)
+    n[((np.asarray(eye, np.float64).reshape(1, 3) - p) * n).sum(1) < 0] *= -1
     tw = n ** 4 / (n ** 4).sum(1, keepdims=True)
     mw = interp(materials)
     view = p - np.asarray(eye, np.float64).reshape(1, 3)

@@ -13,9 +13,9 @@ Order of the pipeline (each step optional except the water):
    t = 0 and show pure B_inf;
 3. forward scatter: the direct signal J t is blurred by a Gaussian whose width grows with range
    (a common simplification of the small-angle scattering point spread function, Jaffe 1990);
-4. vignetting (cos^4-like radial falloff of the lens, applied to everything);
-5. sensor noise: signal-dependent shot noise plus read noise, variance = a I + b^2;
-6. 8-bit quantisation.
+4. auto-exposure (a global gain; J and B scale with it, so the model still holds);
+6. sensor noise: signal-dependent shot noise plus read noise, variance = a I + b^2;
+7. 8-bit quantisation.
 
 All images are linear light in [0, 1]; encoding (linear or sRGB) happens when files are written.
 """
@@ -148,15 +148,14 @@ def artificial_light(position: np.ndarray, normal: np.ndarray, cam_to_world: np.
     bright in the middle and dark at range.
     """
     T = np.asarray(cam_to_world, np.float64)
-    lp = T[:3, :3] @ np.asarray(offset_m, np.float64) + T[:3, 3]
-    axis = T[:3, 2]
-    v = position.astype(np.float64) - lp
-    r = np.linalg.norm(v, axis=2) + 1e-6
-    u = v / r[..., None]
-    cos_axis = np.clip(u @ axis, 0.0, 1.0)
-    cos_surf = np.clip(-(u * normal).sum(2), 0.0, 1.0)
-    e = power * cos_axis ** spot_power * cos_surf / r ** 2
-    t = np.exp(-r[..., None] * np.asarray(beta, np.float64)[None, None])
+    lp = (T[:3, :3] @ np.asarray(offset_m, np.float64) + T[:3, 3]).astype(np.float32)
+    axis = T[:3, 2].astype(np.float32)
+    v = np.asarray(position, np.float32) - lp
+    r = np.sqrt(np.einsum("ijk,ijk->ij", v, v)) + np.float32(1e-6)
+    cos_axis = np.clip((v @ axis) / r, 0.0, 1.0)
+    cos_surf = np.clip(-np.einsum("ijk,ijk->ij", v, np.asarray(normal, np.float32)) / r, 0.0, 1.0)
+    e = np.float32(power) * cos_axis ** np.float32(spot_power) * cos_surf / (r * r)
+    t = np.exp(-r[..., None] * np.asarray(beta, np.float32)[None, None])
     return (e[..., None] * t).astype(np.float32)
 
 
@@ -178,78 +177,87 @@ def water_image(J: np.ndarray, range_m: np.ndarray, water: WaterType, *,
 
     Returns
     -------
-    dict with ``image`` (float32 HxWx3 linear, [0, 1]), ``transmission`` (float32 HxWx3 of the
-    direct signal, exp(-beta r); 0 where no surface), ``backscatter`` (HxWx3).
+    dict with ``image`` (float32 HxWx3 linear, [0, 1]) and ``transmission`` (float32 HxWx3 of the
+    direct signal, exp(-beta r); 0 where no surface).
     """
     r = np.asarray(range_m, np.float32)
     if r.ndim != 2 or J.shape[:2] != r.shape:
         raise ValueError(f"range {r.shape} and J {J.shape} disagree")
-    valid = r > 0
-    J = np.where(valid[..., None], np.clip(J, 0, 1), 0.0).astype(np.float32)
-    zero = np.zeros_like(J)
-    if model == "simplified":
-        direct = _render_simplified(J, r, water.beta, 0.0)
-        back = _render_simplified(zero, r, water.beta, water.B_inf)
-    elif model == "revised":
-        direct = _render_revised(J, r, water.beta, water.beta_b, 0.0)
-        back = _render_revised(zero, r, water.beta, water.beta_b, water.B_inf)
-    else:
+    if model not in MODELS:
         raise InputError(f"water model must be one of {MODELS}, got {model!r}")
+    valid = r > 0
+    J = np.clip(J, 0, 1)
+    J[~valid] = 0.0
+
+    def model_image(radiance, B):
+        if model == "simplified":
+            return _render_simplified(radiance, r, water.beta, B)
+        return _render_revised(radiance, r, water.beta, water.beta_b, B)
+
+    if forward_scatter > 0:
+        # the direct signal alone is blurred; the backscatter (J = 0) is smooth already
+        direct = _forward_scatter(model_image(J, 0.0), r, forward_scatter)
+        image = direct + model_image(np.zeros_like(J), water.B_inf)
+    else:
+        image = model_image(J, water.B_inf)
+    image[~valid] = water.B_inf  # open water: infinite range, t = 0, the pixel is B_inf exactly
     t = _transmission(r, water.beta)
     t[~valid] = 0.0
-    # open water: infinite range, t = 0, so the pixel is B_inf exactly
-    back[~valid] = water.B_inf
-    if forward_scatter > 0:
-        direct = _forward_scatter(direct, r, forward_scatter)
-    return {"image": np.clip(direct + back, 0.0, 1.0).astype(np.float32), "transmission": t,
-            "backscatter": back.astype(np.float32)}
+    return {"image": np.clip(image, 0.0, 1.0, out=image), "transmission": t}
 
 
 def expose(result: dict, J: np.ndarray, water: WaterType, target: float) -> tuple[dict, np.ndarray, float]:
-    """Auto-exposure: scale the image of :func:`water_image` (and J, backscatter and B_inf
-    with it) by g in [0.5, 4] so that its 97th percentile becomes ``target``. Returns
-    (result with ``B`` = g B_inf added, g J, g). ``target`` 0 = off (g = 1)."""
+    """Auto-exposure: scale the image of :func:`water_image` (and J and B_inf with it) by g in
+    [0.5, 4] so that its 97th percentile becomes ``target``. Returns (result with ``B`` = g B_inf
+    added, g J, g). ``target`` 0 = off (g = 1)."""
     g = 1.0
+    img = result["image"]
     if target > 0:
-        g = float(np.clip(target / max(float(np.percentile(result["image"], 97)), 1e-6), 0.5, 4.0))
+        sub = img[::2, ::2]  # the percentile of a 2x2-subsampled image is plenty for exposure
+        g = float(np.clip(target / max(float(np.percentile(sub, 97)), 1e-6), 0.5, 4.0))
     out = dict(result)
-    out["image"] = np.clip(result["image"] * g, 0, 1).astype(np.float32)
-    out["backscatter"] = (result["backscatter"] * g).astype(np.float32)
+    if g != 1.0:
+        out["image"] = np.clip(img * np.float32(g), 0, 1)
+        J = J * np.float32(g)
     out["B"] = (water.B_inf * g).astype(np.float32)
-    return out, (J * g).astype(np.float32), g
+    return out, J, g
+
+
+_SCATTER_LEVELS = (0.0, 0.75, 1.5, 3.0, 6.0)
 
 
 def _forward_scatter(direct: np.ndarray, range_m: np.ndarray, k: float) -> np.ndarray:
-    """Range-dependent Gaussian blur, sigma = k * range pixels (capped at 6), by blending a
-    stack of blurred copies."""
-    sig = np.minimum(k * range_m, 6.0)
-    levels = [0.0, 0.75, 1.5, 3.0, 6.0]
-    stack = [direct] + [cv2.GaussianBlur(direct, (0, 0), s, borderType=cv2.BORDER_REFLECT) for s in levels[1:]]
-    out = np.zeros_like(direct)
-    for a in range(len(levels) - 1):
-        lo, hi = levels[a], levels[a + 1]
-        inside = (sig >= lo) & (sig <= hi) if a == 0 else (sig > lo) & (sig <= hi)
-        w = ((sig - lo) / (hi - lo))[..., None]
-        blend = stack[a] * (1 - w) + stack[a + 1] * w
-        out = np.where(inside[..., None], blend, out)
-    return out.astype(np.float32)
+    """Range-dependent Gaussian blur, sigma = k * range pixels (capped at 6), by linear
+    interpolation between copies blurred with sigma 0, 0.75, 1.5, 3 and 6 pixels."""
+    levels = np.asarray(_SCATTER_LEVELS, np.float32)
+    sig = np.minimum(np.float32(k) * range_m, levels[-1])
+    a = np.clip(np.searchsorted(levels, sig, side="right") - 1, 0, len(levels) - 2)
+    w = ((sig - levels[a]) / (levels[a + 1] - levels[a]))[..., None]
+    need = int(a.max()) + 2
+    stack = [direct] + [cv2.GaussianBlur(direct, (0, 0), float(s), borderType=cv2.BORDER_REFLECT)
+                        for s in levels[1:need]]
+    out = np.empty_like(direct)
+    for lev in range(need - 1):
+        m = a == lev
+        if m.any():
+            out[m] = (stack[lev][m] * (1 - w[m]) + stack[lev + 1][m] * w[m])
+    return out
 
 
 def vignette(image: np.ndarray, camera: Camera, strength: float) -> np.ndarray:
     """Multiply by a cos^4-like radial falloff, 1 at the principal point, 1 - strength at the
     image corner."""
-    rays = camera.rays()
-    r2 = rays[..., 0] ** 2 + rays[..., 1] ** 2
-    c4 = 1.0 / (1.0 + r2) ** 2
+    c4 = camera.range_per_z() ** -4  # cos^4 of the angle off axis
     corner = float(c4.min())
-    g = 1.0 - strength * (1.0 - c4) / max(1.0 - corner, 1e-6)
+    g = 1.0 - np.float32(strength) * (1.0 - c4) / np.float32(max(1.0 - corner, 1e-6))
     return (image * g[..., None]).astype(np.float32)
 
 
 def sensor_noise(image: np.ndarray, rng: np.random.Generator, *, shot: float, read: float) -> np.ndarray:
     """Add Gaussian noise of variance ``shot`` I + ``read``^2 (shot + read noise), clip to [0, 1]."""
-    sd = np.sqrt(np.clip(image, 0, None) * shot + read * read)
-    return np.clip(image + sd * rng.standard_normal(image.shape).astype(np.float32), 0, 1).astype(np.float32)
+    sd = np.sqrt(np.clip(image, 0, None) * np.float32(shot) + np.float32(read * read))
+    noisy = image + sd * rng.standard_normal(image.shape, dtype=np.float32)
+    return np.clip(noisy, 0, 1, out=noisy)
 
 
 def quantize8(image: np.ndarray) -> np.ndarray:

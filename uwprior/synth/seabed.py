@@ -30,7 +30,8 @@ HALF_EXTENT_M = 80.0  # terrain reaches this far from the focus; beyond it rays 
 # ----------------------------------------------------------------------------------- meshes
 @dataclass
 class Mesh:
-    """Triangles with per-vertex materials (N, M) and colour tint (N, 3)."""
+    """Triangles: vertices (N, 3) float64 metres, faces (F, 3) int32, per-vertex material weights
+    (N, M), colour tint (N, 3) and unit normals (N, 3) (float32 once concatenated)."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -49,11 +50,11 @@ class Mesh:
         """One mesh from several (vertex normals computed where missing)."""
         meshes = [m.with_normals() for m in meshes]
         off = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
-        return Mesh(np.concatenate([m.vertices for m in meshes]).astype(np.float64),
-                    np.concatenate([m.faces + o for m, o in zip(meshes, off)]).astype(np.int32),
-                    np.concatenate([m.materials for m in meshes]).astype(np.float64),
-                    np.concatenate([m.tint for m in meshes]).astype(np.float64),
-                    np.concatenate([m.normals for m in meshes]).astype(np.float64))
+        return Mesh(np.concatenate([m.vertices for m in meshes], dtype=np.float64),
+                    np.concatenate([m.faces + np.int32(o) for m, o in zip(meshes, off)], dtype=np.int32),
+                    np.concatenate([m.materials for m in meshes], dtype=np.float32),
+                    np.concatenate([m.tint for m in meshes], dtype=np.float32),
+                    np.concatenate([m.normals for m in meshes], dtype=np.float32))
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -121,28 +122,45 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
 
 
-def rock_mesh(rng: np.random.Generator, centre, size, *, level: int = 2, rough: float = 0.25,
-              tint=None) -> Mesh:
-    """A lumpy rock: an icosphere displaced by random sinusoids of direction, scaled to
-    ``size`` = (sx, sy, sz) semi-axes (m), turned about z, centred at ``centre``."""
+def rock_field(rng: np.random.Generator, centres_xy: np.ndarray, radii: np.ndarray, terrain: "Terrain", *,
+               level: int = 2, rough: float = 0.25) -> tuple[Mesh, list]:
+    """Lumpy rocks, all at once: icospheres displaced by random sinusoids of direction, scaled
+    to semi-axes (0.7-1.4, 0.7-1.4, 0.4-0.9) x radius (m), turned about z and sunk 10-50 % of
+    their height into the terrain at ``centres_xy`` (n, 2). Weed and encrusting life settle on
+    their upper sides. Returns (mesh, obstacles as (x, y, z, bounding radius))."""
+    n = len(radii)
     v, f = icosphere(level)
-    k = rng.normal(size=(10, 3)) * rng.uniform(1.0, 4.0, (10, 1))
-    amp = rough * rng.uniform(0.2, 1.0, 10) / np.arange(1, 11) ** 0.5
-    r = 1.0 + (amp[None] * np.sin(v @ k.T + rng.uniform(0, 2 * np.pi, 10)[None])).sum(1)
+    nv = len(v)
+    k = rng.normal(size=(n, 10, 3)) * rng.uniform(1.0, 4.0, (n, 10, 1))
+    amp = rough * rng.uniform(0.2, 1.0, (n, 10)) / np.arange(1, 11) ** 0.5
+    phase = rng.uniform(0, 2 * np.pi, (n, 10))
+    r = 1.0 + (amp[:, None] * np.sin(np.einsum("vc,nkc->nvk", v, k) + phase[:, None])).sum(2)
     r = np.clip(r, 0.45, None)
-    p = v * r[:, None] * np.asarray(size, float)[None]
-    p = p @ _rot_z(rng.uniform(0, 2 * np.pi)).T + np.asarray(centre, float)[None]
-    top = np.clip(v[:, 2], 0, 1)  # life and weed settle on the upper side
-    mat = np.zeros((len(v), len(MATERIALS)))
-    life = rng.uniform(0, 0.8) * top ** 2
-    weed = rng.uniform(0, 0.6) * top ** 3
-    rock_kind = 1 if rng.random() < 0.6 else 4
-    mat[:, rock_kind] = 1.0 - np.clip(life + weed, 0, 0.9)
-    mat[:, 3] = life
-    mat[:, 2] = weed
-    mat /= mat.sum(1, keepdims=True)
-    tint = np.ones(3) * rng.uniform(0.7, 1.2) if tint is None else np.asarray(tint, float)
-    return Mesh(p, f, mat, np.tile(tint * rng.uniform(0.85, 1.15, 3), (len(v), 1)))
+    sz = radii[:, None] * rng.uniform([0.7, 0.7, 0.4], [1.4, 1.4, 0.9], (n, 3))
+    a = rng.uniform(0, 2 * np.pi, n)
+    c, si = np.cos(a), np.sin(a)
+    local = v[None] * r[..., None] * sz[:, None, :]
+    z = terrain.height(centres_xy[:, 0], centres_xy[:, 1]) - sz[:, 2] * rng.uniform(0.1, 0.5, n)
+    p = np.empty_like(local)
+    p[..., 0] = c[:, None] * local[..., 0] - si[:, None] * local[..., 1] + centres_xy[:, 0, None]
+    p[..., 1] = si[:, None] * local[..., 0] + c[:, None] * local[..., 1] + centres_xy[:, 1, None]
+    p[..., 2] = local[..., 2] + z[:, None]
+    top = np.clip(v[:, 2], 0, 1)[None]
+    life = rng.uniform(0, 0.8, (n, 1)) * top ** 2
+    weed = rng.uniform(0, 0.6, (n, 1)) * top ** 3
+    mat = np.zeros((n, nv, len(MATERIALS)))
+    rock_kind = np.where(rng.random(n) < 0.6, 1, 4)
+    mat[np.arange(n), :, rock_kind] = 1.0 - np.clip(life + weed, 0, 0.9)
+    mat[..., 3] = life
+    mat[..., 2] = weed
+    mat /= mat.sum(2, keepdims=True)
+    tint = rng.uniform(0.7, 1.2, (n, 1)) * rng.uniform(0.85, 1.15, (n, 3))
+    faces = (f[None] + (np.arange(n) * nv)[:, None, None]).reshape(-1, 3)
+    mesh = Mesh(p.reshape(-1, 3), faces.astype(np.int32), mat.reshape(-1, len(MATERIALS)),
+                np.repeat(tint, nv, axis=0))
+    obstacles = [(float(x), float(y), float(zz), float(m * 1.3)) for (x, y), zz, m in
+                 zip(centres_xy, z, sz.max(axis=1))]
+    return mesh, obstacles
 
 
 def wall_mesh(rng: np.random.Generator, origin, heading: float, width: float, height: float, *,
@@ -196,6 +214,15 @@ def _axis(centre: float, lo_fine: float, hi_fine: float, step: float, growth: fl
     return np.concatenate([out[1], out[0], out[2]])
 
 
+def _smooth_field(X: np.ndarray, Y: np.ndarray, *, step: int = 4, **noise) -> np.ndarray:
+    """Low-frequency :func:`fbm` on a grid, evaluated at every ``step``-th grid point and
+    resized (bilinearly, in grid-index space) to the full grid: masks and tints need no more."""
+    import cv2
+
+    sub = fbm(X[::step, ::step], Y[::step, ::step], **noise).astype(np.float32)
+    return cv2.resize(sub, (X.shape[1], X.shape[0]), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+
+
 @dataclass
 class Terrain:
     """Height field z = height(x, y) (m): fractal noise plus an optional canyon."""
@@ -211,7 +238,7 @@ class Terrain:
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)
         h = self.amp * fbm(x, y, seed=self.seed, octaves=8, base_m=self.base_m)
-        h += 0.04 * self.amp * fbm(x, y, seed=self.seed + 5, octaves=4, base_m=0.6)
+        h += 0.04 * self.amp * fbm(x, y, seed=self.seed + 5, octaves=3, base_m=0.6)
         h += self.slope[0] * x + self.slope[1] * y
         if self.terraces:
             t = self.terraces
@@ -238,7 +265,7 @@ class Terrain:
         return c["height"] * wob * e * e * (3 - 2 * e)
 
     def mesh(self, rng: np.random.Generator, focus_lo, focus_hi, *, step: float = 0.08,
-             growth: float = 1.045, half_extent: float = HALF_EXTENT_M) -> Mesh:
+             growth: float = 1.06, half_extent: float = HALF_EXTENT_M) -> Mesh:
         """Mesh of the height field, fine (``step``) over the focus box, coarser outside."""
         cx, cy = (focus_lo[0] + focus_hi[0]) / 2, (focus_lo[1] + focus_hi[1]) / 2
         xs = _axis(cx, focus_lo[0], focus_hi[0], step, growth, half_extent)
@@ -251,9 +278,9 @@ class Terrain:
         nrm = np.stack([-gx, -gy, np.ones_like(gx)], -1).reshape(-1, 3)
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         slope = np.sqrt(gx ** 2 + gy ** 2).ravel()
-        rockmask = fbm(X, Y, seed=self.seed + 11, octaves=4, base_m=6.0).ravel()
-        weedmask = fbm(X, Y, seed=self.seed + 12, octaves=5, base_m=3.0).ravel()
-        lifemask = fbm(X, Y, seed=self.seed + 13, octaves=5, base_m=2.0).ravel()
+        rockmask = _smooth_field(X, Y, seed=self.seed + 11, octaves=3, base_m=6.0).ravel()
+        weedmask = _smooth_field(X, Y, seed=self.seed + 12, octaves=3, base_m=3.0).ravel()
+        lifemask = _smooth_field(X, Y, seed=self.seed + 13, octaves=3, base_m=2.0).ravel()
         rock_frac = rng.uniform(-0.3, 0.4)
         mat = np.zeros((len(p), len(MATERIALS)))
         mat[:, 1] = np.clip((slope - 0.6) * 2.0, 0, 1) + np.clip((rockmask + rock_frac) * 3, 0, 1)
@@ -261,7 +288,7 @@ class Terrain:
         mat[:, 3] = np.clip((lifemask - rng.uniform(0.2, 0.7)) * 3, 0, 1) * (mat[:, 1] > 0.3)
         mat[:, 0] = np.clip(1.0 - mat[:, 1:].sum(1), 0, 1)
         mat /= mat.sum(1, keepdims=True) + 1e-12
-        tint = 1.0 + 0.3 * fbm(X, Y, seed=self.seed + 14, octaves=4, base_m=12.0).ravel()
+        tint = 1.0 + 0.3 * _smooth_field(X, Y, seed=self.seed + 14, octaves=2, base_m=12.0).ravel()
         tint = tint[:, None] * (1.0 + 0.08 * rng.normal(size=3))[None]
         return Mesh(p, grid_faces(len(xs), len(ys)), mat, tint, nrm)
 
@@ -342,18 +369,18 @@ def texture_set(rng: np.random.Generator, *, crops: list | None = None,
                 size: int = TEX_SIZE) -> tuple[np.ndarray, tuple]:
     """Textures for one scene: per material a random bank variant with a random colour
     multiplier (+-15 % per channel), and the "crop" material from an in-air image if given.
-    Returns (textures (M, S, S, 3), mip atlas)."""
+    Returns (textures (M, S, S, 3), a view of level 0 of the atlas; mip atlas)."""
     sets, atlases = texture_bank(size)
     pick = rng.integers(len(sets), size=len(MATERIALS))
     gain = np.clip(1 + 0.15 * rng.normal(size=(len(MATERIALS), 3)), 0.6, 1.4).astype(np.float32)
-    tex = np.stack([sets[v, m] for m, v in enumerate(pick)]) * gain[:, None, None]
-    atlas = np.stack([atlases[v][0][m] for m, v in enumerate(pick)]) * gain[:, None, None]
+    atlas = np.empty(atlases[0][0].shape, np.float32)
+    for m, v in enumerate(pick):
+        np.multiply(atlases[v][0][m], gain[m], out=atlas[m])
     offs, nlev = atlases[0][1], atlases[0][2]
     if crops:
         crop = crop_texture(rng, crops[int(rng.integers(len(crops)))], size)
-        tex[4] = crop
         atlas[4] = mip_atlas(crop[None])[0][0]
-    return tex.astype(np.float32), (atlas.astype(np.float32), offs, nlev)
+    return atlas[:, :size, :size], (atlas, offs, nlev)  # level 0 is the atlas's top-left block
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
@@ -417,11 +444,18 @@ class Scene:
         from .raycast import rasterize, to_camera
 
         z_terrain = float(self.terrain.height(np.array([x]), np.array([y]))[0])
-        top = float(self.mesh.vertices[:, 2].max()) + 1.0
+        # z-buffer only faces with a vertex within 1 m + 2 radius (cells near the focus are
+        # < 0.2 m; a large far-away terrain cell missed here falls back to the terrain height)
+        v = self.mesh.vertices
+        reach = 1.0 + 2 * radius
+        near_v = (np.abs(v[:, 0] - x) < reach) & (np.abs(v[:, 1] - y) < reach)
+        near = np.flatnonzero(near_v[self.mesh.faces].any(axis=1))
+        faces = self.mesh.faces[near]
+        top = float(self.mesh.vertices[faces.ravel(), 2].max()) + 1.0 if near.size else z_terrain + 1.0
         h = max(top - z_terrain, 1.0)
         cam = Camera.from_fov((7, 7), float(np.degrees(2 * np.arctan(radius / h))))
         T = pose((x, y, top), 0.0, 90.0)
-        depth, _, _ = rasterize(to_camera(self.mesh.vertices, T), self.mesh.faces, cam)
+        depth, _, _ = rasterize(to_camera(self.mesh.vertices, T), faces, cam)
         hit = depth > 0
         return float(top - depth[hit].min()) if hit.any() else z_terrain
 
@@ -464,27 +498,28 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
     meshes = [terrain.mesh(rng, lo - 2.0, hi + 2.0)]
     obstacles, walls = [], []
 
-    def place_rocks(count, size_lo, size_hi, spread, ahead, level):
-        for _ in range(count):
-            r = rng.uniform(size_lo, size_hi) * min(rng.pareto(3.0) * 0.5 + 1, 2.5)
-            pos = centre + fwd * rng.uniform(-spread * 0.3, spread) * ahead + side * rng.normal(0, spread * 0.5)
-            pos = pos + rng.normal(0, spread * 0.3, 2) * (1 - ahead)
-            sz = np.array([r * rng.uniform(0.7, 1.4), r * rng.uniform(0.7, 1.4), r * rng.uniform(0.4, 0.9)])
-            z = float(terrain.height(np.array([pos[0]]), np.array([pos[1]]))[0]) - sz[2] * rng.uniform(0.1, 0.5)
-            meshes.append(rock_mesh(rng, (pos[0], pos[1], z), sz, level=level))
-            obstacles.append((pos[0], pos[1], z, float(sz.max() * 1.3)))
+    def place_rocks(count, size_lo, size_hi, spread, level):
+        """``count`` rocks ahead of and around the focus centre (heavy-tailed sizes, m)."""
+        if count == 0:
+            return
+        r = rng.uniform(size_lo, size_hi, count) * np.minimum(rng.pareto(3.0, count) * 0.5 + 1, 2.5)
+        xy = (centre[None] + fwd[None] * rng.uniform(-spread * 0.3, spread, (count, 1))
+              + side[None] * rng.normal(0, spread * 0.5, (count, 1)))
+        mesh, obs = rock_field(rng, xy, r, terrain, level=level)
+        meshes.append(mesh)
+        obstacles.extend(obs)
 
     if kind == "rocks":
-        place_rocks(int(rng.integers(40, 140)), 0.05, 0.35, 12.0, 1.0, 2)
+        place_rocks(int(rng.integers(40, 140)), 0.05, 0.35, 12.0, 2)
     elif kind == "boulders":
-        place_rocks(int(rng.integers(4, 14)), 0.6, 2.5, 15.0, 1.0, 3)
-        place_rocks(int(rng.integers(10, 50)), 0.05, 0.3, 10.0, 1.0, 2)
+        place_rocks(int(rng.integers(4, 14)), 0.6, 2.5, 15.0, 3)
+        place_rocks(int(rng.integers(10, 50)), 0.05, 0.3, 10.0, 2)
     elif kind == "reef":
-        place_rocks(int(rng.integers(20, 60)), 0.3, 1.2, 12.0, 1.0, 3)
-        for m in meshes[1:]:
+        place_rocks(int(rng.integers(20, 60)), 0.3, 1.2, 12.0, 3)
+        for m in meshes[1:]:  # reef rocks are mostly covered with life and weed
             m.materials[:] = m.materials * 0.3 + np.array([0, 0.1, 0.25, 0.65, 0])[None] * 0.7
     elif kind == "canyon":
-        place_rocks(int(rng.integers(5, 40)), 0.1, 0.8, 12.0, 1.0, 2)
+        place_rocks(int(rng.integers(5, 40)), 0.1, 0.8, 12.0, 2)
     elif kind == "wall":
         dist = rng.uniform(1.5, 10.0)
         width = rng.uniform(20, 40)
@@ -494,7 +529,8 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
         base_xy = centre + fwd * (dist + (hi - lo).max() / 2) - t * width / 2
         z0 = float(terrain.height(np.array([base_xy[0] + t[0] * width / 2]),
                                   np.array([base_xy[1] + t[1] * width / 2]))[0])
-        lean = rng.choice([0.0, rng.uniform(0.5, 3.0)], p=[0.5, 0.5])
+        # half the walls overhang; never so far that the lip reaches the camera
+        lean = float(min(rng.choice([0.0, rng.uniform(0.5, 3.0)], p=[0.5, 0.5]), 0.8 * dist))
         # the wall's normal (heading + 90 deg) must face the camera: flip the run direction if not
         nrm = np.array([-t[1], t[0]])
         if nrm @ fwd > 0:
@@ -503,7 +539,7 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
         meshes.append(wall_mesh(rng, (base_xy[0], base_xy[1], z0 - 1.0), wall_head, width, height + 1.0,
                                 lean=lean, rough=rng.uniform(0.3, 1.0)))
         walls.append((base_xy.tolist(), float(wall_head), float(width), float(height), float(lean)))
-        place_rocks(int(rng.integers(5, 30)), 0.1, 0.8, 8.0, 1.0, 2)
+        place_rocks(int(rng.integers(5, 30)), 0.1, 0.8, 8.0, 2)
     elif kind == "pilings":
         n = int(rng.integers(2, 7))
         gap = rng.uniform(1.5, 4.0)
@@ -515,9 +551,9 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
                 rad = rng.uniform(0.12, 0.4)
                 meshes.append(cylinder_mesh(xy, zb, zb + rng.uniform(4, 10), rad))
                 obstacles.append((xy[0], xy[1], zb + 5, rad + 5.5))
-        place_rocks(int(rng.integers(5, 30)), 0.05, 0.4, 10.0, 1.0, 2)
+        place_rocks(int(rng.integers(5, 30)), 0.05, 0.4, 10.0, 2)
     else:  # flat
-        place_rocks(int(rng.integers(0, 20)), 0.05, 0.25, 10.0, 1.0, 2)
+        place_rocks(int(rng.integers(0, 20)), 0.05, 0.25, 10.0, 2)
     mesh = Mesh.concat(meshes)
     textures, atlas = texture_set(rng, crops=crops)
     if crops:
