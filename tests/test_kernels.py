@@ -57,6 +57,7 @@ CASES = {
     "ibla_depth": (MAP, MAP[::-1].copy(), MAP.T.copy().reshape(23, 31), F3(0.0, 0.1, 0.2),
                    F3(1.0, 2.0, 0.0), 0.3, 0.8),
     "quadtree_region": (MAP, 3, True, False),
+    "median_u8": ((MAP * 255).astype(np.uint8), 5),
     "quantize_u8": (np.concatenate([MAP.ravel(), F3(-0.1, 0.5 / 255, 1.5 / 255, 1.2)]),),
 }
 # float reductions in a different order, or another log implementation, than NumPy's
@@ -101,6 +102,16 @@ def test_quadtree_region_variants(variance, largest):
     _same(K.quadtree_region(key, 4, variance, largest), R.quadtree_region(key, 4, variance, largest))
     r0, r1, c0, c1 = K.quadtree_region(key, 4, variance, largest)
     assert 4 <= r1 - r0 < 8 and 4 <= c1 - c0 < 10
+
+
+@pytest.mark.parametrize("k", [1, 3, 15, 31])
+def test_median_u8_any_window(k):
+    import cv2
+
+    img = (RNG.random((20, 37)) * 255).astype(np.uint8)  # k = 31 is wider than the image
+    _same(K.median_u8(img, k), R.median_u8(img, k))
+    if k <= 15:
+        _same(K.median_u8(img, k), cv2.medianBlur(img, k) if k > 1 else img)
 
 
 def test_kernels_keep_float32():

@@ -158,6 +158,10 @@ def quantize_u8(x):
     return np.rint(np.clip(x, 0, 1).astype(np.float32) * np.float32(255.0)).astype(np.uint8)
 
 
+def median_u8(img, k):
+    return ndi.median_filter(img, size=k, mode="nearest")
+
+
 def split_difference(both):
     return both[..., 0].copy(), (both[..., 0] - both[..., 1]).astype(np.float32)
 
@@ -328,8 +332,7 @@ def gdcp(image, *, patch=15, t0=0.2, fraction=0.001, trans_filter="median", refi
     if trans_filter == "max":
         T = np.clip(max_filter(raw, patch), 0, 1)
     else:
-        q = quantize_u8(raw)
-        T = ndi.median_filter(q, size=patch, mode="nearest").astype(np.float32) * np.float32(1 / 255)
+        T = median_u8(quantize_u8(raw), patch).astype(np.float32) * np.float32(1 / 255)
     lo, hi = float(T.min()), float(T.max())
     r_lo, r_hi = (t0, hi) if hi > t0 else ((t0 * hi, hi) if hi > 0 else (t0, t0))
     t = (T - lo) / (hi - lo) * (r_hi - r_lo) + r_lo if hi > lo else np.full_like(T, r_hi)

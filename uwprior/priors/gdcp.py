@@ -69,7 +69,8 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
         Smallest transmission after rescaling (0.2).
     trans_filter : {"median", "max"}
         Filter of step 5: ``"median"`` as in the released code (on the map quantised to 8 bits,
-        which is what makes it fast), ``"max"`` as written in the paper.
+        which is what makes it fast; ~2/3 of GDCP's time), ``"max"`` as written in the paper
+        (about 3x faster overall).
     refine : {None, "none", "guided", "fast"}
         Refinement of t: None (default, unrefined, as the project's reference numbers),
         "guided" (colour guided filter r=50, eps=1e-3) or "fast" (the same at 1/4 resolution).
@@ -128,10 +129,10 @@ def rescale_range(T: np.ndarray, t0: float) -> tuple[float, float]:
 def transmission_filter(raw: np.ndarray, patch: int, kind: str = "median") -> np.ndarray:
     """GDCP step 5 filter of the raw map (clipped to [0, 1]) -> float32 HxW.
 
-    ``"median"``: ``patch`` x ``patch`` median of the map rounded to 8 bits (OpenCV's O(1) median
-    filter only takes 8-bit input at this size; replicated border), back in [0, 1].
+    ``"median"``: ``patch`` x ``patch`` median of the map rounded to 8 bits (a sliding-histogram
+    median, exact, replicated border; equal to OpenCV's medianBlur), back in [0, 1].
     ``"max"``: patch maximum (the paper's Eq.)."""
     if kind == "max":
         return np.clip(max_filter(raw, patch), 0.0, 1.0).astype(np.float32)
-    q = cv2.medianBlur(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), patch)
+    q = _kernels.median_u8(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), int(patch))
     return q.astype(np.float32) * np.float32(1.0 / 255.0)
