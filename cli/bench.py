@@ -187,7 +187,8 @@ def format_table(rows: list[dict]) -> str:
     def cell(v, fmt="10.2f"):
         return f"{v:{fmt}}" if v is not None else f"{'-':>10}"
 
-    lines = [f"{'method':<8}{'fast ms':>10}{'(best)':>10}{'ref ms':>10}{'(best)':>10}{'speed-up':>10}"]
+    head = ("method", "fast ms", "(best)", "ref ms", "(best)", "speed-up")
+    lines = [f"{head[0]:<8}" + "".join(f"{h:>10}" for h in head[1:])]
     for r in rows:
         sp = f"{r['speedup']:9.1f}x" if r["speedup"] is not None else f"{'-':>10}"
         lines.append(f"{r['method']:<8}{cell(r['fast_ms'])}{cell(r['fast_best_ms'])}"

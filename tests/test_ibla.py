@@ -48,7 +48,8 @@ def test_gaussian_kernel_and_coefficients():
     beta = ibla.transmission_coefficients(np.array([0.05, 0.7, 0.8]), 1 / 7)
     assert beta[0] == pytest.approx(1 / 7)
     # beta_k / beta_R = B_R (m l_k + i) / (B_k (m l_R + i)), Zhao et al. 2015
-    assert beta[2] == pytest.approx((0.05 * (-0.00113 * 450 + 1.62517)) / (0.8 * (-0.00113 * 620 + 1.62517)) / 7)
+    ratio = (0.05 * (-0.00113 * 450 + 1.62517)) / (0.8 * (-0.00113 * 620 + 1.62517))
+    assert beta[2] == pytest.approx(ratio / 7)
 
 
 @pytest.mark.parametrize("kind", ["grey", "bright"])

@@ -116,5 +116,6 @@ def test_median_u8_any_window(k):
 
 def test_kernels_keep_float32():
     assert K.min_channels_affine(IMG, F3(1, 1, 1), F3(0, 0, 0)).dtype == np.float32
-    assert K.affine_clip(MAP, np.float32(0), np.float32(1), np.float32(0), np.float32(1)).dtype == np.float32
+    one, zero = np.float32(1), np.float32(0)
+    assert K.affine_clip(MAP, zero, one, zero, one).dtype == np.float32
     assert K.outer_scale(MAP, F3(1, 2, 3)).shape == MAP.shape + (3,)

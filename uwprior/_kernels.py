@@ -287,7 +287,7 @@ def outer_scale(d, coef):
 
 @nb.njit(cache=True, nogil=True, fastmath=_REDUCE)
 def channel_stats(img, thr):
-    """Per-channel mean and fraction of pixels above ``thr`` of an HxWx3 array -> two (3,) float64."""
+    """Per-channel mean and fraction of pixels above ``thr`` of an HxWx3 array -> (3,), (3,)."""
     f = img.reshape(-1)
     n = f.size // 3
     s0 = s1 = s2 = 0.0
@@ -434,7 +434,8 @@ def quantize_u8(x):
     f = x.reshape(-1)
     out = np.empty(f.size, np.uint8)
     for p in range(f.size):
-        out[p] = np.uint8(np.rint(min(max(f[p], np.float32(0.0)), np.float32(1.0)) * np.float32(255.0)))
+        v = min(max(f[p], np.float32(0.0)), np.float32(1.0))
+        out[p] = np.uint8(np.rint(v * np.float32(255.0)))
     return out.reshape(x.shape)
 
 

@@ -8,6 +8,7 @@ from .. import _kernels
 from ..errors import InputError
 from ..io import as_float_rgb
 
+
 def prepare(image: np.ndarray, patch: int | None = None) -> np.ndarray:
     """float32 C-contiguous HxWx3 RGB in [0, 1], refusing images no prior can read.
 
@@ -26,14 +27,22 @@ def prepare(image: np.ndarray, patch: int | None = None) -> np.ndarray:
             raise InputError(f"image: float image must lie in [0, 1], got [{lo:.3g}, {hi:.3g}]")
     if patch is not None:
         check_patch(img, patch)
-    first = np.ascontiguousarray(img[0, 0])
-    if float(_kernels.max_abs_diff_scaled(img, first, np.ones(3, np.float32)).max()) < 1e-6:
+    if _one_colour(img):
         if hi <= 1e-6:
             raise InputError("image is all black: no light reaches the camera, no depth cue")
         if lo >= 1.0 - 1e-6:
             raise InputError("image is saturated (all white): no depth cue")
         raise InputError("image is one colour everywhere: no contrast, no depth cue")
     return img
+
+
+def _one_colour(img: np.ndarray) -> bool:
+    """True where every pixel equals the first within 1e-6 (the first row decides most images)."""
+    first = np.ascontiguousarray(img[0, 0])
+    ones = np.ones(3, np.float32)
+    if float(_kernels.max_abs_diff_scaled(img[:1], first, ones).max()) >= 1e-6:
+        return False
+    return float(_kernels.max_abs_diff_scaled(img, first, ones).max()) < 1e-6
 
 
 def neg_log(t: np.ndarray) -> np.ndarray:
@@ -52,6 +61,7 @@ def exp_transmission(d: np.ndarray, beta) -> np.ndarray:
 
 
 def check_patch(image: np.ndarray, patch: int) -> int:
+    """The patch as an int; InputError unless it is odd, positive and fits in the image."""
     if isinstance(patch, bool) or int(patch) != patch or patch < 1 or patch % 2 == 0:
         raise InputError(f"patch must be a positive odd integer, got {patch}")
     h, w = image.shape[:2]
@@ -61,14 +71,8 @@ def check_patch(image: np.ndarray, patch: int) -> int:
 
 
 def check_range(name: str, value: float, lo: float, hi: float) -> float:
+    """``value`` as a float; InputError naming the option unless lo <= value <= hi."""
     value = float(value)
     if not (lo <= value <= hi):
         raise InputError(f"{name} must be in [{lo}, {hi}], got {value}")
     return value
-
-
-def as_vec3(x, name: str) -> np.ndarray:
-    v = np.asarray(x, dtype=np.float32).reshape(-1)
-    if v.size != 3 or not np.all(np.isfinite(v)):
-        raise InputError(f"{name} must be 3 finite values (R, G, B), got {x!r}")
-    return v
