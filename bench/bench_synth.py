@@ -30,7 +30,8 @@ cv2.setNumThreads(1)
 from uwprior.io import open_dataset  # noqa: E402
 from uwprior.synth import raycast  # noqa: E402
 from uwprior.synth.dataset import write_dataset  # noqa: E402
-from uwprior.synth.procedural import render_procedural, render_view, sample_view  # noqa: E402
+from uwprior.synth.procedural import (render_procedural, render_procedural_views, render_view,  # noqa: E402
+                                      sample_view)
 from uwprior.synth.render import Effects  # noqa: E402
 from uwprior.synth.rgbd import camera_for, render_rgbd  # noqa: E402
 from uwprior.synth.seabed import make_scene  # noqa: E402
@@ -90,6 +91,10 @@ def main() -> None:
     fps, med = _rate(lambda i: render_procedural(1000 + i, size), n)
     print(f"  independent procedural sample (new scene each, random water/effects): {fps:6.1f} frames/s per core "
           f"(median wall {med:.1f} ms)")
+
+    views = 4
+    fps, med = _rate(lambda i: list(render_procedural_views(2000 + i, views, size)), max(1, n // views))
+    print(f"  procedural, {views} views per scene (random water/effects):   {fps * views:6.1f} frames/s per core")
 
     ds = open_dataset(ROOT / "data_samples" / "inair")
     s = ds.load(0)

@@ -39,10 +39,12 @@ def add_arguments(p) -> None:
     p.add_argument("--model", choices=("simplified", "revised"), default=None,
                    help="force the image formation model (default: as --effects draws it)")
     p.add_argument("--kind", default=None, help="procedural scene kind: rocks, boulders, canyon, wall, reef, "
-                                                "pilings, flat (default random)")
+                                                "pilings, wreck, flat (default random)")
     p.add_argument("--mode", choices=("forward", "down"), default=None, help="camera looks forward or down")
     p.add_argument("--fish", action="store_true", help="--sequence: add a moving fish and moving/ masks")
     p.add_argument("--speed", type=float, default=0.15, help="--sequence: metres between frames (default 0.15)")
+    p.add_argument("--views-per-scene", type=int, default=1,
+                   help="--procedural: views rendered from each scene (faster, less varied; default 1)")
     p.add_argument("--crops", metavar="DIR", help="folder of in-air images whose crops texture the seabed")
     p.add_argument("--encoding", choices=("linear", "srgb"), default="linear",
                    help="8-bit RGB encoding: linear light (default, matches the model) or sRGB")
@@ -143,15 +145,12 @@ def run(args) -> int:
     water = _water(args)
     effects = args.effects
     if args.model is not None:
-        import numpy as np
-
         from uwprior.synth.render import Effects
 
         if effects == "random":
             raise InputError("--model needs --effects none or default (random effects draw the model per frame)")
         base = Effects.none() if effects == "none" else Effects()
         effects = dict(base.to_dict(), model=args.model)
-        effects["light_offset_m"] = tuple(np.asarray(effects["light_offset_m"]).tolist())
     if args.kind is not None:
         from uwprior.synth.seabed import SCENE_KINDS
 
@@ -163,7 +162,8 @@ def run(args) -> int:
                   transmission=not args.no_transmission, crops_dir=args.crops, scene_kind=args.kind,
                   mode=args.mode, overwrite=args.overwrite, progress=True)
     if args.procedural is not None:
-        path = write_dataset(out, kind="procedural", n=args.procedural, size=_size(args.size, False), **common)
+        path = write_dataset(out, kind="procedural", n=args.procedural, size=_size(args.size, False),
+                             views_per_scene=args.views_per_scene, **common)
         n = args.procedural
     elif args.sequence is not None:
         path = write_dataset(out, kind="sequence", n=args.sequence, size=_size(args.size, False), fish=args.fish,

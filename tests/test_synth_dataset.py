@@ -102,3 +102,14 @@ def test_depth_mapping_and_render_rgbd():
                                rtol=1e-5)
     with pytest.raises(InputError):
         depth_mapping(rng, np.zeros((4, 4), np.float32))
+
+
+def test_views_per_scene_share_a_scene(tmp_path):
+    out = write_dataset(tmp_path / "v", kind="procedural", n=5, seed=3, size=SIZE, views_per_scene=2)
+    metas = [read_frame_meta(out, f"{i:06d}") for i in range(5)]
+    assert [m["view_index"] for m in metas] == [0, 1, 0, 1, 0]
+    assert metas[0]["seed"] == metas[1]["seed"] != metas[2]["seed"]
+    assert metas[0]["scene_kind"] == metas[1]["scene_kind"]
+    assert metas[0]["pose_tum"] != metas[1]["pose_tum"]
+    with pytest.raises(InputError):
+        write_dataset(tmp_path / "w", n=2, size=SIZE, views_per_scene=0)

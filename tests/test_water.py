@@ -89,7 +89,7 @@ def test_sampling_reproducible_and_scaled_to_scene():
         scale = w.params["beta_scale"]
         assert 0.25 <= scale <= 2.0
         if 0.25 < scale < 2.0:
-            assert 0.15 - 1e-6 <= tau <= 2.5 + 1e-6
+            assert 0.1 - 1e-6 <= tau <= 1.6 + 1e-6
         assert np.all(w.B_inf >= 0) and np.all(w.B_inf <= 1)
         # daylight keeps >= exp(-3) ~ 5 % in every channel (light depth capped at 3 / max beta)
         assert w.B_inf.min() / w.B_inf.max() >= np.exp(-3.0) - 1e-6

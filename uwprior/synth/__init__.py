@@ -16,6 +16,8 @@ Python API
   ``transmission`` (HxWx3, exp(-beta range), 0 = no surface), ``J`` (radiance before the water),
   ``camera`` (:class:`Camera`), ``pose`` (4x4 camera-to-world), ``water`` (:class:`WaterType`),
   ``effects`` (:class:`Effects`), ``meta`` (JSON-ready ground truth).
+* :func:`render_procedural_views` ``(seed, n_views, size, **same options)``: a generator of
+  views of one scene (cheaper per frame; the views share the seabed).
 * :func:`render_sequence` ``(seed, n_frames=5, size, *, water, effects, kind, mode="forward",
   speed_m=0.15, fish=False)``: a generator of such frames along a smooth camera path, each with
   ``pose`` and a ``moving`` mask (the fish).
@@ -23,7 +25,7 @@ Python API
   in-air RGB-D frame in water, its depth mapped by a random scale/offset into 0.5-20 m.
 * :func:`write_dataset` ``(out_dir, kind="procedural"|"rgbd"|"sequence", n, seed, size, water,
   *, effects="random", rgbd_dir=None, crops_dir=None, encoding="linear", transmission=True,
-  fish=False, overwrite=False, progress=False) -> Path``: the dataset-folder layout
+  fish=False, views_per_scene=1, overwrite=False, progress=False) -> Path``: the dataset-folder layout
   (``rgb/``, ``depth/`` float32 TIFF metres, ``transmission/``, ``meta/``, ``dataset.json``,
   ``poses.txt`` for sequences), readable with :func:`uwprior.io.open_dataset`.
 * Water types: :mod:`uwprior.water` (Jerlov I ... 9C, or user beta and B_inf).
@@ -38,12 +40,12 @@ from __future__ import annotations
 from ..water import JERLOV_TYPES, WaterType, get_water, jerlov, sample_water
 from .camera import Camera, pose, read_poses
 from .dataset import read_frame_meta, sample_seed, write_dataset
-from .procedural import render_procedural, render_view
+from .procedural import render_procedural, render_procedural_views, render_view
 from .render import Effects
 from .rgbd import render_rgbd
 from .seabed import SCENE_KINDS, make_scene
 from .sequence import render_sequence
 
-__all__ = ["render_procedural", "render_sequence", "render_rgbd", "render_view", "write_dataset",
+__all__ = ["render_procedural", "render_procedural_views", "render_sequence", "render_rgbd", "render_view", "write_dataset",
            "read_frame_meta", "read_poses", "sample_seed", "make_scene", "Camera", "pose", "Effects",
            "WaterType", "JERLOV_TYPES", "jerlov", "get_water", "sample_water", "SCENE_KINDS"]

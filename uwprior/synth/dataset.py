@@ -121,7 +121,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
                   size: tuple[int, int] | None = (240, 320), water="random", *, effects="random",
                   rgbd_dir=None, crops_dir=None, scene_kind: str | None = None, mode: str | None = None,
                   encoding: str = "linear", transmission: bool = True, fish: bool = False,
-                  speed_m: float = 0.15, overwrite: bool = False, progress: bool = False) -> Path:
+                  speed_m: float = 0.15, views_per_scene: int = 1, overwrite: bool = False,
+                  progress: bool = False) -> Path:
     """Render ``n`` frames and write them as a dataset folder.
 
     Parameters
@@ -149,6 +150,10 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         Also write ``transmission/``.
     fish : bool
         Sequences: add a moving fish and write ``moving/`` masks.
+    views_per_scene : int
+        Procedural: render this many views of each scene (faster, less varied; 1 = a new scene
+        per frame). Frames ``k * views_per_scene + j`` share scene ``k`` (seeded
+        ``sample_seed(seed, k)``).
     progress : bool
         Show a tqdm progress bar.
 
@@ -156,7 +161,7 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
     -------
     Path of the written folder.
     """
-    from .procedural import render_procedural
+    from .procedural import render_procedural, render_procedural_views
     from .rgbd import RGBDSource, render_rgbd
     from .sequence import render_sequence
 
@@ -166,6 +171,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         raise InputError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if int(n) < 1:
         raise InputError(f"need at least 1 frame, got n={n}")
+    if int(views_per_scene) < 1:
+        raise InputError(f"views_per_scene must be >= 1, got {views_per_scene}")
     if size is not None and (len(size) != 2 or min(size) < 8):
         raise InputError(f"size must be (H, W) with both >= 8, got {size}")
     if size is None and kind != "rgbd":
@@ -196,9 +203,15 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
             it = tqdm(it, desc=f"simulate {kind}", unit="frame")
         for i in it:
             stem = f"{i:06d}"
-            if kind == "procedural":
+            if kind == "procedural" and views_per_scene == 1:
                 fr = render_procedural(sample_seed(seed, i), size, water=water, effects=effects,
                                        kind=scene_kind, mode=mode, crops=crops)
+            elif kind == "procedural":
+                if i % views_per_scene == 0:
+                    group = render_procedural_views(sample_seed(seed, i // views_per_scene), views_per_scene,
+                                                    size, water=water, effects=effects, kind=scene_kind,
+                                                    mode=mode, crops=crops)
+                fr = next(group)
             elif kind == "sequence":
                 fr = next(frames)
             else:
@@ -225,6 +238,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
                               "(world z up; camera x right, y down, z forward)")
             extra["moving"] = "moving/<stem>.png: 255 = pixel of a moving object (fish)" if fish else None
             extra["scene_kind"] = metas[0].get("scene_kind")
+        if kind == "procedural":
+            extra["views_per_scene"] = int(views_per_scene)
         if kind == "rgbd":
             extra["source"] = str(src.root)
             extra["source_licence"] = src.dataset.meta.get("licence")

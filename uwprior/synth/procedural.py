@@ -143,6 +143,35 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     rng = np.random.default_rng(int(seed))
     heading = float(rng.uniform(0, 360))
     scene = make_scene(rng, kind=kind, heading_deg=heading, crops=crops)
+    return _view(rng, scene, heading, size, seed=int(seed), water=water, effects=effects, mode=mode,
+                 fov_deg=fov_deg, visibility=visibility)
+
+
+def render_procedural_views(seed: int, n_views: int, size: tuple[int, int] = (240, 320), *,
+                            water="random", effects="random", kind: str | None = None,
+                            mode: str | None = None, fov_deg: float | None = None,
+                            crops: list | None = None, visibility: bool = True):
+    """Yield ``n_views`` independent views (camera, water, effects) of ONE procedural scene.
+
+    Building the scene costs about as much as two or three views, so sharing it is how
+    :func:`uwprior.synth.write_dataset` (``views_per_scene``) renders faster; the views differ in
+    position (within 1 m), heading, tilt, altitude, field of view, water and effects, but they
+    show the same seabed. View j is seeded by ``SeedSequence([seed, j])``. Same keys as
+    :func:`render_procedural`.
+    """
+    if n_views < 1:
+        raise InputError(f"need at least one view, got {n_views}")
+    rng = np.random.default_rng(int(seed))
+    heading = float(rng.uniform(0, 360))
+    scene = make_scene(rng, kind=kind, heading_deg=heading, crops=crops)
+    for j in range(n_views):
+        vseed = int(np.random.SeedSequence([int(seed), j]).generate_state(1)[0])
+        yield _view(np.random.default_rng(vseed), scene, heading, size, seed=int(seed), water=water,
+                    effects=effects, mode=mode, fov_deg=fov_deg, visibility=visibility, view_index=j)
+
+
+def _view(rng, scene: Scene, heading: float, size, *, seed: int, water, effects, mode, fov_deg,
+          visibility: bool, view_index: int | None = None) -> dict:
     cam, T, view = sample_view(rng, scene, size, mode=mode, fov_deg=fov_deg, heading_deg=heading)
     geom = render_geometry(scene, cam, T)
     med = None
@@ -152,10 +181,10 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     fx = get_effects(effects, rng)
     out = finish_view(geom, cam, T, w, fx, rng)
     out.update(camera=cam, pose=T, water=w, effects=fx, scene=scene)
-    out["meta"] = frame_meta(seed=int(seed), kind="procedural", scene_kind=scene.kind, camera=cam, pose=T,
+    out["meta"] = frame_meta(seed=seed, kind="procedural", scene_kind=scene.kind, camera=cam, pose=T,
                              water=w, effects=fx, view=view, light_dir=out["light_dir"],
                              valid_fraction=float((out["depth"] > 0).mean()),
-                             B_image=out["B"], exposure_gain=out["exposure_gain"])
+                             B_image=out["B"], exposure_gain=out["exposure_gain"], view_index=view_index)
     return out
 
 

@@ -1,5 +1,5 @@
 """Procedural seabed scenes: fractal terrain, rock fields, boulders, canyons, walls with overhangs,
-pilings and fish, as one triangle mesh with per-vertex materials, plus tileable textures.
+pilings, wrecks and fish, as one triangle mesh with per-vertex materials, plus tileable textures.
 
 World frame: metres, z up (see :mod:`uwprior.synth.camera`). Everything is drawn from a
 ``numpy.random.Generator``, so a scene is reproducible from its seed.
@@ -19,10 +19,10 @@ from ..errors import InputError
 from .raycast import fbm, mip_atlas
 
 MATERIALS = ("sand", "rock", "weed", "life", "crop")
-SCENE_KINDS = ("rocks", "boulders", "canyon", "wall", "reef", "pilings", "flat")
+SCENE_KINDS = ("rocks", "boulders", "canyon", "wall", "reef", "pilings", "wreck", "flat")
 # How often each kind is drawn: canyons and walls are frequent because the real dev set
 # (FLSea) is full of them (FEASIBILITY.md).
-SCENE_WEIGHTS = (0.22, 0.14, 0.2, 0.18, 0.1, 0.06, 0.1)
+SCENE_WEIGHTS = (0.2, 0.14, 0.2, 0.18, 0.1, 0.05, 0.05, 0.08)
 TEX_SIZE = 256
 HALF_EXTENT_M = 80.0  # terrain reaches this far from the focus; beyond it rays miss (open water)
 
@@ -195,6 +195,37 @@ def cylinder_mesh(centre_xy, z0: float, z1: float, radius: float, *, segments: i
     p = np.stack([centre_xy[0] + radius * np.cos(a), centre_xy[1] + radius * np.sin(a), z], -1).reshape(-1, 3)
     n = len(p)
     return Mesh(p, grid_faces(segments + 1, rows), _onehot(n, materials), np.ones((n, 3)))
+
+
+def wreck_mesh(rng: np.random.Generator, centre, length: float, beam: float, *, heading: float) -> Mesh:
+    """An open hull lying on the seabed: a U-shaped cross-section (beam ``beam``, depth ~0.45
+    beam) swept along ``length`` (m) with tapered ends, listed (rolled) 0-35 degrees, sunk 20-50 %
+    into the sediment, its plates dented by noise. Two-sided, so its inside shows from above."""
+    nl, ns = 48, 24
+    u = np.linspace(-0.5, 0.5, nl)[:, None]                   # along the hull
+    a = np.linspace(-np.pi / 2 - 1.2, np.pi / 2 + 1.2, ns)[None]  # around the section, past vertical
+    taper = np.sqrt(np.clip(1 - (2 * u) ** 6, 0.05, 1))
+    depth = 0.45 * beam
+    x = u * length * np.ones_like(a)
+    y = 0.5 * beam * taper * np.sin(a)
+    z = depth * (1 - np.cos(np.clip(a, -np.pi / 2, np.pi / 2))) * taper ** 0.5 - depth
+    z = np.where(np.abs(a) > np.pi / 2, 0.0, z) * np.ones_like(x)  # sides above the bilge rise vertically
+    seed = int(rng.integers(1 << 16))
+    arc = a * beam * np.ones_like(x)  # position around the section (m, roughly)
+    dent = 0.05 * beam * fbm(x, arc, seed=seed, octaves=4, base_m=1.5)
+    y += dent * np.sign(np.sin(a))
+    roll = np.radians(rng.uniform(0, 35)) * rng.choice([-1, 1])
+    yr, zr = y * np.cos(roll) - z * np.sin(roll), y * np.sin(roll) + z * np.cos(roll)
+    sink = depth * rng.uniform(0.2, 0.5)
+    c, si = np.cos(heading), np.sin(heading)
+    p = np.stack([c * x - si * yr + centre[0], si * x + c * yr + centre[1], zr + centre[2] + depth - sink], -1)
+    mat = np.zeros((nl * ns, len(MATERIALS)))
+    life = np.clip(fbm(x, arc, seed=seed + 1, octaves=3, base_m=3.0).ravel() + 0.2, 0, 1) * rng.uniform(0.2, 0.8)
+    mat[:, 4] = 1 - life
+    mat[:, 3] = life * 0.6
+    mat[:, 2] = life * 0.4
+    rust = np.array([1.1, 0.8, 0.6]) * rng.uniform(0.7, 1.2)
+    return Mesh(p.reshape(-1, 3), grid_faces(nl, ns), mat, np.tile(rust, (nl * ns, 1)))
 
 
 # ---------------------------------------------------------------------------------- terrain
@@ -552,6 +583,12 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
                 meshes.append(cylinder_mesh(xy, zb, zb + rng.uniform(4, 10), rad))
                 obstacles.append((xy[0], xy[1], zb + 5, rad + 5.5))
         place_rocks(int(rng.integers(5, 30)), 0.05, 0.4, 10.0, 2)
+    elif kind == "wreck":
+        length, beam = rng.uniform(8, 30), rng.uniform(2.5, 7)
+        xy = centre + fwd * rng.uniform(3, 10) + side * rng.normal(0, 2)
+        z = float(terrain.height(np.array([xy[0]]), np.array([xy[1]]))[0])
+        meshes.append(wreck_mesh(rng, (xy[0], xy[1], z), length, beam, heading=head + rng.uniform(0, np.pi)))
+        place_rocks(int(rng.integers(5, 30)), 0.05, 0.5, 10.0, 2)
     else:  # flat
         place_rocks(int(rng.integers(0, 20)), 0.05, 0.25, 10.0, 2)
     mesh = Mesh.concat(meshes)
