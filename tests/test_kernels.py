@@ -119,3 +119,18 @@ def test_kernels_keep_float32():
     one, zero = np.float32(1), np.float32(0)
     assert K.affine_clip(MAP, zero, one, zero, one).dtype == np.float32
     assert K.outer_scale(MAP, F3(1, 2, 3)).shape == MAP.shape + (3,)
+
+
+@pytest.mark.parametrize("variant", ["paper", "released"])
+def test_ulad_and_ais_references(variant):
+    """The twins of the lead's ULAD/AIS priors (used by the bench): AD exact; the L* channel of
+    the paper's AIS within OpenCV's tabulated-gamma error (~2e-3)."""
+    from uwprior.priors import ulad
+
+    img = np.ascontiguousarray(RNG.random((40, 52, 3)).astype(np.float32) * 0.8 + 0.1)
+    _same(ulad.ulad(img, variant=variant).depth, R.ulad(img, variant=variant).depth)
+    fast, ref = ulad.ais(img, variant=variant), R.ais(img, variant=variant)
+    ad = 0 if variant == "paper" else 1
+    _same(fast[..., ad], ref[..., ad])
+    np.testing.assert_allclose(fast, ref, atol=5e-3)
+    _same(ulad.ais_prior(img, variant=variant).depth, R.ais_prior(img, variant=variant).depth)
