@@ -47,7 +47,7 @@ CASES = {
     "split_difference": (np.ascontiguousarray(IMG[..., :2]),),
     "linear_red_maxgb": (IMG, F3(0.51157954, -0.90511117, 0.50516165)),
     "weighted_channels": (IMG, F3(0.299, 0.587, 0.114)),
-    "rmi_map": (IMG, F3(0.299, 0.587, 0.114)),
+    "rmi_map": (IMG, F3(0.299, 0.587, 0.114), F3(0.46353632, 0.49598983, -0.38875134)),
     "affine_clip": (MAP, np.float32(1.0), np.float32(-0.95), np.float32(0.1), np.float32(0.9)),
     "argmax_power_at": (IMG.reshape(-1, 3), np.array([3, 9, 400, 2], np.int64), 2),
     "max_abs_diff_scaled": (IMG, F3(0.1, 0.6, 0.7), F3(1 / 0.9, 1 / 0.6, 1 / 0.7)),

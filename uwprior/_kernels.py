@@ -177,18 +177,23 @@ def weighted_channels(img, weight):
 
 
 @nb.njit(cache=True, nogil=True)
-def rmi_map(img, luma):
-    """UDepth RMI input space: HxWx3 float32 [R, max(G, B), luma . RGB]."""
+def rmi_map(img, luma, coef):
+    """UDepth's RMI input space HxWx3 float32 [R, M = max(G, B), luma . RGB] and, in the same
+    pass, its projection coef[0] + coef[1] R + coef[2] M (HxW float32)."""
     h, w, _ = img.shape
     f = img.reshape(-1)
     out = np.empty(3 * h * w, np.float32)
+    proj = np.empty(h * w, np.float32)
     w0, w1, w2 = luma[0], luma[1], luma[2]
+    c0, cr, cm = coef[0], coef[1], coef[2]
     for p in range(h * w):
         r, g, b = f[3 * p], f[3 * p + 1], f[3 * p + 2]
+        m = max(g, b)
         out[3 * p] = r
-        out[3 * p + 1] = max(g, b)
+        out[3 * p + 1] = m
         out[3 * p + 2] = w0 * r + w1 * g + w2 * b
-    return out.reshape(h, w, 3)
+        proj[p] = c0 + cr * r + cm * m
+    return out.reshape(h, w, 3), proj.reshape(h, w)
 
 
 @nb.njit(cache=True, nogil=True)

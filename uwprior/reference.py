@@ -85,9 +85,10 @@ def weighted_channels(img, weight):
             ).astype(np.float32)
 
 
-def rmi_map(img, luma):
-    return np.stack([img[..., 0], np.maximum(img[..., 1], img[..., 2]),
-                     weighted_channels(img, luma)], axis=2)
+def rmi_map(img, luma, coef):
+    m = np.stack([img[..., 0], np.maximum(img[..., 1], img[..., 2]),
+                  weighted_channels(img, luma)], axis=2)
+    return m, linear_red_maxgb(img, coef)
 
 
 def affine_clip(x, a, b, lo, hi):
@@ -348,8 +349,7 @@ RMI_COEF = (0.46353632, 0.49598983, -0.38875134)
 
 def rmi(image, *, patch=15, refine=None):
     img = _img(image)
-    m = rmi_map(img, LUMA)
-    p = linear_red_maxgb(img, np.asarray(RMI_COEF, np.float32))
+    m, p = rmi_map(img, LUMA, np.asarray(RMI_COEF, np.float32))
     depth = (1.0 - refine_map(img, p, refine)).astype(np.float32)
     return PriorResult("rmi", depth, extras={"rmi": m, "projection": p})
 

@@ -28,7 +28,7 @@ RMI_COEF = (0.46353632, 0.49598983, -0.38875134)
 def rmi_map(image: np.ndarray) -> np.ndarray:
     """The RMI space of an RGB image -> float32 HxWx3 [R, max(G, B), BT.601 intensity] in [0, 1]
     (UDepth computes it on 8-bit values; here in float, without the 1/255 quantisation)."""
-    return _kernels.rmi_map(prepare(image), LUMA_BT601)
+    return _kernels.rmi_map(prepare(image), LUMA_BT601, np.asarray(RMI_COEF, np.float32))[0]
 
 
 def rmi(image: np.ndarray, *, patch: int = 15, refine: str | None = None) -> PriorResult:
@@ -53,8 +53,7 @@ def rmi(image: np.ndarray, *, patch: int = 15, refine: str | None = None) -> Pri
         :func:`rmi_map`) and ``"projection"`` (p, unrefined, high = near).
     """
     img = prepare(image)
-    m = _kernels.rmi_map(img, LUMA_BT601)
-    p = _kernels.linear_red_maxgb(img, np.asarray(RMI_COEF, np.float32))
+    m, p = _kernels.rmi_map(img, LUMA_BT601, np.asarray(RMI_COEF, np.float32))
     q = refine_map(img, p, refine)
     depth = _kernels.affine_clip(np.ascontiguousarray(q, np.float32), np.float32(1.0),
                                  np.float32(-1.0), np.float32(-np.inf), np.float32(np.inf))
