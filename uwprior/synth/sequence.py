@@ -4,7 +4,10 @@ The camera follows a smooth, meandering horizontal track at a smoothly varying a
 the seabed, with slowly oscillating tilt, heading and roll, as an AUV's would. An optional
 "fish" (an ellipsoid) swims across the view with its own motion, so that the self-supervised
 trainer's occlusion / moving-object masks have something to find; its pixels are returned as
-``moving`` masks. Water and effects stay fixed along a sequence (only the noise is redrawn).
+``moving`` masks. Water and effects stay fixed along a sequence (only the noise is redrawn); a
+random water's visibility is scaled to the first view's median distance. Note that an artificial
+light (drawn in a quarter of random effects) moves with the camera, so the scene's brightness is
+then view-dependent -- as on a real AUV; use ``effects="none"`` for exact photometric constancy.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from scipy import ndimage
 from ..errors import InputError
 from ..water import sample_water
 from .camera import Camera, pose as make_pose, smooth_path
-from .procedural import FOV_DEG, frame_meta, render_view, sample_light_dir
+from .procedural import FOV_DEG, frame_meta, render_geometry, render_view, sample_light_dir
 from .render import get_effects
 from .seabed import MATERIALS, Mesh, icosphere, make_scene
 
@@ -88,7 +91,11 @@ def render_sequence(seed: int, n_frames: int = 5, size: tuple[int, int] = (240, 
     roll = 2 * np.sin(2 * np.pi * s / 5 + ph[2])
     poses = [make_pose((x, y, g + a), yw, tl, rl) for (x, y), g, a, yw, tl, rl in
              zip(xy, ground, alt, yaw, tilt, roll)]
-    w = sample_water(rng, water)
+    med = None
+    if isinstance(water, str) and water == "random":  # visibility scaled to the first view
+        r0 = render_geometry(scene, cam, poses[0])["range"]
+        med = float(np.median(r0[r0 > 0])) if (r0 > 0).any() else None
+    w = sample_water(rng, water, median_range_m=med)
     fx = get_effects(effects, rng)
     light = sample_light_dir(rng)
     body = None
