@@ -1,6 +1,7 @@
 """Background-light (veiling light, B or A) estimators.
 
-All return float32 (3,) RGB in [0, 1] and take float32 HxWx3 RGB in [0, 1].
+The estimators return float32 (3,) RGB in [0, 1] and take float32 HxWx3 RGB in [0, 1]; the helpers
+:func:`top_fraction` (flat indices) and :func:`dark_channel` (an HxW map) serve them and the priors.
 """
 
 from __future__ import annotations
