@@ -41,6 +41,8 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     p.add_argument("--overwrite", action="store_true", help="start over in a non-empty --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--stop-after", type=int, default=0, metavar="N",
+                   help="run at most N epochs now, then stop as if killed (continue with --resume)")
     p.add_argument("--save-rank-weights", action="store_true",
                    help="each process also saves its final weights as RUN/rank<r>.pt (DDP checks)")
 
@@ -84,7 +86,8 @@ def run(args) -> int:
                         loss_weights=weights, seed=args.seed, workers=args.workers,
                         threads=args.threads, val_max=args.val_max, device=args.device,
                         resume=args.resume, overwrite=args.overwrite,
-                        progress=not args.no_progress, save_rank_weights=args.save_rank_weights)
+                        progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
+                        stop_after=args.stop_after)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

@@ -71,14 +71,17 @@ def selective_scan(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: tor
 
 
 def _scan_loop(dA, dBu, Cx):
-    decay = torch.exp(dA)
-    b, d, l, n = dA.shape
-    h = dA.new_zeros(b, d, n)
-    ys = []
-    for t in range(l):
-        h = torch.addcmul(dBu[:, :, t], decay[:, :, t], h)
-        ys.append((h * Cx[:, :, t]).sum(-1))
-    return torch.stack(ys, dim=-1)
+    # unbind (not indexing) along time: the backward of x[t] would materialise a zero tensor of
+    # the whole sequence per step (quadratic); unbind's backward is one stack. One addcmul per
+    # step; the contraction with C is done once for all steps.
+    decay = torch.exp(dA).unbind(2)                          # l x (b, d, n)
+    inp = dBu.unbind(2)
+    h = torch.zeros_like(inp[0])
+    hs = []
+    for t in range(len(inp)):
+        h = torch.addcmul(inp[t], decay[t], h)
+        hs.append(h)
+    return (torch.stack(hs, dim=2) * Cx).sum(-1)
 
 
 def _scan_chunked(dA, dBu, Cx, chunk):
@@ -148,7 +151,8 @@ class SSM(nn.Module):
         xs = torch.cat([x, x.flip(1)], dim=2).transpose(1, 2)
         return F.silu(conv(xs)[..., :x.shape[1]])
 
-    def forward(self, x: torch.Tensor, drive: torch.Tensor | None = None) -> torch.Tensor:
+    def scan_inputs(self, x: torch.Tensor, drive: torch.Tensor | None = None) -> dict:
+        """Everything :func:`selective_scan` needs for tokens x (and the drive), plus the gate z."""
         if x.ndim != 3:
             raise ValueError(f"SSM expects tokens (b, l, c), got shape {tuple(x.shape)}")
         if self.cross and (drive is None or drive.shape != x.shape):
@@ -163,12 +167,38 @@ class SSM(nn.Module):
         dt, Bm, Cm = torch.split(dbc, [r, n, n], dim=2)
         delta = F.softplus(torch.einsum("kdr,bkrl->bkdl", self.dt_proj, dt)
                            + self.dt_bias[None, :, :, None]).reshape(b, K * di, l)
-        A = -torch.exp(self.A_log)
-        y = selective_scan(u, delta, A, Bm.contiguous(), Cm.contiguous(), self.D,
-                           chunk=0 if self.training else self.chunk)
-        y = y.view(b, K, di, l)
+        return {"u": u, "delta": delta, "A": -torch.exp(self.A_log), "B": Bm.contiguous(),
+                "C": Cm.contiguous(), "D": self.D, "z": z}
+
+    def scan_output(self, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Merge the two directions of the scan output y (b, K*di, l) and gate with z."""
+        b, _, l = y.shape
+        y = y.view(b, self.directions, self.d_inner, l)
         y = (y[:, 0] + y[:, 1].flip(-1)).transpose(1, 2)                     # (b, l, di)
         return self.out_proj(self.norm(y) * F.silu(z))
+
+    def forward(self, x: torch.Tensor, drive: torch.Tensor | None = None) -> torch.Tensor:
+        s = self.scan_inputs(x, drive)
+        y = selective_scan(s["u"], s["delta"], s["A"], s["B"], s["C"], s["D"],
+                           chunk=0 if self.training else self.chunk)
+        return self.scan_output(y, s["z"])
+
+
+def parallel_ssm(calls: list) -> list:
+    """Run several independent :class:`SSM` blocks of equal inner width with **one** scan.
+
+    ``calls`` is a list of ``(ssm, x, drive)``; the scans are stacked along the channel axis
+    (each channel has its own A, and each block's B, C are separate groups), which halves the
+    number of sequential steps for the two self blocks and the two cross blocks of FusionMamba.
+    Returns the blocks' outputs in order; equal to calling each block.
+    """
+    ins = [m.scan_inputs(x, d) for m, x, d in calls]
+    cat = lambda k, dim: torch.cat([s[k] for s in ins], dim=dim)  # noqa: E731
+    first = calls[0][0]
+    y = selective_scan(cat("u", 1), cat("delta", 1), cat("A", 0), cat("B", 1), cat("C", 1),
+                       cat("D", 0), chunk=0 if first.training else first.chunk)
+    sizes = [s["u"].shape[1] for s in ins]
+    return [m.scan_output(yi, s["z"]) for (m, _, _), yi, s in zip(calls, y.split(sizes, dim=1), ins)]
 
 
 def _tokens(x: torch.Tensor) -> torch.Tensor:
@@ -219,8 +249,9 @@ class FusionMamba(nn.Module):
             raise ValueError(f"FusionMamba inputs differ in batch or size: {tuple(fa.shape)}, "
                              f"{tuple(fb.shape)}")
         a, b = _tokens(fa), self.proj_b(_tokens(fb))
-        a = a + self.self_a(self.norm_a(a))
-        b = b + self.self_b(self.norm_b(b))
+        sa, sb = parallel_ssm([(self.self_a, self.norm_a(a), None), (self.self_b, self.norm_b(b), None)])
+        a, b = a + sa, b + sb
         na, nb = self.norm_ca(a), self.norm_cb(b)
-        fused = 0.5 * (self.cross_ab(na, nb) + self.cross_ba(nb, na))
+        cab, cba = parallel_ssm([(self.cross_ab, na, nb), (self.cross_ba, nb, na)])
+        fused = 0.5 * (cab + cba)
         return _image(0.5 * (a + b) + self.out(fused), fa)

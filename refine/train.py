@@ -11,7 +11,9 @@
   rewritten atomically after every epoch. ``--resume`` continues from ``last.pt`` after a kill
   (at the start of the epoch that was interrupted).
 * Seeded: the model init, the sample order (per epoch) and every augmentation draw derive from
-  ``seed``; a resumed run gives the same weights as an uninterrupted one.
+  ``seed``; a resumed run gives the same weights as an uninterrupted one up to floating-point
+  rounding (CPU kernels are not bit-reproducible between processes, and the attenuation loss's
+  rank-based pixel choice can amplify such differences).
 * Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) the same loop runs with
   DistributedDataParallel, gloo on CPU and nccl on GPU; rank 0 validates and writes files,
   buffers (BatchNorm statistics) are broadcast from rank 0 after every epoch so all ranks hold
@@ -54,7 +56,9 @@ class TrainOptions:
     ``data``: training dataset folders; ``val``: a dataset folder scored after every epoch
     (at most ``val_max`` images, full resolution through ``model.infer``, lstsq alignment);
     ``out``: the run folder. ``steps_per_epoch`` = 0 means one pass over the data per epoch.
-    ``model`` holds :class:`ModelConfig` field overrides for ``variant``.
+    ``model`` holds :class:`ModelConfig` field overrides for ``variant``. ``stop_after`` > 0
+    ends this invocation after that many epochs, exactly as a kill after the checkpoint would
+    (continue with ``resume``); the schedule still spans ``epochs``.
     """
 
     data: list
@@ -78,6 +82,7 @@ class TrainOptions:
     progress: bool = True
     device: str = "auto"
     save_rank_weights: bool = False
+    stop_after: int = 0
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -209,7 +214,8 @@ def _train(opts, rank, world, device, distributed) -> dict:
     record = {}
     from tqdm import tqdm
 
-    for epoch in range(start_epoch, opts.epochs):
+    last = opts.epochs if opts.stop_after <= 0 else min(opts.epochs, start_epoch + opts.stop_after)
+    for epoch in range(start_epoch, last):
         t0 = time.time()
         sampler.set_epoch(epoch)
         train_ds.set_epoch(epoch)

@@ -1,0 +1,97 @@
+"""End-to-end tests of ``uwdepth train`` on tiny rendered data: run folder, resume after a stop
+gives the same weights as an uninterrupted run, 2-process gloo DDP keeps ranks identical, and
+bad input is one line with exit 2."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from uwdepth.cli.main import main
+from uwdepth.refine.model import load_model
+
+from refine_fixtures import write_tiny_dataset
+
+TINY = ["--input-size", "48x64", "--batch", "2", "--threads", "1", "--no-progress", "--warmup", "2"]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    return write_tiny_dataset(root / "data", 6), write_tiny_dataset(root / "val", 2, seed=1)
+
+
+def test_train_writes_run_and_resume_matches(data, tmp_path):
+    train, val = data
+    a, b = tmp_path / "a", tmp_path / "b"
+    # the attenuation loss picks pixels by rank (a discrete choice that amplifies rounding noise
+    # between processes), so the resume comparison runs without it
+    no_att = ["--loss-weight", "attenuation=0"]
+    assert main(["train", "--data", str(train), "--val", str(val), "--out", str(a), "--epochs", "2",
+                 *no_att, *TINY]) == 0
+    for name in ("options.json", "log.jsonl", "last.pt", "model.pt"):
+        assert (a / name).is_file()
+    log = [json.loads(line) for line in (a / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log] == [1, 2] and "val_abs_rel" in log[0] and "train_silog" in log[0]
+    # stop after one epoch (as a kill after the checkpoint), then resume
+    assert main(["train", "--data", str(train), "--out", str(b), "--epochs", "2", "--stop-after", "1",
+                 *no_att, *TINY]) == 0
+    assert len((b / "log.jsonl").read_text().splitlines()) == 1
+    assert main(["train", "--data", str(train), "--out", str(b), "--epochs", "2", "--resume",
+                 *no_att, *TINY]) == 0
+    assert len((b / "log.jsonl").read_text().splitlines()) == 2
+    la = [json.loads(x) for x in (a / "log.jsonl").read_text().splitlines()]
+    lb = [json.loads(x) for x in (b / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in la] == [r["step"] for r in lb]
+    assert lb[1]["train_loss"] == pytest.approx(la[1]["train_loss"], rel=1e-3)
+    assert lb[1]["lr"] == pytest.approx(la[1]["lr"])
+    # same weights up to rounding noise: oneDNN kernels are not bit-reproducible between calls,
+    # and Adam turns rounding noise in near-zero gradients into steps of ~lr
+    ma, mb = load_model(a / "model.pt")[0], load_model(b / "model.pt")[0]
+    diffs = torch.cat([(pa - pb).abs().flatten() for pa, pb in zip(ma.parameters(), mb.parameters())])
+    assert float(diffs.mean()) < 1e-4
+
+
+def test_train_refuses_bad_input(data, tmp_path, capsys):
+    train, _ = data
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(tmp_path / "nope"), "--out", str(out), *TINY]) == 2
+    assert "no such dataset folder" in capsys.readouterr().err
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "1", *TINY]) == 0
+    # existing run without --resume/--overwrite
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "1", *TINY]) == 2
+    assert "--resume" in capsys.readouterr().err
+    # resuming with another config is refused with the differing field named
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "2", "--resume",
+                 "--variant", "rgb", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "another config" in err and "variant" in err and len(err.strip().splitlines()) == 1
+    assert main(["train", "--data", str(train), "--out", str(tmp_path / "x"), "--resume", *TINY]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    assert main(["train", "--data", str(train), "--out", str(tmp_path / "y"), "--variant", "big", *TINY]) == 2
+
+
+def test_ddp_two_cpu_processes_identical_weights(data, tmp_path):
+    train, _ = data
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "uwdepth.cli.main", "train", "--data", str(train), "--out", str(out), "--epochs", "1",
+           "--steps-per-epoch", "2", "--save-rank-weights", *TINY]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr[-2000:]
+    w0 = torch.load(out / "rank0.pt", weights_only=True)
+    w1 = torch.load(out / "rank1.pt", weights_only=True)
+    assert set(w0) == set(w1)
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)
+    # the ranks trained: weights moved away from the seeded initialisation
+    torch.manual_seed(0)
+    from uwdepth.refine.model import DepthNet
+
+    init = DepthNet(load_model(out / "model.pt")[0].config).state_dict()
+    assert any(not torch.equal(init[k], w0[k]) for k in w0 if w0[k].is_floating_point())
+    log = json.loads((out / "options.json").read_text())
+    assert log["world_size"] == 2

@@ -1,0 +1,151 @@
+"""Tests for uwdepth.refine.model / config / bins: variants, shapes, parameter counts, gradient
+flow, checkpoints (round trip, other config, corrupt file)."""
+
+import numpy as np
+import pytest
+import torch
+
+from uwprior.errors import InputError
+from uwdepth.refine.bins import AdaptiveBins, bin_centers
+from uwdepth.refine.config import ModelConfig, config_for
+from uwdepth.refine.model import count_parameters, create_model, load_model, prior_stack, save_checkpoint
+
+SMALL = dict(input_size=(64, 96))
+
+
+def _inputs(cfg, b=2):
+    h, w = cfg.input_size
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.rand(b, 3, h, w, generator=g)
+    prior = torch.rand(b, cfg.prior_channels, h, w, generator=g) if cfg.uses_prior else None
+    return rgb if cfg.uses_rgb else None, prior
+
+
+@pytest.mark.parametrize("variant", ["fused", "rgb", "prior"])
+def test_variant_shapes_and_range(variant):
+    cfg = config_for(variant, **SMALL)
+    model, _ = create_model(cfg)
+    with torch.no_grad():
+        out = model.eval()(*_inputs(cfg))
+    assert out["depth"].shape == (2, 1, 64, 96)
+    assert out["depth_low"].shape == (2, 1, 16, 24)  # decoder ends at 1/4
+    d = out["depth"]
+    assert float(d.min()) >= cfg.min_depth - 1e-6 and float(d.max()) <= cfg.max_depth + 1e-6
+    assert out["centers"].shape == (2, cfg.bins)
+
+
+def test_parameter_counts():
+    n = {v: count_parameters(create_model(config_for(v))[0]) for v in ("fused", "rgb", "prior", "ulad-paper")}
+    assert n["fused"] <= 2_500_000
+    assert n["rgb"] < n["fused"] and n["prior"] < n["fused"]
+    assert n["ulad-paper"] > 6 * n["fused"]  # built, not run at full resolution
+    m = create_model(config_for("fused"))[0]
+    assert m.rgb_encoder is not None and m.prior_encoder is not None and "32" in m.fusion
+    assert create_model(config_for("rgb"))[0].prior_encoder is None
+    assert create_model(config_for("prior"))[0].rgb_encoder is None
+
+
+def test_ulad_paper_runs_small():
+    cfg = config_for("ulad-paper", input_size=(64, 64))
+    model, _ = create_model(cfg)
+    out = model.eval()(*_inputs(cfg, b=1))
+    assert out["depth_low"].shape == (1, 1, 32, 32)  # decoder ends at 1/2
+    assert "16" in model.fusion and len(model.fusion["32"]) == 2
+
+
+def test_gradients_reach_both_encoders_and_fusion():
+    cfg = config_for("fused", **SMALL)
+    model, _ = create_model(cfg)
+    out = model.train()(*_inputs(cfg))
+    out["depth"].mean().backward()
+    for name in ("rgb_encoder", "prior_encoder", "fusion", "decoder", "head"):
+        grads = [p.grad for p in getattr(model, name).parameters()]
+        assert all(g is not None for g in grads), name
+        assert sum(float(g.abs().sum()) for g in grads) > 0, name
+    # both cross blocks of the fusion layer get a gradient
+    fl = model.fusion["32"][0]
+    for blk in (fl.cross_ab, fl.cross_ba):
+        assert float(blk.x_proj.grad.abs().sum()) > 0
+
+
+def test_forward_rejects_wrong_inputs():
+    cfg = config_for("fused", **SMALL)
+    model, _ = create_model(cfg)
+    rgb, prior = _inputs(cfg)
+    with pytest.raises(ValueError, match="prior"):
+        model(rgb, None)
+    with pytest.raises(ValueError, match="prior"):
+        model(rgb, prior[:, :1])
+
+
+def test_preprocess_and_infer_shapes():
+    cfg = config_for("fused", **SMALL)
+    model, pre = create_model(cfg)
+    rgb = np.random.default_rng(0).random((50, 70, 3)).astype(np.float32)
+    x = pre(rgb)
+    assert x["rgb"].shape == (3, 64, 96) and x["prior"].shape == (3, 64, 96)
+    out = model.infer(rgb)
+    assert out["depth"].shape == (50, 70) and out["depth"].dtype == np.float32
+    assert out["kind"] == "relative"
+    with pytest.raises(InputError, match="gray"):
+        model.infer(rgb[..., 0])
+
+
+def test_prior_stack_other_methods():
+    rgb = np.random.default_rng(0).random((32, 40, 3)).astype(np.float32)
+    s = prior_stack(rgb, ("ais", "ulad"), patch=3)
+    assert s.shape == (4, 32, 40) and s.dtype == np.float32
+    assert ModelConfig(prior_maps=("ais", "ulad")).prior_channels == 4
+
+
+def test_config_roundtrip_and_errors():
+    cfg = config_for("fused", fusion=((16, 1), (32, 1)))
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError):
+        ModelConfig(variant="nope")
+    with pytest.raises(ValueError):
+        ModelConfig(fusion=((8, 1),))
+    with pytest.raises(ValueError):
+        ModelConfig.from_dict({"variant": "fused", "bogus": 1})
+
+
+def test_checkpoint_roundtrip_mismatch_and_corrupt(tmp_path):
+    cfg = config_for("fused", **SMALL)
+    model, _ = create_model(cfg)
+    p = save_checkpoint(tmp_path / "m.pt", model)
+    loaded, _ = load_model(p, config=cfg)
+    x = _inputs(cfg)
+    with torch.no_grad():
+        assert torch.allclose(model.eval()(*x)["depth"], loaded(*x)["depth"], atol=1e-6)
+    with pytest.raises(InputError, match="another config"):
+        load_model(p, config=config_for("rgb", **SMALL))
+    half = save_checkpoint(tmp_path / "h.pt", model, half=True)
+    assert half.stat().st_size < 0.6 * p.stat().st_size
+    load_model(half)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(p.read_bytes()[:1000])
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        load_model(bad)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(InputError, match="not a uwdepth refine checkpoint"):
+        load_model(other)
+    # config and weights that disagree (edited file) are refused too
+    obj = torch.load(p, weights_only=True)
+    obj["config"] = config_for("rgb", **SMALL).to_dict()
+    torch.save(obj, tmp_path / "edited.pt")
+    with pytest.raises(InputError, match="do not match"):
+        load_model(tmp_path / "edited.pt")
+    with pytest.raises(InputError, match="no such"):
+        load_model(tmp_path / "missing.pt")
+
+
+def test_bins_centres_and_head():
+    w = torch.full((1, 4), 0.25)
+    c = bin_centers(w, 0.0, 1.0)
+    assert torch.allclose(c, torch.tensor([[0.125, 0.375, 0.625, 0.875]]))
+    head = AdaptiveBins(8, bins=16, embed=16, queries=8, patch=4, layers=1)
+    d, cent = head(torch.randn(2, 8, 6, 10))
+    assert d.shape == (2, 1, 6, 10) and cent.shape == (2, 16)
+    assert torch.all(cent[:, 1:] > cent[:, :-1])
+    assert head(torch.randn(1, 8, 3, 3))[0].shape == (1, 1, 3, 3)  # smaller than one patch
