@@ -13,9 +13,19 @@ calls it, so both print the same numbers.
 import os
 import sys
 
-# One thread unless told otherwise, before NumPy/Numba/OpenCV start their pools.
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+def _threads(argv: list[str]) -> str:
+    for i, a in enumerate(argv):
+        if a == "--threads" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--threads="):
+            return a.split("=", 1)[1]
+    return "1"
+
+
+# BLAS threads (used by the references) must be fixed before NumPy starts its pool; Numba and
+# OpenCV are set by uwdepth.cli.bench itself.
+os.environ.setdefault("OMP_NUM_THREADS", _threads(sys.argv[1:]))
 
 from uwdepth.cli import bench  # noqa: E402
 
