@@ -41,6 +41,8 @@ def add_arguments(p) -> None:
     p.add_argument("--kind", default=None, help="procedural scene kind: rocks, boulders, canyon, wall, reef, "
                                                 "pilings, wreck, flat (default random)")
     p.add_argument("--mode", choices=("forward", "down"), default=None, help="camera looks forward or down")
+    p.add_argument("--sequences", type=int, default=1,
+                   help="--sequence: write this many sequences as seq_0000/, seq_0001/, ... (default 1)")
     p.add_argument("--fish", action="store_true", help="--sequence: add a moving fish and moving/ masks")
     p.add_argument("--speed", type=float, default=0.15, help="--sequence: metres between frames (default 0.15)")
     p.add_argument("--views-per-scene", type=int, default=1,
@@ -167,8 +169,8 @@ def run(args) -> int:
         n = args.procedural
     elif args.sequence is not None:
         path = write_dataset(out, kind="sequence", n=args.sequence, size=_size(args.size, False), fish=args.fish,
-                             speed_m=args.speed, **common)
-        n = args.sequence
+                             speed_m=args.speed, sequences=args.sequences, **common)
+        n = args.sequence * args.sequences
     else:
         from uwprior.io import open_dataset
 

@@ -113,3 +113,13 @@ def test_views_per_scene_share_a_scene(tmp_path):
     assert metas[0]["pose_tum"] != metas[1]["pose_tum"]
     with pytest.raises(InputError):
         write_dataset(tmp_path / "w", n=2, size=SIZE, views_per_scene=0)
+
+
+def test_several_sequences(tmp_path):
+    out = write_dataset(tmp_path / "ss", kind="sequence", n=2, seed=1, size=SIZE, sequences=2, effects="none")
+    index = json.loads((out / "sequences.json").read_text())
+    assert index["sequences"] == ["seq_0000", "seq_0001"]
+    for name in index["sequences"]:
+        assert len(open_dataset(out / name)) == 2 and read_poses(out / name / "poses.txt").shape == (2, 4, 4)
+    with pytest.raises(InputError):
+        write_dataset(tmp_path / "bad", kind="procedural", n=1, size=SIZE, sequences=2)

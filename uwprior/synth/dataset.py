@@ -121,8 +121,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
                   size: tuple[int, int] | None = (240, 320), water="random", *, effects="random",
                   rgbd_dir=None, crops_dir=None, scene_kind: str | None = None, mode: str | None = None,
                   encoding: str = "linear", transmission: bool = True, fish: bool = False,
-                  speed_m: float = 0.15, views_per_scene: int = 1, overwrite: bool = False,
-                  progress: bool = False) -> Path:
+                  speed_m: float = 0.15, views_per_scene: int = 1, sequences: int = 1,
+                  overwrite: bool = False, progress: bool = False) -> Path:
     """Render ``n`` frames and write them as a dataset folder.
 
     Parameters
@@ -131,8 +131,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         The dataset folder to create (refused if it exists, unless ``overwrite``).
     kind : {"procedural", "rgbd", "sequence"}
         Independent procedural seabed views; in-air RGB-D frames from ``rgbd_dir`` rendered in
-        water (cycled if ``n`` exceeds the folder; ``size=None`` keeps their size); or one
-        camera sequence of ``n`` frames with ``poses.txt``.
+        water (cycled if ``n`` exceeds the folder; ``size=None`` keeps their size); or camera
+        sequences of ``n`` frames with ``poses.txt``.
     seed : int
         Everything is reproducible from it; sample i of a run has seed ``sample_seed(seed, i)``.
     size : (H, W)
@@ -150,10 +150,17 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         Also write ``transmission/``.
     fish : bool
         Sequences: add a moving fish and write ``moving/`` masks.
+    speed_m : float
+        Sequences: metres between frames.
     views_per_scene : int
         Procedural: render this many views of each scene (faster, less varied; 1 = a new scene
         per frame). Frames ``k * views_per_scene + j`` share scene ``k`` (seeded
         ``sample_seed(seed, k)``).
+    sequences : int
+        Sequences: with more than 1, ``out_dir`` holds ``seq_0000/``, ``seq_0001/``, ... each a
+        dataset folder of ``n`` frames (sequence k seeded ``sample_seed(seed, k)``), plus
+        ``sequences.json``; the self-supervised trainer reads such a folder as one sequence per
+        subfolder.
     progress : bool
         Show a tqdm progress bar.
 
@@ -161,9 +168,9 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
     -------
     Path of the written folder.
     """
-    from .procedural import render_procedural, render_procedural_views
-    from .rgbd import RGBDSource, render_rgbd
-    from .sequence import render_sequence
+    from ..water import sample_water
+    from .render import get_effects
+    from .rgbd import RGBDSource
 
     if kind not in KINDS:
         raise InputError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -171,15 +178,14 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         raise InputError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if int(n) < 1:
         raise InputError(f"need at least 1 frame, got n={n}")
-    if int(views_per_scene) < 1:
-        raise InputError(f"views_per_scene must be >= 1, got {views_per_scene}")
+    if int(views_per_scene) < 1 or int(sequences) < 1:
+        raise InputError(f"views_per_scene and sequences must be >= 1, got {views_per_scene}, {sequences}")
+    if sequences > 1 and kind != "sequence":
+        raise InputError("sequences > 1 is only for kind='sequence'")
     if size is not None and (len(size) != 2 or min(size) < 8):
         raise InputError(f"size must be (H, W) with both >= 8, got {size}")
     if size is None and kind != "rgbd":
         raise InputError("size=None (keep the frame size) is only for kind='rgbd'")
-    from ..water import sample_water
-    from .render import get_effects
-
     sample_water(np.random.default_rng(0), water)  # refuse a bad water or effects before any work
     get_effects(effects, np.random.default_rng(0))
     out = Path(out_dir)
@@ -189,68 +195,93 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         raise InputError("kind='rgbd' needs rgbd_dir (an in-air dataset folder)")
     src = RGBDSource(rgbd_dir) if kind == "rgbd" else None
     crops = load_crops(crops_dir) if crops_dir is not None else None
+    opts = dict(size=size, water=water, effects=effects, scene_kind=scene_kind, mode=mode, encoding=encoding,
+                transmission=transmission, fish=fish, speed_m=speed_m, views_per_scene=int(views_per_scene),
+                crops=crops, src=src)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    metas, poses, extra = [], [], {}
     try:
-        if kind == "sequence":
-            frames = render_sequence(seed, int(n), size, water=water, effects=effects, kind=scene_kind,
-                                     mode=mode or "forward", speed_m=speed_m, fish=fish, crops=crops)
-        it = range(int(n))
+        bar = None
         if progress:
             from tqdm import tqdm
 
-            it = tqdm(it, desc=f"simulate {kind}", unit="frame")
-        for i in it:
-            stem = f"{i:06d}"
-            if kind == "procedural" and views_per_scene == 1:
-                fr = render_procedural(sample_seed(seed, i), size, water=water, effects=effects,
-                                       kind=scene_kind, mode=mode, crops=crops)
-            elif kind == "procedural":
-                if i % views_per_scene == 0:
-                    group = render_procedural_views(sample_seed(seed, i // views_per_scene), views_per_scene,
-                                                    size, water=water, effects=effects, kind=scene_kind,
-                                                    mode=mode, crops=crops)
-                fr = next(group)
-            elif kind == "sequence":
-                fr = next(frames)
-            else:
-                rng = np.random.default_rng(sample_seed(seed, i))
-                s, cam, assumed = src.load(i)
-                fr = render_rgbd(s.rgb, s.depth, rng, camera=cam, size=size, water=water, effects=effects)
-                from .procedural import frame_meta
-
-                fr["meta"] = frame_meta(seed=sample_seed(seed, i), kind="rgbd", camera=fr["camera"], pose=None,
-                                        water=fr["water"], effects=fr["effects"],
-                                        source=str(src.dataset.rgb_paths[s.stem]), source_stem=s.stem,
-                                        intrinsics_assumed=assumed, depth_scale_a=fr["depth_scale_a"],
-                                        depth_offset_b_m=fr["depth_offset_b_m"],
-                                        depth_mapping="depth = a * in-air depth + b",
-                                        B_image=fr["B"], exposure_gain=fr["exposure_gain"])
-            write_frame(tmp, stem, fr, encoding=encoding, transmission=transmission,
-                        moving=kind == "sequence" and fish)
-            metas.append(fr["meta"])
-            if kind == "sequence":
-                poses.append(pose_line(fr["pose"]))
-        if kind == "sequence":
-            save_text(tmp / "poses.txt", "\n".join(poses) + "\n")
-            extra["poses"] = ("poses.txt: one line per frame in stem order: tx ty tz qx qy qz qw, camera-to-world "
-                              "(world z up; camera x right, y down, z forward)")
-            extra["moving"] = "moving/<stem>.png: 255 = pixel of a moving object (fish)" if fish else None
-            extra["scene_kind"] = metas[0].get("scene_kind")
-        if kind == "procedural":
-            extra["views_per_scene"] = int(views_per_scene)
-        if kind == "rgbd":
-            extra["source"] = str(src.root)
-            extra["source_licence"] = src.dataset.meta.get("licence")
-        save_json(tmp / "dataset.json", _describe(kind, n=int(n), seed=seed, size=size, encoding=encoding,
-                                                 water=water, effects=effects, frames_meta=metas,
-                                                 transmission=transmission, extra=extra))
+            bar = tqdm(total=int(n) * int(sequences), desc=f"simulate {kind}", unit="frame")
+        if int(sequences) == 1:
+            _write_folder(tmp, kind, int(n), seed, bar=bar, **opts)
+        else:
+            names = []
+            for k in range(int(sequences)):
+                names.append(f"seq_{k:04d}")
+                _write_folder(tmp / names[-1], kind, int(n), sample_seed(seed, k), bar=bar, **opts)
+            save_json(tmp / "sequences.json", {"kind": "sequences", "seed": int(seed), "sequences": names,
+                                               "frames_per_sequence": int(n),
+                                               "note": "each subfolder is a dataset folder with poses.txt"})
+        if bar is not None:
+            bar.close()
         _commit(tmp, out, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _write_folder(root: Path, kind: str, n: int, seed: int, *, size, water, effects, scene_kind, mode,
+                  encoding, transmission, fish, speed_m, views_per_scene, crops, src, bar) -> None:
+    """Render and write one dataset folder's content into ``root`` (created)."""
+    from .procedural import frame_meta, render_procedural, render_procedural_views
+    from .rgbd import render_rgbd
+    from .sequence import render_sequence
+
+    root.mkdir(parents=True, exist_ok=True)
+    metas, poses, extra = [], [], {}
+    if kind == "sequence":
+        frames = render_sequence(seed, n, size, water=water, effects=effects, kind=scene_kind,
+                                 mode=mode or "forward", speed_m=speed_m, fish=fish, crops=crops)
+    for i in range(n):
+        stem = f"{i:06d}"
+        if kind == "procedural" and views_per_scene == 1:
+            fr = render_procedural(sample_seed(seed, i), size, water=water, effects=effects,
+                                   kind=scene_kind, mode=mode, crops=crops)
+        elif kind == "procedural":
+            if i % views_per_scene == 0:
+                group = render_procedural_views(sample_seed(seed, i // views_per_scene), views_per_scene,
+                                                size, water=water, effects=effects, kind=scene_kind,
+                                                mode=mode, crops=crops)
+            fr = next(group)
+        elif kind == "sequence":
+            fr = next(frames)
+        else:
+            rng = np.random.default_rng(sample_seed(seed, i))
+            s, cam, assumed = src.load(i)
+            fr = render_rgbd(s.rgb, s.depth, rng, camera=cam, size=size, water=water, effects=effects)
+            fr["meta"] = frame_meta(seed=sample_seed(seed, i), kind="rgbd", camera=fr["camera"], pose=None,
+                                    water=fr["water"], effects=fr["effects"],
+                                    source=str(src.dataset.rgb_paths[s.stem]), source_stem=s.stem,
+                                    intrinsics_assumed=assumed, depth_scale_a=fr["depth_scale_a"],
+                                    depth_offset_b_m=fr["depth_offset_b_m"],
+                                    depth_mapping="depth = a * in-air depth + b",
+                                    B_image=fr["B"], exposure_gain=fr["exposure_gain"])
+        write_frame(root, stem, fr, encoding=encoding, transmission=transmission,
+                    moving=kind == "sequence" and fish)
+        metas.append(fr["meta"])
+        if kind == "sequence":
+            poses.append(pose_line(fr["pose"]))
+        if bar is not None:
+            bar.update()
+    if kind == "sequence":
+        save_text(root / "poses.txt", "\n".join(poses) + "\n")
+        extra["poses"] = ("poses.txt: one line per frame in stem order: tx ty tz qx qy qz qw, camera-to-world "
+                          "(world z up; camera x right, y down, z forward)")
+        extra["moving"] = "moving/<stem>.png: 255 = pixel of a moving object (fish)" if fish else None
+        extra["scene_kind"] = metas[0].get("scene_kind")
+    if kind == "procedural":
+        extra["views_per_scene"] = int(views_per_scene)
+    if kind == "rgbd":
+        extra["source"] = str(src.root)
+        extra["source_licence"] = src.dataset.meta.get("licence")
+    save_json(root / "dataset.json", _describe(kind, n=n, seed=seed, size=size, encoding=encoding,
+                                              water=water, effects=effects, frames_meta=metas,
+                                              transmission=transmission, extra=extra))
 
 
 def load_crops(folder, *, limit: int = 64) -> list:
