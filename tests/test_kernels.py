@@ -51,7 +51,7 @@ CASES = {
     "affine_clip": (MAP, np.float32(1.0), np.float32(-0.95), np.float32(0.1), np.float32(0.9)),
     "argmax_power_at": (IMG.reshape(-1, 3), np.array([3, 9, 400, 2], np.int64), 2),
     "max_abs_diff_scaled": (IMG, F3(0.1, 0.6, 0.7), F3(1 / 0.9, 1 / 0.6, 1 / 0.7)),
-    "abs_diff_channels": (IMG, F3(1.0, 0.0, 1.0)),
+    "min_abs_affine": (IMG, F3(1.0, 0.0, 1.0), F3(0.3, 0.0, 0.9), F3(0.7, 1.0, 0.1)),
     "outer_scale": (MAP, F3(-0.2, -0.05, -0.03)),
     "mean_abs_diff": (MAP, RNG.random((4, 23, 31)).astype(np.float32)),
     "ibla_depth": (MAP, MAP[::-1].copy(), MAP.T.copy().reshape(23, 31), F3(0.0, 0.1, 0.2),

@@ -262,20 +262,6 @@ def max_abs_diff_scaled(img, ref, scale):
 
 
 @nb.njit(cache=True, nogil=True)
-def abs_diff_channels(img, ref):
-    """|img[..., c] - ref[c]| per channel -> HxWx3 float32."""
-    h, w, _ = img.shape
-    f = img.reshape(-1)
-    out = np.empty(3 * h * w, np.float32)
-    r0, r1, r2 = ref[0], ref[1], ref[2]
-    for p in range(h * w):
-        out[3 * p] = abs(f[3 * p] - r0)
-        out[3 * p + 1] = abs(f[3 * p + 1] - r1)
-        out[3 * p + 2] = abs(f[3 * p + 2] - r2)
-    return out.reshape(h, w, 3)
-
-
-@nb.njit(cache=True, nogil=True)
 def outer_scale(d, coef):
     """coef[c] * d per channel -> HxWx3 float32 (the exponent -beta_c d of a transmission)."""
     h, w = d.shape
@@ -488,3 +474,20 @@ def median_u8(img, k):
                 m += 1
             out[i, j] = m
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def min_abs_affine(img, ref, scale, offset):
+    """min over c of |img[..., c] - ref[c]| * scale[c] + offset[c] -> HxW float32 (GDCP's
+    generalised dark channel before the patch minimum; scale >= 0 makes the patch minimum of
+    this map equal to the per-channel patch minima combined, bit for bit)."""
+    h, w, _ = img.shape
+    f = img.reshape(-1)
+    out = np.empty(h * w, np.float32)
+    r0, r1, r2 = ref[0], ref[1], ref[2]
+    s0, s1, s2 = scale[0], scale[1], scale[2]
+    o0, o1, o2 = offset[0], offset[1], offset[2]
+    for p in range(h * w):
+        out[p] = min(abs(f[3 * p] - r0) * s0 + o0,
+                     min(abs(f[3 * p + 1] - r1) * s1 + o1, abs(f[3 * p + 2] - r2) * s2 + o2))
+    return out.reshape(h, w)

@@ -104,10 +104,6 @@ def max_abs_diff_scaled(img, ref, scale):
     return np.max(np.abs(img - ref) * scale, axis=2)
 
 
-def abs_diff_channels(img, ref):
-    return np.abs(img - ref).astype(np.float32)
-
-
 def outer_scale(d, coef):
     return (d[..., None] * coef).astype(np.float32)
 
@@ -161,6 +157,10 @@ def quantize_u8(x):
 
 def median_u8(img, k):
     return ndi.median_filter(img, size=k, mode="nearest")
+
+
+def min_abs_affine(img, ref, scale, offset):
+    return np.min(np.abs(img - ref) * scale + offset, axis=2)
 
 
 def split_difference(both):

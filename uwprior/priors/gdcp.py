@@ -92,8 +92,10 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
     fit = _kernels.linear_fit_channels(rough, img)
     w = np.tanh(4.0 * np.abs(fit[:, 1])).astype(np.float32)
     s = (fit[:, 1] <= 0).astype(np.float32)
-    dev = min_filter(_kernels.abs_diff_channels(img, s), patch)
-    D = _kernels.min_channels_affine(dev, w, (np.float32(1.0) - w).astype(np.float32))
+    # w_c x + 1 - w_c is non-decreasing in x (w_c >= 0), so one patch minimum after the channel
+    # minimum gives exactly min_c (w_c min_patch |s_c - I_c| + 1 - w_c)
+    D = min_filter(_kernels.min_abs_affine(img, s, w, (np.float32(1.0) - w).astype(np.float32)),
+                   patch)
     A = mean_of(img, top_fraction(D, fraction, largest=True))
     scale = (1.0 / np.maximum(np.maximum(A, 1.0 - A), 1e-6)).astype(np.float32)
     raw = _kernels.max_abs_diff_scaled(img, A, scale)
