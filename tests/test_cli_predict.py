@@ -1,0 +1,100 @@
+"""End-to-end tests of ``uwdepth predict`` with the shipped model (in-process CLI)."""
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from uwdepth.cli.main import main
+
+from conftest import SAMPLES
+
+IMAGE = SAMPLES / "underwater" / "rgb" / "0000.png"
+SPARSE = SAMPLES / "underwater" / "sparse" / "0000.csv"
+
+
+def test_predict_default_model_writes_relative_depth(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["predict", str(IMAGE), "--out", str(out), "--no-progress"]) == 0
+    d = np.load(out / "0000_depth.npy")
+    h, w = cv2.imread(str(IMAGE)).shape[:2]
+    assert d.shape == (h, w) and d.dtype == np.float32
+    assert d.min() >= 1e-4 - 1e-6 and d.max() <= 1.0 + 1e-6 and d.std() > 0
+    png = cv2.imread(str(out / "0000_depth.png"))
+    assert png is not None and png.shape[0] == h
+    assert '"kind": "relative"' in (out / "0000_depth.json").read_text()
+    # refusing to overwrite, then overwriting on request
+    assert main(["predict", str(IMAGE), "--out", str(out), "--no-progress"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["predict", str(IMAGE), "--out", str(out), "--overwrite", "--no-progress"]) == 0
+
+
+def test_predict_sparse_metric_and_ply(tmp_path):
+    out = tmp_path / "m"
+    assert main(["predict", str(IMAGE), "--out", str(out), "--sparse", str(SPARSE),
+                 "--intrinsics", "400,400,242,152", "--ply", "--no-progress"]) == 0
+    d = np.load(out / "0000_depth.npy")
+    mm = cv2.imread(str(out / "0000_depth_mm.png"), cv2.IMREAD_UNCHANGED)
+    assert mm.dtype == np.uint16
+    np.testing.assert_allclose(mm.astype(np.float64) / 1000.0, d, atol=1e-3)
+    assert '"kind": "metric"' in (out / "0000_depth.json").read_text()
+    assert (out / "0000.ply").read_bytes().startswith(b"ply\n")
+
+
+def _write_video(path, n, size=(48, 64)):
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (size[1], size[0]))
+    rgb = cv2.imread(str(IMAGE))
+    for i in range(n):
+        frame = cv2.resize(np.roll(rgb, 4 * i, axis=1), (size[1], size[0]))
+        vw.write(frame)
+    vw.release()
+
+
+def test_predict_video_and_truncated_video(tmp_path, capsys):
+    vid = tmp_path / "clip.avi"
+    _write_video(vid, 4)
+    out = tmp_path / "v"
+    assert main(["predict", str(vid), "--out", str(out), "--frames", "--no-progress"]) == 0
+    cap = cv2.VideoCapture(str(out / "clip_depth.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 4 and len(list((out / "clip_depth").glob("*.npy"))) == 4
+    # a video cut short: the frames that could be read are all written
+    cut = tmp_path / "cut.avi"
+    _write_video(cut, 8)
+    data = cut.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    assert main(["predict", str(cut), "--out", str(out), "--frames", "--no-progress"]) == 0
+    written = len(list((out / "cut_depth").glob("*.npy")))
+    assert 1 <= written < 8
+    assert (out / "cut_depth.mp4").is_file()
+    assert not list(out.glob(".*tmp*"))
+
+
+@pytest.mark.parametrize("case", ["missing", "gray", "checkpoint", "video", "notimage"])
+def test_predict_bad_input_one_line(tmp_path, capsys, case):
+    args = ["predict", "--out", str(tmp_path / "o"), "--no-progress"]
+    if case == "missing":
+        args.append(str(tmp_path / "nope.png"))
+    elif case == "gray":
+        g = tmp_path / "g.png"
+        cv2.imwrite(str(g), np.full((20, 30), 128, np.uint8))
+        args.append(str(g))
+    elif case == "checkpoint":
+        bad = tmp_path / "bad.pt"
+        bad.write_bytes(b"\x00garbage" * 100)
+        args += [str(IMAGE), "--model", str(bad)]
+    elif case == "video":
+        v = tmp_path / "broken.mp4"
+        v.write_bytes(b"not a video" * 50)
+        args.append(str(v))
+    else:
+        t = tmp_path / "x.txt"
+        t.write_text("hello")
+        args.append(str(t))
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("uwdepth predict: error:") and len(err.splitlines()) == 1
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

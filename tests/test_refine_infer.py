@@ -1,0 +1,43 @@
+"""Tests for uwdepth.refine.infer: sparse metric scale, back-projection, PLY files."""
+
+import numpy as np
+import pytest
+
+from uwprior.errors import InputError
+from uwdepth.refine.infer import parse_intrinsics, point_cloud, save_ply, to_metric
+
+
+def test_to_metric_recovers_scale_and_shift():
+    rel = np.linspace(0.1, 1.0, 40 * 50, dtype=np.float32).reshape(40, 50)
+    true = 4.0 * rel + 0.5
+    rows, cols = np.mgrid[0:40:5, 0:50:7]
+    pts = np.stack([rows.ravel(), cols.ravel(), true[rows, cols].ravel()], 1).astype(np.float64)
+    metric, fit = to_metric(rel, pts)
+    assert fit["scale"] == pytest.approx(4.0, rel=1e-3) and fit["shift"] == pytest.approx(0.5, abs=1e-2)
+    np.testing.assert_allclose(metric, true, rtol=1e-3, atol=1e-3)
+    inv = pts.copy()
+    inv[:, 2] = 10.0 - inv[:, 2]
+    with pytest.raises(InputError, match="non-positive scale"):
+        to_metric(rel, inv)
+
+
+def test_point_cloud_plane_and_ply(tmp_path):
+    depth = np.full((4, 6), 2.0, np.float32)
+    depth[0, 0] = 0.0  # invalid pixels are dropped
+    rgb = np.zeros((4, 6, 3), np.float32)
+    xyz, col = point_cloud(depth, rgb, (100.0, 100.0, 3.0, 2.0))
+    assert len(xyz) == 23 and np.allclose(xyz[:, 2], 2.0)
+    # pixel (row 2, col 3) is the principal point: x = y = 0
+    k = np.argmin(np.abs(xyz[:, 0]) + np.abs(xyz[:, 1]))
+    assert np.allclose(xyz[k], [0.0, 0.0, 2.0])
+    p = save_ply(tmp_path / "c.ply", xyz, col)
+    data = p.read_bytes()
+    head, _, body = data.partition(b"end_header\n")
+    assert b"element vertex 23" in head and len(body) == 23 * 15
+
+
+def test_parse_intrinsics():
+    assert parse_intrinsics("500,500,320,240") == (500.0, 500.0, 320.0, 240.0)
+    for bad in ("1,2,3", "a,b,c,d", "0,1,2,3"):
+        with pytest.raises(InputError):
+            parse_intrinsics(bad)

@@ -1,0 +1,19 @@
+"""Tests for the ``uwdepth evaluate`` hook uwdepth.refine.methods (shipped checkpoints)."""
+
+import numpy as np
+
+from uwprior.io import read_rgb
+from uwdepth.refine.methods import evaluation_methods
+
+from conftest import SAMPLES
+
+
+def test_hook_methods_return_relative_depth():
+    methods = evaluation_methods()
+    assert {"fused", "hard-fusion", "soft-fusion"} <= set(methods)
+    rgb = read_rgb(SAMPLES / "underwater" / "rgb" / "0000.png")[::2, ::2]
+    for name, fn in methods.items():
+        depth, kind = fn(rgb)
+        assert kind == "relative", name
+        assert depth.shape == rgb.shape[:2] and depth.dtype == np.float32, name
+        assert np.all(np.isfinite(depth)), name
