@@ -123,3 +123,17 @@ def test_several_sequences(tmp_path):
         assert len(open_dataset(out / name)) == 2 and read_poses(out / name / "poses.txt").shape == (2, 4, 4)
     with pytest.raises(InputError):
         write_dataset(tmp_path / "bad", kind="procedural", n=1, size=SIZE, sequences=2)
+
+
+def test_crops_texture_the_seabed(tmp_path):
+    out = write_dataset(tmp_path / "c", kind="procedural", n=1, seed=4, size=SIZE, crops_dir=SAMPLES / "inair",
+                        scene_kind="rocks", effects="none", water="I")
+    assert len(open_dataset(out)) == 1
+    from uwprior.synth.dataset import load_crops
+    from uwprior.synth.seabed import make_scene
+
+    crops = load_crops(SAMPLES / "inair")
+    a = make_scene(np.random.default_rng(0), kind="flat", crops=crops)
+    b = make_scene(np.random.default_rng(0), kind="flat")
+    assert not np.allclose(a.textures[4], b.textures[4])  # the "crop" material is the in-air crop
+    assert a.mesh.materials[:, 4].sum() > b.mesh.materials[:, 4].sum()

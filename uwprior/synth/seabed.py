@@ -268,7 +268,7 @@ class Terrain:
     def height(self, x, y) -> np.ndarray:
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)
-        h = self.amp * fbm(x, y, seed=self.seed, octaves=8, base_m=self.base_m)
+        h = self.amp * fbm(x, y, seed=self.seed, octaves=7, base_m=self.base_m)
         h += 0.04 * self.amp * fbm(x, y, seed=self.seed + 5, octaves=3, base_m=0.6)
         h += self.slope[0] * x + self.slope[1] * y
         if self.terraces:
