@@ -78,7 +78,8 @@ def _describe(kind: str, *, n: int, seed: int, size, encoding: str, water, effec
         "size_hw": list(size) if size is not None else None,
         "depth_units": "m",
         "depth_kind": "z",
-        "depth_format": "float32 TIFF, metres, z-depth along the optical axis (not range), 0 = no surface (open water) or unknown",
+        "depth_format": ("float32 TIFF, metres, z-depth along the optical axis (not range), "
+                         "0 = no surface (open water) or unknown"),
         "rgb_encoding": encoding,
         "rgb_format": ("8-bit RGB PNG, linear light (no gamma): value/255 = I of the image formation model"
                        if encoding == "linear" else "8-bit RGB PNG, sRGB-encoded (IEC 61966-2-1) from linear I"),

@@ -14,7 +14,7 @@ from scipy import ndimage
 
 from ..errors import InputError
 from ..io import Sample, open_dataset
-from ..water import WaterType, sample_water
+from ..water import sample_water
 from .camera import Camera
 from .render import artificial_light, camera_effects, daylight_colour, expose, get_effects, water_image
 from .seabed import srgb_to_linear
@@ -87,7 +87,8 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
     Returns
     -------
     dict with ``rgb`` (linear), ``depth`` (mapped z-depth, m, 0 = invalid), ``range``,
-    ``transmission``, ``J`` and ``B`` (both times the exposure gain), ``exposure_gain``, ``camera``, ``water``, ``effects``, ``depth_scale_a``,
+    ``transmission``, ``J`` and ``B`` (both times the exposure gain), ``exposure_gain``,
+    ``camera``, ``water``, ``effects``, ``depth_scale_a``,
     ``depth_offset_b_m``.
     """
     rgb, depth, cam = _fit(np.asarray(rgb_srgb, np.float32), np.asarray(depth_m, np.float32), camera, size)

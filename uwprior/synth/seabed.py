@@ -146,7 +146,7 @@ def rock_field(rng: np.random.Generator, centres_xy: np.ndarray, radii: np.ndarr
     p[..., 1] = si[:, None] * local[..., 0] + c[:, None] * local[..., 1] + centres_xy[:, 1, None]
     p[..., 2] = local[..., 2] + z[:, None]
     top = np.clip(v[:, 2], 0, 1)[None]
-    life = rng.uniform(0, 0.8, (n, 1)) * top ** 2
+    life = rng.uniform(0, 0.5, (n, 1)) * top ** 2
     weed = rng.uniform(0, 0.6, (n, 1)) * top ** 3
     mat = np.zeros((n, nv, len(MATERIALS)))
     rock_kind = np.where(rng.random(n) < 0.6, 1, 4)
@@ -180,7 +180,7 @@ def wall_mesh(rng: np.random.Generator, origin, heading: float, width: float, he
     p = (np.asarray(origin, float)[None, None] + u[..., None] * t + v[..., None] * np.array([0, 0, 1.0])
          + d[..., None] * n).reshape(-1, 3)
     mat = np.zeros((nu * nv, len(MATERIALS)))
-    life = np.clip(fbm(u, v, seed=seed + 2, octaves=4, base_m=2.0).ravel() * 1.5, 0, 1) * rng.uniform(0, 1)
+    life = np.clip(fbm(u, v, seed=seed + 2, octaves=4, base_m=2.0).ravel() * 1.5, 0, 1) * rng.uniform(0, 0.6)
     mat[:, 1] = 1.0 - 0.8 * life
     mat[:, 3] = 0.8 * life * rng.uniform(0.3, 1.0)
     mat[:, 2] = 0.8 * life - mat[:, 3]
@@ -316,7 +316,7 @@ class Terrain:
         mat = np.zeros((len(p), len(MATERIALS)))
         mat[:, 1] = np.clip((slope - 0.6) * 2.0, 0, 1) + np.clip((rockmask + rock_frac) * 3, 0, 1)
         mat[:, 2] = np.clip((weedmask - rng.uniform(0.0, 0.5)) * 3, 0, 1)
-        mat[:, 3] = np.clip((lifemask - rng.uniform(0.2, 0.7)) * 3, 0, 1) * (mat[:, 1] > 0.3)
+        mat[:, 3] = np.clip((lifemask - rng.uniform(0.3, 0.8)) * 3, 0, 1) * (mat[:, 1] > 0.3)
         mat[:, 0] = np.clip(1.0 - mat[:, 1:].sum(1), 0, 1)
         mat /= mat.sum(1, keepdims=True) + 1e-12
         tint = 1.0 + 0.3 * _smooth_field(X, Y, seed=self.seed + 14, octaves=2, base_m=12.0).ravel()
@@ -368,8 +368,10 @@ def procedural_textures(rng: np.random.Generator, size: int = TEX_SIZE) -> np.nd
     m = np.clip(n * 0.5 + 0.5, 0, 1)[..., None]
     out[2] = v[..., None] * (c1 * (1 - m) + c2 * m)
     # encrusting life: blobs of two or three vivid colours
-    palette = np.array([(0.6, 0.25, 0.3), (0.7, 0.45, 0.15), (0.45, 0.25, 0.5), (0.75, 0.7, 0.55),
-                        (0.25, 0.35, 0.55)])[rng.permutation(5)[:3]]
+    # mostly muted encrusting algae and sponges (olive, brown, ochre), sometimes a vivid one
+    palette = np.array([(0.35, 0.30, 0.15), (0.40, 0.28, 0.18), (0.55, 0.42, 0.20), (0.30, 0.32, 0.22),
+                        (0.60, 0.30, 0.32), (0.45, 0.28, 0.45), (0.70, 0.62, 0.48)])
+    palette = palette[np.concatenate([rng.permutation(4)[:2], rng.permutation(3)[:1] + 4])]
     n1, n2 = _noise(rng, s, 1.8), _noise(rng, s, 1.8)
     idx = (n1 > 0).astype(int) + (n2 > 0.5).astype(int)
     v = np.clip(1 + 0.25 * _noise(rng, s, 0.8), 0.3, 2)
@@ -446,8 +448,9 @@ def crop_texture(rng: np.random.Generator, image: np.ndarray, size: int = TEX_SI
 class Scene:
     """A procedural scene: one mesh, its vertex normals, textures and how it was made.
 
-    ``obstacles`` lists (x, y, z, radius) bounding spheres of objects standing on the terrain,
-    for keeping cameras out of them; ``walls`` lists (origin, heading, width, height, lean).
+    ``obstacles`` lists (x, y, z, radius) bounding spheres of the objects standing on the
+    terrain and ``walls`` (origin, heading, width, height, lean), both for information: cameras
+    are kept clear with :meth:`ground`, which z-buffers the mesh itself.
     """
 
     kind: str
