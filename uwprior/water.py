@@ -209,7 +209,7 @@ def sample_water(rng: np.random.Generator, spec="random", *,
 
     With ``median_range_m`` (the median distance of the scene, m) a random water's beta scale is
     instead drawn so that the optical depth of the clearest channel at that distance,
-    min(beta) * median_range_m, is uniform in [0.15, 2.5] (scale clipped to [0.25, 2]): the
+    min(beta) * median_range_m, is uniform in [0.1, 1.6] (scale clipped to [0.25, 2]): the
     scene is then neither invisible nor unattenuated. The scale is recorded in ``params``.
     """
     if isinstance(spec, (WaterType, dict)):
@@ -221,7 +221,7 @@ def sample_water(rng: np.random.Generator, spec="random", *,
         name = JERLOV_TYPES[int(rng.choice(len(JERLOV_TYPES), p=p / p.sum()))]
         scale = float(rng.uniform(0.6, 1.3))
         if median_range_m is not None and median_range_m > 0:
-            tau = float(rng.uniform(0.15, 2.5))
+            tau = float(rng.uniform(0.1, 1.6))
             scale = float(np.clip(tau / (min(_JERLOV_KD[name]) * median_range_m), 0.25, 2.0))
     name = _key(name)
     max_depth = 3.0 / (max(_JERLOV_KD[name]) * scale)
