@@ -82,16 +82,18 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
 
     nw, nd = len(waters), len(dists)
     aspect = J.shape[0] / J.shape[1]
-    fig = plt.figure(figsize=(2.2 * (nd + 1), 2.2 * aspect * nw + 3.4))
-    gs = fig.add_gridspec(nw + 1, nd + 1, height_ratios=[1] * nw + [1.6])
-    ax = fig.add_subplot(gs[0, 0])
-    ax.imshow(linear_to_srgb(J))
-    ax.set_title("in air", fontsize=9)
-    ax.axis("off")
+    cell = 2.2  # inches per image column
+    fig = plt.figure(figsize=(cell * (nd + 1), (cell * aspect + 0.3) * nw + 3.6), layout="constrained")
+    top, bottom = fig.subfigures(2, 1, height_ratios=[(cell * aspect + 0.3) * nw, 3.6])
+    grid = top.subplots(nw, nd + 1, squeeze=False)
+    grid[0, 0].imshow(linear_to_srgb(J))
+    grid[0, 0].set_title("in air", fontsize=9)
+    for i in range(nw):
+        grid[i, 0].axis("off")
     for i, w in enumerate(waters):
         for j, d in enumerate(dists):
             I = render(J, _scaled(depth, valid, d), w.beta, w.B_inf)
-            a = fig.add_subplot(gs[i, j + 1])
+            a = grid[i, j + 1]
             a.imshow(linear_to_srgb(I))
             a.set_xticks([])
             a.set_yticks([])
@@ -99,12 +101,10 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
                 a.set_title(f"median {d:g} m", fontsize=9)
             if j == 0:
                 a.set_ylabel(f"Jerlov {w.name}", fontsize=9)
-    for i in range(1, nw):
-        fig.add_subplot(gs[i, 0]).axis("off")
+    ax_t, ax_ad, ax_sc = bottom.subplots(1, 3)
 
     r = np.linspace(0, 20, 200)
     styles = ["-", "--", ":", "-."]
-    ax_t = fig.add_subplot(gs[nw, 0:max(1, (nd + 1) // 3)])
     for k, w in enumerate(waters):
         t = w.transmission(r)
         for c, col in enumerate(("tab:red", "tab:green", "tab:blue")):
@@ -114,9 +114,6 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     ax_t.set_title("(b) transmission per channel", fontsize=9)
     ax_t.legend(fontsize=7, title="colour: channel\nline: type", title_fontsize=7)
 
-    c0 = max(1, (nd + 1) // 3)
-    c1 = max(c0 + 1, 2 * (nd + 1) // 3)
-    ax_ad = fig.add_subplot(gs[nw, c0:c1])
     dgrid = np.geomspace(0.3, 20, 14)
     for k, w in enumerate(waters):
         mean_ad = [float(attenuation_degree(render(J, _scaled(depth, valid, d), w.beta, w.B_inf),
@@ -128,7 +125,6 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     ax_ad.set_title("(c) attenuation degree grows with distance", fontsize=9)
     ax_ad.legend(fontsize=7)
 
-    ax_sc = fig.add_subplot(gs[nw, c1:])
     w = waters[min(1, nw - 1)]
     d = _scaled(depth, valid, dists[min(1, nd - 1)])
     ad = attenuation_degree(render(J, d, w.beta, w.B_inf), patch=AD_PATCH)
@@ -147,9 +143,8 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     ax_sc.set_title(f"(d) AD vs depth, Jerlov {w.name}", fontsize=9)
     ax_sc.legend(fontsize=7, markerscale=4)
 
-    fig.suptitle("(a) the same scene in water: I = J t + B(1 - t), t = exp(-beta d) (ULAD-Depth Eq. 1-2); "
+    top.suptitle("(a) the same scene in water: I = J t + B(1 - t), t = exp(-beta d) (ULAD-Depth Eq. 1-2); "
                  "AD = |(R-G, R-B)| of patch minima (Eq. 3)", fontsize=9)
-    fig.tight_layout()
     out = Path(out_png)
 
     def write(tmp):
