@@ -25,6 +25,7 @@ SCENE_KINDS = ("rocks", "boulders", "canyon", "wall", "reef", "pilings", "wreck"
 SCENE_WEIGHTS = (0.2, 0.14, 0.2, 0.18, 0.1, 0.05, 0.05, 0.08)
 TEX_SIZE = 256
 HALF_EXTENT_M = 80.0  # terrain reaches this far from the focus; beyond it rays miss (open water)
+DETAIL_FADE_M = 8.0   # fine relief fades out this far outside the focus box
 
 
 # ----------------------------------------------------------------------------------- meshes
@@ -69,12 +70,23 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out / (np.linalg.norm(out, axis=1, keepdims=True) + 1e-12)
 
 
+_FACES_CACHE: dict = {}
+
+
 def grid_faces(nr: int, nc: int) -> np.ndarray:
-    """Two triangles per cell of an nr x nc vertex grid (row-major vertex order)."""
-    i, j = np.meshgrid(np.arange(nr - 1), np.arange(nc - 1), indexing="ij")
-    a = (i * nc + j).ravel()
-    b, c, d = a + 1, a + nc, a + nc + 1
-    return np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)]).astype(np.int32)
+    """Two triangles per cell of an nr x nc vertex grid (row-major vertex order), int32 (F, 3).
+    Cached per grid shape (read-only)."""
+    key = (int(nr), int(nc))
+    if key not in _FACES_CACHE:
+        if len(_FACES_CACHE) > 16:
+            _FACES_CACHE.clear()
+        a = (np.arange(nr - 1, dtype=np.int32)[:, None] * nc + np.arange(nc - 1, dtype=np.int32)[None]).ravel()
+        out = np.empty((2 * a.size, 3), np.int32)
+        out[:a.size, 0], out[:a.size, 1], out[:a.size, 2] = a, a + nc, a + 1
+        out[a.size:, 0], out[a.size:, 1], out[a.size:, 2] = a + 1, a + nc, a + nc + 1
+        out.flags.writeable = False
+        _FACES_CACHE[key] = out
+    return _FACES_CACHE[key]
 
 
 _ICO_CACHE: dict = {}
@@ -264,12 +276,13 @@ class Terrain:
     slope: tuple
     canyon: dict | None = None
     terraces: dict | None = None
+    detail_box: tuple | None = None
 
     def height(self, x, y) -> np.ndarray:
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)
         h = self.amp * fbm(x, y, seed=self.seed, octaves=7, base_m=self.base_m)
-        h += 0.04 * self.amp * fbm(x, y, seed=self.seed + 5, octaves=3, base_m=0.6)
+        h += 0.04 * self.amp * self._detail(x, y)
         h += self.slope[0] * x + self.slope[1] * y
         if self.terraces:
             t = self.terraces
@@ -280,6 +293,20 @@ class Terrain:
         if self.canyon:
             h += self.canyon_height(x, y)
         return h
+
+    def _detail(self, x, y) -> np.ndarray:
+        """Fine relief (wavelengths 0.15-0.6 m), only within ``detail_box`` (fading out over
+        ``DETAIL_FADE_M``): far away it is below a pixel and not worth evaluating."""
+        if self.detail_box is None:
+            return fbm(x, y, seed=self.seed + 5, octaves=3, base_m=0.6)
+        (x0, y0), (x1, y1) = self.detail_box
+        dist = np.maximum(np.maximum(x0 - x, x - x1), np.maximum(y0 - y, y - y1))
+        w = np.clip(1.0 - dist / DETAIL_FADE_M, 0.0, 1.0)
+        out = np.zeros(np.shape(x))
+        m = w > 0
+        if m.any():
+            out[m] = w[m] * fbm(x[m], y[m], seed=self.seed + 5, octaves=3, base_m=0.6)
+        return out
 
     def canyon_height(self, x, y) -> np.ndarray:
         c = self.canyon
@@ -313,15 +340,15 @@ class Terrain:
         weedmask = _smooth_field(X, Y, seed=self.seed + 12, octaves=3, base_m=3.0).ravel()
         lifemask = _smooth_field(X, Y, seed=self.seed + 13, octaves=3, base_m=2.0).ravel()
         rock_frac = rng.uniform(-0.3, 0.4)
-        mat = np.zeros((len(p), len(MATERIALS)))
+        mat = np.zeros((len(p), len(MATERIALS)), np.float32)
         mat[:, 1] = np.clip((slope - 0.6) * 2.0, 0, 1) + np.clip((rockmask + rock_frac) * 3, 0, 1)
         mat[:, 2] = np.clip((weedmask - rng.uniform(0.0, 0.5)) * 3, 0, 1)
         mat[:, 3] = np.clip((lifemask - rng.uniform(0.3, 0.8)) * 3, 0, 1) * (mat[:, 1] > 0.3)
         mat[:, 0] = np.clip(1.0 - mat[:, 1:].sum(1), 0, 1)
-        mat /= mat.sum(1, keepdims=True) + 1e-12
+        mat /= mat.sum(1, keepdims=True) + np.float32(1e-12)
         tint = 1.0 + 0.3 * _smooth_field(X, Y, seed=self.seed + 14, octaves=2, base_m=12.0).ravel()
-        tint = tint[:, None] * (1.0 + 0.08 * rng.normal(size=3))[None]
-        return Mesh(p, grid_faces(len(xs), len(ys)), mat, tint, nrm)
+        tint = (tint[:, None] * (1.0 + 0.08 * rng.normal(size=3))[None]).astype(np.float32)
+        return Mesh(p, grid_faces(len(xs), len(ys)), mat, tint, nrm.astype(np.float32))
 
 
 # --------------------------------------------------------------------------------- textures
@@ -520,8 +547,8 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
     side = np.array([-fwd[1], fwd[0]])
     seed = int(rng.integers(1 << 16))
     amp = {"flat": 0.3, "reef": 0.6}.get(kind, 1.0) * rng.uniform(0.2, 1.5)
-    terrain = Terrain(seed=seed, amp=amp, base_m=rng.uniform(6, 20),
-                      slope=tuple(rng.normal(0, 0.05, 2)))
+    terrain = Terrain(seed=seed, amp=amp, base_m=rng.uniform(6, 20), slope=tuple(rng.normal(0, 0.05, 2)),
+                      detail_box=((float(lo[0]) - 2, float(lo[1]) - 2), (float(hi[0]) + 2, float(hi[1]) + 2)))
     if kind == "canyon":  # the canyon floor runs through the focus centre, along the heading
         terrain.canyon = {"angle": head + rng.normal(0, 0.3), "width": rng.uniform(3, 14),
                           "edge": rng.uniform(0.3, 2.0), "height": rng.uniform(3, 12),
