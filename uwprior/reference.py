@@ -1,10 +1,11 @@
 """Plain NumPy/SciPy twins of every Numba kernel and every prior, for tests and benchmarks.
 
-Nothing here uses Numba, and no OpenCV filter is used except the guided-filter refinement (the
-priors' ``refine`` option, the same call as the fast path) and OpenCV's 8-bit colour conversions
-where a prior is defined on them. Patch minima/maxima are ``scipy.ndimage.minimum_filter`` /
-``maximum_filter`` with ``mode="reflect"`` (identical to OpenCV's erode/dilate at the border),
-Gaussian blurs ``gaussian_filter(mode="mirror")`` (OpenCV's default BORDER_REFLECT_101).
+Nothing here uses Numba or OpenCV, except the guided-filter refinement (the priors' ``refine``
+option: the same OpenCV call as the fast path). Patch minima/maxima are
+``scipy.ndimage.minimum_filter`` / ``maximum_filter`` with ``mode="reflect"`` (identical to
+OpenCV's erode/dilate at the border), Gaussian blurs ``gaussian_filter(mode="mirror")`` (OpenCV's
+default BORDER_REFLECT_101), Sobel ``ndimage.sobel``, the median ``median_filter(mode="nearest")``,
+CIE L* the sRGB formula.
 
 The tests require ``uwprior.<prior>(img, refine=None)`` == ``reference.<prior>(img, refine=None)``
 within float32 rounding, and every ``_kernels.f`` == ``reference.f``. ``bench/bench_priors.py``
