@@ -602,16 +602,21 @@ def make_scene(rng: np.random.Generator, *, kind: str | None = None, focus=((-3,
         walls.append((base_xy.tolist(), float(wall_head), float(width), float(height), float(lean)))
         place_rocks(int(rng.integers(5, 30)), 0.1, 0.8, 8.0, 2)
     elif kind == "pilings":
-        n = int(rng.integers(2, 7))
+        # rows of piles along the heading on one or both sides of the focus (a pier seen from
+        # below): cameras and paths run between them, never into them
         gap = rng.uniform(1.5, 4.0)
-        start = centre + fwd * rng.uniform(2, 6) - side * gap * (n - 1) / 2
-        for k in range(n):
-            for row in range(int(rng.integers(1, 3))):
-                xy = start + side * gap * k + fwd * gap * row * 1.5 + rng.normal(0, 0.2, 2)
+        n = int(rng.integers(3, 9))
+        half = (hi - lo).max() / 2
+        for sgn in ([-1, 1] if rng.random() < 0.6 else [rng.choice([-1, 1])]):
+            lateral = sgn * (half + rng.uniform(1.0, 3.0))
+            start = centre + side * lateral - fwd * rng.uniform(0, 2 * gap)
+            for k in range(n):
+                xy = start + fwd * gap * k + rng.normal(0, 0.15, 2)
                 zb = float(terrain.height(np.array([xy[0]]), np.array([xy[1]]))[0]) - 0.5
                 rad = rng.uniform(0.12, 0.4)
-                meshes.append(cylinder_mesh(xy, zb, zb + rng.uniform(4, 10), rad))
-                obstacles.append((xy[0], xy[1], zb + 5, rad + 5.5))
+                top = zb + rng.uniform(4, 10)
+                meshes.append(cylinder_mesh(xy, zb, top, rad))
+                obstacles.append((xy[0], xy[1], (zb + top) / 2, float(np.hypot(rad, (top - zb) / 2))))
         place_rocks(int(rng.integers(5, 30)), 0.05, 0.4, 10.0, 2)
     elif kind == "wreck":
         length, beam = rng.uniform(8, 30), rng.uniform(2.5, 7)
