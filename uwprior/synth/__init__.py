@@ -13,9 +13,12 @@ Python API
 * :func:`render_procedural` ``(seed, size=(240, 320), *, water="random", effects="random",
   kind=None, mode=None, fov_deg=None, crops=None) -> dict``: one procedural seabed view. Keys:
   ``rgb`` (linear [0, 1]), ``depth`` (z-depth, m, 0 = no surface), ``range`` (m along the ray),
-  ``transmission`` (HxWx3, exp(-beta range), 0 = no surface), ``J`` (radiance before the water),
-  ``camera`` (:class:`Camera`), ``pose`` (4x4 camera-to-world), ``water`` (:class:`WaterType`),
-  ``effects`` (:class:`Effects`), ``meta`` (JSON-ready ground truth).
+  ``transmission`` (HxWx3, exp(-beta range), 0 = no surface), ``J`` (radiance before the water)
+  and ``B`` (background light), both in the image's units (times the auto-exposure gain), so
+  I = J t + B (1 - t) before noise; ``camera`` (:class:`Camera`), ``pose`` (4x4
+  camera-to-world), ``water`` (:class:`WaterType`), ``effects`` (:class:`Effects`), ``meta``
+  (JSON-ready ground truth). Scene kinds: rocks, boulders, canyon, wall (with overhangs),
+  reef, pilings, wreck, flat; open water (rays that miss) has depth 0 and shows pure B.
 * :func:`render_procedural_views` ``(seed, n_views, size, **same options)``: a generator of
   views of one scene (cheaper per frame; the views share the seabed).
 * :func:`render_sequence` ``(seed, n_frames=5, size, *, water, effects, kind, mode="forward",
@@ -25,9 +28,11 @@ Python API
   in-air RGB-D frame in water, its depth mapped by a random scale/offset into 0.5-20 m.
 * :func:`write_dataset` ``(out_dir, kind="procedural"|"rgbd"|"sequence", n, seed, size, water,
   *, effects="random", rgbd_dir=None, crops_dir=None, encoding="linear", transmission=True,
-  fish=False, views_per_scene=1, overwrite=False, progress=False) -> Path``: the dataset-folder layout
-  (``rgb/``, ``depth/`` float32 TIFF metres, ``transmission/``, ``meta/``, ``dataset.json``,
-  ``poses.txt`` for sequences), readable with :func:`uwprior.io.open_dataset`.
+  fish=False, views_per_scene=1, sequences=1, overwrite=False, progress=False) -> Path``: the
+  dataset-folder layout (``rgb/``, ``depth/`` float32 TIFF metres, ``transmission/``,
+  ``meta/``, ``dataset.json``, ``poses.txt`` and ``moving/`` for sequences), readable with
+  :func:`uwprior.io.open_dataset`; ``sequences=K`` writes ``seq_0000/`` ... subfolders.
+* :func:`read_frame_meta` ``(root, stem)``: per-frame ground truth (water, B, effects, pose).
 * Water types: :mod:`uwprior.water` (Jerlov I ... 9C, or user beta and B_inf).
 
 Conventions: metres; world z up; camera x right, y down, z forward (OpenCV); poses
