@@ -116,7 +116,7 @@ def min_channels_affine(img, scale, offset):
     """min over c of img[..., c] * scale[c] + offset[c] -> HxW float32.
 
     A dark channel before the patch minimum: scale = 1/A and offset = 0 for the channels used,
-    scale = 0 and offset = +inf for the others (He et al. 2009 Eq. 9; Drews et al. 2013)."""
+    scale = 0 and offset = +inf for the others (He et al. 2009; Drews et al. 2013)."""
     h, w, _ = img.shape
     f = img.reshape(-1)
     out = np.empty(h * w, np.float32)
@@ -298,7 +298,7 @@ def channel_stats(img, thr):
 @nb.njit(cache=True, nogil=True)
 def mean_abs_diff(gray, blurred):
     """(1/n) sum_i |gray - blurred[i]| over the n maps of an (n, H, W) stack -> HxW float32
-    (Peng & Cosman 2017 Eq. 7, the initial blurriness map); summed in order i = 0..n-1."""
+    (Peng & Cosman 2017's initial blurriness map); summed in order i = 0..n-1."""
     n, h, w = blurred.shape
     g = gray.reshape(-1)
     b = blurred.reshape(-1)
@@ -315,7 +315,7 @@ def mean_abs_diff(gray, blurred):
 
 @nb.njit(cache=True, nogil=True)
 def ibla_depth(red_max, mip_diff, sharp, lo, scale, theta_a, theta_b):
-    """Peng & Cosman 2017 Eq. 18-21: d_n = theta_b (theta_a d_D + (1 - theta_a) d_R) +
+    """Peng & Cosman 2017's depth fusion: d_n = theta_b (theta_a d_D + (1 - theta_a) d_R) +
     (1 - theta_b) d_B with d_R = 1 - Fs(red_max), d_D = 1 - Fs(mip_diff), d_B = 1 - Fs(sharp).
 
     Fs(x) = (x - lo) * scale is the min-max stretch; ``lo``/``scale`` are float32 (3,) for the
@@ -387,7 +387,7 @@ def _region_stat(key, r0, r1, c0, c1, variance):
 
 @nb.njit(cache=True, nogil=True)
 def quadtree_region(key, min_size, variance, largest):
-    """Quadtree search (Peng & Cosman 2017, Sec. III-A): split the region into four quadrants and
+    """Quadtree search (Peng & Cosman 2017's background light): split the region into four quadrants and
     keep the one with the smallest (or largest) mean (or variance) of ``key``, while the region is
     at least 2 * min_size pixels in both directions. Returns [r0, r1, c0, c1] (half-open); on ties
     the first quadrant in the order top-left, top-right, bottom-left, bottom-right."""

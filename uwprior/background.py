@@ -63,7 +63,7 @@ def dark_channel(image: np.ndarray, *, patch: int = 15, channels: tuple = (0, 1,
                  background=None) -> np.ndarray:
     """Dark channel min over a ``patch``x``patch`` window of min over ``channels`` of I_c / A_c.
 
-    He et al. 2009, Eq. 5 (``background=None``: A = 1) and Eq. 9 (the dark channel of I / A);
+    He et al. 2009 (CVPR Eq. 5; ``background=None``: A = 1) and of I / A as in their transmission;
     ``channels=(1, 2)`` gives Drews et al. 2013's underwater dark channel (G, B only).
     ``background`` A is clipped to >= 1e-3 so that a channel without light gives no inf/NaN.
 
@@ -129,7 +129,7 @@ def quadtree(image: np.ndarray, key: np.ndarray | None = None, *, statistic: str
              select: str = "min", min_size: int = 16) -> np.ndarray:
     """B as the mean colour of the region found by a quadtree search.
 
-    Peng & Cosman 2017 (IBLA), Sec. III-A: the region is split into four equal quadrants and the
+    Peng & Cosman 2017 (IBLA), background light: the region is split into four equal quadrants and the
     quadrant with the lowest variance (or the largest blurriness) is kept, repeatedly, until it is
     smaller than ``2 * min_size`` pixels in height or width.
 
@@ -170,13 +170,13 @@ def quadtree(image: np.ndarray, key: np.ndarray | None = None, *, statistic: str
 
 
 def _sigmoid(a: float, v: float, slope: float = 32.0) -> float:
-    # Peng & Cosman 2017, Eq. 13: S(a, v) = 1 / (1 + exp(-s (a - v))), s = 32
+    # Peng & Cosman 2017: S(a, v) = 1 / (1 + exp(-s (a - v))), s = 32
     return float(1.0 / (1.0 + np.exp(-slope * (a - v))))
 
 
 def ibla_fusion(image: np.ndarray, candidates: np.ndarray, *, threshold: float = 0.5,
                 pivot: float = 0.2, slope: float = 32.0) -> np.ndarray:
-    """Fuse background-light candidates per channel (Peng & Cosman 2017, Eq. 12-13).
+    """Fuse background-light candidates per channel (Peng & Cosman 2017, background light).
 
     B^k = alpha_k max_i(B_i^k) + (1 - alpha_k) min_i(B_i^k), alpha_k = S(f_k, ``pivot``), where f_k
     is the fraction of pixels with I^k > ``threshold`` (0.5) and S(a, v) = 1 / (1 + exp(-s (a - v)))

@@ -6,7 +6,8 @@ Both estimate one transmission map t (high = near) from the dark channel of I / 
 References
 ----------
 K. He, J. Sun, X. Tang, "Single Image Haze Removal Using Dark Channel Prior", CVPR 2009 / TPAMI
-2011 (Eq. 5 dark channel, Eq. 9-12 transmission with omega, Sec. 4.4 atmospheric light, t0).
+2011 (CVPR Eq. 5 the dark channel, Eq. 12 the transmission with omega; the atmospheric light from
+the brightest 0.1 % of the dark channel; the lower bound t0 of the scene-radiance recovery).
 P. Drews Jr, E. do Nascimento, F. Moraes, S. Botelho, M. Campos, "Transmission Estimation in
 Underwater Single Images", ICCV Workshops 2013 (the dark channel over G and B only).
 """
@@ -53,12 +54,12 @@ def dcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95, t0: float = 
     patch : int
         Side of the square window Omega (15, as in the paper).
     omega : float
-        Fraction of haze removed, Eq. 12 (0.95).
+        Fraction of haze removed (He's Eq. 12; 0.95).
     t0 : float
-        Lower bound of t (0.1, Eq. 16); also keeps ``-log t`` finite.
+        Lower bound of t (0.1, He's t0 of the radiance recovery); keeps ``-log t`` finite.
     fraction : float
         A (one value per channel) is taken from the brightest ``fraction`` (0.1 %) of the dark
-        channel of I (Sec. 4.4).
+        channel of I (He et al.'s atmospheric light).
     select : {"mean", "brightest"}
         ``"mean"`` (default): A = mean colour of those pixels, as UDCP and as the project's
         reference numbers (data README); ``"brightest"``: the one of largest R+G+B, He's choice,
@@ -74,7 +75,7 @@ def dcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95, t0: float = 
         ``depth``: float32 HxW, -log t, relative depth (larger = farther, units of 1/beta).
         ``transmission``: float32 HxW in [t0, 1], high = near. ``background``: A (3,).
         ``extras``: ``"dark_channel"`` (of I, used for A) and ``"dark_channel_normalised"``
-        (of I / A, Eq. 11), both unrefined.
+        (of I / A), both unrefined.
 
     Notes
     -----

@@ -7,8 +7,8 @@ how far each pixel is from the ambient light, normalised per channel.
 Reference
 ---------
 Y.-T. Peng, K. Cao, P. C. Cosman, "Generalization of the Dark Channel Prior for Single Image
-Restoration", IEEE TIP 27(6), 2018 (Sec. IV-A ambient light from the depth-dependent colour change,
-Sec. IV-B transmission), and the authors' released MATLAB code, whose constants (window 15,
+Restoration", IEEE TIP 27(6), 2018 (ambient light from the depth-dependent colour change; the
+transmission), and the authors' released MATLAB code, whose constants (window 15,
 t0 = 0.2) and median filter of the transmission are followed here.
 """
 
@@ -133,7 +133,7 @@ def transmission_filter(raw: np.ndarray, patch: int, kind: str = "median") -> np
 
     ``"median"``: ``patch`` x ``patch`` median of the map rounded to 8 bits (a sliding-histogram
     median, exact, replicated border; equal to OpenCV's medianBlur), back in [0, 1].
-    ``"max"``: patch maximum (the paper's Eq.)."""
+    ``"max"``: patch maximum (the transmission as written in the paper)."""
     if kind == "max":
         return np.clip(max_filter(raw, patch), 0.0, 1.0).astype(np.float32)
     q = _kernels.median_u8(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), int(patch))

@@ -7,9 +7,10 @@ and the image blurriness (d_B).
 Reference
 ---------
 Y.-T. Peng, P. C. Cosman, "Underwater Image Restoration Based on Image Blurriness and Light
-Absorption", IEEE TIP 26(4), 2017: Eq. 7-8 blurriness, Sec. III-A and Eq. 12-13 background light
-(three candidates, sigmoid fusion), Eq. 14-21 depth fusion, Eq. 22-23 d_0 and the metric-scaled
-depth, Eq. 24-26 transmissions (with Zhao et al. 2015's scattering model for G and B).
+Absorption", IEEE TIP 26(4), 2017: the multi-scale blurriness map, the background light (three
+candidates, sigmoid fusion), the depth fusion, d_0 and the metric-scaled depth, the transmissions
+(with Zhao et al. 2015's scattering model for G and B). Equation numbers are not quoted: they were
+not checked against the paper here; constants follow the project's notes (PEERS.md).
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ from ._common import check_range, exp_transmission, prepare
 from .mip import _difference
 from .ulap import nearest_point
 
-#: n of Eq. 7: Gaussian blurs of size and sigma r_i = 2^i n + 1, i = 1..n (9, 17, 33, 65)
+#: n of the blurriness map: Gaussian blurs of size and sigma r_i = 2^i n + 1, i = 1..n (9..65)
 N_SCALES = 4
-#: D_inf in metres, Eq. 23
+#: D_inf in metres, the assumed distance of the farthest point
 D_INF = 8.0
-#: beta_R in 1/m, Eq. 24 (the paper takes beta_R in [1/8, 1/5]; 1/7 as in its experiments)
+#: beta_R in 1/m of t_R = exp(-beta_R d_a) (1/7, within the paper's range [1/8, 1/5])
 BETA_R = 1.0 / 7.0
 #: Zhao et al. 2015 scattering model b(lambda) ~ m lambda + i, and the R, G, B wavelengths (nm)
 ZHAO_M, ZHAO_I = -0.00113, 1.62517
@@ -41,7 +42,7 @@ def _sigmoid(a: float, v: float, s: float = 32.0) -> float:
 
 
 def gaussian_kernel(size: int) -> np.ndarray:
-    """1-D Gaussian of ``size`` taps and sigma = ``size`` (G^{r,r} of Eq. 7), normalised, float32."""
+    """1-D Gaussian of ``size`` taps and sigma = ``size`` (the paper's G^{r,r}), normalised."""
     r = (size - 1) // 2
     x = np.arange(-r, r + 1, dtype=np.float64)
     g = np.exp(-0.5 * (x / size) ** 2)
@@ -49,7 +50,7 @@ def gaussian_kernel(size: int) -> np.ndarray:
 
 
 def blurriness(image: np.ndarray, *, patch: int = 15, n: int = N_SCALES) -> np.ndarray:
-    """Peng & Cosman 2017 Eq. 7-8: P_r = max_patch( (1/n) sum_i |I_g - G^{r_i, r_i} * I_g| ).
+    """Peng & Cosman 2017's blurriness: P_r = max_patch((1/n) sum_i |I_g - G^{r_i, r_i} * I_g|).
 
     I_g is the BT.601 gray image, r_i = 2^i n + 1. Despite the paper's name the map is large where
     the image is *sharp* (near) and small where it is blurred (far); d_B = 1 - Fs(P_r).
@@ -86,7 +87,7 @@ def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_siz
         Quadtree stop size (pixels) of the second (lowest luma variance) and third (blurriest)
         candidates, see :func:`uwprior.background.quadtree`.
     d_inf, beta_r : float
-        D_inf (8 m) and beta_R (1/7 per m) that turn d_n into a range and t_R (Eq. 23-24).
+        D_inf (8 m) and beta_R (1/7 per m) that turn d_n into a range and t_R.
     refine : {None, "none", "guided", "fast"}
         Refinement of the fused depth d_n: None (default), "guided" (colour guided filter r=50,
         eps=1e-3) or "fast" (the same at 1/4 resolution). The paper refines the transmission, a
@@ -95,7 +96,7 @@ def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_siz
     Returns
     -------
     PriorResult
-        ``depth``: float32 HxW in [0, 1], d_n (Eq. 21), relative, larger = farther.
+        ``depth``: float32 HxW in [0, 1], the fused d_n, relative, larger = farther.
         ``transmission``: float32 HxWx3 (R, G, B), high = near. ``background``: fused B (3,).
         ``extras``: ``"blurriness"`` (P_r), ``"red_max"``, ``"mip_difference"``,
         ``"bl_candidates"`` (3, 3), ``"theta"`` (theta_a, theta_b), ``"d_a"`` (D_inf (d_n + d_0),
@@ -141,8 +142,8 @@ def stretch_params(*maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def transmission_coefficients(B: np.ndarray, beta_r: float = BETA_R) -> np.ndarray:
-    """beta_k = beta_R * B_R (m lambda_k + i) / (B_k (m lambda_R + i)) (Peng & Cosman 2017
-    Eq. 25-26 after Zhao et al. 2015) -> float32 (3,) for R, G, B; B is clipped to >= 1e-3."""
+    """beta_k = beta_R * B_R (m lambda_k + i) / (B_k (m lambda_R + i)) (Peng & Cosman 2017 after
+    Zhao et al. 2015) -> float32 (3,) for R, G, B; B is clipped to >= 1e-3."""
     B = np.maximum(np.asarray(B, np.float64), 1e-3)
     lam = np.asarray(WAVELENGTHS)
     ratio = B[0] * (ZHAO_M * lam + ZHAO_I) / (B * (ZHAO_M * lam[0] + ZHAO_I))

@@ -6,8 +6,8 @@ value in a patch and the largest green/blue value there shrinks with range.
 Reference
 ---------
 N. Carlevaris-Bianco, A. Mohan, R. M. Eustice, "Initial Results in Underwater Single Image
-Dehazing", OCEANS 2010 (Eq. 6 the maximum intensity difference D, Eq. 7 t = D + 1 - max D, the
-background light at the pixel of least transmission).
+Dehazing", OCEANS 2010 (the maximum intensity difference D, the transmission t = D + 1 - max D,
+the background light at the pixel of least transmission).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from ._common import check_range, neg_log, prepare
 
 
 def mip_difference(image: np.ndarray, *, patch: int = 15) -> np.ndarray:
-    """D = max over the patch of R - max over the patch of max(G, B) (Eq. 6) -> float32 HxW in
+    """D = max over the patch of R - max over the patch of max(G, B) -> float32 HxW in
     [-1, 1]; large = red still present = near."""
     img = prepare(image, patch)
     return _difference(img, patch)[0]
@@ -55,7 +55,7 @@ def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
     PriorResult
         ``depth``: float32 HxW, -log t, relative depth (larger = farther). ``transmission``:
         float32 HxW in [t_min, 1], high = near. ``background``: the colour of the pixel of least
-        (unrefined) transmission. ``extras``: ``"mip_difference"`` (D, Eq. 6).
+        (unrefined) transmission. ``extras``: ``"mip_difference"`` (D).
     """
     img = prepare(image, patch)
     t_min = check_range("t_min", t_min, 1e-6, 1.0 - 1e-6)

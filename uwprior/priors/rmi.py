@@ -1,4 +1,4 @@
-"""UDepth's RMI input space and its linear depth projection (Yu, Sattar et al. 2023).
+"""UDepth's RMI input space and its linear depth projection (Yu, Wu & Islam 2023).
 
 RMI stacks R, M = max(G, B) and the intensity I. UDepth's "domain projection" is a linear
 least-squares fit of depth on (R, M) whose value is HIGH for NEAR pixels (red survives only at short
@@ -7,7 +7,7 @@ range); here it is turned into relative depth, larger = farther, as ``depth = 1 
 Reference
 ---------
 B. Yu, J. Wu, M. J. Islam, "UDepth: Fast Monocular Depth Estimation for Visually-guided Underwater
-Robots", ICRA 2023 (Sec. III-A the RMI space, Sec. III-C the domain projection
+Robots", ICRA 2023 (the RMI input space; the domain projection
 0.46353632 + 0.49598983 R - 0.38875134 M used as a prior at 240x320, refined by a guided filter).
 """
 

@@ -6,10 +6,11 @@ channel, with coefficients fitted by the authors on 500 hand-labelled depth maps
 Reference
 ---------
 W. Song, Y. Wang, D. Huang, D. Tjondronegoro, "A Rapid Scene Depth Estimation Model Based on
-Underwater Light Attenuation Prior for Underwater Image Restoration", PCM 2018 (Eq. 9 the linear
-model and its coefficients; Sec. 3.2 stretching and guided-filter refinement; Sec. 3.3 background
-light from the farthest 0.1 %; Eq. 14-17 nearest point d_0, d_f = D_inf (d + d_0) and the
-transmissions from the residual energy ratios).
+Underwater Light Attenuation Prior for Underwater Image Restoration", PCM 2018 (the linear model
+and its fitted coefficients; stretching and guided-filter refinement; background light from the
+farthest 0.1 %; the nearest point d_0, d_f = D_inf (d + d_0) and the transmissions from the
+residual energy ratios). Section and equation numbers are not quoted: they were not checked
+against the paper here.
 """
 
 from __future__ import annotations
@@ -22,16 +23,16 @@ from ..filters import refine_map
 from ..result import PriorResult
 from ._common import check_range, exp_transmission, prepare
 
-#: mu_0, mu_1 (for max(G, B)), mu_2 (for R), Song et al. 2018 Eq. 9, on intensities in [0, 1]
+#: mu_0, mu_1 (for max(G, B)), mu_2 (for R) of Song et al. 2018, on intensities in [0, 1]
 ULAP_COEF = (0.51157954, 0.50516165, -0.90511117)
-#: residual energy ratios Nrer of R, G, B per metre (Song et al. 2018, Sec. 3.4; ocean water)
+#: residual energy ratios Nrer of R, G, B per metre (Song et al. 2018; ocean water)
 NRER = (0.83, 0.95, 0.97)
-#: D_inf, the assumed distance in metres of the farthest scene point (Eq. 15)
+#: D_inf, the assumed distance in metres of the farthest scene point
 D_INF = 8.0
 
 
 def linear_depth(image: np.ndarray) -> np.ndarray:
-    """ULAP Eq. 9: d = mu_0 + mu_1 max(G, B) + mu_2 R -> float32 HxW, larger = farther, unscaled."""
+    """ULAP's model d = mu_0 + mu_1 max(G, B) + mu_2 R -> float32 HxW, larger = farther, unscaled."""
     img = prepare(image)
     return _linear(img)
 
@@ -61,8 +62,8 @@ def _quantile_pair(x: np.ndarray, q: float) -> tuple[float, float]:
 
 
 def tail_stretch(m: np.ndarray, tail: float = 0.0005) -> np.ndarray:
-    """Clip the lowest and highest ``tail`` (0.05 %) and stretch to [0, 1] (Song et al. 2018,
-    Sec. 3.2). A constant map gives zeros."""
+    """Clip the lowest and highest ``tail`` (0.05 %) and stretch to [0, 1] (Song et al. 2018).
+    A constant map gives zeros."""
     m = np.ascontiguousarray(m, dtype=np.float32)
     lo, hi = _quantile_pair(m, tail)
     if hi - lo <= 1e-12:
@@ -72,8 +73,8 @@ def tail_stretch(m: np.ndarray, tail: float = 0.0005) -> np.ndarray:
 
 
 def nearest_point(image: np.ndarray, B: np.ndarray) -> float:
-    """d_0 = 1 - max over x, c of |B_c - I_c(x)| / max(B_c, 1 - B_c) (Song et al. 2018 Eq. 14;
-    also Peng & Cosman 2017 Eq. 23): the relative distance of the nearest scene point, in [0, 1].
+    """d_0 = 1 - max over x, c of |B_c - I_c(x)| / max(B_c, 1 - B_c) (Song et al. 2018, after
+    Peng & Cosman 2017): the relative distance of the nearest scene point, in [0, 1].
     The peer's bug (an image row used as a channel, d_0 = 0) is not reproduced."""
     img = np.ascontiguousarray(image, dtype=np.float32)
     B = np.asarray(B, np.float32)
@@ -108,7 +109,7 @@ def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: f
     PriorResult
         ``depth``: float32 HxW in [0, 1], the stretched (and refined) ULAP depth, relative, larger
         = farther. ``transmission``: float32 HxWx3 (R, G, B) = Nrer_c ** d_f, high = near.
-        ``background``: B (3,). ``extras``: ``"linear_depth"`` (Eq. 9, unstretched), ``"d_f"``
+        ``background``: B (3,). ``extras``: ``"linear_depth"`` (the linear model, unstretched), ``"d_f"``
         (D_inf (d + d_0), metres only if D_inf is right), ``"d_0"`` (scalar array).
     """
     img = prepare(image, patch)
