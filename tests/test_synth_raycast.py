@@ -141,3 +141,37 @@ def test_shade_matches_reference():
     pc = rc.to_camera(pos[hit], T)
     np.testing.assert_allclose(pc[:, 2], d[hit], rtol=1e-4)
     assert np.all(alb[~hit] == 0) and alb[hit].min() >= 0
+
+
+def _crease(cam, depth_plane=3.0):
+    """A plane z = const (facing the camera) and a V-shaped crease; returns depth, camera normals."""
+    h, w = cam.height, cam.width
+    r = cam.rays()
+    flat = np.full((h, w), depth_plane, np.float32)
+    n_flat = np.zeros((h, w, 3), np.float32)
+    n_flat[..., 2] = -1.0
+    # groove: two planes Z = 3 - |X| meeting at Z = 3 (its deepest line, running vertically)
+    x = r[..., 0]
+    z = np.where(x < 0, 3.0 / (1 - x), 3.0 / (1 + x))  # along each ray X = x Z
+    z = np.where(np.abs(x) < 1e-6, 3.0, z)
+    n = np.zeros((h, w, 3), np.float32)
+    s2 = np.float32(np.sqrt(0.5))
+    n[..., 0] = np.where(x < 0, s2, -s2)
+    n[..., 2] = -s2
+    return flat, n_flat, z.astype(np.float32), n
+
+
+def test_ambient_occlusion_matches_reference_and_geometry():
+    cam = Camera.from_fov((40, 60), 60)
+    flat, n_flat, crease, n_crease = _crease(cam)
+    a = rc.ambient_occlusion(flat, n_flat, cam, radius_m=0.3)
+    np.testing.assert_array_equal(a, rc.ambient_occlusion_reference(flat, n_flat, cam, radius_m=0.3))
+    assert np.all(a == 1.0)  # nothing above an open plane
+    b = rc.ambient_occlusion(crease, n_crease, cam, radius_m=0.5)
+    np.testing.assert_array_equal(b, rc.ambient_occlusion_reference(crease, n_crease, cam, radius_m=0.5))
+    centre = b[:, 28:32].mean()
+    edge = np.concatenate([b[:, :5], b[:, -5:]]).mean()
+    assert centre < 0.85 and edge > centre + 0.1  # the groove is occluded, its far slopes less
+    # open water never occludes
+    flat[:, :30] = 0
+    assert np.all(rc.ambient_occlusion(flat, n_flat, cam)[:, :30] == 1.0)

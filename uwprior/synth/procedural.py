@@ -6,12 +6,13 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from ..errors import InputError
 from ..water import WaterType, sample_water
 from .camera import Camera, pose as make_pose
-from .raycast import rasterize, shade, to_camera
+from .raycast import ambient_occlusion, rasterize, shade, to_camera
 from .render import (Effects, artificial_light, camera_effects, daylight_colour, expose, get_effects, lambert,
                      water_image)
 from .seabed import Mesh, Scene, make_scene
@@ -78,7 +79,14 @@ def finish_view(geom: dict, camera: Camera, cam_to_world: np.ndarray, water: Wat
     ld = sample_light_dir(rng) if light_dir is None else np.asarray(light_dir, float)
     alb, nrm = geom["albedo"], geom["normal"]
     sun = (effects.daylight * daylight_colour(water, effects.daylight_tint)).astype(np.float32)
-    J = alb * (lambert(nrm, ld)[..., None] * sun)
+    shading = lambert(nrm, ld)
+    if effects.occlusion > 0:
+        R = np.asarray(cam_to_world, np.float64)[:3, :3].astype(np.float32)
+        ao = ambient_occlusion(geom["depth"], nrm @ R, camera, radius_m=effects.occlusion_radius_m)
+        ao = cv2.blur(ao, (5, 5))  # the per-pixel sample subsets leave noise
+        shading *= 1.0 - np.float32(effects.occlusion) * (1.0 - ao)
+        geom["occlusion"] = ao
+    J = alb * (shading[..., None] * sun)
     if effects.light_power > 0:
         J += alb * artificial_light(geom["position"], nrm, cam_to_world, water.beta, power=effects.light_power,
                                     spot_power=effects.light_spot_power, offset_m=effects.light_offset_m)

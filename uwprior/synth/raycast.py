@@ -9,6 +9,8 @@ quantity another way, and a test that they agree (``tests/test_synth_raycast.py`
 * :func:`shade` -- surface point, normal and albedo per pixel (triplanar, mip-mapped texture
   atlas, per-vertex material weights and tint); reference :func:`shade_reference`.
 * :func:`fbm` -- fractal value noise; reference :func:`fbm_reference`.
+* :func:`ambient_occlusion` -- screen-space ambient occlusion from the depth buffer;
+  reference :func:`ambient_occlusion_reference`.
 
 Units: metres. Depth is the **z-depth** along the optical axis (camera frame z), 0 where no
 triangle is hit.
@@ -512,6 +514,119 @@ def shade_reference(face, bary, depth, faces, vertices, normals, tint, materials
     for o, v in zip(out, (p, n, alb)):
         o[hit] = v
     return tuple(out)
+
+
+# ------------------------------------------------------------------------ ambient occlusion
+AO_SAMPLES = 12      # hemisphere samples per pixel (taken from a fixed kernel of AO_KERNEL)
+AO_KERNEL = 32
+
+
+def ao_kernel(n: int = AO_KERNEL, seed: int = 7) -> np.ndarray:
+    """Fixed (n, 3) sample offsets inside the unit ball, denser near the centre (as in SSAO,
+    Mittring 2007 / Crytek): directions uniform on the sphere, lengths 0.1-1 quadratically."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    scale = 0.1 + 0.9 * (np.arange(n) / n) ** 2
+    return (d * rng.permutation(scale)[:, None]).astype(np.float64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _ssao(depth, nrm, fx, fy, cx, cy, radius, kernel, nsamp, out):
+    h, w = depth.shape
+    nk = kernel.shape[0]
+    for y in range(h):
+        for x in range(w):
+            z = depth[y, x]
+            if z <= 0:
+                out[y, x] = 1.0
+                continue
+            px = (x - cx) / fx * z
+            py = (y - cy) / fy * z
+            start = (x * 7 + y * 13) % nk  # a different subset of the kernel per pixel
+            occ = 0
+            cnt = 0
+            for k in range(nsamp):
+                d0 = kernel[(start + k) % nk, 0]
+                d1 = kernel[(start + k) % nk, 1]
+                d2 = kernel[(start + k) % nk, 2]
+                if d0 * nrm[y, x, 0] + d1 * nrm[y, x, 1] + d2 * nrm[y, x, 2] < 0:
+                    d0, d1, d2 = -d0, -d1, -d2  # into the hemisphere above the surface
+                sx = px + radius * d0
+                sy = py + radius * d1
+                sz = z + radius * d2
+                if sz <= 1e-3:
+                    continue
+                u = int(np.floor(fx * sx / sz + cx + 0.5))
+                v = int(np.floor(fy * sy / sz + cy + 0.5))
+                if u < 0 or u >= w or v < 0 or v >= h:
+                    continue
+                cnt += 1
+                zs = depth[v, u]
+                # occluded: a surface lies in front of the sample point, and not far in front
+                if zs > 0 and zs < sz - 0.02 * radius and sz - zs < 2.0 * radius:
+                    occ += 1
+            out[y, x] = 1.0 - occ / cnt if cnt > 0 else 1.0
+
+
+def _check_ao(depth, normal_cam):
+    depth = np.ascontiguousarray(depth, np.float64)
+    nrm = np.ascontiguousarray(normal_cam, np.float64)
+    if depth.ndim != 2 or nrm.shape != depth.shape + (3,):
+        raise ValueError(f"depth {depth.shape} and normals {nrm.shape} disagree")
+    return depth, nrm
+
+
+def ambient_occlusion(depth: np.ndarray, normal_cam: np.ndarray, camera: Camera, *,
+                      radius_m: float = 0.3, samples: int = AO_SAMPLES) -> np.ndarray:
+    """Screen-space ambient occlusion: the fraction of ``samples`` points in the hemisphere of
+    radius ``radius_m`` (m) above each surface point that are not hidden behind the depth
+    buffer (SSAO, Mittring 2007), with a range check so distant foreground does not darken.
+
+    Parameters
+    ----------
+    depth : float32 HxW z-depth (m), 0 = no surface
+    normal_cam : float HxWx3 unit normals in the camera frame, facing the camera
+
+    Returns
+    -------
+    float32 HxW in [0, 1]: 1 = open (flat ground, open water), lower in crevices and under
+    overhangs. Per-pixel sample subsets make it noisy; blur it before use.
+    """
+    depth, nrm = _check_ao(depth, normal_cam)
+    out = np.empty(depth.shape, np.float64)
+    _ssao(depth, nrm, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+          float(radius_m), ao_kernel(), int(samples), out)
+    return out.astype(np.float32)
+
+
+def ambient_occlusion_reference(depth, normal_cam, camera: Camera, *, radius_m: float = 0.3,
+                                samples: int = AO_SAMPLES) -> np.ndarray:
+    """Plain NumPy twin of :func:`ambient_occlusion` (vectorised over pixels)."""
+    depth, nrm = _check_ao(depth, normal_cam)
+    h, w = depth.shape
+    kern = ao_kernel()
+    y, x = np.mgrid[0:h, 0:w]
+    z = depth
+    p = np.stack([(x - camera.cx) / camera.fx * z, (y - camera.cy) / camera.fy * z, z], -1)
+    start = (x * 7 + y * 13) % len(kern)
+    occ = np.zeros((h, w))
+    cnt = np.zeros((h, w))
+    for k in range(samples):
+        d = kern[(start + k) % len(kern)]
+        d = np.where(((d * nrm).sum(-1) < 0)[..., None], -d, d)
+        sp = p + radius_m * d
+        ok = sp[..., 2] > 1e-3
+        sz = np.where(ok, sp[..., 2], 1.0)
+        u = np.floor(camera.fx * sp[..., 0] / sz + camera.cx + 0.5).astype(np.int64)
+        v = np.floor(camera.fy * sp[..., 1] / sz + camera.cy + 0.5).astype(np.int64)
+        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        zs = depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)]
+        cnt += ok
+        occ += ok & (zs > 0) & (zs < sz - 0.02 * radius_m) & (sz - zs < 2.0 * radius_m)
+    out = np.where(cnt > 0, 1.0 - occ / np.maximum(cnt, 1), 1.0)
+    out[z <= 0] = 1.0
+    return out.astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------- noise

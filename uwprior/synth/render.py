@@ -3,7 +3,8 @@
 Order of the pipeline (each step optional except the water):
 
 1. illumination of the albedo (procedural scenes): downwelling daylight, Lambertian, from a
-   direction near the zenith, optionally tinted by the water above; plus an artificial light on
+   direction near the zenith, optionally tinted by the water above and darkened by ambient
+   occlusion (screen-space, from the depth buffer); plus an artificial light on
    the vehicle with inverse-square near-field falloff, a cos^p spot cone, Lambert's cosine and
    the attenuation exp(-beta r_L) on the way out (the way back is the image's own t);
 2. the water: simplified model I = J t + B (1 - t) (ULAD-Depth Eq. 1-2, via
@@ -48,7 +49,11 @@ class Effects:
     daylight reaching the scene is coloured by the water above (0 = white, 1 = the colour of
     B_inf); ``exposure`` is an auto-exposure target (0 = off): the whole image (hence J and B
     alike, so the model still holds with B scaled) is multiplied by a gain g in [0.5, 4] that
-    brings its 97th percentile to ``exposure``; ``quantize`` rounds to 8 bits.
+    brings its 97th percentile to ``exposure``; ``occlusion`` (0 = off, 1 = full) darkens the
+    daylight in crevices, under overhangs and where rocks meet the ground by screen-space ambient
+    occlusion over ``occlusion_radius_m`` (procedural scenes only: underwater daylight is
+    diffuse, so occlusion rather than cast shadows is its main geometric cue); ``quantize``
+    rounds to 8 bits.
     """
 
     model: str = "simplified"
@@ -62,18 +67,20 @@ class Effects:
     daylight: float = 1.0
     daylight_tint: float = 0.0
     exposure: float = 0.0
+    occlusion: float = 0.0
+    occlusion_radius_m: float = 0.5
     quantize: bool = True
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise InputError(f"water model must be one of {MODELS}, got {self.model!r}")
         for name in ("forward_scatter", "noise_shot", "noise_read", "vignetting", "light_power",
-                     "daylight", "daylight_tint", "exposure"):
+                     "daylight", "daylight_tint", "exposure", "occlusion", "occlusion_radius_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise InputError(f"effect {name} must be >= 0, got {v}")
-        if self.vignetting >= 1 or self.daylight_tint > 1 or self.exposure > 1:
-            raise InputError("vignetting must be < 1, daylight_tint and exposure <= 1")
+        if self.vignetting >= 1 or self.daylight_tint > 1 or self.exposure > 1 or self.occlusion > 1:
+            raise InputError("vignetting must be < 1; daylight_tint, exposure and occlusion <= 1")
 
     @classmethod
     def none(cls) -> "Effects":
@@ -95,6 +102,8 @@ class Effects:
                    daylight=float(rng.uniform(0.05, 0.5)) if light else float(rng.uniform(0.8, 1.6)),
                    daylight_tint=float(rng.uniform(0.0, 1.0)) if rng.random() < 0.5 else 0.0,
                    exposure=float(rng.uniform(0.55, 0.95)) if rng.random() < 0.9 else 0.0,
+                   occlusion=float(rng.uniform(0.5, 1.0)) if rng.random() < 0.7 else 0.0,
+                   occlusion_radius_m=float(rng.uniform(0.2, 1.0)),
                    quantize=True)
 
     def to_dict(self) -> dict:
