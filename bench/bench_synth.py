@@ -71,7 +71,7 @@ def main() -> None:
         water = jerlov("III")
         for label, fx in (("none", Effects.none()), ("all effects", Effects(
                 forward_scatter=0.3, noise_shot=1e-3, noise_read=3e-3, vignetting=0.3, light_power=1.5,
-                daylight=0.5, exposure=0.8))):
+                daylight=0.5, exposure=0.8, occlusion=0.8))):
             fps, med = _rate(lambda i: render_view(sc, cams[i][0], cams[i][1], water, fx, rng), n)
             print(f"  sequence frame, scene {sc.kind:8s} ({len(sc.mesh.faces) / 1e3:.0f}k faces), effects {label:11s}: "
                   f"{fps:6.1f} frames/s per core (median wall {med:.1f} ms)")

@@ -81,9 +81,14 @@ def finish_view(geom: dict, camera: Camera, cam_to_world: np.ndarray, water: Wat
     sun = (effects.daylight * daylight_colour(water, effects.daylight_tint)).astype(np.float32)
     shading = lambert(nrm, ld)
     if effects.occlusion > 0:
+        # at half resolution (occlusion is smooth once blurred), then blurred and resized back
         R = np.asarray(cam_to_world, np.float64)[:3, :3].astype(np.float32)
-        ao = ambient_occlusion(geom["depth"], nrm @ R, camera, radius_m=effects.occlusion_radius_m)
-        ao = cv2.blur(ao, (5, 5))  # the per-pixel sample subsets leave noise
+        d2 = geom["depth"][::2, ::2]
+        n2 = nrm[::2, ::2] @ R
+        half = Camera(width=d2.shape[1], height=d2.shape[0], fx=camera.fx / 2, fy=camera.fy / 2,
+                      cx=camera.cx / 2, cy=camera.cy / 2)  # pixel j of the strided grid is pixel 2j
+        ao = cv2.blur(ambient_occlusion(d2, n2, half, radius_m=effects.occlusion_radius_m), (3, 3))
+        ao = cv2.resize(ao, (camera.width, camera.height), interpolation=cv2.INTER_LINEAR)
         shading *= 1.0 - np.float32(effects.occlusion) * (1.0 - ao)
         geom["occlusion"] = ao
     J = alb * (shading[..., None] * sun)
