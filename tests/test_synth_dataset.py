@@ -84,7 +84,9 @@ def test_rgbd_folder_from_samples(tmp_path):
     assert (d == 0).any() == (src == 0).any()  # holes stay holes
     v = d[d > 0]
     assert v.min() >= NEAR_M * 0.5 and np.percentile(v, 99) <= FAR_M * 1.05
-    assert ds.intrinsics["fx"] == pytest.approx(520.9 * 64 / 640, rel=1e-3)
+    assert fm["intrinsics"]["fx"] == pytest.approx(520.9 * 64 / 640, rel=1e-3) and fm["crop"] == "centre"
+    # the folder has one frame: the second pass takes a random crop, so intrinsics differ
+    assert read_frame_meta(out, "000001")["crop"] == "random" and ds.intrinsics is None
 
 
 def test_depth_mapping_and_render_rgbd():
@@ -137,3 +139,19 @@ def test_crops_texture_the_seabed(tmp_path):
     b = make_scene(np.random.default_rng(0), kind="flat")
     assert not np.allclose(a.textures[4], b.textures[4])  # the "crop" material is the in-air crop
     assert a.mesh.materials[:, 4].sum() > b.mesh.materials[:, 4].sum()
+
+
+def test_rgbd_random_crops_keep_geometry():
+    # a tilted plane Z = 2 + 0.5 Y seen by the in-air camera: after a random (possibly mirrored)
+    # crop and resize, depth must still satisfy the plane equation with the new intrinsics
+    rng = np.random.default_rng(5)
+    cam = Camera.from_fov((60, 80), 60)
+    r = cam.rays()
+    depth = (2.0 / (1 - 0.5 * r[..., 1])).astype(np.float32)
+    rgb = rng.uniform(0, 1, (60, 80, 3)).astype(np.float32)
+    for _ in range(4):
+        out = render_rgbd(rgb, depth, rng, camera=cam, size=(24, 32), water="I", effects="none", crop="random")
+        a, b = out["depth_scale_a"], out["depth_offset_b_m"]
+        z = (out["depth"] - b) / a  # back to the in-air depth
+        y = out["camera"].rays()[..., 1]
+        np.testing.assert_allclose(z, 2.0 / (1 - 0.5 * y), rtol=0.03)

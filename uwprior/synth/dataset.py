@@ -132,7 +132,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         The dataset folder to create (refused if it exists, unless ``overwrite``).
     kind : {"procedural", "rgbd", "sequence"}
         Independent procedural seabed views; in-air RGB-D frames from ``rgbd_dir`` rendered in
-        water (cycled if ``n`` exceeds the folder; ``size=None`` keeps their size); or camera
+        water (centre crop on the first pass; if ``n`` exceeds the folder, further passes take
+        random, mirrored crops; ``size=None`` keeps their size); or camera
         sequences of ``n`` frames with ``poses.txt``.
     seed : int
         Everything is reproducible from it; sample i of a run has seed ``sample_seed(seed, i)``.
@@ -254,13 +255,14 @@ def _write_folder(root: Path, kind: str, n: int, seed: int, *, size, water, effe
         else:
             rng = np.random.default_rng(sample_seed(seed, i))
             s, cam, assumed = src.load(i)
-            fr = render_rgbd(s.rgb, s.depth, rng, camera=cam, size=size, water=water, effects=effects)
+            crop = "centre" if i < len(src) else "random"  # later passes over the folder: new crops
+            fr = render_rgbd(s.rgb, s.depth, rng, camera=cam, size=size, water=water, effects=effects, crop=crop)
             fr["meta"] = frame_meta(seed=sample_seed(seed, i), kind="rgbd", camera=fr["camera"], pose=None,
                                     water=fr["water"], effects=fr["effects"],
                                     source=str(src.dataset.rgb_paths[s.stem]), source_stem=s.stem,
                                     intrinsics_assumed=assumed, depth_scale_a=fr["depth_scale_a"],
                                     depth_offset_b_m=fr["depth_offset_b_m"],
-                                    depth_mapping="depth = a * in-air depth + b",
+                                    depth_mapping="depth = a * in-air depth + b", crop=crop,
                                     B_image=fr["B"], exposure_gain=fr["exposure_gain"])
         write_frame(root, stem, fr, encoding=encoding, transmission=transmission,
                     moving=kind == "sequence" and fish)

@@ -38,20 +38,34 @@ def depth_mapping(rng: np.random.Generator, depth: np.ndarray) -> tuple[float, f
     return a, b
 
 
-def _fit(rgb: np.ndarray, depth: np.ndarray, cam: Camera, size) -> tuple[np.ndarray, np.ndarray, Camera]:
-    """Centre-crop to the aspect of ``size`` and resize (RGB by area, depth by nearest)."""
-    if size is None:
-        return rgb, depth, cam
+def _fit(rgb: np.ndarray, depth: np.ndarray, cam: Camera, size, *, rng=None,
+         crop: str = "centre") -> tuple[np.ndarray, np.ndarray, Camera]:
+    """Crop to the aspect of ``size`` and resize (RGB by area, depth by nearest). ``crop``:
+    "centre" = the largest centred window; "random" = a window of 60-100 % of that at a random
+    position, mirrored left-right half of the time (intrinsics follow)."""
     h, w = depth.shape
-    th, tw = int(size[0]), int(size[1])
+    th, tw = (h, w) if size is None else (int(size[0]), int(size[1]))
     if h * tw > w * th:  # too tall
         ch, cw = int(round(w * th / tw)), w
     else:
         ch, cw = h, int(round(h * tw / th))
     i0, j0 = (h - ch) // 2, (w - cw) // 2
+    flip = False
+    if crop == "random":
+        f = rng.uniform(0.6, 1.0)
+        ch, cw = max(8, int(round(ch * f))), max(8, int(round(cw * f)))
+        i0, j0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+        flip = bool(rng.random() < 0.5)
+    elif crop != "centre":
+        raise InputError(f"crop must be 'centre' or 'random', got {crop!r}")
     rgb = rgb[i0:i0 + ch, j0:j0 + cw]
     depth = depth[i0:i0 + ch, j0:j0 + cw]
     cam = Camera(width=cw, height=ch, fx=cam.fx, fy=cam.fy, cx=cam.cx - j0, cy=cam.cy - i0)
+    if flip:
+        rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+        cam = Camera(width=cw, height=ch, fx=cam.fx, fy=cam.fy, cx=(cw - 1) - cam.cx, cy=cam.cy)
+    if (ch, cw) == (th, tw):
+        return np.ascontiguousarray(rgb), np.ascontiguousarray(depth), cam
     interp = cv2.INTER_AREA if ch >= th else cv2.INTER_LINEAR
     rgb = cv2.resize(np.ascontiguousarray(rgb), (tw, th), interpolation=interp)
     depth = cv2.resize(np.ascontiguousarray(depth), (tw, th), interpolation=cv2.INTER_NEAREST)
@@ -70,7 +84,8 @@ def camera_for(meta_intrinsics: dict | None, shape) -> tuple[Camera, bool]:
 
 
 def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Generator, *,
-                camera: Camera, size=None, water="random", effects="random") -> dict:
+                camera: Camera, size=None, water="random", effects="random",
+                crop: str = "centre") -> dict:
     """Render an in-air RGB-D frame in water.
 
     Parameters
@@ -82,7 +97,10 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
     camera : Camera
         Intrinsics of the frame at its own size.
     size : (H, W), optional
-        Output size (centre crop to its aspect, then resize); None keeps the frame's size.
+        Output size (crop to its aspect, then resize); None keeps the frame's size.
+    crop : {"centre", "random"}
+        The largest centred window, or a random 60-100 % window, mirrored half of the time
+        (for drawing several different renderings from one frame).
 
     Returns
     -------
@@ -91,7 +109,8 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
     ``camera``, ``water``, ``effects``, ``depth_scale_a``,
     ``depth_offset_b_m``.
     """
-    rgb, depth, cam = _fit(np.asarray(rgb_srgb, np.float32), np.asarray(depth_m, np.float32), camera, size)
+    rgb, depth, cam = _fit(np.asarray(rgb_srgb, np.float32), np.asarray(depth_m, np.float32), camera, size,
+                           rng=rng, crop=crop)
     valid = depth > 0
     if not valid.any():
         raise InputError("depth map has no valid pixel")

@@ -412,7 +412,7 @@ def procedural_textures(rng: np.random.Generator, size: int = TEX_SIZE) -> np.nd
 
 _BANK: dict = {}
 BANK_SEED = 20261212  # fixed: the texture bank is part of the generator, not of a sample
-BANK_VARIANTS = 12
+BANK_VARIANTS = 16
 
 
 def texture_bank(size: int = TEX_SIZE) -> tuple[np.ndarray, tuple]:
