@@ -235,6 +235,17 @@ def expose(result: dict, J: np.ndarray, water: WaterType, target: float) -> tupl
 _SCATTER_LEVELS = (0.0, 0.75, 1.5, 3.0, 6.0)
 
 
+def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur; sigmas of 3 px and more are done at half resolution (same result to within
+    the interpolation, 4-8x cheaper)."""
+    if sigma < 3.0:
+        return cv2.GaussianBlur(img, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    h, w = img.shape[:2]
+    small = cv2.resize(img, ((w + 1) // 2, (h + 1) // 2), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / 2, borderType=cv2.BORDER_REFLECT)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
 def _forward_scatter(direct: np.ndarray, range_m: np.ndarray, k: float) -> np.ndarray:
     """Range-dependent Gaussian blur, sigma = k * range pixels (capped at 6), by linear
     interpolation between copies blurred with sigma 0, 0.75, 1.5, 3 and 6 pixels."""
@@ -243,14 +254,9 @@ def _forward_scatter(direct: np.ndarray, range_m: np.ndarray, k: float) -> np.nd
     a = np.clip(np.searchsorted(levels, sig, side="right") - 1, 0, len(levels) - 2)
     w = ((sig - levels[a]) / (levels[a + 1] - levels[a]))[..., None]
     need = int(a.max()) + 2
-    stack = [direct] + [cv2.GaussianBlur(direct, (0, 0), float(s), borderType=cv2.BORDER_REFLECT)
-                        for s in levels[1:need]]
-    out = np.empty_like(direct)
-    for lev in range(need - 1):
-        m = a == lev
-        if m.any():
-            out[m] = (stack[lev][m] * (1 - w[m]) + stack[lev + 1][m] * w[m])
-    return out
+    stack = np.stack([direct] + [_blur(direct, float(s)) for s in levels[1:need]])
+    ii, jj = np.indices(a.shape, sparse=True)
+    return (stack[a, ii, jj] * (1 - w) + stack[a + 1, ii, jj] * w).astype(np.float32)
 
 
 def vignette(image: np.ndarray, camera: Camera, strength: float) -> np.ndarray:
