@@ -100,6 +100,14 @@ def test_fbm_matches_reference():
     a = rc.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6)
     np.testing.assert_allclose(a, rc.fbm_reference(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6), atol=1e-12)
     assert a.std() > 0.1 and np.abs(a).max() < 1 / (1 - 0.6)
+    # per-point octave limit: the NumPy twin agrees, long wavelengths only changes little
+    mw = rng.uniform(0.0, 4.0, 500)
+    lod = rc.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6, min_wavelength_m=mw)
+    np.testing.assert_allclose(lod, rc.fbm_reference(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6,
+                                                     min_wavelength_m=mw), atol=1e-12)
+    full = rc.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6)
+    assert np.array_equal(lod[mw < 3.0 / 16], full[mw < 3.0 / 16])
+    assert not np.allclose(lod, full)
     # continuity: nearby points have nearby values
     assert np.abs(rc.fbm(x + 1e-4, y, seed=17) - rc.fbm(x, y, seed=17)).max() < 0.05
 

@@ -639,12 +639,14 @@ def _hash2(ix, iy, seed):
 
 
 @nb.njit(cache=True, nogil=True)
-def _fbm(x, y, seed, octaves, base_m, gain, out):
+def _fbm(x, y, seed, octaves, base_m, gain, min_wl, out):
     for k in range(x.size):
         amp = 1.0
         freq = 1.0 / base_m
         acc = 0.0
         for o in range(octaves):
+            if o > 0 and freq * min_wl[k] > 1.0:  # wavelength 1/freq below this point's limit
+                break
             px = x[k] * freq
             py = y[k] * freq
             ix = int(np.floor(px))
@@ -664,19 +666,25 @@ def _fbm(x, y, seed, octaves, base_m, gain, out):
         out[k] = acc
 
 
-def fbm(x, y, *, seed: int, octaves: int = 6, base_m: float = 8.0, gain: float = 0.5) -> np.ndarray:
+def fbm(x, y, *, seed: int, octaves: int = 6, base_m: float = 8.0, gain: float = 0.5,
+        min_wavelength_m=None) -> np.ndarray:
     """Fractal value noise at world points (x, y) (m): ``octaves`` octaves of smoothly
     interpolated lattice noise in [-1, 1], the first with wavelength ``base_m``, each next one
-    at half the wavelength and ``gain`` times the amplitude. Returns float64 of x's shape."""
+    at half the wavelength and ``gain`` times the amplitude. ``min_wavelength_m`` (scalar or
+    per point) drops the octaves shorter than it (the first octave is always kept): a mesh
+    vertex of a coarse cell then gets the smooth, not the aliased, height. Returns float64 of
+    x's shape."""
     x = np.asarray(x, np.float64)
     y = np.asarray(y, np.float64)
     if x.shape != y.shape:
         raise ValueError(f"x {x.shape} and y {y.shape} differ")
     if octaves < 1 or base_m <= 0:
         raise InputError(f"need octaves >= 1 and base_m > 0, got {octaves}, {base_m}")
+    mw = np.zeros(x.shape) if min_wavelength_m is None else np.broadcast_to(
+        np.asarray(min_wavelength_m, np.float64), x.shape)
     out = np.empty(x.size, np.float64)
     _fbm(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(), int(seed) & 0xFFFF,
-         int(octaves), float(base_m), float(gain), out)
+         int(octaves), float(base_m), float(gain), np.ascontiguousarray(mw).ravel(), out)
     return out.reshape(x.shape)
 
 
@@ -689,14 +697,17 @@ def _hash2_np(ix, iy, seed):
 
 
 def fbm_reference(x, y, *, seed: int, octaves: int = 6, base_m: float = 8.0,
-                  gain: float = 0.5) -> np.ndarray:
+                  gain: float = 0.5, min_wavelength_m=None) -> np.ndarray:
     """Plain NumPy twin of :func:`fbm`."""
     x = np.asarray(x, np.float64)
     y = np.asarray(y, np.float64)
+    mw = np.zeros(x.shape) if min_wavelength_m is None else np.broadcast_to(
+        np.asarray(min_wavelength_m, np.float64), x.shape)
     seed = int(seed) & 0xFFFF
     acc = np.zeros(x.shape)
     amp, freq = 1.0, 1.0 / base_m
     for o in range(octaves):
+        keep = (o == 0) | (freq * mw <= 1.0)
         px, py = x * freq, y * freq
         ix, iy = np.floor(px).astype(np.int64), np.floor(py).astype(np.int64)
         fx, fy = px - ix, py - iy
@@ -704,7 +715,7 @@ def fbm_reference(x, y, *, seed: int, octaves: int = 6, base_m: float = 8.0,
         s = seed + 7919 * o
         a, b = _hash2_np(ix, iy, s), _hash2_np(ix + 1, iy, s)
         c, d = _hash2_np(ix, iy + 1, s), _hash2_np(ix + 1, iy + 1, s)
-        acc += amp * ((a * (1 - sx) + b * sx) * (1 - sy) + (c * (1 - sx) + d * sx) * sy)
+        acc += keep * amp * ((a * (1 - sx) + b * sx) * (1 - sy) + (c * (1 - sx) + d * sx) * sy)
         amp *= gain
         freq *= 2.0
     return acc

@@ -278,10 +278,12 @@ class Terrain:
     terraces: dict | None = None
     detail_box: tuple | None = None
 
-    def height(self, x, y) -> np.ndarray:
+    def height(self, x, y, *, min_wavelength_m=None) -> np.ndarray:
+        """Height (m) at (x, y); ``min_wavelength_m`` (per point) leaves out relief finer than
+        it (a mesh vertex of a coarse cell gets the smooth height, not an aliased one)."""
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)
-        h = self.amp * fbm(x, y, seed=self.seed, octaves=7, base_m=self.base_m)
+        h = self.amp * fbm(x, y, seed=self.seed, octaves=7, base_m=self.base_m, min_wavelength_m=min_wavelength_m)
         h += 0.04 * self.amp * self._detail(x, y)
         h += self.slope[0] * x + self.slope[1] * y
         if self.terraces:
@@ -329,7 +331,8 @@ class Terrain:
         xs = _axis(cx, focus_lo[0], focus_hi[0], step, growth, half_extent)
         ys = _axis(cy, focus_lo[1], focus_hi[1], step, growth, half_extent)
         X, Y = np.meshgrid(xs, ys, indexing="ij")
-        Z = self.height(X, Y)
+        cell = np.maximum(np.gradient(xs)[:, None], np.gradient(ys)[None, :])
+        Z = self.height(X, Y, min_wavelength_m=2.0 * cell)  # Nyquist: two cells per wavelength
         p = np.stack([X, Y, Z], -1).reshape(-1, 3)
         # materials: sand on the flat, rock on steep ground and where a patch mask says so
         gx, gy = np.gradient(Z, xs, ys)
