@@ -57,16 +57,18 @@ def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.nda
     """
     image = as_float_rgb(image)
     if variant == "paper":
-        ad = attenuation_degree(image, patch=patch, variant="paper")
-        lum = cv2.cvtColor(image, cv2.COLOR_RGB2Lab)[..., 0] / np.float32(100.0)
-        out = np.stack([ad, lum, sobel_magnitude(lum)], axis=2)
+        out = np.empty(image.shape, np.float32)
+        out[..., 0] = _kernels.attenuation_degree(min_filter(image, patch))
+        out[..., 1] = cv2.cvtColor(image, cv2.COLOR_RGB2Lab)[..., 0]
+        out[..., 1] *= np.float32(0.01)
+        out[..., 2] = sobel_magnitude(out[..., 1])
     elif variant == "released":
         gray = image @ _LUMA
-        ad = attenuation_degree(image, variant="released")
+        ad = _kernels.attenuation_degree(image)
         out = np.stack([sobel_magnitude(gray), ad, gray], axis=2)
     else:
         raise InputError(f"AIS variant must be one of {AIS_VARIANTS}, got {variant!r}")
-    return np.ascontiguousarray(out, dtype=np.float32)
+    return out
 
 
 def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
