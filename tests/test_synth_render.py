@@ -140,7 +140,8 @@ def test_attenuation_degree_ranks_depth_on_seabed_geometry():
 def test_attenuation_degree_carries_depth_on_textured_seabed():
     # With the seabed's own textures (sand, rock, weed) AD is a much weaker cue -- albedo
     # varies as much as the water's colour shift -- but it still carries depth on average
-    # (measured mean Spearman ~0.4 over these 8 views, on neutral-coloured pixels).
+    # (measured mean Spearman 0.33 over these 8 views, on neutral-coloured pixels; per view
+    # -0.07 to 0.78).
     rhos = []
     for seed in range(100, 108):
         s = render_procedural(seed, (96, 128), water="II", kind="flat", mode="forward",
