@@ -39,6 +39,10 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
                    help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")
+    p.add_argument("--scales", type=int, choices=(1, 2, 3, 4), default=4,
+                   help="disparity scales in the loss (Monodepth2 / paper: 4; 1 is ~2x faster on a CPU)")
+    p.add_argument("--init-depth", type=float, default=None,
+                   help="initial depth the untrained DepthNet predicts (default: sigmoid 0.5, Monodepth2)")
     p.add_argument("--enh-fp", action="store_true", help="also feed CLAHE-enhanced frames to the networks (ablation)")
     p.add_argument("--no-enh-bp", action="store_true", help="compute the loss on raw frames instead of CLAHE-enhanced")
     p.add_argument("--no-consistency", action="store_true", help="drop the depth/flow consistency term and mask M")
@@ -79,7 +83,11 @@ def run(args) -> int:
 
     torch.set_num_threads(args.threads)
     h, w = args.size
-    model = ModelConfig(depth=DepthNetConfig(encoder=args.encoder), pose=PoseNetConfig(encoder=args.encoder))
+    try:
+        depth_cfg = DepthNetConfig(encoder=args.encoder, scales=args.scales, init_depth=args.init_depth)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    model = ModelConfig(depth=depth_cfg, pose=PoseNetConfig(encoder=args.encoder))
     cfg = TrainConfig(height=h, width=w, batch_size=args.batch_size, steps=args.steps, lr=args.lr,
                       seed=args.seed, stride=args.stride, enh_bp=not args.no_enh_bp, enh_fp=args.enh_fp,
                       consistency=not args.no_consistency, gradient=not args.no_gradient,

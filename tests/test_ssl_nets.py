@@ -51,3 +51,12 @@ def test_config_round_trip_and_errors():
         DepthNet()(torch.rand(1, 3, 60, 64))
     with pytest.raises(ValueError, match="PoseNet"):
         PoseNet()(torch.rand(1, 3, 64, 64), torch.rand(1, 3, 32, 64))
+
+
+def test_init_depth_sets_the_untrained_prediction():
+    torch.manual_seed(0)
+    net = DepthNet(DepthNetConfig(init_depth=3.0)).eval()
+    d = net.depth(torch.rand(1, 3, 64, 64)).detach()
+    assert 1.5 < float(d.median()) < 6.0  # zero-bias default: ~0.2
+    with pytest.raises(ValueError, match="init_depth"):
+        DepthNetConfig(init_depth=500.0)

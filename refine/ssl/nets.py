@@ -14,6 +14,7 @@ initialisation, since ImageNet weights cannot be downloaded here). The decoder i
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -40,7 +41,9 @@ class DepthNetConfig:
 
     ``min_depth`` / ``max_depth`` bound the depth the sigmoid disparity can express
     (depth = 1 / (1/max + (1/min - 1/max) * sigmoid)); they are in the (unknown) units of the
-    self-supervised scale, Monodepth2's 0.1 and 100.
+    self-supervised scale, Monodepth2's 0.1 and 100. ``init_depth`` sets the disparity heads' bias
+    so that an untrained net predicts that depth (None: zero bias, sigmoid 0.5, depth ~0.2, at
+    the near end of the range, where training from scratch tends to pin the depth at min_depth).
     """
 
     encoder: str = "mnv4"
@@ -49,6 +52,7 @@ class DepthNetConfig:
     min_depth: float = 0.1
     max_depth: float = 100.0
     scales: int = 4
+    init_depth: float | None = None
 
     def __post_init__(self):
         if self.encoder not in ENCODERS:
@@ -60,6 +64,8 @@ class DepthNetConfig:
             raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if not 1 <= self.scales <= 4:
             raise ValueError(f"scales must be 1..4, got {self.scales}")
+        if self.init_depth is not None and not self.min_depth < self.init_depth < self.max_depth:
+            raise ValueError(f"init_depth must lie in (min_depth, max_depth), got {self.init_depth}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -150,6 +156,11 @@ class DepthNet(nn.Module):
         # head for scale s (stride 2^s) reads the decoder level at that stride
         self.heads = nn.ModuleList(
             nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(dec[s], 1, 3)) for s in range(c.scales))
+        if c.init_depth is not None:
+            lo, hi = 1.0 / c.max_depth, 1.0 / c.min_depth
+            d0 = (1.0 / c.init_depth - lo) / (hi - lo)
+            for head in self.heads:
+                nn.init.constant_(head[1].bias, math.log(d0 / (1.0 - d0)))
 
     def forward(self, rgb: torch.Tensor) -> list[torch.Tensor]:
         if rgb.ndim != 4 or rgb.shape[1] != 3:

@@ -1,0 +1,201 @@
+"""Seed 001 Table 2 on synthetic sequences: the self-supervised ablation, plus the classical priors.
+
+Renders training sequences and held-out sequences (different seeds, so different scenes) with
+:func:`uwprior.synth.sequence.render_sequence` (ground-truth z-depth from the renderer), trains the
+five configurations of Table 2 one after another with the same data, seed and step budget, and
+scores each on the held-out frames with the seed's metrics (Pearson rho, SI-MSE, abs_rel, sq_rel,
+rmse, rmse_log, delta < 1.25^k) after per-image median scaling (Monodepth2's protocol; rho is
+computed before alignment). Every prior in ``uwprior.METHODS`` and the row/constant baselines are
+scored on the same frames.
+
+    OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python bench/ssl_ablation.py --out /tmp/ssl_ablation
+
+Writes ``results.md`` and ``results.json`` into ``--out`` (plus one run folder per configuration
+with ``model.pt``) and prints the table. Numbers depend on the step budget: say which one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+#: Table 2 rows (seed 001): name -> TrainConfig switches.
+CONFIGS = {
+    "baseline": dict(enh_bp=False, enh_fp=False, consistency=False, gradient=False),
+    "enh_fp": dict(enh_bp=True, enh_fp=True, consistency=False, gradient=False),
+    "enh_bp": dict(enh_bp=True, enh_fp=False, consistency=False, gradient=False),
+    "consistency": dict(enh_bp=True, enh_fp=False, consistency=True, gradient=False),
+    "gradient": dict(enh_bp=True, enh_fp=False, consistency=True, gradient=True),
+}
+LABELS = {
+    "baseline": "1 Monodepth2-style baseline",
+    "enh_fp": "2 + Enh BP + Enh FP",
+    "enh_bp": "3 + Enh BP",
+    "consistency": "4 + Enh BP + consistency (and M)",
+    "gradient": "5 + Enh BP + consistency + gradient (full)",
+    "full_long": "5, trained longer (--extend-minutes)",
+}
+#: Jerlov waters cycled over the sequences: clear oceanic to moderately turbid coastal (the most
+#: turbid types leave almost no texture at a few metres, which no method can read depth from).
+WATERS = ("IA", "IB", "II", "III", "1C", "3C")
+#: Camera effects, fixed for every sequence: mild forward scatter, vignetting and auto-exposure,
+#: and low sensor noise (the renderer's random effects reach noise levels at which even the true
+#: depth and pose leave a photometric error of ~0.1, close to that of not warping at all).
+EFFECTS = dict(forward_scatter=0.1, noise_shot=1e-4, noise_read=2e-3, vignetting=0.2, exposure=0.8,
+               quantize=True)
+COLUMNS = ("pearson", "si_mse", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
+
+def render(seeds, n_frames: int, size, *, fish_every: int = 2, speed_m: float = 0.15):
+    """Sequences as (name, frames float32 HxWx3, K, depths float32 HxW metres, 0 = invalid)."""
+    from uwprior.synth.sequence import render_sequence
+
+    out = []
+    for s in seeds:
+        fr = list(render_sequence(int(s), n_frames, tuple(size), water=WATERS[s % len(WATERS)],
+                                  mode="forward", fish=(s % fish_every == 0), speed_m=speed_m,
+                                  effects=EFFECTS))
+        out.append((f"seq{s}", [f["rgb"].astype(np.float32) for f in fr], fr[0]["camera"].K,
+                    [f["depth"].astype(np.float32) for f in fr]))
+    return out
+
+
+def score(depth_fn, test) -> dict:
+    """Mean over held-out frames of the per-image metrics (median scaling).
+
+    A prior whose map has a non-positive median on some frame (an offset map such as DCP's) cannot
+    be median-scaled; that frame is aligned by least squares (scale and shift) instead and counted
+    in ``n_lstsq``.
+    """
+    from uwprior.errors import InputError
+    from uwprior.metrics import evaluate_depth
+
+    rows, n_lstsq = [], 0
+    for _, frames, _, depths in test:
+        for rgb, gt in zip(frames, depths):
+            pred = depth_fn(rgb)
+            try:
+                rows.append(evaluate_depth(pred, gt, align="median"))
+            except InputError:
+                rows.append(evaluate_depth(pred, gt, align="lstsq"))
+                n_lstsq += 1
+    return {k: float(np.mean([r[k] for r in rows])) for k in COLUMNS} | {"n_images": len(rows),
+                                                                          "n_lstsq": n_lstsq}
+
+
+def prior_scores(test) -> dict:
+    import uwprior
+    from uwprior.baselines import BASELINES, estimate_baseline
+
+    out = {}
+    for name in uwprior.METHODS:
+        try:
+            out[name] = score(lambda x, m=name: uwprior.estimate(x, m).depth, test)
+        except Exception as exc:  # report a prior that cannot run instead of aborting the bench
+            out[name] = {"error": f"{type(exc).__name__}: {exc}"}
+    for name in BASELINES:
+        out[name] = score(lambda x, m=name: estimate_baseline(x, m).depth, test)
+    return out
+
+
+def table(results: dict, priors: dict) -> str:
+    head = "| method | rho | SI-MSE | abs_rel | sq_rel | rmse | rmse_log | d<1.25 | d<1.25^2 | d<1.25^3 | train s |"
+    lines = [head, "|" + "---|" * 11]
+    for name, r in results.items():
+        lines.append(f"| {LABELS[name]} | " + " | ".join(f"{r[c]:.3f}" for c in COLUMNS)
+                     + f" | {r['train_seconds']:.0f} |")
+    for name, r in priors.items():
+        if "error" in r:
+            lines.append(f"| prior {name} | failed: {r['error']} |")
+        else:
+            note = f" (lstsq on {r['n_lstsq']}/{r['n_images']})" if r["n_lstsq"] else ""
+            lines.append(f"| prior {name}{note} | " + " | ".join(f"{r[c]:.3f}" for c in COLUMNS) + " | - |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--steps", type=int, default=700)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--size", default="96x128", help="training size HxW (data are rendered at 128x160)")
+    p.add_argument("--scales", type=int, default=1, help="disparity scales in the loss (Monodepth2: 4)")
+    p.add_argument("--init-depth", type=float, default=3.0)
+    p.add_argument("--train-seqs", type=int, default=10)
+    p.add_argument("--train-frames", type=int, default=30)
+    p.add_argument("--test-seqs", type=int, default=4)
+    p.add_argument("--test-frames", type=int, default=8)
+    p.add_argument("--extend-minutes", type=float, default=0.0,
+                   help="after the table, resume the full configuration until its total training "
+                        "time reaches this many minutes, and score it again")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--configs", default=",".join(CONFIGS))
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+
+    from uwdepth.refine.ssl import load_depthnet
+    from uwdepth.refine.ssl.data import Sequence, TripletSet
+    from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig
+    from uwdepth.refine.ssl.train import TrainConfig, train
+
+    torch.set_num_threads(args.threads)
+    h, w = (int(v) for v in args.size.split("x"))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    render_size = (128, 160)
+    train_data = render(range(args.train_seqs), args.train_frames, render_size)
+    test = render(range(1000, 1000 + args.test_seqs), args.test_frames, render_size)
+    seqs = [Sequence(n, f, K) for n, f, K, _ in train_data]
+    triplets = TripletSet(seqs, (h, w))
+    prep = time.time() - t0
+    print(f"data: {args.train_seqs} train sequences x {args.train_frames} frames ({len(triplets)} triplets), "
+          f"{args.test_seqs} held-out x {args.test_frames} frames, {h}x{w}; render + flow {prep:.0f} s", flush=True)
+    priors = prior_scores(test)
+    results = {}
+
+    def _config(name, steps):
+        model = ModelConfig(depth=DepthNetConfig(scales=args.scales, init_depth=args.init_depth))
+        return TrainConfig(height=h, width=w, steps=steps, lr=args.lr, batch_size=args.batch_size,
+                           seed=args.seed, save_every=200, model=model, **CONFIGS[name])
+
+    for name in args.configs.split(","):
+        cfg = _config(name, args.steps)
+        t = time.time()
+        train(triplets, cfg, out / name, progress=False)
+        secs = time.time() - t
+        results[name] = score(load_depthnet(out / name / "model.pt"), test) | {"train_seconds": secs}
+        print(f"{name}: rho {results[name]['pearson']:.3f} abs_rel {results[name]['abs_rel']:.3f} "
+              f"({secs:.0f} s)", flush=True)
+        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
+        (out / "results.json").write_text(json.dumps(doc, indent=1))
+    if args.extend_minutes > 0 and "gradient" in results:
+        spent = results["gradient"]["train_seconds"]
+        t = time.time()
+        res = train(triplets, _config("gradient", 100 * args.steps), out / "gradient", progress=False,
+                    resume=True, time_limit_s=max(0.0, 60.0 * args.extend_minutes - spent))
+        secs = spent + time.time() - t
+        results["full_long"] = score(load_depthnet(out / "gradient" / "model.pt"), test) | {
+            "train_seconds": secs, "steps": res["step"]}
+        print(f"full_long: {res['step']} steps, rho {results['full_long']['pearson']:.3f} ({secs:.0f} s)", flush=True)
+        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
+        (out / "results.json").write_text(json.dumps(doc, indent=1))
+    md = table(results, priors)
+    (out / "results.md").write_text(
+        f"steps {args.steps}, batch {args.batch_size}, lr {args.lr}, {h}x{w}, {args.threads} thread(s); "
+        f"train seeds 0..{args.train_seqs - 1} x {args.train_frames} frames, held-out seeds "
+        f"1000..{999 + args.test_seqs} x {args.test_frames} frames; metrics after median scaling, "
+        f"rho before alignment\n\n{md}\n")
+    print(md)
+    print(f"total {time.time() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
