@@ -115,9 +115,9 @@ class DepthNet(nn.Module):
         dec_in = []
         for i, s in enumerate(_STRIDES):
             if s in fusion_at and c.variant in ("fused", "ulad-paper"):
-                layers = [FusionMamba(rc[i], pc[i], **ssm)]
-                layers += [FusionMamba(rc[i], rc[i], **ssm) for _ in range(fusion_at[s] - 1)]
-                self.fusion[str(s)] = nn.ModuleList(layers)
+                # each layer fuses the running result with the prior features again
+                self.fusion[str(s)] = nn.ModuleList(FusionMamba(rc[i], pc[i], **ssm)
+                                                    for _ in range(fusion_at[s]))
                 dec_in.append(rc[i])
             elif s in fusion_at:
                 ch = rc[i] or pc[i]
@@ -139,9 +139,9 @@ class DepthNet(nn.Module):
         for i, s in enumerate(_STRIDES):
             layers = self.fusion[str(s)] if str(s) in self.fusion else None
             if layers is not None and fr is not None and fp is not None:
-                x = layers[0](fr[i], fp[i])
-                for layer in layers[1:]:
-                    x = layer(x, x)
+                x = fr[i]
+                for layer in layers:
+                    x = layer(x, fp[i])
             elif layers is not None:
                 x = fr[i] if fr is not None else fp[i]
                 for layer in layers:
