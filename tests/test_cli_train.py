@@ -51,7 +51,8 @@ def test_train_writes_run_and_resume_matches(data, tmp_path):
     # same weights up to rounding noise: oneDNN kernels are not bit-reproducible between calls,
     # and Adam turns rounding noise in near-zero gradients into steps of ~lr
     ma, mb = load_model(a / "model.pt")[0], load_model(b / "model.pt")[0]
-    diffs = torch.cat([(pa - pb).abs().flatten() for pa, pb in zip(ma.parameters(), mb.parameters())])
+    with torch.no_grad():
+        diffs = torch.cat([(pa - pb).abs().flatten() for pa, pb in zip(ma.parameters(), mb.parameters())])
     assert float(diffs.mean()) < 1e-4
 
 
