@@ -42,8 +42,13 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--no-rss", action="store_true")
+    ap.add_argument("--wait-policy", choices=("PASSIVE", "ACTIVE", "default"), default="PASSIVE",
+                    help="OMP_WAIT_POLICY (default PASSIVE: on a machine whose cores are shared, "
+                         "spinning OpenMP threads make 2-thread runs up to 50x slower)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    if args.wait_policy != "default":
+        os.environ["OMP_WAIT_POLICY"] = args.wait_policy
     import cv2
     import torch
 
@@ -54,6 +59,8 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     rgb = cv2.resize(read_rgb(IMAGE), (640, 480), interpolation=cv2.INTER_LINEAR)
+    print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average "
+          f"{os.getloadavg()[0]:.2f} (other processes on the machine)")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, input 480x640 "
           f"({IMAGE.name} resized), median of {args.repeats}")
     print("\n## ms per 480x640 frame, model.infer incl. prior maps and resizing")
