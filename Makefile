@@ -15,9 +15,11 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
+	$(VENV)/bin/uwdepth predict data_samples/underwater/rgb --out out/demo/predict --overwrite
+	$(VENV)/bin/uwdepth predict data_samples/underwater/rgb/0000.png --sparse data_samples/underwater/sparse/0000.csv --out out/demo/predict_metric --overwrite
 	$(VENV)/bin/uwdepth prior data_samples/underwater/rgb --method all --out out/demo/priors --overwrite
 	$(VENV)/bin/uwdepth inspect data_samples/underwater/rgb/0000.png --depth data_samples/underwater/depth/0000.tif --out out/demo/inspect_0000.png --overwrite
-	$(VENV)/bin/uwdepth evaluate --data data_samples/underwater --methods all --align lstsq --out out/demo/eval --overwrite
+	$(VENV)/bin/uwdepth evaluate --data data_samples/underwater --methods all,fused,rgb,prior,hard-fusion,soft-fusion --align lstsq --out out/demo/eval --overwrite
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -10,7 +10,8 @@ For every ``--data`` folder (dataset layout of :mod:`uwprior.io`) it writes, und
   far = dark blue, invalid ground truth = black).
 
 Methods: a prior of :data:`uwprior.METHODS`, a baseline of :data:`uwprior.baselines.BASELINES`
-("row", "constant"), "all" (every available prior and the baselines), or a network method from the
+("row", "constant"), "all" (every available prior and the baselines; may be combined, e.g.
+"all,fused"), or a network method from the
 hook ``uwdepth.refine.methods.evaluation_methods()``, which returns ``{name: fn}`` with
 ``fn(rgb float32 HxWx3 in [0, 1]) -> (depth float32 HxW, kind)`` and ``kind`` "relative" (larger =
 farther, any scale) or "metric" (metres). The dict must be cheap to build (load weights on the
@@ -105,13 +106,16 @@ def resolve_methods(spec: str) -> tuple[list[tuple[str, str]], list[str]]:
     from uwprior.baselines import BASELINES
     from uwprior.errors import InputError
 
-    if spec.strip() == "all":
-        avail = [m for m in uwprior.METHODS if _prior_available(m)]
-        skipped = [m for m in uwprior.METHODS if m not in avail]
-        return [(m, "prior") for m in avail] + [(b, "baseline") for b in BASELINES], skipped
     names = [m.strip() for m in spec.split(",") if m.strip()]
     if not names:
         raise InputError("no method given (--methods)")
+    skipped: list[str] = []
+    if "all" in names:  # "all" = every available prior and the baselines; may be combined
+        avail = [m for m in uwprior.METHODS if _prior_available(m)]
+        skipped = [m for m in uwprior.METHODS if m not in avail]
+        i = names.index("all")
+        rest = names[:i] + names[i + 1:]
+        names = names[:i] + [m for m in avail + list(BASELINES) if m not in rest] + names[i + 1:]
     if len(set(names)) != len(names):
         raise InputError(f"--methods lists a method twice: {spec}")
     out, nets = [], None
@@ -131,7 +135,7 @@ def resolve_methods(spec: str) -> tuple[list[tuple[str, str]], list[str]]:
                 hook = "" if nets else f" (no network methods: {HOOK_MODULE} is not available)"
                 raise InputError(f"unknown method {m!r}; known: {', '.join(known)}, or 'all'{hook}")
             out.append((m, "network"))
-    return out, []
+    return out, skipped
 
 
 def _predictor(name: str, source: str, options: dict, nets: dict | None):
