@@ -38,7 +38,6 @@ LABELS = {
     "enh_bp": "3 + Enh BP",
     "consistency": "4 + Enh BP + consistency (and M)",
     "gradient": "5 + Enh BP + consistency + gradient (full)",
-    "full_long": "5, trained longer (--extend-minutes)",
 }
 #: Jerlov waters cycled over the sequences: clear oceanic to moderately turbid coastal (the most
 #: turbid types leave almost no texture at a few metres, which no method can read depth from).
@@ -103,11 +102,17 @@ def prior_scores(test) -> dict:
     return out
 
 
+def _label(name: str, r: dict) -> str:
+    if name.endswith("_long"):
+        return f"{LABELS[name[:-5]].split()[0]} trained longer ({r['steps']} steps)"
+    return LABELS[name]
+
+
 def table(results: dict, priors: dict) -> str:
     head = "| method | rho | SI-MSE | abs_rel | sq_rel | rmse | rmse_log | d<1.25 | d<1.25^2 | d<1.25^3 | train s |"
     lines = [head, "|" + "---|" * 11]
     for name, r in results.items():
-        lines.append(f"| {LABELS[name]} | " + " | ".join(f"{r[c]:.3f}" for c in COLUMNS)
+        lines.append(f"| {_label(name, r)} | " + " | ".join(f"{r[c]:.3f}" for c in COLUMNS)
                      + f" | {r['train_seconds']:.0f} |")
     for name, r in priors.items():
         if "error" in r:
@@ -132,8 +137,11 @@ def main(argv=None) -> int:
     p.add_argument("--test-seqs", type=int, default=4)
     p.add_argument("--test-frames", type=int, default=8)
     p.add_argument("--extend-minutes", type=float, default=0.0,
-                   help="after the table, resume the full configuration until its total training "
-                        "time reaches this many minutes, and score it again")
+                   help="after the table, resume --extend-config until its total training time "
+                        "reaches this many minutes, and score it again")
+    p.add_argument("--extend-config", default="gradient", choices=tuple(CONFIGS))
+    p.add_argument("--reuse", action="store_true",
+                   help="take the table and priors from --out/results.json and only run the extension")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--configs", default=",".join(CONFIGS))
     p.add_argument("--threads", type=int, default=1)
@@ -157,15 +165,21 @@ def main(argv=None) -> int:
     prep = time.time() - t0
     print(f"data: {args.train_seqs} train sequences x {args.train_frames} frames ({len(triplets)} triplets), "
           f"{args.test_seqs} held-out x {args.test_frames} frames, {h}x{w}; render + flow {prep:.0f} s", flush=True)
-    priors = prior_scores(test)
-    results = {}
+    if args.reuse:
+        old = json.loads((out / "results.json").read_text())
+        results, priors = old["results"], old["priors"]
+        if "full_long" in results:  # key of the first version of this script
+            results["gradient_long"] = results.pop("full_long")
+    else:
+        priors = prior_scores(test)
+        results = {}
 
     def _config(name, steps):
         model = ModelConfig(depth=DepthNetConfig(scales=args.scales, init_depth=args.init_depth))
         return TrainConfig(height=h, width=w, steps=steps, lr=args.lr, batch_size=args.batch_size,
                            seed=args.seed, save_every=200, model=model, **CONFIGS[name])
 
-    for name in args.configs.split(","):
+    for name in [] if args.reuse else args.configs.split(","):
         cfg = _config(name, args.steps)
         t = time.time()
         train(triplets, cfg, out / name, progress=False)
@@ -175,15 +189,26 @@ def main(argv=None) -> int:
               f"({secs:.0f} s)", flush=True)
         doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
         (out / "results.json").write_text(json.dumps(doc, indent=1))
-    if args.extend_minutes > 0 and "gradient" in results:
-        spent = results["gradient"]["train_seconds"]
-        t = time.time()
-        res = train(triplets, _config("gradient", 100 * args.steps), out / "gradient", progress=False,
-                    resume=True, time_limit_s=max(0.0, 60.0 * args.extend_minutes - spent))
-        secs = spent + time.time() - t
-        results["full_long"] = score(load_depthnet(out / "gradient" / "model.pt"), test) | {
-            "train_seconds": secs, "steps": res["step"]}
-        print(f"full_long: {res['step']} steps, rho {results['full_long']['pearson']:.3f} ({secs:.0f} s)", flush=True)
+    ext = args.extend_config
+    if args.extend_minutes > 0 and ext in results:
+        # Resume in chunks of --steps and score after each, to show the held-out trajectory; the
+        # reported model is the last one (at the time limit), not the best on the held-out set.
+        spent = results[ext]["train_seconds"]
+        budget = 60.0 * args.extend_minutes
+        step = int(results[ext].get("steps", args.steps))
+        trajectory = [{"step": step, "seconds": spent, "pearson": results[ext]["pearson"],
+                       "abs_rel": results[ext]["abs_rel"]}]
+        while spent < budget:
+            t = time.time()
+            res = train(triplets, _config(ext, step + args.steps), out / ext, progress=False,
+                        resume=True, time_limit_s=budget - spent)
+            spent += time.time() - t
+            step = res["step"]
+            r = score(load_depthnet(out / ext / "model.pt"), test)
+            trajectory.append({"step": step, "seconds": spent, "pearson": r["pearson"], "abs_rel": r["abs_rel"]})
+            print(f"{ext} extended: step {step}, {spent:.0f} s, rho {r['pearson']:.3f} abs_rel {r['abs_rel']:.3f}",
+                  flush=True)
+        results[f"{ext}_long"] = r | {"train_seconds": spent, "steps": step, "trajectory": trajectory}
         doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
         (out / "results.json").write_text(json.dumps(doc, indent=1))
     md = table(results, priors)
