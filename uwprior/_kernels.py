@@ -48,20 +48,7 @@ def top_k_indices(key, k, largest):
         thr = np.partition(key, n - k)[n - k]
     else:
         thr = np.partition(key, k - 1)[k - 1]
-    out = np.empty(k, np.int64)
-    m = 0
-    for i in range(n):  # strictly beyond the threshold first
-        v = key[i]
-        if (largest and v > thr) or ((not largest) and v < thr):
-            out[m] = i
-            m += 1
-    for i in range(n):  # then ties, in index order, until k
-        if m >= k:
-            break
-        if key[i] == thr:
-            out[m] = i
-            m += 1
-    return out
+    return indices_by_threshold(key, thr, k, largest)
 
 
 @nb.njit(cache=True, nogil=True)
