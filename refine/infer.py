@@ -149,18 +149,29 @@ class Predictor:
     """A loaded model plus what ``predict`` needs around it.
 
     ``Predictor(path=None)`` loads the shipped default model (``uwdepth/refine/weights/fused.pt``).
+    A checkpoint written by ``uwdepth train-ssl`` is recognised and run through
+    :func:`uwdepth.refine.ssl.load_depthnet`; its depth (1 / disparity, arbitrary scale) is divided
+    by the frame's maximum so that it shares the [0, 1] relative range of the supervised models.
     """
 
     def __init__(self, path: str | os.PathLike | None = None, *, device: str = "cpu"):
         from .model import DEFAULT_WEIGHTS, load_model
+        from .ssl import is_ssl_checkpoint, load_depthnet
 
         self.path = Path(path) if path is not None else DEFAULT_WEIGHTS
-        self.model, self.preprocess = load_model(self.path, device=device)
+        self.ssl = load_depthnet(self.path) if path is not None and is_ssl_checkpoint(self.path) else None
+        if self.ssl is None:
+            self.model, self.preprocess = load_model(self.path, device=device)
+        self.variant = "ssl-depthnet" if self.ssl is not None else self.model.config.variant
 
     def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,
                  sparse_shape: tuple | None = None) -> Prediction:
-        depth = self.model.infer(rgb)["depth"]
-        info = {"model": self.path.name, "variant": self.model.config.variant}
+        if self.ssl is not None:
+            depth = self.ssl(rgb)
+            depth = (depth / max(float(depth.max()), 1e-12)).astype(np.float32)
+        else:
+            depth = self.model.infer(rgb)["depth"]
+        info = {"model": self.path.name, "variant": self.variant}
         if sparse is None:
             return Prediction(depth, "relative", info)
         metric, fit = to_metric(depth, sparse, shape=sparse_shape)
