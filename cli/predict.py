@@ -54,6 +54,11 @@ def _sparse_for(spec: str | None, images: list, read_sparse):
 
 
 def run(args) -> int:
+    import os
+
+    # Spinning OpenMP threads made 2-thread inference 50x slower on a machine whose cores are
+    # busy (bench/bench_refine.py); let idle threads sleep unless the user chose otherwise.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from uwprior.errors import InputError
     from uwprior.io import VIDEO_EXTS, check_writable, list_images, read_rgb, read_sparse
 
