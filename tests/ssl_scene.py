@@ -95,3 +95,16 @@ def sequence(n: int, h: int, w: int, *, step=(0.0, 0.0, 0.08), rot=(0.0, 0.01, 0
         poses.append(T.copy())
         T = step_T @ T
     return frames, depths, K, poses
+
+
+def warp_pair(h: int, w: int):
+    """Target and source views of the plane scene under one known small motion.
+
+    Returns ``(I_t, D_t, I_s, K, T_t2s)`` as NumPy arrays: target image, target depth (m),
+    source image, intrinsics (3x3) and the target-to-source pose (4x4).
+    """
+    K = intrinsics(h, w)
+    T = pose([0.01, 0.03, -0.01], [0.05, -0.02, 0.15])
+    I_t, D_t, _ = render(K, h, w)
+    I_s, _, _ = render(K, h, w, T)
+    return I_t, D_t, I_s, K, T

@@ -23,10 +23,7 @@ def _d(depth):
 
 @pytest.fixture(scope="module")
 def pair():
-    K = sc.intrinsics(H, W)
-    T = sc.pose([0.01, 0.03, -0.01], [0.05, -0.02, 0.15])
-    It, Dt, _ = sc.render(K, H, W)
-    Is, _, _ = sc.render(K, H, W, T)
+    It, Dt, Is, K, T = sc.warp_pair(H, W)
     return It, Dt, Is, torch.from_numpy(K).float()[None], torch.from_numpy(T).float()[None]
 
 
