@@ -10,7 +10,9 @@ import ssl_scene as sc
 from uwdepth.refine.ssl import is_ssl_checkpoint, load_depthnet
 from uwdepth.refine.ssl.data import Sequence, TripletSet
 from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig, PoseNetConfig
-from uwdepth.refine.ssl.train import TrainConfig, build_models, compute_losses, mean_loss, train
+from uwdepth.refine.ssl.geometry import rigid_correspondence, sample
+from uwdepth.refine.ssl.train import (TrainConfig, augment_batch, build_models, compute_losses, lr_at,
+                                      mean_loss, train)
 from uwprior.errors import InputError
 
 H, W = 64, 96
@@ -77,3 +79,58 @@ def test_model_checkpoint_is_self_describing(triplets, tmp_path):
     with pytest.raises(InputError, match="not a ssl-depthnet"):
         torch.save({"kind": "other"}, tmp_path / "x.pt")
         load_depthnet(tmp_path / "x.pt")
+
+
+def test_lr_schedules():
+    assert lr_at(_cfg(steps=100), 99) == 1e-3
+    step = _cfg(steps=100, lr_schedule="step")
+    assert lr_at(step, 74) == 1e-3 and lr_at(step, 75) == pytest.approx(1e-4)
+    cos = _cfg(steps=100, lr_schedule="cosine")
+    assert lr_at(cos, 0) == pytest.approx(1e-3) and lr_at(cos, 100) == pytest.approx(1e-5)
+    assert lr_at(cos, 25) > lr_at(cos, 50) > lr_at(cos, 75)
+    with pytest.raises(InputError, match="lr schedule"):
+        _cfg(lr_schedule="linear")
+
+
+def test_flip_augmentation_keeps_view_synthesis_exact():
+    """A flipped triplet is the mirrored scene: the mirrored true pose still warps source onto target."""
+    K = sc.intrinsics(H, W)
+    K[0, 2] += 7.0  # off-centre, so that the flip must move cx
+    step = np.linalg.inv(sc.pose((0.0, 0.01, 0.0), (0.03, 0.0, 0.1)))
+    poses = [np.linalg.matrix_power(step, i) for i in range(3)]
+    views = [sc.render(K, H, W, T) for T in poses]
+    frames, depths = [v[0] for v in views], [v[1] for v in views]
+    ts = TripletSet([Sequence("s", frames, K)], (H, W))
+    cfg = _cfg(augment=True)
+    gen = torch.Generator()
+    batch = ts.batch([0, 0, 0, 0, 0, 0])
+    aug = augment_batch(batch, cfg, gen.manual_seed(1))
+    flipped = ~(aug["raw"] == batch["raw"]).flatten(1).all(1)
+    assert torch.equal(flipped, aug["K"][:, 0, 2] != batch["K"][:, 0, 2])
+    assert flipped.any() and (~flipped).any()
+    T = torch.from_numpy(poses[2] @ np.linalg.inv(poses[1])).float()
+    S = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
+    depth = torch.from_numpy(depths[1])[None, None]
+    errs = {True: [], False: []}
+    for i in range(6):
+        f = bool(flipped[i])
+        Ti = S @ T @ S if f else T
+        d = depth.flip(-1) if f else depth
+        uv, _, valid = rigid_correspondence(d, Ti[None], aug["K"][i:i + 1])
+        warped = sample(aug["raw"][i:i + 1, 2], uv)
+        target = aug["raw"][i:i + 1, 1]
+        err = ((warped - target).abs().mean(1, keepdim=True))[valid & aug["mask"][i:i + 1, 1]].mean()
+        still = (aug["raw"][i, 2] - target[0]).abs().mean()
+        assert err < 0.1 * still, (i, f, float(err), float(still))
+        errs[f].append(float(err))
+        # the (estimated) flow agrees with the rigid motion as well as it did before flipping
+        flow_uv = uv.view(1, 2, H, W) - torch.stack(torch.meshgrid(
+            torch.arange(W, dtype=torch.float32).expand(H, W)[0], torch.arange(H, dtype=torch.float32),
+            indexing="xy"))[None]
+        gap = (flow_uv - aug["flow"][i:i + 1, 1]).abs().mean()
+        assert gap < 0.5, (i, f, float(gap))
+    # as exact as without the flip (a cx off by one pixel already costs 25 %)
+    assert max(errs[True]) < 1.05 * min(errs[False]), errs
+    # the network input is jittered, the loss images are not
+    assert not torch.allclose(aug["net"], aug["raw"])
+    assert torch.equal(aug["raw"][~flipped], batch["raw"][~flipped])

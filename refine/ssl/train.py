@@ -31,6 +31,9 @@ from .nets import DepthNet, ModelConfig, PoseNet, disp_to_depth
 #: Checkpoint ``kind`` understood by :func:`uwdepth.refine.ssl.load_depthnet`.
 CHECKPOINT_KIND = "ssl-depthnet"
 CHECKPOINT_VERSION = 1
+#: ``constant``; ``step``: x0.1 for the last quarter of the steps (Monodepth2's 15 of 20 epochs);
+#: ``cosine``: half-cosine from lr to lr/100.
+LR_SCHEDULES = ("constant", "step", "cosine")
 
 
 @dataclass
@@ -40,6 +43,12 @@ class TrainConfig:
     Loss weights are seed 001's (Sec. 3.4): lambda_s = 1e-4, lambda_c = 8e-3, lambda_g = 1;
     alpha = 0.85 (Eq. 2); Th = 1 px for the forward-backward flow check (Eq. 3). The paper trains
     with Adam at lr 1e-4 and 384x384; the defaults here are sized for a CPU.
+
+    ``lr_schedule`` is one of :data:`LR_SCHEDULES`. ``augment`` applies Monodepth2's training
+    augmentation: a random horizontal flip of the whole triplet (frames, flow, masks and K), and
+    brightness/contrast/saturation jitter (+-0.2, same for the three frames) on the *network input
+    only*; hue is not jittered, because the hue of water carries depth (the loss sees the
+    unjittered images).
     """
 
     height: int = 128
@@ -64,6 +73,8 @@ class TrainConfig:
     flow_th: float = 1.0
     photo_th: float = 0.1
     save_every: int = 200
+    lr_schedule: str = "constant"
+    augment: bool = False
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self):
@@ -77,6 +88,8 @@ class TrainConfig:
             raise InputError(f"--size must be multiples of 32, got {self.height}x{self.width}")
         if self.batch_size < 1 or self.steps < 1 or self.lr <= 0:
             raise InputError("batch size, steps and learning rate must be positive")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise InputError(f"lr schedule {self.lr_schedule!r}: choose from {', '.join(LR_SCHEDULES)}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -109,9 +122,56 @@ def predict_poses(pose_net: PoseNet, frames: torch.Tensor) -> list[torch.Tensor]
     return out
 
 
+def lr_at(cfg: TrainConfig, step: int) -> float:
+    """Learning rate for ``step`` (0-based) under ``cfg.lr_schedule`` and ``cfg.steps``."""
+    if cfg.lr_schedule == "step":
+        return cfg.lr * (0.1 if step >= 0.75 * cfg.steps else 1.0)
+    if cfg.lr_schedule == "cosine":
+        lo = cfg.lr / 100.0
+        return lo + 0.5 * (cfg.lr - lo) * (1.0 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))
+    return cfg.lr
+
+
+def augment_batch(batch: dict, cfg: TrainConfig, generator: torch.Generator) -> dict:
+    """Monodepth2-style augmentation of a :meth:`TripletSet.batch` (see :class:`TrainConfig`).
+
+    Flipped samples get every image-space tensor mirrored, the flow's u component negated and
+    ``cx -> W - 1 - cx`` (pixel centres at integer u), which is the same rigid scene seen in a
+    mirror, so the view-synthesis geometry stays exact. The jittered network input is stored under
+    ``"net"``; ``"raw"``/``"enh"`` (used by the loss) are only flipped.
+    """
+    out = dict(batch)
+    b = batch["raw"].shape[0]
+    w = batch["raw"].shape[-1]
+    flip = torch.rand(b, generator=generator) < 0.5
+    if flip.any():
+        f = flip.view(b, 1, 1, 1, 1)
+        for k in ("raw", "enh", "mask"):
+            out[k] = torch.where(f, batch[k].flip(-1), batch[k])
+        fl = batch["flow"].flip(-1) * torch.tensor([-1.0, 1.0]).view(1, 1, 2, 1, 1)
+        out["flow"] = torch.where(f, fl, batch["flow"])
+        K = batch["K"].clone()
+        K[flip, 0, 2] = (w - 1) - K[flip, 0, 2]
+        out["K"] = K
+    src = out["enh"] if cfg.enh_fp else out["raw"]
+    u = lambda: (torch.rand(b, generator=generator) * 0.4 + 0.8).view(b, 1, 1, 1, 1)  # noqa: E731
+    bright, contrast, sat = u(), u(), u()
+    x = src * bright
+    mean = x.mean(dim=(1, 2, 3, 4), keepdim=True)
+    x = (x - mean) * contrast + mean
+    gray = x.mean(dim=2, keepdim=True)
+    x = (x - gray) * sat + gray
+    out["net"] = x.clamp(0.0, 1.0)
+    return out
+
+
 def compute_losses(depth_net: DepthNet, pose_net: PoseNet, batch: dict, cfg: TrainConfig) -> LossTerms:
-    """Seed 001 Eq. 8 on one batch of triplets from :class:`uwdepth.refine.ssl.data.TripletSet`."""
-    net_in = batch["enh"] if cfg.enh_fp else batch["raw"]
+    """Seed 001 Eq. 8 on one batch of triplets from :class:`uwdepth.refine.ssl.data.TripletSet`.
+
+    ``batch["net"]``, when present (:func:`augment_batch`), is the network input; otherwise the raw
+    frames (or the enhanced ones with ``enh_fp``).
+    """
+    net_in = batch["net"] if "net" in batch else (batch["enh"] if cfg.enh_fp else batch["raw"])
     img = batch["enh"] if cfg.enh_bp else batch["raw"]
     K = batch["K"]
     target = img[:, 1]
@@ -201,7 +261,8 @@ def _save(path: Path, obj: dict) -> None:
 
 
 def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False,
-          progress: bool = True, time_limit_s: float | None = None, log=None) -> dict:
+          progress: bool = True, time_limit_s: float | None = None, log=None,
+          hook=None, hook_every: int = 0) -> dict:
     """Train DepthNet and PoseNet jointly with Adam (seed 001 Sec. 4.2).
 
     Parameters
@@ -216,6 +277,12 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
         ``steps``).
     time_limit_s : float, optional
         Stop early (after saving) when this much wall time has passed.
+    log : callable, optional
+        Called with the dict of loss terms after every step.
+    hook, hook_every : callable, int
+        ``hook(step, depth_fn)`` every ``hook_every`` steps with the current DepthNet wrapped as
+        :class:`uwdepth.refine.ssl.SSLDepth` (eval mode; training resumes afterwards), e.g. to
+        score held-out frames during training. Its time counts against ``time_limit_s``.
 
     Returns
     -------
@@ -261,8 +328,13 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
     last = {}
     logf = open(out_dir / "log.jsonl", "a" if resume else "w")
     try:
+        gen = torch.Generator()
         while step < cfg.steps:
+            for g in optimizer.param_groups:
+                g["lr"] = lr_at(cfg, step)
             batch = triplets.batch(_batch_indices(len(triplets), step, cfg.batch_size, cfg.seed))
+            if cfg.augment:  # seeded per step, so that --resume continues the same augmentation
+                batch = augment_batch(batch, cfg, gen.manual_seed(cfg.seed * 1_000_003 + step))
             terms = compute_losses(depth_net, pose_net, batch, cfg)
             if not torch.isfinite(terms.total):
                 raise RuntimeError(f"non-finite loss at step {step}")
@@ -281,6 +353,11 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
                 bar.set_postfix(loss=f"{last['loss']:.4f}")
             if log is not None:
                 log(last)
+            if hook is not None and hook_every > 0 and step % hook_every == 0:
+                from . import SSLDepth
+
+                hook(step, SSLDepth(depth_net, cfg))
+                depth_net.train()
             stop = time_limit_s is not None and time.time() - t0 > time_limit_s
             if step % cfg.save_every == 0 or step == cfg.steps or stop:
                 _save(ckpt_path, checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=True))
