@@ -115,3 +115,11 @@ def test_shape_errors():
         G.backproject(torch.ones(1, 1, 4, 4), torch.eye(4)[None])
     with pytest.raises(ValueError, match="axis_angle"):
         G.axis_angle_to_matrix(torch.zeros(3))
+
+
+def test_invert_pose_matches_matrix_inverse():
+    aa = torch.tensor([[0.1, -0.2, 0.05], [0.0, 0.3, 0.0]])
+    T = G.pose_to_matrix(aa, torch.tensor([[0.3, -0.1, 1.2], [0.0, 0.0, -0.5]]))
+    inv = G.invert_pose(T)
+    assert torch.allclose(inv, torch.linalg.inv(T), atol=1e-6)
+    assert torch.allclose(inv @ T, torch.eye(4).expand(2, 4, 4), atol=1e-6)

@@ -10,8 +10,8 @@ import ssl_scene as sc
 from uwdepth.refine.ssl import is_ssl_checkpoint, load_depthnet
 from uwdepth.refine.ssl.data import Sequence, TripletSet
 from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig, PoseNetConfig
-from uwdepth.refine.ssl.geometry import rigid_correspondence, sample
-from uwdepth.refine.ssl.train import (TrainConfig, augment_batch, build_models, compute_losses, lr_at,
+from uwdepth.refine.ssl.geometry import pose_to_matrix, rigid_correspondence, sample
+from uwdepth.refine.ssl.train import (TrainConfig, augment_batch, build_models, compute_losses, lr_at, predict_poses,
                                       mean_loss, train)
 from uwprior.errors import InputError
 
@@ -134,3 +134,17 @@ def test_flip_augmentation_keeps_view_synthesis_exact():
     # the network input is jittered, the loss images are not
     assert not torch.allclose(aug["net"], aug["raw"])
     assert torch.equal(aug["raw"][~flipped], batch["raw"][~flipped])
+
+
+def test_posenet_sees_frames_in_temporal_order():
+    """Monodepth2's convention: T_{t->prev} is the inverse of PoseNet(prev, target)."""
+    cfg = _cfg()
+    _, p = build_models(cfg)
+    p.eval()
+    frames = torch.rand(2, 3, 3, H, W)
+    with torch.no_grad():
+        T_prev, T_next = predict_poses(p, frames)
+        fwd = pose_to_matrix(*p(frames[:, 0], frames[:, 1]))
+        nxt = pose_to_matrix(*p(frames[:, 1], frames[:, 2]))
+    assert torch.allclose(T_prev @ fwd, torch.eye(4).expand(2, 4, 4), atol=1e-5)
+    assert torch.allclose(T_next, nxt)

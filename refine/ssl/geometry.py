@@ -176,6 +176,18 @@ def pose_to_matrix(axis_angle: torch.Tensor, translation: torch.Tensor) -> torch
     return T
 
 
+def invert_pose(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of rigid transforms (B, 4, 4): ``[R t; 0 1]^-1 = [R^T -R^T t; 0 1]``."""
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"T: expected (B, 4, 4), got {tuple(T.shape)}")
+    Rt = T[:, :3, :3].transpose(1, 2)
+    out = torch.zeros_like(T)
+    out[:, :3, :3] = Rt
+    out[:, :3, 3:] = -Rt @ T[:, :3, 3:]
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def scale_intrinsics(K, *, from_size: tuple[int, int], to_size: tuple[int, int]):
     """Rescale a 3x3 intrinsics matrix (numpy or torch) for an image resized from (H0, W0) to (H, W).
 

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from uwprior.errors import InputError
 
-from .geometry import pose_to_matrix, rigid_correspondence, sample
+from .geometry import invert_pose, pose_to_matrix, rigid_correspondence, sample
 from .losses import (ALPHA, consistency, masked_mean, min_reprojection, photometric_error,
                      smoothness, sobel_gradient)
 from .nets import DepthNet, ModelConfig, PoseNet, disp_to_depth
@@ -113,13 +113,19 @@ class LossTerms:
 
 
 def predict_poses(pose_net: PoseNet, frames: torch.Tensor) -> list[torch.Tensor]:
-    """T_{t->s} (B, 4, 4) for s = previous, next; ``frames`` (B, 3, 3, H, W) = (prev, target, next)."""
-    target = frames[:, 1]
-    out = []
-    for j in (0, 2):
-        aa, tr = pose_net(target, frames[:, j])
-        out.append(pose_to_matrix(aa, tr))
-    return out
+    """T_{t->s} (B, 4, 4) for s = previous, next; ``frames`` (B, 3, 3, H, W) = (prev, target, next).
+
+    PoseNet always sees its two frames in temporal order (earlier, later), as in Monodepth2:
+    T_{t->next} = PoseNet(target, next) and T_{t->prev} = PoseNet(prev, target)^-1. Asked for
+    (target, prev) instead, a PoseNet trained from scratch on forward-moving video learns one
+    forward motion for both sources (measured: translation cosine -0.9 to the truth for the
+    previous frame), which leaves only one source usable.
+    """
+    prev, target, nxt = frames[:, 0], frames[:, 1], frames[:, 2]
+    aa, tr = pose_net(prev, target)
+    T_prev = invert_pose(pose_to_matrix(aa, tr))
+    aa, tr = pose_net(target, nxt)
+    return [T_prev, pose_to_matrix(aa, tr)]
 
 
 def lr_at(cfg: TrainConfig, step: int) -> float:
