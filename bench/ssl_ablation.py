@@ -104,7 +104,7 @@ def prior_scores(test) -> dict:
 
 def _label(name: str, r: dict) -> str:
     if name.endswith("_long"):
-        return f"{LABELS[name[:-5]].split()[0]} trained longer ({r['steps']} steps)"
+        return f"{LABELS[name[:-5]].split()[0]}, trained {r['train_seconds'] / 60:.0f} min ({r['steps']} steps)"
     return LABELS[name]
 
 
@@ -126,22 +126,29 @@ def table(results: dict, priors: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True)
-    p.add_argument("--steps", type=int, default=700)
+    p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr-schedule", default="step", choices=("constant", "step", "cosine"))
+    p.add_argument("--no-augment", action="store_true", help="no flips / colour jitter")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--size", default="96x128", help="training size HxW (data are rendered at 128x160)")
     p.add_argument("--scales", type=int, default=1, help="disparity scales in the loss (Monodepth2: 4)")
     p.add_argument("--init-depth", type=float, default=3.0)
     p.add_argument("--train-seqs", type=int, default=10)
     p.add_argument("--train-frames", type=int, default=30)
-    p.add_argument("--test-seqs", type=int, default=4)
-    p.add_argument("--test-frames", type=int, default=8)
-    p.add_argument("--extend-minutes", type=float, default=0.0,
-                   help="after the table, resume --extend-config until its total training time "
-                        "reaches this many minutes, and score it again")
-    p.add_argument("--extend-config", default="gradient", choices=tuple(CONFIGS))
+    p.add_argument("--speed", type=float, default=0.45,
+                   help="camera travel between training frames, m (test frames: 0.15)")
+    p.add_argument("--test-seqs", type=int, default=8)
+    p.add_argument("--test-frames", type=int, default=6)
+    p.add_argument("--eval-every", type=int, default=250,
+                   help="score the held-out frames every N steps (the trajectory goes into results.json)")
+    p.add_argument("--long-minutes", type=float, default=0.0,
+                   help="after the table, train --long-config afresh for this many minutes on "
+                        "--long-threads threads (steps sized from its table run) and score it")
+    p.add_argument("--long-config", default="gradient", choices=tuple(CONFIGS))
+    p.add_argument("--long-threads", type=int, default=2)
     p.add_argument("--reuse", action="store_true",
-                   help="take the table and priors from --out/results.json and only run the extension")
+                   help="take the table and priors from --out/results.json and only run the long model")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--configs", default=",".join(CONFIGS))
     p.add_argument("--threads", type=int, default=1)
@@ -158,7 +165,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     render_size = (128, 160)
-    train_data = render(range(args.train_seqs), args.train_frames, render_size)
+    train_data = render(range(args.train_seqs), args.train_frames, render_size, speed_m=args.speed)
     test = render(range(1000, 1000 + args.test_seqs), args.test_frames, render_size)
     seqs = [Sequence(n, f, K) for n, f, K, _ in train_data]
     triplets = TripletSet(seqs, (h, w))
@@ -168,8 +175,6 @@ def main(argv=None) -> int:
     if args.reuse:
         old = json.loads((out / "results.json").read_text())
         results, priors = old["results"], old["priors"]
-        if "full_long" in results:  # key of the first version of this script
-            results["gradient_long"] = results.pop("full_long")
     else:
         priors = prior_scores(test)
         results = {}
@@ -177,44 +182,47 @@ def main(argv=None) -> int:
     def _config(name, steps):
         model = ModelConfig(depth=DepthNetConfig(scales=args.scales, init_depth=args.init_depth))
         return TrainConfig(height=h, width=w, steps=steps, lr=args.lr, batch_size=args.batch_size,
-                           seed=args.seed, save_every=200, model=model, **CONFIGS[name])
+                           seed=args.seed, save_every=500, model=model, lr_schedule=args.lr_schedule,
+                           augment=not args.no_augment, **CONFIGS[name])
+
+    def _run(key, cfg, time_limit_s=None):
+        traj = []
+        t = time.time()
+
+        def hook(step, fn):
+            r = score(fn, test)
+            traj.append({"step": step, "seconds": round(time.time() - t, 1), "pearson": r["pearson"],
+                         "abs_rel": r["abs_rel"]})
+            print(f"  {key} step {step}: rho {r['pearson']:.3f} abs_rel {r['abs_rel']:.3f}", flush=True)
+
+        res = train(triplets, cfg, out / key, progress=False, hook=hook, hook_every=args.eval_every,
+                    time_limit_s=time_limit_s)
+        secs = time.time() - t
+        results[key] = score(load_depthnet(out / key / "model.pt"), test) | {
+            "train_seconds": secs, "steps": res["step"], "trajectory": traj}
+        print(f"{key}: rho {results[key]['pearson']:.3f} abs_rel {results[key]['abs_rel']:.3f} "
+              f"({res['step']} steps, {secs:.0f} s incl. scoring)", flush=True)
+        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
+        (out / "results.json").write_text(json.dumps(doc, indent=1))
 
     for name in [] if args.reuse else args.configs.split(","):
-        cfg = _config(name, args.steps)
-        t = time.time()
-        train(triplets, cfg, out / name, progress=False)
-        secs = time.time() - t
-        results[name] = score(load_depthnet(out / name / "model.pt"), test) | {"train_seconds": secs}
-        print(f"{name}: rho {results[name]['pearson']:.3f} abs_rel {results[name]['abs_rel']:.3f} "
-              f"({secs:.0f} s)", flush=True)
-        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
-        (out / "results.json").write_text(json.dumps(doc, indent=1))
-    ext = args.extend_config
-    if args.extend_minutes > 0 and ext in results:
-        # Resume in chunks of --steps and score after each, to show the held-out trajectory; the
-        # reported model is the last one (at the time limit), not the best on the held-out set.
-        spent = results[ext]["train_seconds"]
-        budget = 60.0 * args.extend_minutes
-        step = int(results[ext].get("steps", args.steps))
-        trajectory = [{"step": step, "seconds": spent, "pearson": results[ext]["pearson"],
-                       "abs_rel": results[ext]["abs_rel"]}]
-        while spent < budget:
-            t = time.time()
-            res = train(triplets, _config(ext, step + args.steps), out / ext, progress=False,
-                        resume=True, time_limit_s=budget - spent)
-            spent += time.time() - t
-            step = res["step"]
-            r = score(load_depthnet(out / ext / "model.pt"), test)
-            trajectory.append({"step": step, "seconds": spent, "pearson": r["pearson"], "abs_rel": r["abs_rel"]})
-            print(f"{ext} extended: step {step}, {spent:.0f} s, rho {r['pearson']:.3f} abs_rel {r['abs_rel']:.3f}",
-                  flush=True)
-        results[f"{ext}_long"] = r | {"train_seconds": spent, "steps": step, "trajectory": trajectory}
-        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
-        (out / "results.json").write_text(json.dumps(doc, indent=1))
+        _run(name, _config(name, args.steps))
+    ext = args.long_config
+    if args.long_minutes > 0:
+        # A fresh run, its step budget sized so that the lr schedule ends at the time limit; the
+        # reported model is the last one (not the best on the held-out set).
+        torch.set_num_threads(args.long_threads)
+        per_step = results[ext]["train_seconds"] / max(1, results[ext]["steps"])
+        per_step *= args.threads / args.long_threads * 0.8 if args.long_threads > args.threads else 1.0
+        steps = int(60.0 * args.long_minutes / per_step)
+        print(f"long run: {ext}, {steps} steps planned, {args.long_threads} threads, "
+              f"limit {args.long_minutes} min", flush=True)
+        _run(f"{ext}_long", _config(ext, steps), time_limit_s=60.0 * args.long_minutes)
     md = table(results, priors)
     (out / "results.md").write_text(
-        f"steps {args.steps}, batch {args.batch_size}, lr {args.lr}, {h}x{w}, {args.threads} thread(s); "
-        f"train seeds 0..{args.train_seqs - 1} x {args.train_frames} frames, held-out seeds "
+        f"steps {args.steps}, batch {args.batch_size}, lr {args.lr} ({args.lr_schedule}), "
+        f"augment {not args.no_augment}, {h}x{w}, {args.threads} thread(s); train seeds "
+        f"0..{args.train_seqs - 1} x {args.train_frames} frames at {args.speed} m/frame, held-out seeds "
         f"1000..{999 + args.test_seqs} x {args.test_frames} frames; metrics after median scaling, "
         f"rho before alignment\n\n{md}\n")
     print(md)

@@ -36,6 +36,10 @@ def add_arguments(p) -> None:
     p.add_argument("--steps", type=int, default=2000, help="optimiser steps (default 2000)")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
+    p.add_argument("--lr-schedule", choices=("constant", "step", "cosine"), default="step",
+                   help="step: x0.1 for the last quarter of --steps (Monodepth2, default); cosine: to lr/100")
+    p.add_argument("--no-augment", action="store_true",
+                   help="no random flips and brightness/contrast/saturation jitter (default: on)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
                    help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")
@@ -43,6 +47,9 @@ def add_arguments(p) -> None:
                    help="disparity scales in the loss (Monodepth2 / paper: 4; 1 is ~2x faster on a CPU)")
     p.add_argument("--init-depth", type=float, default=None,
                    help="initial depth the untrained DepthNet predicts (default: sigmoid 0.5, Monodepth2)")
+    p.add_argument("--init-encoder", metavar="WEIGHTS", default=None,
+                   help="start DepthNet's encoder from a supervised refine model: shipped:rgb, shipped:fused "
+                        "or a path (then the run is not video-only: that encoder saw synthetic depth)")
     p.add_argument("--enh-fp", action="store_true", help="also feed CLAHE-enhanced frames to the networks (ablation)")
     p.add_argument("--no-enh-bp", action="store_true", help="compute the loss on raw frames instead of CLAHE-enhanced")
     p.add_argument("--no-consistency", action="store_true", help="drop the depth/flow consistency term and mask M")
@@ -79,19 +86,25 @@ def run(args) -> int:
 
     from uwdepth.refine.ssl.data import TripletSet, load_sequences
     from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig, PoseNetConfig
-    from uwdepth.refine.ssl.train import TrainConfig, train
+    from uwdepth.refine.ssl.train import TrainConfig, refine_encoder_width, train
 
     torch.set_num_threads(args.threads)
     h, w = args.size
     try:
-        depth_cfg = DepthNetConfig(encoder=args.encoder, scales=args.scales, init_depth=args.init_depth)
+        width = 1.0 if args.init_encoder is None else refine_encoder_width(args.init_encoder)
+        if args.init_encoder is not None and args.encoder != "mnv4":
+            raise InputError("--init-encoder needs --encoder mnv4")
+        depth_cfg = DepthNetConfig(encoder=args.encoder, width=width, scales=args.scales,
+                                   init_depth=args.init_depth)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     model = ModelConfig(depth=depth_cfg, pose=PoseNetConfig(encoder=args.encoder))
     cfg = TrainConfig(height=h, width=w, batch_size=args.batch_size, steps=args.steps, lr=args.lr,
                       seed=args.seed, stride=args.stride, enh_bp=not args.no_enh_bp, enh_fp=args.enh_fp,
                       consistency=not args.no_consistency, gradient=not args.no_gradient,
-                      flow_method=args.flow, save_every=args.save_every, model=model)
+                      flow_method=args.flow, save_every=args.save_every, model=model,
+                      lr_schedule=args.lr_schedule, augment=not args.no_augment,
+                      init_encoder=args.init_encoder)
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames)
     triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,

@@ -148,3 +148,19 @@ def test_posenet_sees_frames_in_temporal_order():
         nxt = pose_to_matrix(*p(frames[:, 1], frames[:, 2]))
     assert torch.allclose(T_prev @ fwd, torch.eye(4).expand(2, 4, 4), atol=1e-5)
     assert torch.allclose(T_next, nxt)
+
+
+def test_init_encoder_from_shipped_refine_weights():
+    from uwdepth.refine.model import WEIGHTS_DIR
+
+    if not (WEIGHTS_DIR / "rgb.pt").is_file():
+        pytest.skip("no shipped rgb weights")
+    state = torch.load(WEIGHTS_DIR / "rgb.pt", weights_only=False)["state_dict"]
+    cfg = _cfg(init_encoder="shipped:rgb", model=ModelConfig(depth=DepthNetConfig(width=0.75)))
+    d, _ = build_models(cfg)
+    for k, v in d.encoder.state_dict().items():
+        assert torch.equal(v, state["rgb_encoder." + k].float()), k
+    with pytest.raises(InputError, match="x0.75"):
+        build_models(_cfg(init_encoder="shipped:rgb"))
+    with pytest.raises(InputError, match="no such refine checkpoint"):
+        build_models(_cfg(init_encoder="shipped:nothing"))

@@ -49,6 +49,12 @@ class TrainConfig:
     brightness/contrast/saturation jitter (+-0.2, same for the three frames) on the *network input
     only*; hue is not jittered, because the hue of water carries depth (the loss sees the
     unjittered images).
+
+    ``init_encoder`` starts DepthNet's encoder from the RGB encoder of a supervised
+    :mod:`uwdepth.refine` checkpoint (a path, or ``"shipped:rgb"`` / ``"shipped:fused"`` for
+    ``refine/weights``) instead of random weights: the analogue of the paper's ImageNet
+    initialisation, but one trained *with ground-truth depth* on synthetic data, so such a run is
+    no longer video-only (say so when reporting it). The DepthNet width must match that encoder's.
     """
 
     height: int = 128
@@ -75,6 +81,7 @@ class TrainConfig:
     save_every: int = 200
     lr_schedule: str = "constant"
     augment: bool = False
+    init_encoder: str | None = None
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self):
@@ -227,7 +234,43 @@ def compute_losses(depth_net: DepthNet, pose_net: PoseNet, batch: dict, cfg: Tra
 
 def build_models(cfg: TrainConfig) -> tuple[DepthNet, PoseNet]:
     torch.manual_seed(cfg.seed)
-    return DepthNet(cfg.model.depth), PoseNet(cfg.model.pose)
+    depth_net, pose_net = DepthNet(cfg.model.depth), PoseNet(cfg.model.pose)
+    if cfg.init_encoder:
+        load_refine_encoder(depth_net, cfg.init_encoder)
+    return depth_net, pose_net
+
+
+def _refine_checkpoint(source: str) -> tuple[Path, dict, float]:
+    """(path, state dict of the RGB encoder, its width) of a refine checkpoint or ``shipped:NAME``."""
+    from ..model import WEIGHTS_DIR
+
+    path = WEIGHTS_DIR / f"{source[8:]}.pt" if source.startswith("shipped:") else Path(source)
+    if not path.is_file():
+        raise InputError(f"{path}: no such refine checkpoint (init_encoder {source!r})")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        state = ck["state_dict"]
+        width = float(ck["config"]["rgb_width"])
+    except Exception as exc:  # missing keys or an unreadable file
+        raise InputError(f"{path}: not a refine checkpoint with an RGB encoder ({type(exc).__name__})") from None
+    enc = {k[len("rgb_encoder."):]: v.float() for k, v in state.items() if k.startswith("rgb_encoder.")}
+    if not enc:
+        raise InputError(f"{path}: this refine variant has no RGB encoder")
+    return path, enc, width
+
+
+def refine_encoder_width(source: str) -> float:
+    """Width multiplier of the RGB encoder in a refine checkpoint (for ``DepthNetConfig.width``)."""
+    return _refine_checkpoint(source)[2]
+
+
+def load_refine_encoder(depth_net: DepthNet, source: str) -> None:
+    """Copy the RGB encoder of a refine checkpoint into ``depth_net.encoder`` (see ``TrainConfig.init_encoder``)."""
+    path, enc, width = _refine_checkpoint(source)
+    mc = depth_net.config
+    if mc.encoder != "mnv4" or abs(mc.width - width) > 1e-9:
+        raise InputError(f"{path}: its RGB encoder is mnv4 x{width}; DepthNet is {mc.encoder} x{mc.width}")
+    depth_net.encoder.load_state_dict(enc)
 
 
 def _batch_indices(n: int, step: int, batch_size: int, seed: int) -> np.ndarray:
