@@ -102,18 +102,31 @@ def prior_scores(test) -> dict:
     return out
 
 
+def supervised_scores(test) -> dict:
+    """The shipped supervised refine models on the same frames (trained with synthetic ground truth)."""
+    from uwdepth.refine.methods import evaluation_methods
+
+    methods = evaluation_methods()
+    return {n: score(lambda x, f=methods[n]: f(x)[0], test) for n in ("rgb", "fused", "prior") if n in methods}
+
+
 def _label(name: str, r: dict) -> str:
+    if name.endswith("_init"):
+        return f"{LABELS[name[:-5]].split()[0]} with DepthNet's encoder from the supervised `rgb` model (not video-only)"
     if name.endswith("_long"):
         return f"{LABELS[name[:-5]].split()[0]}, trained {r['train_seconds'] / 60:.0f} min ({r['steps']} steps)"
     return LABELS[name]
 
 
-def table(results: dict, priors: dict) -> str:
+def table(results: dict, priors: dict, supervised: dict | None = None) -> str:
     head = "| method | rho | SI-MSE | abs_rel | sq_rel | rmse | rmse_log | d<1.25 | d<1.25^2 | d<1.25^3 | train s |"
     lines = [head, "|" + "---|" * 11]
     for name, r in results.items():
         lines.append(f"| {_label(name, r)} | " + " | ".join(f"{r[c]:.3f}" for c in COLUMNS)
                      + f" | {r['train_seconds']:.0f} |")
+    for name, r in (supervised or {}).items():
+        lines.append(f"| supervised refine `{name}` (synthetic ground truth, reference) | "
+                     + " | ".join(f"{r[c]:.3f}" for c in COLUMNS) + " | - |")
     for name, r in priors.items():
         if "error" in r:
             lines.append(f"| prior {name} | failed: {r['error']} |")
@@ -126,17 +139,20 @@ def table(results: dict, priors: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True)
-    p.add_argument("--steps", type=int, default=1500)
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--lambda-s", type=float, default=1e-3,
+                   help="smoothness weight (Monodepth2's 1e-3; the paper gives 1e-4)")
+    p.add_argument("--init-encoder", default=None, help="e.g. shipped:rgb (then not video-only)")
     p.add_argument("--lr-schedule", default="step", choices=("constant", "step", "cosine"))
     p.add_argument("--no-augment", action="store_true", help="no flips / colour jitter")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--size", default="96x128", help="training size HxW (data are rendered at 128x160)")
-    p.add_argument("--scales", type=int, default=1, help="disparity scales in the loss (Monodepth2: 4)")
+    p.add_argument("--scales", type=int, default=4, help="disparity scales in the loss (Monodepth2: 4)")
     p.add_argument("--init-depth", type=float, default=3.0)
     p.add_argument("--train-seqs", type=int, default=10)
     p.add_argument("--train-frames", type=int, default=30)
-    p.add_argument("--speed", type=float, default=0.45,
+    p.add_argument("--speed", type=float, default=0.15,
                    help="camera travel between training frames, m (test frames: 0.15)")
     p.add_argument("--test-seqs", type=int, default=8)
     p.add_argument("--test-frames", type=int, default=6)
@@ -149,6 +165,9 @@ def main(argv=None) -> int:
     p.add_argument("--long-threads", type=int, default=2)
     p.add_argument("--reuse", action="store_true",
                    help="take the table and priors from --out/results.json and only run the long model")
+    p.add_argument("--merge", default="",
+                   help="with --reuse: comma-separated run folders whose results.json rows join the table "
+                        "(to train the rows in parallel processes with --configs subsets)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--configs", default=",".join(CONFIGS))
     p.add_argument("--threads", type=int, default=1)
@@ -157,7 +176,7 @@ def main(argv=None) -> int:
     from uwdepth.refine.ssl import load_depthnet
     from uwdepth.refine.ssl.data import Sequence, TripletSet
     from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig
-    from uwdepth.refine.ssl.train import TrainConfig, train
+    from uwdepth.refine.ssl.train import TrainConfig, refine_encoder_width, train
 
     torch.set_num_threads(args.threads)
     h, w = (int(v) for v in args.size.split("x"))
@@ -173,17 +192,27 @@ def main(argv=None) -> int:
     print(f"data: {args.train_seqs} train sequences x {args.train_frames} frames ({len(triplets)} triplets), "
           f"{args.test_seqs} held-out x {args.test_frames} frames, {h}x{w}; render + flow {prep:.0f} s", flush=True)
     if args.reuse:
-        old = json.loads((out / "results.json").read_text())
-        results, priors = old["results"], old["priors"]
+        old = json.loads((out / "results.json").read_text()) if (out / "results.json").is_file() else {}
+        results, priors, supervised = old.get("results", {}), old.get("priors"), old.get("supervised")
+        for other in filter(None, args.merge.split(",")):
+            more = json.loads((Path(other) / "results.json").read_text())
+            results.update(more["results"])
+            priors = priors or more["priors"]
+            supervised = supervised or more.get("supervised")
+        order = [f"{c}{x}" for x in ("", "_init", "_long") for c in CONFIGS]
+        results = {k: results[k] for k in order if k in results}
     else:
         priors = prior_scores(test)
+        supervised = supervised_scores(test)
         results = {}
 
     def _config(name, steps):
-        model = ModelConfig(depth=DepthNetConfig(scales=args.scales, init_depth=args.init_depth))
+        width = 1.0 if args.init_encoder is None else refine_encoder_width(args.init_encoder)
+        model = ModelConfig(depth=DepthNetConfig(scales=args.scales, init_depth=args.init_depth, width=width))
         return TrainConfig(height=h, width=w, steps=steps, lr=args.lr, batch_size=args.batch_size,
                            seed=args.seed, save_every=500, model=model, lr_schedule=args.lr_schedule,
-                           augment=not args.no_augment, **CONFIGS[name])
+                           augment=not args.no_augment, lambda_s=args.lambda_s,
+                           init_encoder=args.init_encoder, **CONFIGS[name])
 
     def _run(key, cfg, time_limit_s=None):
         traj = []
@@ -202,25 +231,30 @@ def main(argv=None) -> int:
             "train_seconds": secs, "steps": res["step"], "trajectory": traj}
         print(f"{key}: rho {results[key]['pearson']:.3f} abs_rel {results[key]['abs_rel']:.3f} "
               f"({res['step']} steps, {secs:.0f} s incl. scoring)", flush=True)
-        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors}
+        doc = {"args": vars(args), "waters": WATERS, "effects": EFFECTS, "results": results, "priors": priors,
+               "supervised": supervised}
         (out / "results.json").write_text(json.dumps(doc, indent=1))
 
+    suffix = "_init" if args.init_encoder else ""
     for name in [] if args.reuse else args.configs.split(","):
-        _run(name, _config(name, args.steps))
+        _run(name + suffix, _config(name, args.steps))
     ext = args.long_config
     if args.long_minutes > 0:
         # A fresh run, its step budget sized so that the lr schedule ends at the time limit; the
         # reported model is the last one (not the best on the held-out set).
         torch.set_num_threads(args.long_threads)
-        per_step = results[ext]["train_seconds"] / max(1, results[ext]["steps"])
-        per_step *= args.threads / args.long_threads * 0.8 if args.long_threads > args.threads else 1.0
+        # time 30 steps on --long-threads threads (a throwaway run) to size the step budget
+        t = time.time()
+        train(triplets, _config(ext, 30), out / f"{ext}_timing", progress=False)
+        per_step = (time.time() - t) / 30 * 1.03  # + scoring every --eval-every steps
         steps = int(60.0 * args.long_minutes / per_step)
         print(f"long run: {ext}, {steps} steps planned, {args.long_threads} threads, "
               f"limit {args.long_minutes} min", flush=True)
         _run(f"{ext}_long", _config(ext, steps), time_limit_s=60.0 * args.long_minutes)
-    md = table(results, priors)
+    md = table(results, priors, supervised)
     (out / "results.md").write_text(
         f"steps {args.steps}, batch {args.batch_size}, lr {args.lr} ({args.lr_schedule}), "
+        f"lambda_s {args.lambda_s}, {args.scales} scale(s), init {args.init_encoder or 'random'}, "
         f"augment {not args.no_augment}, {h}x{w}, {args.threads} thread(s); train seeds "
         f"0..{args.train_seqs - 1} x {args.train_frames} frames at {args.speed} m/frame, held-out seeds "
         f"1000..{999 + args.test_seqs} x {args.test_frames} frames; metrics after median scaling, "

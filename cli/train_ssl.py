@@ -40,6 +40,8 @@ def add_arguments(p) -> None:
                    help="step: x0.1 for the last quarter of --steps (Monodepth2, default); cosine: to lr/100")
     p.add_argument("--no-augment", action="store_true",
                    help="no random flips and brightness/contrast/saturation jitter (default: on)")
+    p.add_argument("--lambda-s", type=float, default=1e-4,
+                   help="edge-aware smoothness weight (paper 1e-4; Monodepth2 1e-3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
                    help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")
@@ -104,7 +106,7 @@ def run(args) -> int:
                       consistency=not args.no_consistency, gradient=not args.no_gradient,
                       flow_method=args.flow, save_every=args.save_every, model=model,
                       lr_schedule=args.lr_schedule, augment=not args.no_augment,
-                      init_encoder=args.init_encoder)
+                      init_encoder=args.init_encoder, lambda_s=args.lambda_s)
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames)
     triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
