@@ -40,8 +40,9 @@ def add_arguments(p) -> None:
                    help="step: x0.1 for the last quarter of --steps (Monodepth2, default); cosine: to lr/100")
     p.add_argument("--no-augment", action="store_true",
                    help="no random flips and brightness/contrast/saturation jitter (default: on)")
-    p.add_argument("--lambda-s", type=float, default=1e-4,
-                   help="edge-aware smoothness weight (paper 1e-4; Monodepth2 1e-3)")
+    p.add_argument("--lambda-s", type=float, default=1e-3,
+                   help="edge-aware smoothness weight (default Monodepth2's 1e-3, what bench/ssl_ablation.py "
+                        "measured; the paper gives 1e-4)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
                    help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")

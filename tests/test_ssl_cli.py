@@ -35,6 +35,8 @@ def test_train_ssl_runs_and_refuses_to_overwrite(frames_dir, tmp_path, capsys):
     assert (out / "model.pt").is_file() and (out / "checkpoint.pt").is_file()
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["height"] == 64 and cfg["enh_bp"] and not cfg["enh_fp"]
+    assert cfg["lr_schedule"] == "step" and cfg["augment"] and cfg["lambda_s"] == 1e-3
+    assert cfg["init_encoder"] is None and cfg["model"]["depth"]["scales"] == 4
     assert len((out / "log.jsonl").read_text().splitlines()) == 1
     capsys.readouterr()
     err = _one_line_error(capsys, main(args))
@@ -66,3 +68,15 @@ def test_bad_size(frames_dir, tmp_path, capsys):
     err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", intr,
                                         "--out", str(tmp_path / "r"), "--size", "60x96"]))
     assert "multiples of 32" in err
+
+
+def test_train_ssl_init_encoder(frames_dir, tmp_path, capsys):
+    folder, intr = frames_dir
+    base = ["train-ssl", "--frames", str(folder), "--intrinsics", intr, "--size", "64x96", "--steps", "1",
+            "--batch-size", "1", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "r"), "--init-encoder", "shipped:rgb"]) == 0
+    cfg = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert cfg["init_encoder"] == "shipped:rgb" and cfg["model"]["depth"]["width"] == 0.75
+    capsys.readouterr()
+    err = _one_line_error(capsys, main(base + ["--out", str(tmp_path / "s"), "--init-encoder", str(tmp_path / "no.pt")]))
+    assert "no such refine checkpoint" in err
