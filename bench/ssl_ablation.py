@@ -74,8 +74,9 @@ def score(depth_fn, test) -> dict:
     from uwprior.errors import InputError
     from uwprior.metrics import evaluate_depth
 
-    rows, n_lstsq = [], 0
-    for _, frames, _, depths in test:
+    rows, n_lstsq, per_seq = [], 0, {}
+    for name, frames, _, depths in test:
+        start = len(rows)
         for rgb, gt in zip(frames, depths):
             pred = depth_fn(rgb)
             try:
@@ -83,8 +84,9 @@ def score(depth_fn, test) -> dict:
             except InputError:
                 rows.append(evaluate_depth(pred, gt, align="lstsq"))
                 n_lstsq += 1
-    return {k: float(np.mean([r[k] for r in rows])) for k in COLUMNS} | {"n_images": len(rows),
-                                                                          "n_lstsq": n_lstsq}
+        per_seq[name] = float(np.mean([r["pearson"] for r in rows[start:]]))
+    return {k: float(np.mean([r[k] for r in rows])) for k in COLUMNS} | {
+        "n_images": len(rows), "n_lstsq": n_lstsq, "pearson_per_sequence": per_seq}
 
 
 def prior_scores(test) -> dict:
