@@ -55,10 +55,13 @@ def test_a_few_steps_reduce_the_loss(triplets, tmp_path):
     assert after < 0.9 * before, (before, after)
 
 
-def test_resume_equals_uninterrupted_run(triplets, tmp_path):
-    train(triplets, _cfg(steps=4), tmp_path / "straight", progress=False)
-    train(triplets, _cfg(steps=2), tmp_path / "split", progress=False)
-    train(triplets, _cfg(steps=4), tmp_path / "split", progress=False, resume=True)
+@pytest.mark.parametrize("extra", [{}, {"augment": True, "lr_schedule": "cosine"}])
+def test_resume_equals_uninterrupted_run(triplets, tmp_path, extra):
+    # the lr schedule depends on the total steps, so the split run names them from the start
+    train(triplets, _cfg(steps=4, **extra), tmp_path / "straight", progress=False)
+    train(triplets, _cfg(steps=4, **extra), tmp_path / "split", progress=False, time_limit_s=0.0)
+    assert torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=False)["step"] == 1
+    train(triplets, _cfg(steps=4, **extra), tmp_path / "split", progress=False, resume=True)
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=False)
     assert a["step"] == b["step"] == 4
