@@ -145,6 +145,10 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--lambda-s", type=float, default=1e-3,
                    help="smoothness weight (Monodepth2's 1e-3; the paper gives 1e-4)")
+    p.add_argument("--lambda-c", type=float, default=8e-3,
+                   help="depth/flow consistency weight (the paper's 8e-3)")
+    p.add_argument("--precise-bn", type=int, default=256,
+                   help="training frames the saved/scored DepthNet's BatchNorm statistics are recomputed over (0: off)")
     p.add_argument("--init-encoder", default=None, help="e.g. shipped:rgb (then not video-only)")
     p.add_argument("--lr-schedule", default="step", choices=("constant", "step", "cosine"))
     p.add_argument("--no-augment", action="store_true", help="no flips / colour jitter")
@@ -213,8 +217,8 @@ def main(argv=None) -> int:
         model = ModelConfig(depth=DepthNetConfig(scales=args.scales, init_depth=args.init_depth, width=width))
         return TrainConfig(height=h, width=w, steps=steps, lr=args.lr, batch_size=args.batch_size,
                            seed=args.seed, save_every=500, model=model, lr_schedule=args.lr_schedule,
-                           augment=not args.no_augment, lambda_s=args.lambda_s,
-                           init_encoder=args.init_encoder, **CONFIGS[name])
+                           augment=not args.no_augment, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
+                           init_encoder=args.init_encoder, precise_bn=args.precise_bn, **CONFIGS[name])
 
     def _run(key, cfg, time_limit_s=None):
         traj = []
@@ -256,7 +260,7 @@ def main(argv=None) -> int:
     md = table(results, priors, supervised)
     (out / "results.md").write_text(
         f"steps {args.steps}, batch {args.batch_size}, lr {args.lr} ({args.lr_schedule}), "
-        f"lambda_s {args.lambda_s}, {args.scales} scale(s), init {args.init_encoder or 'random'}, "
+        f"lambda_s {args.lambda_s}, lambda_c {args.lambda_c}, precise BN {args.precise_bn}, {args.scales} scale(s), init {args.init_encoder or 'random'}, "
         f"augment {not args.no_augment}, {h}x{w}, {args.threads} thread(s); train seeds "
         f"0..{args.train_seqs - 1} x {args.train_frames} frames at {args.speed} m/frame, held-out seeds "
         f"1000..{999 + args.test_seqs} x {args.test_frames} frames; metrics after median scaling, "

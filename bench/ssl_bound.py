@@ -3,7 +3,8 @@
 Trains the *same* DepthNet (architecture, size, steps, lr schedule, flips) as
 ``bench/ssl_ablation.py`` on the same rendered training sequences, but with the renderer's
 ground-truth depth and the scale-invariant log loss (SILog, Eigen et al. 2014, lambda 0.85)
-instead of the video objective, and scores it on the same held-out frames with the same metrics.
+instead of the video objective, and scores it on the same held-out frames with the same metrics (BatchNorm statistics
+recomputed over 256 training frames first, as the SSL runs do: ``TrainConfig.precise_bn``).
 If this model does not reach a rho target, no self-supervised objective with this network, data
 and step budget will: the gap between the two rows is what the video objective loses.
 
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
     from uwdepth.refine.ssl import SSLDepth
     from uwdepth.refine.ssl.data import _resize
     from uwdepth.refine.ssl.nets import DepthNet, DepthNetConfig, ModelConfig, disp_to_depth
-    from uwdepth.refine.ssl.train import TrainConfig, lr_at
+    from uwdepth.refine.ssl.train import TrainConfig, lr_at, precise_bn
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -75,6 +76,17 @@ def main(argv=None) -> int:
     net = DepthNet(cfg.model.depth)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     rng = np.random.default_rng(args.seed)
+
+    class _Frames:  # the training frames in the shape precise_bn reads (item["raw"][1])
+        def __len__(self):
+            return len(x)
+
+        def __getitem__(self, j):
+            return {"raw": x[j].expand(3, -1, -1, -1)}
+
+    def evaluated():  # as the SSL runs: BatchNorm statistics recomputed over training frames
+        return SSLDepth(precise_bn(net, _Frames(), cfg), cfg)
+
     t = time.time()
     traj = []
     for step in range(args.steps):
@@ -94,13 +106,12 @@ def main(argv=None) -> int:
         loss.backward()
         opt.step()
         if (step + 1) % 250 == 0:
-            r = score(SSLDepth(net, cfg), test)
-            net.train()
+            r = score(evaluated(), test)
             traj.append({"step": step + 1, "pearson": r["pearson"], "abs_rel": r["abs_rel"]})
-            print(f"  step {step + 1}: loss {float(loss):.3f} rho {r['pearson']:.3f} abs_rel {r['abs_rel']:.3f}",
+            print(f"  step {step + 1}: loss {float(loss.detach()):.3f} rho {r['pearson']:.3f} abs_rel {r['abs_rel']:.3f}",
                   flush=True)
     secs = time.time() - t
-    r = score(SSLDepth(net, cfg), test) | {"train_seconds": secs, "steps": args.steps, "trajectory": traj}
+    r = score(evaluated(), test) | {"train_seconds": secs, "steps": args.steps, "trajectory": traj}
     (out / "results.json").write_text(json.dumps({"args": vars(args), "result": r}, indent=1))
     print(f"| supervised DepthNet bound ({args.train_seqs} seqs, {args.steps} steps) | "
           + " | ".join(f"{r[k]:.3f}" for k in COLUMNS) + f" | {secs:.0f} |")

@@ -43,6 +43,10 @@ def add_arguments(p) -> None:
     p.add_argument("--lambda-s", type=float, default=1e-3,
                    help="edge-aware smoothness weight (default Monodepth2's 1e-3, what bench/ssl_ablation.py "
                         "measured; the paper gives 1e-4)")
+    p.add_argument("--lambda-c", type=float, default=8e-3,
+                   help="depth/optical-flow consistency weight (default the paper's 8e-3)")
+    p.add_argument("--precise-bn", type=int, default=256, metavar="N",
+                   help="recompute the saved DepthNet's BatchNorm statistics over N training frames (0: off)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
                    help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")
@@ -81,6 +85,8 @@ def run(args) -> int:
         raise InputError(f"{out}: holds a run already (pass --resume to continue or --overwrite to restart)")
     if args.stride < 1:
         raise InputError(f"--stride must be >= 1, got {args.stride}")
+    if args.precise_bn < 0 or args.lambda_c < 0:
+        raise InputError("--precise-bn and --lambda-c must be >= 0")
     if args.threads < 1:
         raise InputError(f"--threads must be >= 1, got {args.threads}")
 
@@ -107,7 +113,8 @@ def run(args) -> int:
                       consistency=not args.no_consistency, gradient=not args.no_gradient,
                       flow_method=args.flow, save_every=args.save_every, model=model,
                       lr_schedule=args.lr_schedule, augment=not args.no_augment,
-                      init_encoder=args.init_encoder, lambda_s=args.lambda_s)
+                      init_encoder=args.init_encoder, lambda_s=args.lambda_s,
+                      lambda_c=args.lambda_c, precise_bn=args.precise_bn)
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames)
     triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,

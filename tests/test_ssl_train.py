@@ -12,7 +12,7 @@ from uwdepth.refine.ssl.data import Sequence, TripletSet
 from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig, PoseNetConfig
 from uwdepth.refine.ssl.geometry import pose_to_matrix, rigid_correspondence, sample
 from uwdepth.refine.ssl.train import (TrainConfig, augment_batch, build_models, compute_losses, lr_at, predict_poses,
-                                      mean_loss, train)
+                                      mean_loss, precise_bn, train)
 from uwprior.errors import InputError
 
 H, W = 64, 96
@@ -167,3 +167,31 @@ def test_init_encoder_from_shipped_refine_weights():
         build_models(_cfg(init_encoder="shipped:rgb"))
     with pytest.raises(InputError, match="no such refine checkpoint"):
         build_models(_cfg(init_encoder="shipped:nothing"))
+
+
+def test_precise_bn_is_the_exact_mean_over_training_frames(triplets):
+    cfg = _cfg(precise_bn=3)
+    d, _ = build_models(cfg)
+    d.train()
+    with torch.no_grad():  # a few forward passes give running stats that differ from the exact ones
+        for i in range(3):
+            d(torch.rand(2, 3, H, W))
+    before = {k: v.clone() for k, v in d.state_dict().items()}
+    net = precise_bn(d, triplets, cfg)
+    for k, v in d.state_dict().items():  # the training copy is not touched
+        assert torch.equal(v, before[k]), k
+    assert not net.training
+    # the first BatchNorm follows the first convolution: its mean is that conv's output mean
+    conv = next(m for m in d.modules() if isinstance(m, torch.nn.Conv2d))
+    bn = next(m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    idx = np.linspace(0, len(triplets) - 1, 3).round().astype(int)
+    x = torch.stack([triplets[int(j)]["raw"][1] for j in idx])
+    with torch.no_grad():
+        y = conv((x - 0.45) / 0.225)
+    assert torch.allclose(bn.running_mean, y.mean((0, 2, 3)), atol=1e-5)
+    again = precise_bn(d, triplets, cfg)
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, again.state_dict()[k]), k
+    off = precise_bn(d, triplets, _cfg(precise_bn=0))
+    for k, v in d.state_dict().items():
+        assert torch.equal(v, off.state_dict()[k]), k

@@ -55,6 +55,12 @@ class TrainConfig:
     ``refine/weights``) instead of random weights: the analogue of the paper's ImageNet
     initialisation, but one trained *with ground-truth depth* on synthetic data, so such a run is
     no longer video-only (say so when reporting it). The DepthNet width must match that encoder's.
+
+    ``precise_bn``: before a model is saved as ``model.pt`` or handed to the evaluation hook, the
+    BatchNorm statistics of a *copy* of DepthNet are recomputed over this many training target
+    frames ("precise BN", Wu & Johnson 2021; 0 = off). The running averages kept during training
+    (momentum 0.1 over batches of 4) track the last few batches only, and evaluating with them
+    moved held-out rho by +-0.05 between checkpoints; the training state itself is not touched.
     """
 
     height: int = 128
@@ -82,6 +88,7 @@ class TrainConfig:
     lr_schedule: str = "constant"
     augment: bool = False
     init_encoder: str | None = None
+    precise_bn: int = 256
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self):
@@ -273,6 +280,33 @@ def load_refine_encoder(depth_net: DepthNet, source: str) -> None:
     depth_net.encoder.load_state_dict(enc)
 
 
+def precise_bn(depth_net: DepthNet, triplets, cfg: TrainConfig) -> DepthNet:
+    """A copy of ``depth_net`` (eval mode) whose BatchNorm statistics are the exact mean/variance
+    over ``cfg.precise_bn`` training target frames, evenly spaced over ``triplets`` (network input
+    as in training: raw frames, or CLAHE ones with ``enh_fp``; no augmentation). Deterministic.
+    """
+    import copy
+
+    net = copy.deepcopy(depth_net)
+    n = min(int(cfg.precise_bn), len(triplets))
+    if n <= 0:
+        return net.eval()
+    bns = [m for m in net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average over all forward passes
+    idx = np.linspace(0, len(triplets) - 1, n).round().astype(int)
+    key = "enh" if cfg.enh_fp else "raw"
+    net.train()
+    with torch.no_grad():
+        for i in range(0, n, 8):
+            x = torch.stack([triplets[int(j)][key][1] for j in idx[i:i + 8]])
+            net(x)
+    for m in bns:
+        m.momentum = 0.1
+    return net.eval()
+
+
 def _batch_indices(n: int, step: int, batch_size: int, seed: int) -> np.ndarray:
     """Deterministic shuffled batches: epoch e is a permutation seeded by (seed, e); resumable by step."""
     per_epoch = max(1, n // batch_size) if n >= batch_size else 1
@@ -329,8 +363,8 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
     log : callable, optional
         Called with the dict of loss terms after every step.
     hook, hook_every : callable, int
-        ``hook(step, depth_fn)`` every ``hook_every`` steps with the current DepthNet wrapped as
-        :class:`uwdepth.refine.ssl.SSLDepth` (eval mode; training resumes afterwards), e.g. to
+        ``hook(step, depth_fn)`` every ``hook_every`` steps with a copy of the current DepthNet
+        (after :func:`precise_bn`) wrapped as :class:`uwdepth.refine.ssl.SSLDepth`, e.g. to
         score held-out frames during training. Its time counts against ``time_limit_s``.
 
     Returns
@@ -355,6 +389,8 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
         old = dict(ck["config"]["train"])
         new = cfg.to_dict()
         old.pop("steps"), new.pop("steps")
+        for k in new:  # options added after that checkpoint was written
+            old.setdefault(k, new[k])
         if old != new:
             diff = sorted(k for k in new if old.get(k) != new[k])
             raise InputError(f"{ckpt_path}: --resume with a different configuration ({', '.join(diff)})")
@@ -405,8 +441,7 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
             if hook is not None and hook_every > 0 and step % hook_every == 0:
                 from . import SSLDepth
 
-                hook(step, SSLDepth(depth_net, cfg))
-                depth_net.train()
+                hook(step, SSLDepth(precise_bn(depth_net, triplets, cfg), cfg))
             stop = time_limit_s is not None and time.time() - t0 > time_limit_s
             if step % cfg.save_every == 0 or step == cfg.steps or stop:
                 _save(ckpt_path, checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=True))
@@ -416,7 +451,8 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
         logf.close()
         if bar is not None:
             bar.close()
-    _save(out_dir / "model.pt", checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=False))
+    _save(out_dir / "model.pt", checkpoint_dict(precise_bn(depth_net, triplets, cfg), pose_net, optimizer, cfg,
+                                                step, full=False))
     return {"step": step, "seconds": time.time() - t0, **last}
 
 
