@@ -43,8 +43,9 @@ def add_arguments(p) -> None:
     p.add_argument("--lambda-s", type=float, default=1e-3,
                    help="edge-aware smoothness weight (default Monodepth2's 1e-3, what bench/ssl_ablation.py "
                         "measured; the paper gives 1e-4)")
-    p.add_argument("--lambda-c", type=float, default=8e-3,
-                   help="depth/optical-flow consistency weight (default the paper's 8e-3)")
+    p.add_argument("--lambda-c", type=float, default=0.05,
+                   help="depth/optical-flow consistency weight (default 0.05, what bench/ssl_ablation.py "
+                        "measured best; the paper gives 8e-3)")
     p.add_argument("--precise-bn", type=int, default=256, metavar="N",
                    help="recompute the saved DepthNet's BatchNorm statistics over N training frames (0: off)")
     p.add_argument("--seed", type=int, default=0)

@@ -37,6 +37,7 @@ def test_train_ssl_runs_and_refuses_to_overwrite(frames_dir, tmp_path, capsys):
     assert cfg["height"] == 64 and cfg["enh_bp"] and not cfg["enh_fp"]
     assert cfg["lr_schedule"] == "step" and cfg["augment"] and cfg["lambda_s"] == 1e-3
     assert cfg["init_encoder"] is None and cfg["model"]["depth"]["scales"] == 4
+    assert cfg["lambda_c"] == 0.05 and cfg["precise_bn"] == 256
     assert len((out / "log.jsonl").read_text().splitlines()) == 1
     capsys.readouterr()
     err = _one_line_error(capsys, main(args))
@@ -68,6 +69,15 @@ def test_bad_size(frames_dir, tmp_path, capsys):
     err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", intr,
                                         "--out", str(tmp_path / "r"), "--size", "60x96"]))
     assert "multiples of 32" in err
+
+
+def test_negative_weights_are_refused(frames_dir, tmp_path, capsys):
+    folder, intr = frames_dir
+    for opt in ("--lambda-c", "--precise-bn"):
+        err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", intr,
+                                            "--out", str(tmp_path / "r"), opt, "-1"]))
+        assert ">= 0" in err
+    assert not (tmp_path / "r" / "model.pt").exists()
 
 
 def test_train_ssl_init_encoder(frames_dir, tmp_path, capsys):
