@@ -145,8 +145,8 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--lambda-s", type=float, default=1e-3,
                    help="smoothness weight (Monodepth2's 1e-3; the paper gives 1e-4)")
-    p.add_argument("--lambda-c", type=float, default=8e-3,
-                   help="depth/flow consistency weight (the paper's 8e-3)")
+    p.add_argument("--lambda-c", type=float, default=0.05,
+                   help="depth/flow consistency weight (measured best of 8e-3, 0.05, 0.3; the paper's 8e-3)")
     p.add_argument("--precise-bn", type=int, default=256,
                    help="training frames the saved/scored DepthNet's BatchNorm statistics are recomputed over (0: off)")
     p.add_argument("--init-encoder", default=None, help="e.g. shipped:rgb (then not video-only)")
@@ -156,7 +156,8 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="96x128", help="training size HxW (data are rendered at 128x160)")
     p.add_argument("--scales", type=int, default=4, help="disparity scales in the loss (Monodepth2: 4)")
     p.add_argument("--init-depth", type=float, default=3.0)
-    p.add_argument("--train-seqs", type=int, default=10)
+    p.add_argument("--train-seqs", type=int, default=40,
+                   help="training scenes (10 leave the same DepthNet at rho 0.68 even with ground truth)")
     p.add_argument("--train-frames", type=int, default=30)
     p.add_argument("--speed", type=float, default=0.15,
                    help="camera travel between training frames, m (test frames: 0.15)")
