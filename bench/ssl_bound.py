@@ -4,7 +4,8 @@ Trains the *same* DepthNet (architecture, size, steps, lr schedule, flips) as
 ``bench/ssl_ablation.py`` on the same rendered training sequences, but with the renderer's
 ground-truth depth and the scale-invariant log loss (SILog, Eigen et al. 2014, lambda 0.85)
 instead of the video objective, and scores it on the same held-out frames with the same metrics (BatchNorm statistics
-recomputed over 256 training frames first, as the SSL runs do: ``TrainConfig.precise_bn``).
+recomputed over 256 training frames first, as the SSL runs do: ``TrainConfig.precise_bn``;
+``--precise-bn 0`` scores with the running averages instead).
 If this model does not reach a rho target, no self-supervised objective with this network, data
 and step budget will: the gap between the two rows is what the video objective loses.
 
@@ -48,6 +49,8 @@ def main(argv=None) -> int:
     p.add_argument("--test-frames", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--precise-bn", type=int, default=256,
+                   help="training frames for the scored model's BatchNorm statistics (0: the running averages)")
     args = p.parse_args(argv)
 
     from uwdepth.refine.ssl import SSLDepth
@@ -72,6 +75,7 @@ def main(argv=None) -> int:
     print(f"data: {len(x)} frames from {args.train_seqs} sequences; {time.time() - t0:.0f} s", flush=True)
 
     cfg = TrainConfig(height=h, width=w, steps=args.steps, lr=args.lr, lr_schedule="step", seed=args.seed,
+                      precise_bn=args.precise_bn,
                       model=ModelConfig(depth=DepthNetConfig(scales=4, init_depth=3.0)))
     net = DepthNet(cfg.model.depth)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
