@@ -60,7 +60,8 @@ class TrainConfig:
     BatchNorm statistics of a *copy* of DepthNet are recomputed over this many training target
     frames ("precise BN", Wu & Johnson 2021; 0 = off). The running averages kept during training
     (momentum 0.1 over batches of 4) track the last few batches only, and evaluating with them
-    moved held-out rho by +-0.05 between checkpoints; the training state itself is not touched.
+    moved held-out rho by +-0.05 between checkpoints; the training state itself is not touched
+    (so ``checkpoint.pt`` keeps the running averages: predict with ``model.pt``).
     """
 
     height: int = 128
