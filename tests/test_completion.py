@@ -1,0 +1,165 @@
+"""uwprior.completion: metric depth from sparse ranges, on renderings with known depth."""
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.interpolate import griddata
+
+import uwprior
+from uwprior import completion as C
+from uwprior.errors import InputError
+from uwprior.synth.sparse import simulate_sparse
+
+SAMPLES = Path(__file__).resolve().parents[1] / "data_samples" / "synthetic" / "procedural"
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A bundled procedural rendering (120x160) with its exact depth and keypoint ranges."""
+    rgb = uwprior.read_rgb(SAMPLES / "rgb" / "000001.png")
+    depth = uwprior.read_depth(SAMPLES / "depth" / "000001.tif")
+    depth = np.where(depth > 0, np.minimum(depth, 30.0), 0).astype(np.float32)
+    pts = simulate_sparse(rgb, depth, np.random.default_rng(0), n=150, noise=0.0, outliers=0.0)
+    return rgb, depth, pts
+
+
+def _abs_rel(pred, gt):
+    m = gt > 0
+    return float(np.mean(np.abs(pred[m] - gt[m]) / gt[m]))
+
+
+def test_simulated_points_sit_on_valid_depth_and_keypoints(scene):
+    rgb, depth, pts = scene
+    assert 100 <= len(pts) <= 150
+    r, c = pts[:, 0].astype(int), pts[:, 1].astype(int)
+    assert np.all(depth[r, c] > 0)
+    np.testing.assert_allclose(pts[:, 2], depth[r, c], rtol=1e-6)
+    noisy = simulate_sparse(rgb, depth, np.random.default_rng(1), n=200, noise=0.05, outliers=0.0)
+    rel = noisy[:, 2] / depth[noisy[:, 0].astype(int), noisy[:, 1].astype(int)] - 1
+    assert 0.03 < rel.std() < 0.07
+
+
+def test_local_with_a_perfect_relative_map_returns_the_truth(scene):
+    _, depth, pts = scene
+    relative = 0.02 * depth + 0.3       # any positive scale and shift: what a perfect prior gives
+    res = C.complete(pts, relative=relative, method="local")
+    assert res.info["weight"] == 1.0
+    m = depth > 0
+    np.testing.assert_allclose(res.depth[m], depth[m], rtol=1e-3)
+
+
+def test_local_with_a_constant_map_reduces_to_the_points_alone(scene):
+    _, depth, pts = scene
+    flat = np.full(depth.shape, 0.5)
+    lin = C.complete(pts, relative=flat, method="local", base="linear")
+    ref = C.complete(pts, depth.shape, method="interp")
+    np.testing.assert_allclose(lin.depth, ref.depth, rtol=1e-5)
+    spl = C.complete(pts, relative=flat, method="local")
+    np.testing.assert_allclose(spl.depth, C.complete(pts, depth.shape, method="spline").depth, rtol=1e-5)
+
+
+def test_local_ignores_a_relative_map_that_predicts_nothing(scene):
+    _, depth, pts = scene
+    noise = np.random.default_rng(3).random(depth.shape)
+    res = C.complete(pts, relative=noise, method="local")
+    assert res.info["weight"] <= 0.2
+    spline = C.complete(pts, depth.shape, method="spline").depth
+    assert _abs_rel(res.depth, depth) < _abs_rel(spline, depth) + 0.02
+
+
+def test_interp_is_the_delaunay_baseline(scene):
+    _, depth, pts = scene
+    h, w = depth.shape
+    rr, cc = np.mgrid[0:h, 0:w]
+    lin = griddata(pts[:, :2], pts[:, 2], (rr, cc), method="linear")
+    near = griddata(pts[:, :2], pts[:, 2], (rr, cc), method="nearest")
+    ref = np.where(np.isfinite(lin), lin, near)
+    np.testing.assert_allclose(C.complete(pts, depth.shape, method="interp").depth, ref, rtol=1e-6)
+
+
+def test_spline_beats_interp_and_affine_is_global(scene):
+    _, depth, pts = scene
+    spline = C.complete(pts, depth.shape, method="spline").depth
+    interp = C.complete(pts, depth.shape, method="interp").depth
+    assert _abs_rel(spline, depth) < _abs_rel(interp, depth)
+    aff = C.complete(pts, relative=depth * 2.0 + 1.0, method="affine")
+    np.testing.assert_allclose(aff.info["affine"]["scale"], 0.5, rtol=1e-4)
+    np.testing.assert_allclose(aff.info["affine"]["shift"], -0.5, atol=1e-3)
+
+
+def test_outliers_do_not_move_affine_or_spline(scene):
+    _, depth, pts = scene
+    bad = pts.copy()
+    idx = np.random.default_rng(5).choice(len(bad), len(bad) // 10, replace=False)
+    bad[idx, 2] *= 3.0
+    relative = 0.02 * depth + 0.3
+    a0 = C.complete(pts, relative=relative, method="affine").info["affine"]
+    a1 = C.complete(bad, relative=relative, method="affine").info["affine"]
+    np.testing.assert_allclose(a1["scale"], a0["scale"], rtol=1e-3)
+    np.testing.assert_allclose(a1["shift"], a0["shift"], atol=1e-3)
+    clean = C.complete(pts, depth.shape, method="spline")
+    dirty = C.complete(bad, depth.shape, method="spline")
+    assert dirty.info["n_outliers"] >= len(idx) * 0.8
+    assert _abs_rel(dirty.depth, depth) < _abs_rel(clean.depth, depth) + 0.01
+
+
+def test_closed_form_leave_one_out_matches_refitting():
+    rng = np.random.default_rng(0)
+    xy = rng.random((25, 2))
+    v = np.sin(3 * xy[:, :1]) + xy[:, 1:] ** 2 + 0.01 * rng.standard_normal((25, 1))
+    for smoothing in (0.0, 1e-3, 1e-1):
+        sp = C._fit_spline(xy, v, smoothing)
+        for i in (0, 7, 24):
+            keep = np.arange(25) != i
+            pred = C._fit_spline(xy[keep], v[keep], smoothing)(xy[i:i + 1])
+            np.testing.assert_allclose(sp.loo[i], v[i] - pred[0], rtol=1e-6, atol=1e-9)
+
+
+def test_spline_without_smoothing_interpolates_the_points(scene):
+    _, depth, pts = scene
+    res = C.complete(pts, depth.shape, method="spline", smoothing=0.0, step=1)
+    r, c = pts[:, 0].astype(int), pts[:, 1].astype(int)
+    np.testing.assert_allclose(res.depth[r, c], pts[:, 2], rtol=1e-4)
+
+
+def test_other_resolution_relative_map_and_output_shape(scene):
+    _, depth, pts = scene
+    small = (0.02 * depth + 0.3)[::2, ::2]
+    res = C.complete(pts, depth.shape, relative=small, method="local")
+    assert res.depth.shape == depth.shape and res.depth.dtype == np.float32
+    assert np.all(res.depth > 0)
+
+
+@pytest.mark.parametrize("points, msg", [
+    (np.zeros((4, 2)), "expected (N, 3)"),
+    (np.array([[1, 1, 1.0], [2, 2, np.nan], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or <= 0"),
+    (np.array([[1, 1, 1.0], [2, 2, -1.0], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or <= 0"),
+    (np.array([[1, 1, 1.0], [2, 2, np.inf], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or <= 0"),
+    (np.array([[500, 1, 1.0], [600, 2, 1.0], [700, 3, 1.0]]), "outside the 20x30 image"),
+    (np.array([[1, 1, 1.0], [1, 1, 2.0], [3, 3, 1.0], [4, 4, 1.0]]), "different depths"),
+    (np.array([[1, 1, 1.0], [2, 2, 1.0]]), "needs >= 3"),
+    (np.zeros((0, 3)), "no points"),
+])
+def test_bad_points_are_refused_with_one_line(points, msg):
+    with pytest.raises(InputError, match=msg.replace("(", r"\(").replace(")", r"\)")):
+        C.prepare_points(points, (20, 30))
+
+
+def test_points_outside_warn_and_duplicates_merge():
+    pts = np.array([[1, 1, 1.0], [1, 1, 1.0], [5, 5, 2.0], [9, 9, 3.0], [99, 1, 4.0]])
+    with pytest.warns(UserWarning, match="1 of 5 points lie outside"):
+        kept, info = C.prepare_points(pts, (20, 30))
+    assert len(kept) == 3 and info["n_duplicates"] == 1 and info["n_outside"] == 1
+
+
+def test_methods_needing_a_relative_map_say_so(scene):
+    _, depth, pts = scene
+    with pytest.raises(InputError, match="needs a relative depth map"):
+        C.complete(pts, depth.shape, method="local")
+    with pytest.raises(InputError, match="unknown completion method"):
+        C.complete(pts, depth.shape, method="magic")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        C.complete(pts, depth.shape, method="spline")

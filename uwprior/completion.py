@@ -1,0 +1,416 @@
+"""Metric depth from sparse known ranges (depth completion), NumPy/SciPy/OpenCV only.
+
+A robot usually knows a few metric ranges per frame (SLAM or visual-odometry keypoints, a DVL or
+altimeter beam, a laser pair). :func:`complete` turns those points, optionally together with a
+relative depth map (a prior or the network), into a dense **metric depth map in metres** (along
+the optical axis, larger = farther).
+
+Methods
+-------
+``interp``
+    The points alone: linear interpolation over their Delaunay triangulation, nearest point
+    outside the convex hull (:func:`scipy.interpolate.griddata`). The baseline every table shows.
+``spline``
+    The points alone: a robust smoothing thin-plate spline in log depth. Smooth where the points
+    are sparse, extrapolates by the fitted plane instead of repeating the border point, and drops
+    points whose leave-one-out residual is a gross outlier.
+``affine``
+    The relative map with one global scale and shift fitted to the points (trimmed least squares,
+    :func:`uwprior.metrics.align_sparse`). Uses nothing local.
+``local`` (default)
+    ``spline`` of the log-ratio between the points and the affine-aligned relative map, added back
+    to that map with a weight ``a`` in [0, 1] chosen per image by leave-one-out cross-validation
+    on the points themselves: ``log D = S(log d - a log A) + a log A``, ``A`` the affine map.
+    A relative map that predicts the held-out points well gets ``a`` near 1 and contributes its
+    detail (edges, objects) between points; one that does not gets ``a`` = 0 and the result is
+    ``spline``: a bad relative map cannot do much harm. With a constant relative map it reduces
+    exactly to the points-alone base (``base="spline"``, or ``interp`` with ``base="linear"``).
+
+Coordinates
+-----------
+Points are an (N, 3) array ``row, col, depth_m``: **full-resolution pixel coordinates** of the
+image (pixel centres at integers, row down, col right) and metric depth along the optical axis.
+The relative map may have another resolution; it is sampled with pixel-centre alignment
+(:func:`uwprior.metrics.sample_at`).
+
+References
+----------
+.. [1] Duchon, "Splines minimizing rotation-invariant semi-norms in Sobolev spaces", 1977
+   (thin-plate spline); Wahba, "Spline models for observational data", SIAM 1990, Ch. 4
+   (the smoothing spline's hat matrix and the closed-form leave-one-out residual
+   ``e_i / (1 - H_ii)``).
+.. [2] Ebner et al., "Metrically scaled monocular depth estimation through sparse priors for
+   underwater robots" (UW-Depth), ICRA 2024: the sparse-prior protocol on FLSea (depth <= 10 m).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.interpolate import griddata
+
+from .errors import InputError
+
+#: Completion methods of :func:`complete`, default first.
+COMPLETION_METHODS = ("local", "spline", "interp", "affine")
+#: Fewest usable points: a plane (the spline's polynomial part, and affine's scale + shift with
+#: one point to spare) needs three.
+MIN_POINTS = 3
+#: Smoothing of the thin-plate spline (the ridge added to its kernel matrix, coordinates scaled so
+#: that the image's longer side is 1, values in log metres). Chosen on synthetic validation
+#: renderings (bench/bench_sparse.py --tune), not on the real dev frames.
+SPLINE_SMOOTHING = 1e-3
+#: Grid step in pixels on which the spline is evaluated before bilinear upsampling; the spline is
+#: smooth on this scale (points are tens of pixels apart) and the relative map adds the detail.
+SPLINE_STEP = 8
+#: Most points the spline solves with (an (N+3)^2 dense system); more are subsampled evenly.
+SPLINE_MAX_POINTS = 2000
+#: Leave-one-out outlier rejection: a point whose LOO log residual exceeds this many robust sigmas
+#: (1.4826 MAD) and ``OUTLIER_FLOOR`` is dropped and the spline refitted.
+OUTLIER_SIGMAS = 5.0
+#: ... but never for a residual below 10 % (log 1.1): range noise of a few percent is not an outlier.
+OUTLIER_FLOOR = float(np.log(1.5))
+#: Candidate weights of the relative map in ``local``.
+LOCAL_WEIGHTS = np.linspace(0.0, 1.0, 11)
+#: Exact duplicates are merged; two depths at one pixel that differ by more than this (relative)
+#: are a contradiction and refused.
+DUPLICATE_RTOL = 0.01
+
+
+@dataclass
+class Completion:
+    """Result of :func:`complete`.
+
+    Attributes
+    ----------
+    depth : ndarray
+        float32 HxW **metric depth in metres** along the optical axis, larger = farther, > 0.
+    method : str
+        The method used.
+    info : dict
+        What was used: points given / used / dropped (outside, duplicates, outliers), and per
+        method the affine fit, the relative map's weight ``a`` and its leave-one-out error.
+    """
+
+    depth: np.ndarray
+    method: str
+    info: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------- points
+def prepare_points(points, shape: tuple, *, name: str = "sparse points") -> tuple[np.ndarray, dict]:
+    """Validate sparse ranges for an image of ``shape`` and return the usable ones.
+
+    Parameters
+    ----------
+    points : array_like
+        (N, 3) ``row, col, depth_m``, full-resolution pixel coordinates of the image.
+    shape : (H, W)
+        The image's full resolution.
+    name : str
+        Used in messages (e.g. the CSV's path).
+
+    Returns
+    -------
+    points : ndarray
+        float64 (M, 3), inside the image, exact duplicates merged.
+    info : dict
+        ``n_given``, ``n_outside`` (dropped, with a warning), ``n_duplicates`` (merged).
+
+    Raises
+    ------
+    InputError
+        Not (N, 3); NaN, inf or <= 0 depth or non-finite coordinates; every point outside the
+        image (typically a CSV for another image size); one pixel given two different depths;
+        fewer than :data:`MIN_POINTS` usable points.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"{name}: expected (N, 3) row,col,depth_m, got shape {pts.shape}")
+    n = len(pts)
+    if n == 0:
+        raise InputError(f"{name}: no points")
+    bad = ~np.isfinite(pts).all(axis=1) | ~(pts[:, 2] > 0)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{name}: {int(bad.sum())} of {n} points have NaN, inf or <= 0 values "
+                         f"(first: data row {i + 1}: {pts[i].tolist()}); depth_m must be metres > 0")
+    h, w = int(shape[0]), int(shape[1])
+    inside = (pts[:, 0] >= -0.5) & (pts[:, 0] <= h - 0.5) & (pts[:, 1] >= -0.5) & (pts[:, 1] <= w - 0.5)
+    n_out = int((~inside).sum())
+    if n_out == n:
+        raise InputError(f"{name}: all {n} points lie outside the {h}x{w} image (row in "
+                         f"[{pts[:, 0].min():.0f}, {pts[:, 0].max():.0f}], col in "
+                         f"[{pts[:, 1].min():.0f}, {pts[:, 1].max():.0f}]); coordinates are "
+                         "full-resolution pixel row, col of this image")
+    if n_out:
+        warnings.warn(f"{name}: {n_out} of {n} points lie outside the {h}x{w} image and are ignored",
+                      stacklevel=2)
+    pts = pts[inside]
+    key = np.round(pts[:, :2], 3)
+    uniq, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    n_dup = len(pts) - len(uniq)
+    if n_dup:
+        lo = np.full(len(uniq), np.inf)
+        hi = np.zeros(len(uniq))
+        np.minimum.at(lo, inv, pts[:, 2])
+        np.maximum.at(hi, inv, pts[:, 2])
+        clash = hi > lo * (1 + DUPLICATE_RTOL)
+        if clash.any():
+            j = int(np.flatnonzero(clash)[0])
+            raise InputError(f"{name}: pixel (row {uniq[j, 0]:g}, col {uniq[j, 1]:g}) is given "
+                             f"{counts[j]} different depths ({lo[j]:.4g}-{hi[j]:.4g} m)")
+        first = np.unique(inv, return_index=True)[1]
+        pts = pts[np.sort(first)]
+    if len(pts) < MIN_POINTS:
+        raise InputError(f"{name}: {len(pts)} usable point(s) inside the image; completion needs "
+                         f">= {MIN_POINTS}")
+    return pts, {"n_given": n, "n_outside": n_out, "n_duplicates": int(n_dup), "n_used": len(pts)}
+
+
+# ------------------------------------------------------------------------ thin-plate spline
+def _tps_kernel(r2: np.ndarray) -> np.ndarray:
+    """phi(r) = r^2 log r, written in r^2 (phi = r2 log(r2) / 2), 0 at r = 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = 0.5 * r2 * np.log(r2)
+    k[r2 <= 0] = 0.0
+    return k
+
+
+def _sqdist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
+    return np.maximum(d, 0.0, out=d)
+
+
+@dataclass
+class _Spline:
+    """A fitted smoothing thin-plate spline; ``centres`` in normalised coordinates."""
+
+    centres: np.ndarray
+    weights: np.ndarray      # (N, k)
+    poly: np.ndarray         # (3, k): constant, row, col
+    loo: np.ndarray          # (N, k) leave-one-out residuals (value - LOO prediction)
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        k = _tps_kernel(_sqdist(q, self.centres))
+        return k @ self.weights + self.poly[0] + q[:, :1] * self.poly[1] + q[:, 1:2] * self.poly[2]
+
+
+def _fit_spline(xy: np.ndarray, values: np.ndarray, smoothing: float) -> _Spline:
+    """Smoothing TPS through (xy, values), values (N, k). Minimises
+    sum (f(x_i) - v_i)^2 + smoothing * J(f) (Wahba 1990), solved as the bordered system
+    [[K + s I, P], [P^T, 0]] [w; c] = [v; 0]. With A^-1 of that system, the fitted values are
+    v - s w and the leave-one-out residual is w_i / (A^-1)_ii: exact, no refits."""
+    n = len(xy)
+    a = np.zeros((n + 3, n + 3))
+    a[:n, :n] = _tps_kernel(_sqdist(xy, xy)) + smoothing * np.eye(n)
+    p = np.column_stack([np.ones(n), xy])
+    a[:n, n:] = p
+    a[n:, :n] = p.T
+    try:
+        ainv = np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        ainv = np.linalg.pinv(a)
+    rhs = np.zeros((n + 3, values.shape[1]))
+    rhs[:n] = values
+    sol = ainv @ rhs
+    w = sol[:n]
+    diag = np.diag(ainv)[:n]
+    # smoothing = 0 interpolates: the LOO residual is still w_i / (A^-1)_ii (diag < 0 for TPS)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        loo = np.where(np.abs(diag[:, None]) > 1e-300, w / diag[:, None], 0.0)
+    return _Spline(xy, w, sol[n:], loo)
+
+
+def _robust_sigma(x: np.ndarray) -> float:
+    return 1.4826 * float(np.median(np.abs(x - np.median(x))))
+
+
+def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float) -> tuple[_Spline, np.ndarray]:
+    """Fit, drop gross outliers of ``values[:, 0]`` by their leave-one-out residual, refit (at
+    most twice). Returns the final spline (fitted on the kept points) and the kept mask."""
+    keep = np.ones(len(xy), bool)
+    sp = _fit_spline(xy, values, smoothing)
+    for _ in range(2):
+        if keep.sum() <= MIN_POINTS + 1:
+            break
+        e = sp.loo[:, 0]
+        bad = np.abs(e) > max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
+        if not bad.any():
+            break
+        keep[np.flatnonzero(keep)[bad]] = False
+        sp = _fit_spline(xy[keep], values[keep], smoothing)
+    return sp, keep
+
+
+def _grid_eval(spline: _Spline, shape: tuple, scale: float, step: int) -> np.ndarray:
+    """Evaluate the spline on a grid of ``step`` pixels and upsample bilinearly to ``shape``."""
+    h, w = shape
+    step = max(1, int(step))
+    gr = np.arange(0, h + step, step, dtype=np.float64)
+    gc = np.arange(0, w + step, step, dtype=np.float64)
+    rr, cc = np.meshgrid(gr, gc, indexing="ij")
+    q = np.column_stack([rr.ravel(), cc.ravel()]) / scale
+    vals = spline(q)
+    out = []
+    for k in range(vals.shape[1]):
+        g = vals[:, k].reshape(rr.shape).astype(np.float32)
+        if step == 1:
+            out.append(g[:h, :w])
+            continue
+        # grid node j sits at pixel j * step: an affine map, not cv2.resize's centre convention
+        m = np.float32([[1.0 / step, 0, 0], [0, 1.0 / step, 0]])
+        out.append(cv2.warpAffine(g, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                  borderMode=cv2.BORDER_REPLICATE))
+    return np.stack(out, axis=-1)
+
+
+def _subsample(n: int, k: int) -> np.ndarray:
+    return np.arange(n) if n <= k else np.linspace(0, n - 1, k).round().astype(np.intp)
+
+
+# -------------------------------------------------------------------------------- methods
+def _interp(pts: np.ndarray, shape: tuple, values: np.ndarray | None = None) -> np.ndarray:
+    h, w = shape
+    v = pts[:, 2] if values is None else values
+    rr, cc = np.mgrid[0:h, 0:w]
+    try:
+        lin = griddata(pts[:, :2], v, (rr, cc), method="linear")
+    except Exception:  # collinear points (QhullError): no triangulation, nearest everywhere
+        lin = np.full(shape, np.nan)
+    near = griddata(pts[:, :2], v, (rr, cc), method="nearest")
+    return np.where(np.isfinite(lin), lin, near)
+
+
+def _affine(relative: np.ndarray, pts: np.ndarray, shape: tuple, *,
+            strict: bool = True) -> tuple[np.ndarray, dict]:
+    """Relative map -> metres by the trimmed scale + shift fit. A fit with scale <= 0 (the points
+    contradict the map's depth order, or the map is constant) is an error when ``strict``, else
+    the map is replaced by the median range (it then carries no information)."""
+    from .metrics import align_sparse
+
+    s, t, fit = align_sparse(relative, pts, shape=shape, shift=True)
+    if not s > 0 and not strict:
+        return (np.full(shape, float(np.median(pts[:, 2]))),
+                {"scale": float(s), "shift": float(t), **fit, "unusable": True})
+    if not s > 0:
+        raise InputError(f"sparse ranges give a non-positive scale ({s:.3g}) for the relative map: "
+                         "they contradict its depth order (check the CSV's row/col order)")
+    rel = np.asarray(relative, dtype=np.float64)
+    if rel.shape != tuple(shape):
+        rel = cv2.resize(rel.astype(np.float32), (shape[1], shape[0]),
+                         interpolation=cv2.INTER_LINEAR).astype(np.float64)
+    aff = s * rel + t
+    # an affine fit can go <= 0 at the near end of a map that is not linear in depth: floor it at
+    # a tenth of the nearest measured range (no point says anything closer is possible)
+    floor = 0.1 * float(pts[:, 2].min())
+    return np.maximum(aff, floor), {"scale": float(s), "shift": float(t), **fit}
+
+
+def complete(points, shape: tuple | None = None, relative=None, *, method: str = "local",
+             base: str = "spline", smoothing: float = SPLINE_SMOOTHING, step: int = SPLINE_STEP,
+             weight: float | None = None, name: str = "sparse points") -> Completion:
+    """Dense metric depth from sparse ranges and (optionally) a relative depth map.
+
+    Parameters
+    ----------
+    points : array_like
+        (N, 3) ``row, col, depth_m``: full-resolution pixel coordinates and metres
+        (:func:`prepare_points` validates them).
+    shape : (H, W), optional
+        Output (full) resolution; default ``relative.shape``. Required without ``relative``.
+    relative : ndarray, optional
+        HxW relative depth (larger = farther, arbitrary scale and offset; any resolution), e.g. a
+        prior's ``.depth`` or the network's output. Needed by ``affine``; used by ``local``.
+    method : {"local", "spline", "interp", "affine"}
+        See the module docstring.
+    base : {"spline", "linear"}
+        ``local`` only: how the log-ratio residuals are spread between points (``linear`` = the
+        ``interp`` triangulation).
+    smoothing : float
+        Thin-plate smoothing (:data:`SPLINE_SMOOTHING`); 0 interpolates exactly.
+    step : int
+        Spline evaluation grid in pixels (:data:`SPLINE_STEP`), bilinear in between.
+    weight : float, optional
+        ``local`` only: fix the relative map's weight ``a`` instead of choosing it by
+        leave-one-out cross-validation (1 = trust the map fully, 0 = ignore it).
+    name : str
+        Used in error messages.
+
+    Returns
+    -------
+    Completion
+        ``.depth`` float32 HxW metres (> 0, larger = farther); ``.info`` says what was used.
+    """
+    if method not in COMPLETION_METHODS:
+        raise InputError(f"unknown completion method {method!r}; choose from {', '.join(COMPLETION_METHODS)}")
+    if base not in ("spline", "linear"):
+        raise InputError(f"base must be 'spline' or 'linear', got {base!r}")
+    if relative is not None:
+        relative = np.asarray(relative, dtype=np.float64)
+        if relative.ndim != 2:
+            raise InputError(f"relative depth must be an HxW map, got shape {relative.shape}")
+        if not np.isfinite(relative).all():
+            raise InputError("relative depth contains NaN or inf")
+        shape = relative.shape if shape is None else shape
+    if shape is None:
+        raise InputError("complete() needs the image shape when no relative map is given")
+    shape = (int(shape[0]), int(shape[1]))
+    if method in ("affine", "local") and relative is None:
+        raise InputError(f"completion method {method!r} needs a relative depth map")
+    pts, info = prepare_points(points, shape, name=name)
+    h, w = shape
+    scale = float(max(h, w))
+    ld = np.log(pts[:, 2])
+
+    if method == "interp":
+        return Completion(_interp(pts, shape).astype(np.float32), method, info)
+    if method == "affine":
+        aff, fit = _affine(relative, pts, shape)
+        return Completion(aff.astype(np.float32), method, {**info, "affine": fit})
+
+    sub = _subsample(len(pts), SPLINE_MAX_POINTS)
+    if len(sub) < info["n_used"]:
+        info["n_spline"] = len(sub)
+    pts, ld = pts[sub], ld[sub]
+    xy = pts[:, :2] / scale
+    if method == "spline":
+        sp, keep = _robust_fit(xy, ld[:, None], smoothing)
+        logd = _grid_eval(sp, shape, scale, step)[..., 0]
+        return Completion(np.exp(logd).astype(np.float32), method,
+                          {**info, "n_outliers": int((~keep).sum()),
+                           "loo_abs_rel": float(np.mean(np.abs(np.expm1(-sp.loo[:, 0]))))})
+
+    # local: S(ld - a la) + a la = S(ld) - a S(la) + a la, since the smoother is linear in its values
+    from .metrics import sample_at
+
+    aff, fit = _affine(relative, pts, shape, strict=False)
+    la_pts = np.log(sample_at(aff, pts[:, 0], pts[:, 1], mode="bilinear"))
+    sp, keep = _robust_fit(xy, np.column_stack([ld, la_pts]), smoothing)
+    info["n_outliers"] = int((~keep).sum())
+    pts, ld, la_pts = pts[keep], ld[keep], la_pts[keep]
+    if weight is None:
+        # leave-one-out error of the log depth at every point, for each candidate weight
+        errs = [float(np.mean(np.abs(np.expm1(-(sp.loo[:, 0] - a * sp.loo[:, 1]))))) for a in LOCAL_WEIGHTS]
+        a = float(LOCAL_WEIGHTS[int(np.argmin(errs))])
+        loo = {"loo_abs_rel": min(errs), "loo_abs_rel_points_alone": errs[0]}
+    else:
+        a = float(np.clip(weight, 0.0, 1.0))
+        loo = {}
+    la = np.log(aff)
+    if base == "spline":
+        fields = _grid_eval(sp, shape, scale, step)
+        logd = fields[..., 0] - a * fields[..., 1] + a * la
+    else:
+        # ratio interpolated linearly, so that a constant map gives exactly ``interp``
+        aa = np.exp(a * la)
+        logd = np.log(_interp(pts, shape, pts[:, 2] / np.exp(a * la_pts)) * aa)
+    return Completion(np.exp(logd).astype(np.float32), method,
+                      {**info, "affine": fit, "weight": a, "base": base, **loo})
+
+
+__all__ = ["complete", "prepare_points", "Completion", "COMPLETION_METHODS", "MIN_POINTS"]
