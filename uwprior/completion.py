@@ -65,7 +65,7 @@ MIN_POINTS = 3
 SPLINE_SMOOTHING = 1e-3
 #: Grid step in pixels on which the spline is evaluated before bilinear upsampling; the spline is
 #: smooth on this scale (points are tens of pixels apart) and the relative map adds the detail.
-SPLINE_STEP = 8
+SPLINE_STEP = 16
 #: Most points the spline solves with (an (N+3)^2 dense system); more are subsampled evenly.
 SPLINE_MAX_POINTS = 2000
 #: Leave-one-out outlier rejection: a point whose LOO log residual exceeds this many robust sigmas
@@ -93,11 +93,15 @@ class Completion:
     info : dict
         What was used: points given / used / dropped (outside, duplicates, outliers), and per
         method the affine fit, the relative map's weight ``a`` and its leave-one-out error.
+    points : ndarray
+        (M, 3) the points the result rests on (validated; for ``spline`` and ``local`` without the
+        rejected outliers).
     """
 
     depth: np.ndarray
     method: str
     info: dict = field(default_factory=dict)
+    points: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------------- points
@@ -368,22 +372,29 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
     ld = np.log(pts[:, 2])
 
     if method == "interp":
-        return Completion(_interp(pts, shape).astype(np.float32), method, info)
+        return Completion(_interp(pts, shape).astype(np.float32), method, info, pts)
     if method == "affine":
         aff, fit = _affine(relative, pts, shape)
-        return Completion(aff.astype(np.float32), method, {**info, "affine": fit})
+        return Completion(aff.astype(np.float32), method, {**info, "affine": fit}, pts)
 
     sub = _subsample(len(pts), SPLINE_MAX_POINTS)
     if len(sub) < info["n_used"]:
         info["n_spline"] = len(sub)
+    all_pts = pts
     pts, ld = pts[sub], ld[sub]
     xy = pts[:, :2] / scale
+
+    def inliers(keep):   # every given point except the outliers the spline rejected
+        drop = np.zeros(len(all_pts), bool)
+        drop[sub[~keep]] = True
+        return all_pts[~drop]
     if method == "spline":
         sp, keep = _robust_fit(xy, ld[:, None], smoothing)
         logd = _grid_eval(sp, shape, scale, step)[..., 0]
         return Completion(np.exp(logd).astype(np.float32), method,
                           {**info, "n_outliers": int((~keep).sum()),
-                           "loo_abs_rel": float(np.mean(np.abs(np.expm1(-sp.loo[:, 0]))))})
+                           "loo_abs_rel": float(np.mean(np.abs(np.expm1(-sp.loo[:, 0]))))},
+                          inliers(keep))
 
     # local: S(ld - a la) + a la = S(ld) - a S(la) + a la, since the smoother is linear in its values
     from .metrics import sample_at
@@ -392,6 +403,7 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
     la_pts = np.log(sample_at(aff, pts[:, 0], pts[:, 1], mode="bilinear"))
     sp, keep = _robust_fit(xy, np.column_stack([ld, la_pts]), smoothing)
     info["n_outliers"] = int((~keep).sum())
+    used = inliers(keep)
     pts, ld, la_pts = pts[keep], ld[keep], la_pts[keep]
     if weight is None:
         # leave-one-out error of the log depth at every point, for each candidate weight
@@ -410,7 +422,7 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
         aa = np.exp(a * la)
         logd = np.log(_interp(pts, shape, pts[:, 2] / np.exp(a * la_pts)) * aa)
     return Completion(np.exp(logd).astype(np.float32), method,
-                      {**info, "affine": fit, "weight": a, "base": base, **loo})
+                      {**info, "affine": fit, "weight": a, "base": base, **loo}, used)
 
 
 __all__ = ["complete", "prepare_points", "Completion", "COMPLETION_METHODS", "MIN_POINTS"]
