@@ -64,9 +64,9 @@ def test_local_ignores_a_relative_map_that_predicts_nothing(scene):
     _, depth, pts = scene
     noise = np.random.default_rng(3).random(depth.shape)
     res = C.complete(pts, relative=noise, method="local")
-    assert res.info["weight"] <= 0.2
     spline = C.complete(pts, depth.shape, method="spline").depth
-    assert _abs_rel(res.depth, depth) < _abs_rel(spline, depth) + 0.02
+    # either the weight goes to 0 or the fitted scale is ~0: the noise cannot do harm
+    assert _abs_rel(res.depth, depth) < _abs_rel(spline, depth) + 0.005
 
 
 def test_interp_is_the_delaunay_baseline(scene):

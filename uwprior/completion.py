@@ -60,9 +60,10 @@ COMPLETION_METHODS = ("local", "spline", "interp", "affine")
 #: one point to spare) needs three.
 MIN_POINTS = 3
 #: Smoothing of the thin-plate spline (the ridge added to its kernel matrix, coordinates scaled so
-#: that the image's longer side is 1, values in log metres). Chosen on synthetic validation
-#: renderings (bench/bench_sparse.py --tune), not on the real dev frames.
-SPLINE_SMOOTHING = 1e-3
+#: that the image's longer side is 1, values in log metres). Chosen on held-out synthetic renderings
+#: (`python bench/bench_sparse.py --synthetic runs/sparse_data/val --tune`: abs_rel 0.0328, 0.0321,
+#: 0.0313, 0.0310, 0.0310 for 1e-4, 3e-4, 1e-3, 3e-3, 1e-2), not on the real dev frames.
+SPLINE_SMOOTHING = 3e-3
 #: Grid step in pixels on which the spline is evaluated before bilinear upsampling; the spline is
 #: smooth on this scale (points are tens of pixels apart) and the relative map adds the detail.
 SPLINE_STEP = 16
@@ -290,20 +291,16 @@ def _interp(pts: np.ndarray, shape: tuple, values: np.ndarray | None = None) -> 
     return np.where(np.isfinite(lin), lin, near)
 
 
-def _affine(relative: np.ndarray, pts: np.ndarray, shape: tuple, *,
-            strict: bool = True) -> tuple[np.ndarray, dict]:
+def _affine(relative: np.ndarray, pts: np.ndarray, shape: tuple) -> tuple[np.ndarray, dict]:
     """Relative map -> metres by the trimmed scale + shift fit. A fit with scale <= 0 (the points
-    contradict the map's depth order, or the map is constant) is an error when ``strict``, else
-    the map is replaced by the median range (it then carries no information)."""
+    contradict the map's depth order, or the map is constant) replaces the map by the median
+    range (it then carries no information) and says so with ``"unusable": True``."""
     from .metrics import align_sparse
 
     s, t, fit = align_sparse(relative, pts, shape=shape, shift=True)
-    if not s > 0 and not strict:
+    if not s > 0:
         return (np.full(shape, float(np.median(pts[:, 2]))),
                 {"scale": float(s), "shift": float(t), **fit, "unusable": True})
-    if not s > 0:
-        raise InputError(f"sparse ranges give a non-positive scale ({s:.3g}) for the relative map: "
-                         "they contradict its depth order (check the CSV's row/col order)")
     rel = np.asarray(relative, dtype=np.float64)
     if rel.shape != tuple(shape):
         rel = cv2.resize(rel.astype(np.float32), (shape[1], shape[0]),
@@ -375,6 +372,10 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
         return Completion(_interp(pts, shape).astype(np.float32), method, info, pts)
     if method == "affine":
         aff, fit = _affine(relative, pts, shape)
+        if fit.get("unusable"):
+            warnings.warn(f"{name}: the points contradict the relative map's depth order (fitted "
+                          f"scale {fit['scale']:.3g}); 'affine' falls back to their median range",
+                          stacklevel=2)
         return Completion(aff.astype(np.float32), method, {**info, "affine": fit}, pts)
 
     sub = _subsample(len(pts), SPLINE_MAX_POINTS)
@@ -399,7 +400,7 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
     # local: S(ld - a la) + a la = S(ld) - a S(la) + a la, since the smoother is linear in its values
     from .metrics import sample_at
 
-    aff, fit = _affine(relative, pts, shape, strict=False)
+    aff, fit = _affine(relative, pts, shape)
     la_pts = np.log(sample_at(aff, pts[:, 0], pts[:, 1], mode="bilinear"))
     sp, keep = _robust_fit(xy, np.column_stack([ld, la_pts]), smoothing)
     info["n_outliers"] = int((~keep).sum())
