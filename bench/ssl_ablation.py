@@ -1,4 +1,4 @@
-"""Seed 001 Table 2 on synthetic sequences: the self-supervised ablation, plus the classical priors.
+"""Yang et al. 2022, Table 2, on synthetic sequences: the self-supervised ablation, plus the classical priors.
 
 Renders training sequences and held-out sequences (different seeds, so different scenes) with
 :func:`uwprior.synth.sequence.render_sequence` (ground-truth z-depth from the renderer), trains the
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-#: Table 2 rows (seed 001): name -> TrainConfig switches.
+#: Table 2 rows (Yang et al. 2022): name -> TrainConfig switches.
 CONFIGS = {
     "baseline": dict(enh_bp=False, enh_fp=False, consistency=False, gradient=False),
     "enh_fp": dict(enh_bp=True, enh_fp=True, consistency=False, gradient=False),

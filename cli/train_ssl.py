@@ -1,4 +1,4 @@
-"""``uwdepth train-ssl``: self-supervised depth from monocular underwater video (seed 001).
+"""``uwdepth train-ssl``: self-supervised depth from monocular underwater video (Yang et al. 2022).
 
 Writes into ``--out RUN``: ``model.pt`` (DepthNet, loadable by ``uwdepth predict --model`` via
 :func:`uwdepth.refine.ssl.load_depthnet`; output relative depth, larger = farther, no metric

@@ -1,6 +1,6 @@
 """uwdepth.refine: the learned part of uwdepth (PyTorch).
 
-A small two-encoder network in the spirit of ULAD-Depth (seed 000, Sec. III-B) that fuses RGB with
+A small two-encoder network in the spirit of ULAD-Depth (Sec. III-B) that fuses RGB with
 physics prior maps from :mod:`uwprior` (the AIS map by default), its losses (Sec. III-C), a
 training loop, inference, and CD-Depth-style hard/soft fusion of network and prior depth.
 

@@ -1,7 +1,7 @@
 """Adaptive-bins depth head with a mini vision transformer (mViT).
 
-AdaBins (Bhat, Alhashim & Wonka, CVPR 2021, Sec. 3.1-3.3), as used by ULAD-Depth (seed 000,
-Sec. III-B-1): a transformer over patch embeddings of the decoder output yields (a) adaptive bin
+AdaBins (Bhat, Alhashim & Wonka, CVPR 2021, Sec. 3.1-3.3), as used by ULAD-Depth
+(Sec. III-B-1): a transformer over patch embeddings of the decoder output yields (a) adaptive bin
 widths from an MLP head and (b) range-attention queries; the dot products of the queries with
 per-pixel keys give range-attention maps, a 1x1 conv turns them into N bin logits, and
 

@@ -16,7 +16,7 @@ References
 ----------
 MobileNetV4: D. Qin et al., "MobileNetV4 -- Universal Models for the Mobile Ecosystem", ECCV 2024,
 Sec. 3.1 (Universal Inverted Bottleneck) and the MNv4-Conv-S architecture table.
-ULAD-Depth (seed 000), Sec. III-B: two MNv4 encoders, a cascaded upsampling decoder with skips.
+ULAD-Depth, Sec. III-B: two MNv4 encoders, a cascaded upsampling decoder with skips.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ class ModelConfig:
         One of :data:`VARIANTS`; decides which branches exist.
     prior_maps : tuple of str
         Prior maps stacked as the prior encoder's input: ``"ais"`` (3 channels: AD, L, gradient;
-        seed 000 Sec. III-A) or any method of :data:`uwprior.METHODS` (1 channel: its relative
+        ULAD-Depth, Sec. III-A) or any method of :data:`uwprior.METHODS` (1 channel: its relative
         depth, min-max stretched to [0, 1]).
     ais_variant : str
         ``"paper"`` (AD on patch minima, L of LAB) or ``"released"`` (the authors' code).

@@ -4,7 +4,7 @@ Any folder in the project's dataset layout works (:func:`uwprior.io.open_dataset
 renderings (``uwdepth simulate``) and real RGB-D folders alike. Several folders are concatenated.
 
 Augmentation keeps what the attenuation cue relies on: the **same** exposure gain and gamma for
-R, G and B (so the per-pixel channel order and hence the sign of beta^{c,R}, Eq. 8 of seed 000, is
+R, G and B (so the per-pixel channel order and hence the sign of beta^{c,R}, ULAD-Depth Eq. 8, is
 kept), sensor noise, horizontal flips, crops with mild aspect changes. No hue or per-channel
 jitter (it would break the attenuation ordering) and no vertical flips (the seabed recedes upward
 in the frame; a flip would teach a non-physical scene).

@@ -1,6 +1,6 @@
 """CD-Depth-style fusion of a network's depth with a physics-prior depth.
 
-CD-Depth (CD-UDepth; cited by ULAD-Depth seed 000, Sec. III-A) combines the depth of an RGB
+CD-Depth (CD-UDepth; cited by ULAD-Depth, Sec. III-A) combines the depth of an RGB
 network and a depth from the UDCP transmission with a per-pixel 0/1 confidence map, keeping at
 each pixel the estimate with the smaller expected error (delta = 0.7, PEERS.md; only its test
 script is public). The rule implemented here, stated:
@@ -12,7 +12,7 @@ script is public). The rule implemented here, stated:
    channels for per-channel maps), or ``1 - stretch(prior depth)`` where it has none.
 3. **Hard**: c(x) = 1 (take the prior) where t(x) < delta, else 0 (take the network). The colour
    cue of the prior is strong only where the water column is long; at near range the colour shift
-   is negligible and the prior fails (seed 000, Sec. III-A, limitation 1), so near pixels keep the
+   is negligible and the prior fails (ULAD-Depth, Sec. III-A, limitation 1), so near pixels keep the
    network's estimate.
 4. **Soft**: w(x) = sigmoid((delta - t(x)) / tau), depth = w d_prior + (1 - w) d_net.
 

@@ -1,4 +1,4 @@
-"""Supervised losses of ULAD-Depth (seed 000, Sec. III-C, Eq. 4-11).
+"""Supervised losses of ULAD-Depth (Sec. III-C, Eq. 4-11).
 
 All take (B, 1, H, W) depth tensors (prediction and target in the same units, here relative depth
 in (0, 1], larger = farther) and a boolean (B, 1, H, W) mask of pixels with ground truth; images
@@ -15,10 +15,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-#: Eq. (5) constants, "set to 10 and 0.85 following [AdaBins]" (seed 000 Sec. III-C)
+#: Eq. (5) constants, "set to 10 and 0.85 following [AdaBins]" (ULAD-Depth, Sec. III-C)
 SILOG_ALPHA = 10.0
 SILOG_LAMBDA = 0.85
-#: Eq. (11) weights mu_L2, mu_S, mu_D, mu_E (seed 000 Sec. III-C)
+#: Eq. (11) weights mu_L2, mu_S, mu_D, mu_E (ULAD-Depth, Sec. III-C)
 LOSS_WEIGHTS = {"l2": 0.2, "silog": 0.6, "attenuation": 0.1, "edge": 0.1}
 #: Eq. (7)-(8): darkest 0.05 % discarded, next 0.1 % are M_dark; B from the farthest 0.1 %
 DARK_DISCARD, DARK_FRACTION, FAR_FRACTION = 0.0005, 0.001, 0.001
@@ -35,7 +35,7 @@ def _check(pred, target, mask):
 def relative_target(depth: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Ground truth divided by its per-image maximum over valid pixels -> relative depth in (0, 1].
 
-    The network's bins head outputs relative depth in [1e-4, 1] (seed 000 Sec. III-B); metric
+    The network's bins head outputs relative depth in [1e-4, 1] (ULAD-Depth, Sec. III-B); metric
     labels are brought to that range this way. Invalid pixels become 1 (they are masked anyway).
     """
     _check(depth, depth, mask)
@@ -118,7 +118,7 @@ def attenuation_prior_loss(image: torch.Tensor, pred: torch.Tensor, *,
                            discard: float = DARK_DISCARD, dark_fraction: float = DARK_FRACTION,
                            far_fraction: float = FAR_FRACTION, temperature: float = 0.01,
                            eps: float = 1e-3) -> torch.Tensor:
-    """Attenuation prior loss L_ULAD, Eq. (7)-(9) of seed 000.
+    """Attenuation prior loss L_ULAD, Eq. (7)-(9) of ULAD-Depth.
 
     Per image: M_dark = the darkest 0.1 % of pixels by mean intensity after discarding the
     darkest 0.05 % (where J ~ 0); B from the farthest 0.1 % of the **predicted** depth

@@ -1,4 +1,4 @@
-"""The depth network (ULAD-Depth seed 000, Sec. III-B), its preprocessing, factory and checkpoints.
+"""The depth network (ULAD-Depth, Sec. III-B), its preprocessing, factory and checkpoints.
 
 Data path::
 
@@ -43,7 +43,7 @@ _STRIDES = (2, 4, 8, 16, 32)
 def prior_stack(rgb: np.ndarray, maps, *, patch: int = 7, ais_variant: str = "paper") -> np.ndarray:
     """Stack prior maps of an RGB image as channels -> float32 (C, H, W).
 
-    ``"ais"`` gives the 3 AIS channels of :func:`uwprior.priors.ulad.ais` (AD, L, gradient; seed 000
+    ``"ais"`` gives the 3 AIS channels of :func:`uwprior.priors.ulad.ais` (AD, L, gradient; ULAD-Depth
     Sec. III-A); any other name of :data:`uwprior.METHODS` gives that method's relative depth
     (larger = farther) min-max stretched to [0, 1].
     """

@@ -9,7 +9,7 @@ over time (the reference) or chunk-wise (within a chunk of T steps, h_t = sum_s 
 delta_s B_s u_s with S the running sum of delta A; all exponents <= 0, so it is stable). No CUDA
 kernels; the same code runs on CPU and GPU.
 
-FusionMamba (ULAD-Depth seed 000 Sec. III-B-2, Fig. 4, after Xie et al. "FusionMamba"): per
+FusionMamba (ULAD-Depth, Sec. III-B-2, Fig. 4, after Xie et al. "FusionMamba"): per
 modality a self block, then two cross blocks in which one modality supplies x and z and the other
 the input-dependent delta, B, C, averaged and projected. Two scan directions, the first and third
 of VMamba's four: row-major and reversed row-major.
@@ -224,7 +224,7 @@ class SelfMamba(nn.Module):
 
 
 class FusionMamba(nn.Module):
-    """FusionMamba layer (seed 000 Fig. 4): fuse two feature maps of the same size.
+    """FusionMamba layer (ULAD-Depth, Fig. 4): fuse two feature maps of the same size.
 
     Per modality a bidirectional self block; then cross block a<-b (x, z from a; delta, B, C from
     b) and b<-a, averaged, linear projection, added to the mean of the two streams. The second

@@ -1,4 +1,4 @@
-"""Supervised training loop (ULAD-Depth seed 000, Sec. III-C and IV-A-2), resumable, DDP-ready.
+"""Supervised training loop (ULAD-Depth, Sec. III-C and IV-A-2), resumable, DDP-ready.
 
 ``train(TrainOptions(...))`` or ``uwdepth train --data DIR[,DIR] --val DIR --out RUN``:
 
@@ -44,7 +44,7 @@ from .data import DepthFolders, collate
 from .losses import LOSS_WEIGHTS, relative_target, total_loss
 from .model import DepthNet, count_parameters, read_checkpoint, save_checkpoint
 
-#: AdamW settings of the paper (seed 000 Sec. IV-A-2: lr 1e-4, cosine schedule; wd 5e-3)
+#: AdamW settings of the paper (ULAD-Depth, Sec. IV-A-2: lr 1e-4, cosine schedule; wd 5e-3)
 DEFAULT_LR = 1e-4
 DEFAULT_WEIGHT_DECAY = 5e-3
 

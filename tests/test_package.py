@@ -49,3 +49,27 @@ def test_console_script_help():
     assert r.returncode == 0
     for sub in ("prior", "inspect", "evaluate", "bench"):
         assert sub in r.stdout
+
+
+def _tracked_text_files():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(["git", "ls-files", "*.py", "*.md", "*.sh", "*.toml", ".ci/*"], cwd=root,
+                       capture_output=True, text=True)
+    if r.returncode != 0:  # not a git checkout (e.g. an sdist): nothing to check
+        return []
+    return [root / f for f in r.stdout.split()]
+
+
+def test_papers_are_cited_by_name_and_no_machine_paths():
+    """A reader has no "seed 000" document and no /work folder: cite papers by name (README
+    References) and reach data outside the repository as ../shared/... or an argument."""
+    bad = []
+    for f in _tracked_text_files():
+        text = f.read_text(errors="replace").lower()
+        # spelled in pieces so that this file does not match itself
+        for needle in ("seed " + "000", "seed " + "001", "/" + "work/"):
+            if needle in text:
+                bad.append(f"{f.name}: {needle!r}")
+    assert not bad, bad

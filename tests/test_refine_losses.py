@@ -1,4 +1,4 @@
-"""Tests for uwdepth.refine.losses (seed 000 Sec. III-C, Eq. 4-11)."""
+"""Tests for uwdepth.refine.losses (ULAD-Depth, Sec. III-C, Eq. 4-11)."""
 
 import cv2
 import numpy as np

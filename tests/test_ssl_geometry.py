@@ -1,4 +1,4 @@
-"""View synthesis (seed 001 Eq. 1): warping with the true depth and pose reproduces the target."""
+"""View synthesis (Yang et al. 2022, Eq. 1): warping with the true depth and pose reproduces the target."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Losses of seed 001 (Eqs. 2-7): photometric/SSIM, auto-masking, smoothness, gradient,
+"""Losses of Yang et al. 2022 (Eqs. 2-7): photometric/SSIM, auto-masking, smoothness, gradient,
 depth/flow consistency and the occlusion mask M."""
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ __version__ = "0.1.0"
 
 #: method name -> (module under uwprior.priors, function name, one-line description)
 METHODS = {
-    "ulad": ("ulad", "ulad", "ULAD attenuation degree AD, seed 000 Eq. 3"),
+    "ulad": ("ulad", "ulad", "ULAD attenuation degree AD, ULAD-Depth Eq. 3"),
     "ais": ("ulad", "ais_prior", "Attenuation Information Space map (AD, L, gradient); depth = AD"),
     "dcp": ("dark", "dcp", "dark channel prior, He et al. 2009"),
     "udcp": ("dark", "udcp", "underwater dark channel prior (G, B), Drews et al. 2013"),

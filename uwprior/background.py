@@ -42,7 +42,7 @@ def far_pixels(image: np.ndarray, depth: np.ndarray, *, fraction: float = 0.001,
                valid: np.ndarray | None = None) -> np.ndarray:
     """B as the mean colour of the farthest ``fraction`` of pixels under ``depth``.
 
-    ULAD-Depth (seed 000) Eq. (8): B^c = (1/N2) sum I^c(x_i), x_i in the farthest 0.1 % of d.
+    ULAD-Depth Eq. (8): B^c = (1/N2) sum I^c(x_i), x_i in the farthest 0.1 % of d.
     ``depth`` may be relative (larger = farther); only the order matters. Pixels outside ``valid``
     are never chosen.
     """

@@ -1,6 +1,6 @@
 """The underwater image formation model: render, restore, and the beta-ratio check.
 
-Simplified model (ULAD-Depth, seed 000, Eq. 1-2)::
+Simplified model (ULAD-Depth, Eq. 1-2)::
 
     I_c = J_c t_c + B_c (1 - t_c),   t_c = exp(-beta_c d)
 
@@ -43,7 +43,7 @@ def transmission(depth: np.ndarray, beta) -> np.ndarray:
 
 
 def render(J: np.ndarray, depth: np.ndarray, beta, B) -> np.ndarray:
-    """Render an underwater image with the simplified model (seed 000, Eq. 1-2).
+    """Render an underwater image with the simplified model (ULAD-Depth, Eq. 1-2).
 
     Parameters
     ----------
@@ -145,7 +145,7 @@ class BetaCheck:
 
 
 def dark_pixels(image: np.ndarray, *, discard: float = 0.0005, fraction: float = 0.001) -> np.ndarray:
-    """M_dark of seed 000 Eq. (7): discard the darkest ``discard`` (0.05 %) of pixels by intensity
+    """M_dark of ULAD-Depth Eq. (7): discard the darkest ``discard`` (0.05 %) of pixels by intensity
     (mean of R, G, B; these are sensor noise and clipped shadows), take the next ``fraction``
     (0.1 %). Returns flat indices."""
     gray = np.ascontiguousarray(image, dtype=np.float32).mean(axis=2)
@@ -162,7 +162,7 @@ def beta_check(image: np.ndarray, depth: np.ndarray, *, discard: float = 0.0005,
                valid: np.ndarray | None = None, eps: float = 1e-6) -> BetaCheck:
     """Does this image obey the attenuation prior, and does this depth map agree with it?
 
-    Seed 000 (ULAD-Depth) Eq. (6)-(8): dark pixels (J ~ 0) after discarding the darkest 0.05 %,
+    ULAD-Depth Eq. (6)-(8): dark pixels (J ~ 0) after discarding the darkest 0.05 %,
     B from the farthest 0.1 % of ``depth``, then beta^{G,R} and beta^{B,R} per pixel.
 
     Parameters

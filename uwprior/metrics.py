@@ -19,8 +19,8 @@ References
 .. [1] Eigen, Puhrsch, Fergus, "Depth map prediction from a single image using a multi-scale deep
    network", NeurIPS 2014 (abs_rel, sq_rel, rmse, rmse_log, delta thresholds; scale-invariant
    error, Eq. 1).
-.. [2] ULAD-Depth (seed 000), Eq. 5: SILog with alpha = 10, lambda = 0.85 (following AdaBins).
-.. [3] Yang et al. 2022, self-supervised underwater depth (seed 001), Sec. 4.2: Pearson rho and
+.. [2] ULAD-Depth, Eq. 5: SILog with alpha = 10, lambda = 0.85 (following AdaBins).
+.. [3] Yang et al. 2022, self-supervised underwater depth, Sec. 4.2: Pearson rho and
    SI-MSE "as in UW-Net" [4].
 .. [4] Gupta & Mitra, "Unsupervised single image underwater depth estimation" (UW-Net), ICIP 2019,
    and its released ``evaluate_metrics.py``: SI-MSE = 1/(2n) sum (log p - log g + a)^2 with
@@ -47,7 +47,7 @@ BETTER = {"abs_rel": -1, "sq_rel": -1, "rmse": -1, "rmse_log": -1, "log10": -1, 
 #: Smallest depth in metres a prediction is clipped to after alignment, so that the log metrics and
 #: the ratio thresholds are defined (1 mm: no underwater camera sees closer).
 MIN_DEPTH = 1e-3
-#: SILog constants of seed 000 Eq. 5, which takes them from AdaBins: lambda = 0.85, alpha = 10.
+#: SILog constants of ULAD-Depth Eq. 5, which takes them from AdaBins: lambda = 0.85, alpha = 10.
 SILOG_LAMBDA = 0.85
 SILOG_ALPHA = 10.0
 #: Trimmed least squares for sparse alignment: points with |residual| > this many robust sigmas
@@ -104,7 +104,7 @@ def log10(pred, gt) -> float:
 
 
 def silog(pred, gt, *, lam: float = SILOG_LAMBDA, alpha: float = SILOG_ALPHA) -> float:
-    """Scale-invariant log error of seed 000 Eq. 5 [2].
+    """Scale-invariant log error of ULAD-Depth Eq. 5 [2].
 
     ``alpha * sqrt(mean(d^2) - lam * mean(d)^2)`` with ``d = ln p - ln g`` (natural log) over the
     K scored pixels; defaults ``alpha = 10``, ``lam = 0.85`` as in Eq. 5, so the value equals that
@@ -118,7 +118,7 @@ def silog(pred, gt, *, lam: float = SILOG_LAMBDA, alpha: float = SILOG_ALPHA) ->
 
 
 def si_mse(pred, gt) -> float:
-    """Scale-invariant MSE in log space, as used by seed 001 (Sec. 4.2) following UW-Net [3, 4].
+    """Scale-invariant MSE in log space, as used by Yang et al. 2022 (Sec. 4.2) following UW-Net [3, 4].
 
     ``1/(2n) * sum_i (ln p_i - ln g_i + a)^2`` with ``a = mean(ln g - ln p)``, which is
     ``0.5 * var(ln p - ln g)`` (Eigen et al. [1] Eq. 1 with its factor 1/2; UW-Net's released
@@ -143,7 +143,7 @@ def threshold_accuracy(pred, gt, *, power: int = 1) -> float:
 
 
 def pearson(pred, gt) -> float:
-    """Pearson correlation r of p and g (seed 001 "rho", UW-Net's ``pearsonr``) [3, 4].
+    """Pearson correlation r of p and g (Yang et al. 2022 "rho", UW-Net's ``pearsonr``) [3, 4].
 
     In [-1, 1]; higher is better; invariant to a positive affine map of ``p`` (so to lstsq
     alignment, up to a sign flip). **0.0, not NaN**, when ``p`` or ``g`` is constant: a constant

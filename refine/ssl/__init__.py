@@ -1,4 +1,4 @@
-"""Self-supervised depth from monocular underwater video (seed 001: Yang et al. 2022, Sec. 3).
+"""Self-supervised depth from monocular underwater video (Yang et al. 2022, Sec. 3).
 
 Monodepth2-style view synthesis (DepthNet + PoseNet, min reprojection, auto-masking) with the
 paper's underwater parts: CLAHE-enhanced images in the loss only ("Enh BP"), the Sobel gradient

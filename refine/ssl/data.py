@@ -4,7 +4,7 @@ Sources: a video file, a folder of frames, a dataset folder (``rgb/`` + ``datase
 intrinsics), or a folder of such dataset folders (one sequence each). Frames are subsampled by a
 stride, resized to the training size, and grouped into triplets (previous, target, next) that
 never cross a sequence boundary. Everything the loss needs that does not depend on the networks
-is computed once here: the CLAHE-enhanced frames (seed 001 Sec. 3.2), the forward and backward
+is computed once here: the CLAHE-enhanced frames (Yang et al. 2022, Sec. 3.2), the forward and backward
 optical flow between target and each source, and the occlusion mask M (Eq. 3).
 """
 
@@ -26,7 +26,7 @@ from .geometry import scale_intrinsics
 from .losses import occlusion_mask
 
 #: CLAHE settings (Zuiderveld 1994) on the L channel of CIE-Lab: OpenCV's usual clip limit 2 and
-#: an 8x8 tile grid; seed 001 names CLAHE but not its parameters.
+#: an 8x8 tile grid; Yang et al. 2022 names CLAHE but not its parameters.
 CLAHE_CLIP = 2.0
 CLAHE_TILES = 8
 
@@ -62,7 +62,7 @@ def intrinsics_from_meta(meta: dict) -> np.ndarray | None:
 
 
 def enhance(rgb: np.ndarray) -> np.ndarray:
-    """CLAHE on the L channel of Lab: float32 HxWx3 RGB [0, 1] -> same (seed 001 Sec. 3.2, ref. [59])."""
+    """CLAHE on the L channel of Lab: float32 HxWx3 RGB [0, 1] -> same (Yang et al. 2022, Sec. 3.2, ref. [59])."""
     u8 = np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8)
     lab = cv2.cvtColor(u8, cv2.COLOR_RGB2LAB)
     clahe = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES))

@@ -1,4 +1,4 @@
-"""Dense optical flow from OpenCV, the stand-in for seed 001's pre-trained FlowNet2 (not available offline).
+"""Dense optical flow from OpenCV, the stand-in for Yang et al. 2022's pre-trained FlowNet2 (not available offline).
 
 Flow convention: ``flow[i, j] = (du, dv)`` in pixels such that ``image2[i + dv, j + du] ~ image1[i, j]``
 (OpenCV's convention; ``du`` along columns).
@@ -53,5 +53,5 @@ def optical_flow(image1: np.ndarray, image2: np.ndarray, *, method: str = "dis")
 
 
 def flow_pair(image1: np.ndarray, image2: np.ndarray, *, method: str = "dis") -> tuple[np.ndarray, np.ndarray]:
-    """Forward (1 -> 2) and backward (2 -> 1) flow, as needed by the occlusion mask of seed 001 Eq. 3."""
+    """Forward (1 -> 2) and backward (2 -> 1) flow, as needed by the occlusion mask of Yang et al. 2022, Eq. 3."""
     return optical_flow(image1, image2, method=method), optical_flow(image2, image1, method=method)

@@ -1,6 +1,6 @@
 """View synthesis for self-supervised depth: back-project, rigid transform, project, sample.
 
-Implements seed 001 (Yang et al. 2022) Eq. 1, ``p_s ~ K T_{t->s} D(p_t) K^-1 p_t``, followed by
+Implements Yang et al. 2022, Eq. 1, ``p_s ~ K T_{t->s} D(p_t) K^-1 p_t``, followed by
 differentiable bilinear sampling of the source frame at ``p_s``.
 
 Conventions
@@ -102,7 +102,7 @@ def sample(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 
 def rigid_correspondence(depth_t: torch.Tensor, T_t2s: torch.Tensor, K: torch.Tensor
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Seed 001 Eq. 1: where each target pixel lands in the source view.
+    """Yang et al. 2022, Eq. 1: where each target pixel lands in the source view.
 
     Returns
     -------
@@ -124,7 +124,7 @@ def rigid_correspondence(depth_t: torch.Tensor, T_t2s: torch.Tensor, K: torch.Te
 
 def warp(source: torch.Tensor, depth_t: torch.Tensor, T_t2s: torch.Tensor, K: torch.Tensor
          ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Reconstruct the target view from a source frame (seed 001 Eq. 1 + bilinear sampling).
+    """Reconstruct the target view from a source frame (Yang et al. 2022, Eq. 1 + bilinear sampling).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Self-supervised losses of seed 001 (Yang et al. 2022, Sec. 3.4) on top of Monodepth2.
+"""Self-supervised losses of Yang et al. 2022 (Sec. 3.4) on top of Monodepth2.
 
 All image tensors are (B, C, H, W) in [0, 1]; all per-pixel error maps are (B, 1, H, W).
 """
@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from .geometry import sample
 
-#: Weight of SSIM against L1 in the photometric error, seed 001 Eq. 2 (from Monodepth2).
+#: Weight of SSIM against L1 in the photometric error, Yang et al. 2022, Eq. 2 (from Monodepth2).
 ALPHA = 0.85
 #: SSIM stabilisers for signals in [0, 1] (Wang et al. 2004: (0.01 L)^2, (0.03 L)^2 with L = 1).
 _C1 = 0.01 ** 2
@@ -40,7 +40,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 
 
 def photometric_error(pred: torch.Tensor, target: torch.Tensor, *, alpha: float = ALPHA) -> torch.Tensor:
-    """Seed 001 Eq. 2 per pixel: ``alpha/2 (1 - SSIM) + (1 - alpha) |pred - target|_1``, channel mean.
+    """Yang et al. 2022, Eq. 2 per pixel: ``alpha/2 (1 - SSIM) + (1 - alpha) |pred - target|_1``, channel mean.
 
     Returns (B, 1, H, W), >= 0; 0 iff the images agree (and locally in structure).
     """
@@ -52,7 +52,7 @@ def photometric_error(pred: torch.Tensor, target: torch.Tensor, *, alpha: float 
 def sobel_gradient(image: torch.Tensor) -> torch.Tensor:
     """Sobel gradient magnitude of the luma of an RGB (or 1-channel) image, /4 so that it lies in [0, ~1].
 
-    The gradient map ``g`` of seed 001 Eq. 7 (Sec. 3.2: "The Sobel operator is applied to obtain the
+    The gradient map ``g`` of Yang et al. 2022, Eq. 7 (Sec. 3.2: "The Sobel operator is applied to obtain the
     gradient map"). (B, 3 or 1, H, W) -> (B, 1, H, W), replicate padding.
     """
     if image.ndim != 4 or image.shape[1] not in (1, 3):
@@ -114,7 +114,7 @@ def masked_mean(x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
 
 
 def smoothness(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
-    """Edge-aware smoothness, seed 001 Eq. 4 (Monodepth2 form, on mean-normalised disparity).
+    """Edge-aware smoothness, Yang et al. 2022, Eq. 4 (Monodepth2 form, on mean-normalised disparity).
 
     ``mean(|d_x D*| exp(-|d_x I|) + |d_y D*| exp(-|d_y I|))`` with ``D* = D / mean(D)``; the
     normalisation (Wang et al. 2018, used by Monodepth2) stops the loss from shrinking the depth scale.
@@ -140,7 +140,7 @@ def flow_correspondence(flow: torch.Tensor) -> torch.Tensor:
 def consistency(uv_depth: torch.Tensor, points_depth: torch.Tensor, flow: torch.Tensor,
                 K: torch.Tensor, keep: torch.Tensor, *, camera_space: bool = True
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Depth/optical-flow consistency, seed 001 Eqs. 5 and 6.
+    """Depth/optical-flow consistency, Yang et al. 2022 Eqs. 5 and 6.
 
     Parameters
     ----------
@@ -189,7 +189,7 @@ def consistency(uv_depth: torch.Tensor, points_depth: torch.Tensor, flow: torch.
 def occlusion_mask(image1: torch.Tensor, image2: torch.Tensor, flow_fw: torch.Tensor,
                    flow_bw: torch.Tensor, *, flow_th: float = 1.0, photo_th: float = 0.1
                    ) -> torch.Tensor:
-    """Non-occlusion mask M of seed 001 Eq. 3 (1 = usable, 0 = occluded / inconsistent).
+    """Non-occlusion mask M of Yang et al. 2022, Eq. 3 (1 = usable, 0 = occluded / inconsistent).
 
     ``M = [|w^f(x) + w^b(x + w^f(x))| < Th] and [|I_1(x) - I_2(x + w^f(x))| < Th]``.
 

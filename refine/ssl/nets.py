@@ -1,4 +1,4 @@
-"""DepthNet and PoseNet of seed 001 (Yang et al. 2022, Sec. 3.3, Fig. 4), Monodepth2-shaped.
+"""DepthNet and PoseNet of Yang et al. 2022 (Sec. 3.3, Fig. 4), Monodepth2-shaped.
 
 * DepthNet: encoder-decoder with skip connections; a 3x3 convolution and a sigmoid give a
   disparity map at four scales (1, 1/2, 1/4, 1/8 of the input).
@@ -200,7 +200,7 @@ class PoseNetConfig:
 
 
 class PoseNet(nn.Module):
-    """Two frames -> relative camera motion (seed 001 Fig. 4(b)).
+    """Two frames -> relative camera motion (Yang et al. 2022, Fig. 4(b)).
 
     ``forward(target, source)`` takes two (B, 3, H, W) RGB frames in [0, 1] and returns
     ``(axis_angle, translation)``, each (B, 3), describing ``T_{t->s}`` (target camera frame ->

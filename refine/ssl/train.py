@@ -1,10 +1,10 @@
-"""The self-supervised training objective (seed 001 Eq. 8) and loop.
+"""The self-supervised training objective (Yang et al. 2022, Eq. 8) and loop.
 
 ``L = L_p + lambda_s L_s + lambda_c L_c + lambda_g L_g`` averaged over four disparity scales
 (each upsampled to the input size for the view-synthesis terms, as in Monodepth2), with the
 per-pixel minimum over the two source frames (previous and next) and auto-masking.
 
-Ablation switches of seed 001 Table 2 (:class:`TrainConfig`): ``enh_bp`` (CLAHE images in the
+Ablation switches of Yang et al. 2022, Table 2 (:class:`TrainConfig`): ``enh_bp`` (CLAHE images in the
 loss), ``enh_fp`` (CLAHE images into the networks), ``consistency`` (Eqs. 5-6 and the occlusion
 mask M of Eq. 3 in the photometric terms), ``gradient`` (Eq. 7).
 """
@@ -40,7 +40,7 @@ LR_SCHEDULES = ("constant", "step", "cosine")
 class TrainConfig:
     """Everything that defines a self-supervised run (stored in its checkpoints).
 
-    Loss weights are seed 001's (Sec. 3.4): lambda_s = 1e-4, lambda_c = 8e-3, lambda_g = 1;
+    Loss weights are Yang et al. 2022's (Sec. 3.4): lambda_s = 1e-4, lambda_c = 8e-3, lambda_g = 1;
     alpha = 0.85 (Eq. 2); Th = 1 px for the forward-backward flow check (Eq. 3). The paper trains
     with Adam at lr 1e-4 and 384x384; the defaults here are sized for a CPU.
 
@@ -187,7 +187,7 @@ def augment_batch(batch: dict, cfg: TrainConfig, generator: torch.Generator) -> 
 
 
 def compute_losses(depth_net: DepthNet, pose_net: PoseNet, batch: dict, cfg: TrainConfig) -> LossTerms:
-    """Seed 001 Eq. 8 on one batch of triplets from :class:`uwdepth.refine.ssl.data.TripletSet`.
+    """Yang et al. 2022, Eq. 8 on one batch of triplets from :class:`uwdepth.refine.ssl.data.TripletSet`.
 
     ``batch["net"]``, when present (:func:`augment_batch`), is the network input; otherwise the raw
     frames (or the enhanced ones with ``enh_fp``).
@@ -347,7 +347,7 @@ def _save(path: Path, obj: dict) -> None:
 def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False,
           progress: bool = True, time_limit_s: float | None = None, log=None,
           hook=None, hook_every: int = 0) -> dict:
-    """Train DepthNet and PoseNet jointly with Adam (seed 001 Sec. 4.2).
+    """Train DepthNet and PoseNet jointly with Adam (Yang et al. 2022, Sec. 4.2).
 
     Parameters
     ----------

@@ -5,6 +5,7 @@
 #
 #   bash refine/weights/train_default.sh            # data + all three runs, into runs/
 #   VARIANTS="fused" bash refine/weights/train_default.sh
+#   INAIR=/data/inair VAL=/data/flsea_dev bash refine/weights/train_default.sh   # other data folders
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -13,8 +14,9 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 RUNS=${RUNS:-runs}
 DATA=$RUNS/data
-INAIR=${INAIR:-/work/shared/data/inair}
-VAL=${VAL:-/work/shared/data/underwater/flsea_dev}
+# Data outside the repository: relative to the repository root (the `cd` above), or set these.
+INAIR=${INAIR:-../shared/data/inair}
+VAL=${VAL:-../shared/data/underwater/flsea_dev}
 VARIANTS=${VARIANTS:-"fused rgb prior"}
 EPOCHS=${EPOCHS:-6}
 STEPS=${STEPS:-150}

@@ -1,7 +1,7 @@
 """ULAD attenuation degree (AD) and the Attenuation Information Space (AIS).
 
 Reference: ULAD-Depth, "Fast Monocular Depth Estimation for Underwater Robotics Leveraging
-Attenuation Differences as Supplementary Information" (seed 000), Sec. III-A, Eq. (3).
+Attenuation Differences as Supplementary Information" (ULAD-Depth), Sec. III-A, Eq. (3).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ _LUMA = np.array([0.2989, 0.5870, 0.1140], np.float32)
 
 
 def attenuation_degree(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.ndarray:
-    """Attenuation degree AD (seed 000, Eq. 3).
+    """Attenuation degree AD (ULAD-Depth, Eq. 3).
 
     ``variant="paper"``: AD = sqrt((I^r_O - I^g_O)^2 + (I^r_O - I^b_O)^2) on patch minima
     I^c_O = min over a ``patch``x``patch`` window of channel c. ``variant="released"``: the same
@@ -49,7 +49,7 @@ def sobel_magnitude(gray: np.ndarray) -> np.ndarray:
 
 
 def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.ndarray:
-    """Attenuation Information Space map (seed 000, Sec. III-A) -> float32 HxWx3.
+    """Attenuation Information Space map (ULAD-Depth, Sec. III-A) -> float32 HxWx3.
 
     ``variant="paper"`` (default): channels [AD (Eq. 3, patch minima), L of CIE-LAB / 100,
     normalised Sobel magnitude of L]. ``variant="released"``: the authors' released code,
@@ -73,7 +73,7 @@ def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.nda
 
 def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
          refine: str | None = None) -> PriorResult:
-    """Relative depth from the attenuation degree (seed 000, Eq. 3; Fig. 2).
+    """Relative depth from the attenuation degree (ULAD-Depth, Eq. 3; Fig. 2).
 
     Returns a :class:`PriorResult` whose ``depth`` is AD itself (float32 HxW, larger = farther,
     arbitrary scale) and ``extras["ad"]`` the unrefined AD. The paper's own analysis (Fig. 2)
