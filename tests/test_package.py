@@ -63,7 +63,7 @@ def _tracked_text_files():
 
 
 def test_papers_are_cited_by_name_and_no_machine_paths():
-    """A reader has no "seed 000" document and no /work folder: cite papers by name (README
+    """A reader has no numbered seed document and no /work folder: cite papers by name (README
     References) and reach data outside the repository as ../shared/... or an argument."""
     bad = []
     for f in _tracked_text_files():
