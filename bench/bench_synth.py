@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 cv2.setNumThreads(1)
 
-from uwprior.io import open_dataset  # noqa: E402
+from uwprior.io import open_dataset, parse_size  # noqa: E402
 from uwprior.synth import raycast  # noqa: E402
 from uwprior.synth.dataset import write_dataset  # noqa: E402
 from uwprior.synth.procedural import (render_procedural, render_procedural_views, render_view,  # noqa: E402
@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--size", default="240x320")
     ap.add_argument("--frames", type=int, default=40)
     args = ap.parse_args()
-    size = tuple(int(v) for v in args.size.split("x"))
+    size = parse_size(args.size)
     n = args.frames
 
     render_procedural(0, size)  # warm-up: compile kernels, build texture bank

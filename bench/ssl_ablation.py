@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from uwprior.io import parse_size
+
 #: Table 2 rows (Yang et al. 2022): name -> TrainConfig switches.
 CONFIGS = {
     "baseline": dict(enh_bp=False, enh_fp=False, consistency=False, gradient=False),
@@ -186,7 +188,7 @@ def main(argv=None) -> int:
     from uwdepth.refine.ssl.train import TrainConfig, refine_encoder_width, train
 
     torch.set_num_threads(args.threads)
-    h, w = (int(v) for v in args.size.split("x"))
+    h, w = parse_size(args.size)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()

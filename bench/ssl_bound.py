@@ -26,11 +26,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from uwprior.io import parse_size
+from uwprior.metrics import SILOG_LAMBDA
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ssl_ablation import COLUMNS, render, score  # noqa: E402
 
 
-def _silog(pred: torch.Tensor, gt: torch.Tensor, lam: float = 0.85) -> torch.Tensor:
+def _silog(pred: torch.Tensor, gt: torch.Tensor, lam: float = SILOG_LAMBDA) -> torch.Tensor:
     valid = gt > 0
     d = torch.log(pred[valid]) - torch.log(gt[valid])
     return torch.sqrt((d ** 2).mean() - lam * d.mean() ** 2 + 1e-8)
@@ -60,7 +63,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    h, w = (int(v) for v in args.size.split("x"))
+    h, w = parse_size(args.size)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()

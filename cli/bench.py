@@ -49,16 +49,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """'480x640' -> (480, 640)."""
-    from uwprior.errors import InputError
+    """'480x640' -> (480, 640), at least 16 pixels a side (:func:`uwprior.io.parse_size`)."""
+    from uwprior.io import parse_size as parse
 
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise InputError(f"--size must look like 480x640, got {text!r}") from None
-    if h < 16 or w < 16:
-        raise InputError(f"--size must be at least 16x16, got {text!r}")
-    return h, w
+    return parse(text, name="--size", min_side=16)
 
 
 def set_threads(n: int) -> int:

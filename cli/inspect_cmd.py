@@ -32,9 +32,9 @@ def run(args) -> int:
     import numpy as np
 
     import uwprior
+    from uwprior.attenuation import FAR_FRACTION, beta_check
     from uwprior.background import top_fraction
     from uwprior.errors import InputError
-    from uwprior.formation import beta_check
     from uwprior.io import atomic_write, check_writable, read_depth, read_rgb, valid_mask
     from uwprior.priors.ulad import ais
     from uwprior.viz import depth_range
@@ -87,7 +87,7 @@ def run(args) -> int:
     ax = axes.pop(0)
     show(ax, rgb, "input; background-light pixels")
     far_idx = top_fraction(np.where(valid, check_depth, -np.inf) if valid is not None else check_depth,
-                           0.001 * (valid.mean() if valid is not None else 1.0))
+                           FAR_FRACTION * (valid.mean() if valid is not None else 1.0))
     ax.scatter(far_idx % w, far_idx // w, s=2, c="red", label=f"far 0.1 % ({check_src.split(' (')[0]})")
     ax.scatter(bc.dark_index % w, bc.dark_index // w, s=2, c="yellow", label="dark pixels (beta check)")
     for m, r in results.items():

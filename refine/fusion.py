@@ -23,20 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from uwprior.metrics import lstsq_fit
+
 #: CD-Depth's confidence threshold on the prior transmission (PEERS.md)
 DELTA = 0.7
 #: width of the soft transition, in transmission units
 TAU = 0.05
-
-
-def _lstsq(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    x = x.astype(np.float64).ravel()
-    y = y.astype(np.float64).ravel()
-    vx = x.var()
-    if vx <= 1e-18:
-        return 0.0, float(y.mean())
-    s = float(((x - x.mean()) * (y - y.mean())).mean() / vx)
-    return s, float(y.mean() - s * x.mean())
 
 
 def prior_transmission(prior_depth: np.ndarray, transmission: np.ndarray | None = None) -> np.ndarray:
@@ -58,7 +50,7 @@ def _prepare(net_depth, prior_depth, transmission):
         raise ValueError(f"network depth {net.shape} and prior depth {prior.shape} must be equal HxW")
     if transmission is not None and np.asarray(transmission).shape[:2] != net.shape:
         raise ValueError(f"transmission shape {np.asarray(transmission).shape} != depth shape {net.shape}")
-    s, t0 = _lstsq(prior, net)
+    s, t0 = lstsq_fit(prior.astype(np.float64).ravel(), net.astype(np.float64).ravel())
     aligned = (s * prior + t0).astype(np.float32)
     return net, aligned, s, prior_transmission(prior, transmission)
 

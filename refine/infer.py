@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from uwprior.errors import InputError
+from uwprior.io import parse_intrinsics  # noqa: F401  (one parser; re-exported for callers here)
 
 #: colour range of relative depth PNGs: the network's whole output range
 RELATIVE_RANGE = (0.0, 1.0)
@@ -62,17 +63,6 @@ def to_metric(depth: np.ndarray, sparse: np.ndarray, *, shape: tuple | None = No
                          "predicted depth order; check the CSV's row/col order")
     metric = np.clip(s * depth + t, 1e-3, None).astype(np.float32)
     return metric, {"scale": float(s), "shift": float(t), **info}
-
-
-def parse_intrinsics(spec: str) -> tuple[float, float, float, float]:
-    """``"fx,fy,cx,cy"`` in pixels -> floats (fx, fy > 0)."""
-    try:
-        fx, fy, cx, cy = (float(v) for v in spec.split(","))
-    except ValueError:
-        raise InputError(f"intrinsics {spec!r}: expected fx,fy,cx,cy in pixels") from None
-    if not (fx > 0 and fy > 0):
-        raise InputError(f"intrinsics {spec!r}: fx and fy must be > 0")
-    return fx, fy, cx, cy
 
 
 def point_cloud(depth: np.ndarray, rgb: np.ndarray, intrinsics, *, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:

@@ -15,13 +15,14 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-#: Eq. (5) constants, "set to 10 and 0.85 following [AdaBins]" (ULAD-Depth, Sec. III-C)
-SILOG_ALPHA = 10.0
-SILOG_LAMBDA = 0.85
+# Eq. (5) constants (alpha 10, lambda 0.85, "following [AdaBins]") and the Eq. (7)-(8) fractions
+# (darkest 0.05 % discarded, next 0.1 % are M_dark; B from the farthest 0.1 %) have one home each
+# in uwprior; the NumPy versions of the equations are there too (uwprior.attenuation).
+from uwprior.attenuation import DARK_DISCARD, DARK_FRACTION, FAR_FRACTION
+from uwprior.metrics import SILOG_ALPHA, SILOG_LAMBDA
+
 #: Eq. (11) weights mu_L2, mu_S, mu_D, mu_E (ULAD-Depth, Sec. III-C)
 LOSS_WEIGHTS = {"l2": 0.2, "silog": 0.6, "attenuation": 0.1, "edge": 0.1}
-#: Eq. (7)-(8): darkest 0.05 % discarded, next 0.1 % are M_dark; B from the farthest 0.1 %
-DARK_DISCARD, DARK_FRACTION, FAR_FRACTION = 0.0005, 0.001, 0.001
 
 
 def _check(pred, target, mask):
@@ -74,7 +75,10 @@ def silog_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, *,
     return alpha * torch.sqrt(var).mean()
 
 
-def _dark_indices(gray: torch.Tensor, discard: float, fraction: float) -> torch.Tensor:
+def dark_indices(gray: torch.Tensor, discard: float = DARK_DISCARD,
+                 fraction: float = DARK_FRACTION) -> torch.Tensor:
+    """M_dark of Eq. (7) on a flat (N,) intensity: the torch twin of
+    :func:`uwprior.attenuation.dark_pixels` (same pixels; tests/test_attenuation.py)."""
     n = gray.numel()
     k_skip = int(round(discard * n))
     k_take = max(1, int(round(fraction * n)))
@@ -89,7 +93,8 @@ def soft_far_background(image: torch.Tensor, depth: torch.Tensor, *,
     The paper's B is the mean colour of the farthest 0.1 % pixels of the predicted depth; that
     selection has no gradient. Here each pixel weighs sigmoid((d - q) / (temperature * range))
     with q the depth of the k-th farthest pixel (k = 0.1 %), so the weights are ~1 on the farthest
-    pixels, ~0 elsewhere, and the depth gets a gradient; ``temperature -> 0`` is the hard mean.
+    pixels, ~0 elsewhere, and the depth gets a gradient; ``temperature -> 0`` is the hard mean of
+    :func:`uwprior.attenuation.far_pixels` (tests/test_attenuation.py).
 
     image (3, N), depth (N,) -> B (3,).
     """
@@ -106,7 +111,8 @@ def beta_maps(pixels: torch.Tensor, background: torch.Tensor, *, eps: float = 1e
 
     beta^{c,R} = ln(B^c (B^R - I^R) / (B^R (B^c - I^c))) = d (beta_c - beta_R) under J = 0, which
     is < 0 when red attenuates fastest. Both differences are clamped at ``eps`` (a pixel brighter
-    than the background has no J = 0 explanation; its ratio is then bounded, not NaN).
+    than the background has no J = 0 explanation; its ratio is then bounded, not NaN as in the
+    NumPy :func:`uwprior.attenuation.beta_ratio_maps`, which it equals where both are defined).
     """
     Bv = background.clamp_min(eps)
     num = Bv[1:, None] * (Bv[0] - pixels[0]).clamp_min(eps)[None]        # B^c (B^R - I^R)
@@ -135,7 +141,7 @@ def attenuation_prior_loss(image: torch.Tensor, pred: torch.Tensor, *,
         raise ValueError(f"pred must be (B, 1, H, W) of the image's size, got {tuple(pred.shape)}")
     losses = []
     for img, d in zip(image.flatten(2), pred.flatten(1)):
-        dark = _dark_indices(img.detach().mean(0), discard, dark_fraction)
+        dark = dark_indices(img.detach().mean(0), discard, dark_fraction)
         B = soft_far_background(img, d, fraction=far_fraction, temperature=temperature)
         beta = beta_maps(img[:, dark], B, eps=eps)
         losses.append(F.relu(beta).sum(0).mean())

@@ -54,11 +54,8 @@ def test_dark_channel_top_recovers_water(select):
         bg.dark_channel_top(img, select="median")
 
 
-def test_far_pixels_and_brightest_pixel():
+def test_brightest_pixel():
     img, d, B = scene("grey")
-    np.testing.assert_allclose(bg.far_pixels(img, d), B, atol=0.02)
-    valid = d < 2.0  # only the near range is valid: B cannot be found there
-    assert np.abs(bg.far_pixels(img, d, valid=valid) - B).max() > 0.05
     flat = img.reshape(-1, 3)
     np.testing.assert_array_equal(bg.brightest_pixel(img), flat[np.argmax(flat.sum(axis=1))])
 

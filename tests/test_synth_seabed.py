@@ -6,8 +6,9 @@ import pytest
 
 from uwprior.errors import InputError
 from uwprior.synth import render_procedural
-from uwprior.synth.seabed import (MATERIALS, SCENE_KINDS, crop_texture, icosphere, linear_to_srgb, make_scene,
-                                  procedural_textures, srgb_to_linear, vertex_normals)
+from uwprior.synth.seabed import (MATERIALS, SCENE_KINDS, crop_texture, icosphere, make_scene,
+                                  procedural_textures, vertex_normals)
+from uwprior.colour import linear_to_srgb, srgb_to_linear
 
 SIZE = (36, 48)
 

@@ -9,11 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from . import _kernels
+from .colour import LUMA_BT601
 from .errors import InputError
 from .filters import min_filter
 
-#: ITU-R BT.601 luma weights (R, G, B), as OpenCV's RGB2GRAY
-LUMA_BT601 = np.array([0.299, 0.587, 0.114], np.float32)
 
 
 def top_fraction(key: np.ndarray, fraction: float, *, largest: bool = True) -> np.ndarray:
@@ -36,27 +35,6 @@ def mean_of(image: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """Mean RGB of the pixels at flat indices ``idx`` -> float32 (3,)."""
     flat = np.ascontiguousarray(image, dtype=np.float32).reshape(-1, image.shape[-1])
     return _kernels.mean_at(flat, idx).astype(np.float32)
-
-
-def far_pixels(image: np.ndarray, depth: np.ndarray, *, fraction: float = 0.001,
-               valid: np.ndarray | None = None) -> np.ndarray:
-    """B as the mean colour of the farthest ``fraction`` of pixels under ``depth``.
-
-    ULAD-Depth Eq. (8): B^c = (1/N2) sum I^c(x_i), x_i in the farthest 0.1 % of d.
-    ``depth`` may be relative (larger = farther); only the order matters. Pixels outside ``valid``
-    are never chosen.
-    """
-    depth = np.asarray(depth, dtype=np.float32)
-    if depth.shape != image.shape[:2]:
-        raise InputError(f"depth shape {depth.shape} != image shape {image.shape[:2]}")
-    if not np.all(np.isfinite(depth)):
-        raise InputError("depth contains NaN or inf")
-    if valid is not None:
-        if not valid.any():
-            raise InputError("no valid depth pixels to take the background light from")
-        depth = np.where(valid, depth, -np.inf).astype(np.float32)
-        fraction = fraction * valid.mean()
-    return mean_of(image, top_fraction(depth, fraction, largest=True))
 
 
 def dark_channel(image: np.ndarray, *, patch: int = 15, channels: tuple = (0, 1, 2),

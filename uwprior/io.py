@@ -411,3 +411,35 @@ def save_text(path, text: str, *, overwrite: bool = False) -> Path:
         with open(tmp, "w") as f:
             f.write(text)
     return atomic_write(path, w, overwrite=overwrite)
+
+
+# ------------------------------------------------------------------------ option parsing
+def parse_size(text: str, *, name: str = "--size", min_side: int = 1,
+               max_side: int | None = None) -> tuple[int, int]:
+    """``"HxW"`` (e.g. ``"480x640"``, rows x columns in pixels) -> ``(H, W)`` ints.
+
+    One parser for every size option; a malformed or out-of-range value is one
+    :class:`InputError` naming the option.
+    """
+    try:
+        h, w = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise InputError(f"{name} {text!r}: expected HxW in pixels, e.g. 480x640") from None
+    if min(h, w) < min_side or (max_side is not None and max(h, w) > max_side):
+        rng = f"between {min_side} and {max_side}" if max_side is not None else f"at least {min_side}"
+        raise InputError(f"{name} {text!r}: each side must be {rng} pixels")
+    return h, w
+
+
+def parse_intrinsics(text: str, *, name: str = "--intrinsics") -> tuple[float, float, float, float]:
+    """``"fx,fy,cx,cy"`` (pinhole intrinsics in pixels) -> four floats, fx and fy > 0, all finite."""
+    try:
+        vals = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        raise InputError(f"{name} {text!r}: expected four numbers fx,fy,cx,cy in pixels") from None
+    if len(vals) != 4 or not all(np.isfinite(vals)):
+        raise InputError(f"{name} {text!r}: expected four finite numbers fx,fy,cx,cy in pixels")
+    fx, fy, cx, cy = vals
+    if not (fx > 0 and fy > 0):
+        raise InputError(f"{name} {text!r}: fx and fy must be > 0")
+    return fx, fy, cx, cy

@@ -225,8 +225,11 @@ class Alignment:
     info: dict = field(default_factory=dict)
 
 
-def _lstsq_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Least-squares y ~ s x + t. For constant x: s = 0, t = mean(y)."""
+def lstsq_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares y ~ s x + t over flat arrays -> (s, t). For constant x: s = 0, t = mean(y).
+
+    The one scale-and-shift fit of the project (alignment here, the fusion rule of
+    :mod:`uwdepth.refine.fusion`); pass float64 for sums over many pixels."""
     mx, my = x.mean(), y.mean()
     dx = x - mx
     sxx = float(np.sum(dx * dx))
@@ -288,7 +291,7 @@ def _trimmed_lstsq(x: np.ndarray, y: np.ndarray, *, iterations: int = 10) -> tup
         new = np.abs(res) <= SPARSE_TRIM_SIGMAS * sigma
         if new.sum() < 2:
             break
-        s, t = _lstsq_fit(x[new], y[new])
+        s, t = lstsq_fit(x[new], y[new])
         if np.array_equal(new, inl):
             break
         inl = new
@@ -414,10 +417,10 @@ def align(pred, gt=None, *, method: str = "lstsq", valid=None, sparse=None, shap
         s, t = float(np.median(y)) / mp, 0.0
         out = s * p
     elif method == "lstsq":
-        s, t = _lstsq_fit(x, y)
+        s, t = lstsq_fit(x, y)
         out = s * p + t
     elif method == "lstsq-disp":
-        s, t = _lstsq_fit(x, 1.0 / y)
+        s, t = lstsq_fit(x, 1.0 / y)
         cap = hi if np.isfinite(hi) else float(y.max())
         out = 1.0 / np.clip(s * p + t, 1.0 / cap, 1.0 / min_depth)
         info["disparity_clip"] = [1.0 / cap, 1.0 / min_depth]

@@ -19,12 +19,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage as ndi
 
+from .colour import LUMA_BT601, LUMA_BT601_MATLAB
 from .filters import refine_map
 from .io import as_float_rgb
 from .result import PriorResult
 
-LUMA = np.array([0.299, 0.587, 0.114], np.float32)
-LUMA_ULAD_RELEASED = np.array([0.2989, 0.5870, 0.1140], np.float32)
+# the constants are shared with the public modules (only the code is twinned here)
+LUMA = LUMA_BT601
+LUMA_ULAD_RELEASED = LUMA_BT601_MATLAB
 
 
 # ============================================================================ kernel twins

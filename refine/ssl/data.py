@@ -36,13 +36,9 @@ def parse_intrinsics(text: str | None) -> np.ndarray:
     if text is None:
         raise InputError("camera intrinsics are required: pass --intrinsics fx,fy,cx,cy (pixels, "
                          "at the original frame size) or use a dataset folder whose dataset.json has them")
-    try:
-        vals = [float(v) for v in str(text).split(",")]
-    except ValueError:
-        raise InputError(f"--intrinsics {text!r}: expected four numbers fx,fy,cx,cy") from None
-    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
-        raise InputError(f"--intrinsics {text!r}: expected four finite numbers fx,fy,cx,cy with fx, fy > 0")
-    fx, fy, cx, cy = vals
+    from uwprior.io import parse_intrinsics as parse_fx_fy_cx_cy
+
+    fx, fy, cx, cy = parse_fx_fy_cx_cy(text)
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from uwprior.colour import LUMA_BT601
+
 from .geometry import sample
 
 #: Weight of SSIM against L1 in the photometric error, Yang et al. 2022, Eq. 2 (from Monodepth2).
@@ -58,7 +60,7 @@ def sobel_gradient(image: torch.Tensor) -> torch.Tensor:
     if image.ndim != 4 or image.shape[1] not in (1, 3):
         raise ValueError(f"sobel_gradient: expected (B, 1|3, H, W), got {tuple(image.shape)}")
     if image.shape[1] == 3:
-        w = torch.tensor([0.299, 0.587, 0.114], dtype=image.dtype, device=image.device)
+        w = torch.from_numpy(LUMA_BT601).to(dtype=image.dtype, device=image.device)
         image = (image * w[None, :, None, None]).sum(1, keepdim=True)
     kx = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]],
                       dtype=image.dtype, device=image.device)

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 
 from .. import _kernels
-from ..background import LUMA_BT601, mean_of, top_fraction
+from ..background import mean_of, top_fraction
+from ..colour import LUMA_BT601
 from ..errors import InputError
 from ..filters import max_filter, min_filter, refine_map
 from ..result import PriorResult

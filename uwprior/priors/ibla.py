@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 
 from .. import _kernels
-from ..background import LUMA_BT601, dark_channel, ibla_fusion, mean_of, quadtree, top_fraction
+from ..background import dark_channel, ibla_fusion, mean_of, quadtree, top_fraction
+from ..colour import LUMA_BT601
 from ..filters import max_filter, refine_map
 from ..result import PriorResult
 from ._common import check_range, exp_transmission, prepare

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _kernels
-from ..background import LUMA_BT601
+from ..colour import LUMA_BT601
 from ..filters import refine_map
 from ..result import PriorResult
 from ._common import prepare

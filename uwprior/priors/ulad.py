@@ -12,13 +12,12 @@ import numpy as np
 from .. import _kernels
 from ..errors import InputError
 from ..filters import min_filter, refine_map, stretch
+from ..colour import LUMA_BT601_MATLAB
 from ..io import as_float_rgb
 from ..result import PriorResult
 
 AD_VARIANTS = ("paper", "released")
 AIS_VARIANTS = ("paper", "released")
-# ITU-R BT.601 luma, as in the released ULAD code's gray channel.
-_LUMA = np.array([0.2989, 0.5870, 0.1140], np.float32)
 
 
 def attenuation_degree(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.ndarray:
@@ -63,7 +62,7 @@ def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.nda
         out[..., 1] *= np.float32(0.01)
         out[..., 2] = sobel_magnitude(out[..., 1])
     elif variant == "released":
-        gray = image @ _LUMA
+        gray = image @ LUMA_BT601_MATLAB
         ad = _kernels.attenuation_degree(image)
         out = np.stack([sobel_magnitude(gray), ad, gray], axis=2)
     else:

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..io import read_rgb, save_image, save_json, save_text, save_tiff
 from .camera import pose_line
-from .seabed import linear_to_srgb
+from ..colour import linear_to_srgb
 
 KINDS = ("procedural", "rgbd", "sequence")
 ENCODINGS = ("linear", "srgb")

@@ -17,7 +17,7 @@ from ..io import Sample, open_dataset
 from ..water import sample_water
 from .camera import Camera
 from .render import artificial_light, camera_effects, daylight_colour, expose, get_effects, water_image
-from .seabed import srgb_to_linear
+from ..colour import srgb_to_linear
 
 NEAR_M, FAR_M = 0.5, 20.0       # where the mapped depth lands
 MAX_OFFSET_M = 3.0

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..colour import srgb_to_linear
 from ..errors import InputError
 from .raycast import fbm, mip_atlas
 
@@ -444,18 +445,6 @@ def texture_set(rng: np.random.Generator, *, crops: list | None = None,
         crop = crop_texture(rng, crops[int(rng.integers(len(crops)))], size)
         atlas[4] = mip_atlas(crop[None])[0][0]
     return atlas[:, :size, :size], (atlas, offs, nlev)  # level 0 is the atlas's top-left block
-
-
-def srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 sRGB decoding of values in [0, 1]."""
-    x = np.asarray(x, np.float32)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 sRGB encoding of linear values in [0, 1]."""
-    x = np.clip(np.asarray(x, np.float32), 0, 1)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055).astype(np.float32)
 
 
 def crop_texture(rng: np.random.Generator, image: np.ndarray, size: int = TEX_SIZE) -> np.ndarray:
