@@ -80,7 +80,7 @@ def score(depth_fn, test) -> dict:
     for name, frames, _, depths in test:
         start = len(rows)
         for rgb, gt in zip(frames, depths):
-            pred = depth_fn(rgb)
+            pred = depth_fn(rgb).depth
             try:
                 rows.append(evaluate_depth(pred, gt, align="median"))
             except InputError:

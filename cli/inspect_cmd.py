@@ -1,4 +1,5 @@
-"""``uwdepth inspect``: one figure for a scientist looking at one image.
+"""``uwdepth inspect``: one figure for a scientist looking at one image
+(:func:`uwprior.figures.inspection_figure`; this module only parses arguments).
 
 Panels: the image with the pixels the background light was taken from; every prior's relative
 depth; the three AIS channels; the beta-ratio check (ULAD-Depth Eq. 6-8) map at the dark pixels and
@@ -25,19 +26,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
     import uwprior
-    from uwprior.attenuation import FAR_FRACTION, beta_check
-    from uwprior.background import top_fraction
     from uwprior.errors import InputError
-    from uwprior.io import atomic_write, check_writable, read_depth, read_rgb, valid_mask
-    from uwprior.priors.ulad import ais
-    from uwprior.viz import depth_range
+    from uwprior.figures import inspection_figure
+    from uwprior.io import check_writable, read_depth, read_rgb, valid_mask
 
     from .prior import parse_methods
 
@@ -57,74 +49,9 @@ def run(args) -> int:
         valid = valid_mask(gt)
         if not valid.any():
             raise InputError(f"{args.depth}: no valid depth pixels")
-
-    results = {}
-    for m in methods:
-        opts = {} if m == "rmi" else {"patch": args.patch}
-        results[m] = uwprior.estimate(rgb, m, **opts)
-    aismap = ais(rgb, patch=args.patch)
-    if gt is not None:
-        check_depth, check_src = gt, "ground-truth depth"
-    else:
-        check_depth = results["ulad"].depth if "ulad" in results else uwprior.estimate(rgb, "ulad").depth
-        check_src = "ULAD AD (no --depth given)"
-    bc = beta_check(rgb, check_depth, valid=valid)
-
-    panels = 1 + len(results) + 3 + 1 + (gt is not None)
-    ncol = 4
-    nrow = -(-panels // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
-    axes = list(axes.ravel())
-    h, w = rgb.shape[:2]
-
-    def show(ax, img, title, **kw):
-        im = ax.imshow(img, **kw)
-        ax.set_title(title, fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
-        return im
-
-    ax = axes.pop(0)
-    show(ax, rgb, "input; background-light pixels")
-    far_idx = top_fraction(np.where(valid, check_depth, -np.inf) if valid is not None else check_depth,
-                           FAR_FRACTION * (valid.mean() if valid is not None else 1.0))
-    ax.scatter(far_idx % w, far_idx // w, s=2, c="red", label=f"far 0.1 % ({check_src.split(' (')[0]})")
-    ax.scatter(bc.dark_index % w, bc.dark_index // w, s=2, c="yellow", label="dark pixels (beta check)")
-    for m, r in results.items():
-        if r.background is not None:
-            ax.plot([], [], "s", color=np.clip(r.background, 0, 1), label=f"B {m}")
-    ax.legend(fontsize=6, loc="lower left", markerscale=3, framealpha=0.7)
-
-    for m, r in results.items():
-        lo, hi = depth_range(r.depth)
-        im = show(axes.pop(0), r.depth, f"{m}: relative depth", cmap="viridis_r", vmin=lo, vmax=hi)
-        fig.colorbar(im, ax=im.axes, fraction=0.04, label="larger = farther")
-    for i, name in enumerate(("AD (Eq. 3)", "L (CIE-LAB)/100", "Sobel |∇L| (norm.)")):
-        im = show(axes.pop(0), aismap[..., i], f"AIS: {name}", cmap="magma")
-        fig.colorbar(im, ax=im.axes, fraction=0.04)
-
-    ax = axes.pop(0)
-    bmap = np.full((h, w), np.nan, np.float32)
-    worst = np.fmax(bc.beta_rg, bc.beta_rb).ravel()
-    bmap.ravel()[bc.dark_index] = worst[bc.dark_index]
-    show(ax, rgb.mean(axis=2), "", cmap="gray", alpha=0.5)
-    big = np.nanmax(np.abs(bmap)) if np.isfinite(bmap).any() else 1.0
-    sc = ax.scatter(bc.dark_index % w, bc.dark_index // w, s=4,
-                    c=worst[bc.dark_index], cmap="coolwarm", vmin=-big, vmax=big)
-    fig.colorbar(sc, ax=ax, fraction=0.04, label="max(β^{G,R}, β^{B,R}); > 0 violates")
-    ax.set_title(f"beta check (Eq. 8) vs {check_src}\nviolations {100 * bc.violation_fraction:.1f} % "
-                 f"of dark px, depth agreement ρ={bc.depth_agreement:.2f}", fontsize=8)
-    if gt is not None:
-        lo, hi = depth_range(gt, valid=valid)
-        im = show(axes.pop(0), np.where(valid, gt, np.nan), "ground truth (m)", cmap="viridis_r", vmin=lo, vmax=hi)
-        fig.colorbar(im, ax=im.axes, fraction=0.04, label="depth (m)")
-    for ax in axes:
-        ax.axis("off")
-    fig.suptitle(f"{Path(args.image).name}: priors are relative depth (larger = farther); "
-                 f"B = ({', '.join(f'{float(v):.3f}' for v in bc.background)}) from the far 0.1 %", fontsize=10)
-    fig.tight_layout()
-    atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=90, format="png"), overwrite=args.overwrite)
-    plt.close(fig)
-    print(f"wrote {out}: beta-check violation fraction {bc.violation_fraction:.3f} "
-          f"(dark pixels, depth from {check_src})")
+    results = {m: uwprior.estimate(rgb, m, **({} if m == "rmi" else {"patch": args.patch})) for m in methods}
+    info = inspection_figure(rgb, results, out, gt=gt, valid=valid, patch=args.patch,
+                             title=Path(args.image).name, overwrite=args.overwrite)
+    print(f"wrote {out}: beta-check violation fraction {info['violation_fraction']:.3f} "
+          f"(dark pixels, depth from {info['check_source']})")
     return 0

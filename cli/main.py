@@ -11,29 +11,21 @@ exit code 2; never a traceback.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-# subcommand -> module name in this package
+from . import bench, evaluate, inspect_cmd, predict, prior, simulate, train, train_ssl
+
+#: subcommand -> its module in this package
 SUBCOMMANDS = {
-    "prior": "prior",
-    "inspect": "inspect_cmd",
-    "evaluate": "evaluate",
-    "bench": "bench",
-    "simulate": "simulate",
-    "train": "train",
-    "predict": "predict",
-    "train-ssl": "train_ssl",
+    "prior": prior,
+    "inspect": inspect_cmd,
+    "evaluate": evaluate,
+    "bench": bench,
+    "simulate": simulate,
+    "train": train,
+    "predict": predict,
+    "train-ssl": train_ssl,
 }
-
-
-def _load(name: str):
-    try:
-        return importlib.import_module(f"{__package__}.{SUBCOMMANDS[name]}")
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.endswith(SUBCOMMANDS[name]):
-            return None  # subcommand not built yet
-        raise
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,10 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version="uwdepth 0.1.0")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
-        mod = _load(name)
-        if mod is None:
-            continue
+    for name, mod in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)

@@ -8,7 +8,7 @@ Heavy modules are imported lazily; ``import uwdepth.refine`` itself only needs t
 
 >>> from uwdepth.refine import create_model, ModelConfig        # doctest: +SKIP
 >>> model, preprocess = create_model(ModelConfig())             # doctest: +SKIP
->>> out = model.infer(rgb)        # out["depth"]: float32 HxW relative depth, larger = farther
+>>> out = model.infer(rgb)        # DepthResult; out.depth: float32 HxW relative depth, larger = farther
 """
 
 from __future__ import annotations

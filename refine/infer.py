@@ -25,12 +25,12 @@ no flicker from per-frame colour ranges) and optionally ``<stem>_depth/<frame>.n
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from uwprior.errors import InputError
+from uwprior.result import DepthResult
 from uwprior.io import parse_intrinsics  # noqa: F401  (one parser; re-exported for callers here)
 
 #: colour range of relative depth PNGs: the network's whole output range
@@ -39,13 +39,8 @@ RELATIVE_RANGE = (0.0, 1.0)
 METRIC_RANGE = (0.0, 10.0)
 
 
-@dataclass
-class Prediction:
-    """depth: float32 HxW; kind: "relative" (larger = farther) or "metric" (metres)."""
-
-    depth: np.ndarray
-    kind: str
-    info: dict
+#: the prediction type of this module is the project's one depth result (depth, kind, info)
+Prediction = DepthResult
 
 
 def to_metric(depth: np.ndarray, sparse: np.ndarray, *, shape: tuple | None = None) -> tuple[np.ndarray, dict]:
@@ -157,10 +152,10 @@ class Predictor:
     def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,
                  sparse_shape: tuple | None = None) -> Prediction:
         if self.ssl is not None:
-            depth = self.ssl(rgb)
+            depth = self.ssl(rgb).depth
             depth = (depth / max(float(depth.max()), 1e-12)).astype(np.float32)
         else:
-            depth = self.model.infer(rgb)["depth"]
+            depth = self.model.infer(rgb).depth
         info = {"model": self.path.name, "variant": self.variant}
         if sparse is None:
             return Prediction(depth, "relative", info)

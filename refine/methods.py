@@ -1,7 +1,8 @@
 """Hook for ``uwdepth evaluate``: the learned methods, next to the physics priors.
 
 :func:`evaluation_methods` returns ``{name: fn}``; ``fn(rgb)`` takes float32 HxWx3 RGB in [0, 1]
-and returns ``(depth, kind)`` with depth float32 HxW and kind ``"relative"`` (larger = farther).
+and returns a :class:`uwprior.result.DepthResult` (float32 HxW depth, kind ``"relative"``: larger
+= farther), the contract of :func:`uwprior.evaluation.evaluate`.
 
 * ``fused``, ``rgb``, ``prior``: the shipped networks (``weights/<name>.pt``; a variant whose
   checkpoint is not shipped is left out).
@@ -31,34 +32,51 @@ def _model(name: str):
     return load_model(WEIGHTS_DIR / f"{name}.pt")[0]
 
 
-def _network(name: str):
-    def fn(rgb):
-        return _model(name).infer(rgb)["depth"], "relative"
-    fn.__doc__ = f"shipped {name!r} network, relative depth"
-    return fn
+class NetworkMethod:
+    """A shipped network as an evaluation method: ``fn(rgb) -> DepthResult`` (relative depth).
+
+    Picklable (it holds only the name), so ``uwdepth evaluate --workers N`` can send it to worker
+    processes; the checkpoint is loaded once per process, on the first call.
+    """
+
+    source = "network"
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __call__(self, rgb):
+        return _model(self.name).infer(rgb)
 
 
-def _fusion(kind: str, net_name: str):
-    def fn(rgb):
+class FusionMethod:
+    """CD-Depth-style ``kind`` ("hard" or "soft") fusion of a shipped network with
+    :data:`FUSION_PRIOR` -> ``DepthResult`` (relative depth in the network's scale). Picklable."""
+
+    source = "network"
+
+    def __init__(self, kind: str, net_name: str):
+        self.kind, self.net_name = kind, net_name
+
+    def __call__(self, rgb):
         import uwprior
+        from uwprior.result import DepthResult
 
         from .fusion import hard_fusion, soft_fusion
 
-        net = _model(net_name).infer(rgb)["depth"]
+        net = _model(self.net_name).infer(rgb).depth
         res = uwprior.estimate(rgb, FUSION_PRIOR)
-        f = hard_fusion if kind == "hard" else soft_fusion
+        f = hard_fusion if self.kind == "hard" else soft_fusion
         depth, _ = f(net, res.depth, transmission=res.transmission)
-        return depth, "relative"
-    fn.__doc__ = f"CD-Depth-style {kind} fusion of the {net_name!r} network with {FUSION_PRIOR}"
-    return fn
+        return DepthResult(depth, "relative", {"network": self.net_name, "prior": FUSION_PRIOR,
+                                               "fusion": self.kind})
 
 
 def evaluation_methods() -> dict:
-    """``{name: callable(rgb) -> (depth float32 HxW, "relative")}`` for every shipped method."""
+    """``{name: callable(rgb) -> DepthResult}`` (relative depth) for every shipped method."""
     available = [n for n in SHIPPED if (WEIGHTS_DIR / f"{n}.pt").is_file()]
-    methods = {n: _network(n) for n in available}
+    methods = {n: NetworkMethod(n) for n in available}
     net = "rgb" if "rgb" in available else ("fused" if "fused" in available else None)
     if net is not None:
-        methods["hard-fusion"] = _fusion("hard", net)
-        methods["soft-fusion"] = _fusion("soft", net)
+        methods["hard-fusion"] = FusionMethod("hard", net)
+        methods["soft-fusion"] = FusionMethod("soft", net)
     return methods

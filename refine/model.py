@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from uwprior.errors import InputError
 from uwprior.io import as_float_rgb, atomic_write
+from uwprior.result import DepthResult
 
 from .bins import AdaptiveBins
 from .blocks import Decoder, Encoder
@@ -177,9 +178,9 @@ class DepthNet(nn.Module):
 
         Returns
         -------
-        dict
-            ``"depth"``: float32 HxW (the input's size) **relative depth**, larger = farther, in
-            [min_depth, max_depth]; ``"kind"``: ``"relative"``.
+        DepthResult
+            ``.depth``: float32 HxW (the input's size) **relative depth**, larger = farther, in
+            [min_depth, max_depth]; ``.kind``: ``"relative"``; ``.info``: the variant.
         """
         was_training = self.training
         self.eval()
@@ -192,7 +193,8 @@ class DepthNet(nn.Module):
         if out.shape[-2:] != (h, w):
             out = F.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
         self.train(was_training)
-        return {"depth": out[0, 0].float().cpu().numpy().astype(np.float32), "kind": "relative"}
+        return DepthResult(out[0, 0].float().cpu().numpy().astype(np.float32), "relative",
+                           {"variant": self.config.variant})
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -30,7 +30,6 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
@@ -47,6 +46,8 @@ from .model import DepthNet, count_parameters, read_checkpoint, save_checkpoint
 #: AdamW settings of the paper (ULAD-Depth, Sec. IV-A-2: lr 1e-4, cosine schedule; wd 5e-3)
 DEFAULT_LR = 1e-4
 DEFAULT_WEIGHT_DECAY = 5e-3
+#: validation metrics written to ``log.jsonl`` (as ``val_<name>``)
+VAL_METRICS = ("abs_rel", "rmse", "a1", "spearman")
 
 
 @dataclass
@@ -104,21 +105,13 @@ def _lr_lambda(warmup: int, total: int):
 
 def validate(model: DepthNet, root: str, *, max_images: int = 50) -> dict:
     """Mean metrics over a dataset folder: ``model.infer`` at full resolution, least-squares
-    scale-and-shift alignment (:func:`uwprior.metrics.evaluate_depth`)."""
-    from uwprior.metrics import evaluate_depth
+    scale-and-shift alignment, through the same :func:`uwprior.evaluation.evaluate` as
+    ``uwdepth evaluate`` (images without valid depth are skipped)."""
+    from uwprior.evaluation import evaluate
 
-    ds = open_dataset(root, require_depth=True)
-    rows = []
-    for stem in ds.stems[:max_images]:
-        s = ds.load(stem)
-        if not (s.depth > 0).any():
-            continue
-        pred = model.infer(s.rgb)["depth"]
-        rows.append(evaluate_depth(pred, s.depth, align="lstsq"))
-    if not rows:
-        return {}
-    keys = ("abs_rel", "rmse", "a1", "spearman")
-    return {k: float(np.mean([r[k] for r in rows])) for k in keys} | {"n": len(rows)}
+    report = evaluate(root, {"model": model.infer}, align="lstsq", max_images=max_images, on_invalid="skip")
+    mean = report.mean("model")
+    return {k: mean[k] for k in VAL_METRICS} | {"n": report.n_images}
 
 
 def _prepare_run(opts: TrainOptions, rank: int) -> Path:

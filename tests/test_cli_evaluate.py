@@ -109,18 +109,19 @@ def test_corrupt_image(tmp_path, capsys):
     assert "0005" in _one_line_error(capsys, rc)
 
 
-def test_unknown_method_lists_known_names(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "uwdepth.refine.methods", None)  # hook absent, as today
+def test_unknown_method_lists_known_names(tmp_path, capsys):
     rc = main(["evaluate", "--data", str(SAMPLES), "--methods", "row,bogus", "--out", str(tmp_path / "o")])
     err = _one_line_error(capsys, rc)
-    assert "bogus" in err and "ulad" in err and "constant" in err
+    assert "bogus" in err and "ulad" in err and "constant" in err and "fused" in err
 
 
 def test_network_hook(tmp_path, monkeypatch):
     """A network method from the refine hook, returning half-resolution relative depth."""
+    from uwprior.result import DepthResult
+
     def half_row(rgb):
         h, w = rgb.shape[0] // 2, rgb.shape[1] // 2
-        return np.repeat(np.arange(h - 1, -1, -1, dtype=np.float32)[:, None], w, 1), "relative"
+        return DepthResult(np.repeat(np.arange(h - 1, -1, -1, dtype=np.float32)[:, None], w, 1), "relative")
 
     hook = types.ModuleType("uwdepth.refine.methods")
     hook.evaluation_methods = lambda: {"halfrow": half_row}
@@ -134,21 +135,21 @@ def test_network_hook(tmp_path, monkeypatch):
 
 def test_prior_options_reach_only_priors_that_take_them():
     import uwprior
-    from uwdepth.cli.evaluate import _predictor
+    from uwprior.evaluation import prior_methods
 
     rgb = uwprior.read_rgb(SAMPLES / "rgb" / "0000.png")[:64, :96]
-    opts = {"patch": 7, "refine": "none"}
-    depth, kind = _predictor("ulad", "prior", opts, None)(rgb)
+    methods = prior_methods(["ulad", "row"], patch=7, refine="none")
+    depth = methods["ulad"](rgb).depth
     np.testing.assert_array_equal(depth, uwprior.estimate(rgb, "ulad", patch=7, refine="none").depth)
-    assert not np.array_equal(depth, uwprior.estimate(rgb, "ulad").depth) and kind == "relative"
-    assert _predictor("row", "baseline", opts, None)(rgb)[0].shape == (64, 96)
+    assert not np.array_equal(depth, uwprior.estimate(rgb, "ulad").depth)
+    assert methods["row"](rgb).depth.shape == (64, 96)
 
 
 def test_all_means_available_priors_and_baselines():
     import uwprior
     from uwdepth.cli.evaluate import resolve_methods
 
-    methods, skipped = resolve_methods("all")
-    names = [m for m, _ in methods]
+    methods, sources = resolve_methods("all")
+    names = list(methods)
     assert names[-2:] == ["row", "constant"] and "ulad" in names
-    assert sorted(names[:-2] + skipped) == sorted(uwprior.METHODS)
+    assert sorted(names[:-2]) == sorted(uwprior.METHODS) and set(sources.values()) == {"prior", "baseline"}

@@ -13,7 +13,8 @@ def test_hook_methods_return_relative_depth():
     assert {"fused", "hard-fusion", "soft-fusion"} <= set(methods)
     rgb = read_rgb(SAMPLES / "underwater" / "rgb" / "0000.png")[::2, ::2]
     for name, fn in methods.items():
-        depth, kind = fn(rgb)
-        assert kind == "relative", name
+        res = fn(rgb)
+        depth = res.depth
+        assert res.kind == "relative", name
         assert depth.shape == rgb.shape[:2] and depth.dtype == np.float32, name
         assert np.all(np.isfinite(depth)), name

@@ -85,8 +85,8 @@ def test_preprocess_and_infer_shapes():
     x = pre(rgb)
     assert x["rgb"].shape == (3, 64, 96) and x["prior"].shape == (3, 64, 96)
     out = model.infer(rgb)
-    assert out["depth"].shape == (50, 70) and out["depth"].dtype == np.float32
-    assert out["kind"] == "relative"
+    assert out.depth.shape == (50, 70) and out.depth.dtype == np.float32
+    assert out.kind == "relative" and out.info["variant"] == "fused"
     with pytest.raises(InputError, match="gray"):
         model.infer(rgb[..., 0])
 

@@ -77,7 +77,7 @@ def test_model_checkpoint_is_self_describing(triplets, tmp_path):
     assert is_ssl_checkpoint(path) and not is_ssl_checkpoint(tmp_path / "r" / "config.json")
     fn = load_depthnet(path)
     rgb = np.random.default_rng(0).uniform(size=(50, 70, 3)).astype(np.float32)
-    depth = fn(rgb)
+    depth = fn(rgb).depth
     assert depth.shape == (50, 70) and depth.dtype == np.float32 and (depth > 0).all()
     with pytest.raises(InputError, match="not a ssl-depthnet"):
         torch.save({"kind": "other"}, tmp_path / "x.pt")

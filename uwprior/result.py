@@ -35,3 +35,44 @@ class PriorResult:
     background: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
+
+
+#: What a depth map's numbers mean: "relative" (larger = farther, arbitrary scale and offset)
+#: or "metric" (metres along the optical axis).
+DEPTH_KINDS = ("relative", "metric")
+
+
+@dataclass
+class DepthResult:
+    """What a depth predictor returns (a network, a fusion rule, an evaluation method).
+
+    The one prediction type beside :class:`PriorResult`: ``DepthNet.infer``, the self-supervised
+    DepthNet, ``uwdepth.refine.infer.Predictor`` and the evaluation methods all return it.
+
+    Attributes
+    ----------
+    depth : ndarray
+        float32 HxW depth (never disparity).
+    kind : str
+        ``"relative"``: larger = farther, arbitrary scale (align before reading metres);
+        ``"metric"``: metres.
+    info : dict
+        Provenance (model, variant, sparse fit, ...), JSON-able.
+    """
+
+    depth: np.ndarray
+    kind: str = "relative"
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.kind not in DEPTH_KINDS:
+            raise ValueError(f"kind must be one of {DEPTH_KINDS}, got {self.kind!r}")
+
+
+def as_depth_result(out) -> DepthResult:
+    """A :class:`DepthResult` from what a predictor returned (a :class:`PriorResult` is relative)."""
+    if isinstance(out, DepthResult):
+        return out
+    if isinstance(out, PriorResult):
+        return DepthResult(out.depth, "relative", {"method": out.method})
+    raise TypeError(f"a depth predictor must return DepthResult or PriorResult, got {type(out).__name__}")

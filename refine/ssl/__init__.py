@@ -7,7 +7,7 @@ forward-backward occlusion mask (OpenCV DIS/Farneback flow instead of FlowNet2).
 
 >>> from uwdepth.refine.ssl import load_depthnet                   # doctest: +SKIP
 >>> depth_fn = load_depthnet("runs/ssl/model.pt")                  # doctest: +SKIP
->>> rel = depth_fn(rgb)   # float32 HxW relative depth, larger = farther, unknown scale
+>>> rel = depth_fn(rgb).depth   # float32 HxW relative depth, larger = farther, unknown scale
 
 Modules: :mod:`.geometry` (Eq. 1), :mod:`.losses` (Eqs. 2-7), :mod:`.flow`, :mod:`.nets`,
 :mod:`.data`, :mod:`.train` (Eq. 8 and the loop); the CLI is ``uwdepth train-ssl``.
@@ -22,13 +22,14 @@ import torch
 import torch.nn.functional as F
 
 from uwprior.errors import InputError
+from uwprior.result import DepthResult
 
 from .nets import DepthNet, DepthNetConfig, ModelConfig, PoseNet, PoseNetConfig, disp_to_depth
 from .train import CHECKPOINT_KIND, TrainConfig
 
 
 class SSLDepth:
-    """A trained DepthNet as a callable: RGB HxWx3 in [0, 1] -> float32 HxW relative depth.
+    """A trained DepthNet as a callable: RGB HxWx3 in [0, 1] -> :class:`~uwprior.result.DepthResult`.
 
     The frame is resized to the training size (area), run through DepthNet (after CLAHE when the
     model was trained with ``enh_fp``), and the depth (1 / scaled disparity) is resized back
@@ -42,7 +43,7 @@ class SSLDepth:
         self.size = (train_cfg.height, train_cfg.width)
 
     @torch.inference_mode()
-    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+    def __call__(self, rgb: np.ndarray) -> DepthResult:
         from uwprior.io import as_float_rgb
 
         from .data import _resize, enhance
@@ -55,14 +56,14 @@ class SSLDepth:
         t = torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
         depth = self.net.depth(t)
         depth = F.interpolate(depth, size=(h0, w0), mode="bilinear", align_corners=False)
-        return depth[0, 0].numpy().astype(np.float32)
+        return DepthResult(depth[0, 0].numpy().astype(np.float32), "relative", {"variant": CHECKPOINT_KIND})
 
 
 def load_depthnet(path: str | Path) -> SSLDepth:
     """Load ``model.pt`` / ``checkpoint.pt`` written by ``uwdepth train-ssl``.
 
-    Returns a callable ``rgb (HxWx3 float [0, 1] or uint8) -> float32 HxW relative depth``
-    (larger = farther). Raises :class:`InputError` for a missing file or another checkpoint kind.
+    Returns a callable ``rgb (HxWx3 float [0, 1] or uint8) -> DepthResult`` (float32 HxW relative
+    depth, larger = farther, arbitrary scale). Raises :class:`InputError` for a missing file or another checkpoint kind.
     """
     path = Path(path)
     if not path.is_file():

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..colour import linear_to_srgb
 from ..errors import InputError
 from ..io import read_rgb, save_image, save_json, save_text, save_tiff
 from .camera import pose_line
-from ..colour import linear_to_srgb
 
 KINDS = ("procedural", "rgbd", "sequence")
 ENCODINGS = ("linear", "srgb")

@@ -12,12 +12,12 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from ..colour import srgb_to_linear
 from ..errors import InputError
 from ..io import Sample, open_dataset
 from ..water import sample_water
 from .camera import Camera
 from .render import artificial_light, camera_effects, daylight_colour, expose, get_effects, water_image
-from ..colour import srgb_to_linear
 
 NEAR_M, FAR_M = 0.5, 20.0       # where the mapped depth lands
 MAX_OFFSET_M = 3.0

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..colour import linear_to_srgb, srgb_to_linear
 from ..errors import InputError
 from ..formation import render
 from ..io import atomic_write, check_depth, valid_mask
 from ..priors.ulad import attenuation_degree
 from ..water import jerlov
-from ..colour import linear_to_srgb, srgb_to_linear
 
 DEFAULT_WATERS = ("I", "III", "3C", "7C")
 DEFAULT_DISTANCES_M = (1.0, 3.0, 6.0, 12.0)

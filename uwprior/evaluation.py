@@ -1,0 +1,377 @@
+"""Score depth methods against ground truth: the library behind ``uwdepth evaluate`` and the
+validation of ``uwdepth train``.
+
+>>> from uwprior.evaluation import evaluate, prior_methods           # doctest: +SKIP
+>>> report = evaluate("data_samples/underwater", prior_methods(["ulad", "row"]))  # doctest: +SKIP
+>>> print(report.to_markdown())                                       # doctest: +SKIP
+
+A *method* is any callable ``fn(rgb) -> DepthResult`` (or :class:`~uwprior.result.PriorResult`)
+with rgb float32 HxWx3 in [0, 1]; the caller passes them in as ``{name: fn}``. Relative
+predictions (larger = farther, any scale) are aligned to the ground truth with ``align``, metric
+ones (metres) with ``align_metric`` (:func:`uwprior.metrics.evaluate_depth`). Scores are the
+**mean over images of the per-image metrics** on pixels with valid ground truth (not pooled over
+all pixels). With ``workers > 1`` the methods are pickled into worker processes, so they must be
+picklable (the :class:`PriorMethod` / :class:`BaselineMethod` here and the network methods of
+``uwdepth.refine.methods`` are).
+"""
+
+from __future__ import annotations
+
+import csv
+import inspect
+import io
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .metrics import BETTER, METRIC_NAMES, MIN_DEPTH
+from .result import as_depth_result
+
+#: Longest side of each figure panel in pixels (keeps the figure small for big frames).
+FIGURE_PANEL = 320
+#: Files a report is written as by :meth:`Report.write`.
+REPORT_FILES = ("results.md", "results.csv", "results.json", "figure.png")
+
+
+# ------------------------------------------------------------------------------------- methods
+class PriorMethod:
+    """A physics prior of :data:`uwprior.METHODS` as an evaluation method (picklable).
+
+    ``options`` (e.g. ``patch``, ``refine``; ``None`` = the prior's default) reach only the
+    priors whose function takes them.
+    """
+
+    source = "prior"
+
+    def __init__(self, name: str, **options):
+        import uwprior
+
+        self.name = name
+        params = inspect.signature(uwprior.get_method(name)).parameters
+        self.options = {k: v for k, v in options.items() if v is not None and k in params}
+
+    def __call__(self, rgb):
+        import uwprior
+
+        return uwprior.estimate(rgb, self.name, **self.options)
+
+
+class BaselineMethod:
+    """A trivial baseline of :data:`uwprior.baselines.BASELINES` ("row", "constant"), picklable."""
+
+    source = "baseline"
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __call__(self, rgb):
+        from .baselines import estimate_baseline
+
+        return estimate_baseline(rgb, self.name)
+
+
+def prior_methods(names, **options) -> dict:
+    """``{name: method}`` for names of priors and baselines (unknown names: :class:`InputError`)."""
+    import uwprior
+
+    from .baselines import BASELINES
+
+    out = {}
+    for n in names:
+        if n in uwprior.METHODS:
+            out[n] = PriorMethod(n, **options)
+        elif n in BASELINES:
+            out[n] = BaselineMethod(n)
+        else:
+            raise InputError(f"unknown prior or baseline {n!r}; known: "
+                             f"{', '.join(list(uwprior.METHODS) + list(BASELINES))}")
+    return out
+
+
+# -------------------------------------------------------------------------------------- report
+@dataclass
+class Report:
+    """Scores of several methods on one dataset folder.
+
+    ``methods``: per method ``{"source", "kind", "align", "n_images", "n_valid", "mean": {metric:
+    value}, "images": [per-image rows]}`` in the order given; ``settings``: how it was scored;
+    ``figure_rows``: the images kept for :meth:`figure` (RGB, ground truth and each method's aligned
+    depth, downsampled to :data:`FIGURE_PANEL`).
+    """
+
+    dataset: str
+    root: str
+    n_images: int
+    settings: dict
+    methods: dict
+    command: str = ""
+    figure_rows: list = field(default_factory=list, repr=False)
+
+    def mean(self, method: str) -> dict:
+        """Metric name -> mean over images for one method."""
+        return dict(self.methods[method]["mean"])
+
+    def to_dict(self) -> dict:
+        return {"dataset": self.dataset, "root": self.root, "n_images": self.n_images,
+                "command": self.command, "settings": self.settings, "methods": self.methods}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1) + "\n"
+
+    def to_markdown(self) -> str:
+        s = self.settings
+        arrow = {-1: "↓", 1: "↑"}
+        heads = [f"{k}{' (m)' if k in ('rmse', 'sq_rel') else ''} {arrow[BETTER[k]]}" for k in METRIC_NAMES]
+        lines = [
+            f"# Evaluation: {self.dataset}", "",
+            f"- data: `{self.root}` ({self.n_images} images); command: `{self.command}`",
+            "- scores: **mean over images of per-image metrics**, on pixels with valid ground truth "
+            f"(> 0, finite{', <= %g m' % s['max_depth'] if s['max_depth'] else ''}); "
+            f"relative predictions aligned by `{s['align']}`, metric ones by `{s['align_metric']}`; "
+            f"aligned depth clipped to [{s['min_depth']:g}, {s['max_depth'] or 'inf'}] m",
+            f"- prior options: patch {s.get('patch') or 'default'}, refine {s.get('refine') or 'default'} "
+            "(default = each prior's own)",
+            "- pearson/spearman: correlation of the prediction *before* alignment with ground truth "
+            "(an inverted method scores < 0; a constant one 0); silog = 10 sqrt(mean d² - 0.85 mean(d)²), "
+            "si_mse = 0.5 var(d), d = ln pred - ln gt (see `uwprior.metrics`)", "",
+            "## Mean over images", "",
+            "| method | kind | align | " + " | ".join(heads) + " |",
+            "|---|---|---|" + "---|" * len(heads),
+        ]
+        for m, r in self.methods.items():
+            lines.append(f"| {m} | {r['kind']} | {r['align']} | "
+                         + " | ".join(_fmt(r["mean"][k]) for k in METRIC_NAMES) + " |")
+        lines += ["", "## Per image", ""]
+        for m, r in self.methods.items():
+            lines += [f"### {m}", "", "| image | n_valid | scale | shift | " + " | ".join(METRIC_NAMES) + " |",
+                      "|---|---|---|---|" + "---|" * len(METRIC_NAMES)]
+            for row in r["images"]:
+                lines.append(f"| {row['image']} | {row['n_valid']} | {row['scale']:.4g} | {row['shift']:.4g} | "
+                             + " | ".join(_fmt(row[k]) for k in METRIC_NAMES) + " |")
+            lines.append("")
+        return "\n".join(lines) + "\n"
+
+    def mean_table(self) -> str:
+        """The "Mean over images" markdown table alone."""
+        return self.to_markdown().split("## Mean over images\n\n", 1)[1].split("\n\n", 1)[0]
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["method", "image", "kind", "align", "n_valid", "scale", "shift", *METRIC_NAMES])
+        for m, r in self.methods.items():
+            w.writerow([m, "mean", r["kind"], r["align"], r["n_valid"], "", "",
+                        *(repr(r["mean"][k]) for k in METRIC_NAMES)])
+            for row in r["images"]:
+                w.writerow([m, row["image"], r["kind"], r["align"], row["n_valid"], repr(row["scale"]),
+                            repr(row["shift"]), *(repr(row[k]) for k in METRIC_NAMES)])
+        return buf.getvalue()
+
+    def figure(self, path, *, overwrite: bool = False):
+        """Write the evaluation grid (:func:`uwprior.figures.evaluation_figure`) as PNG."""
+        from .figures import evaluation_figure
+
+        return evaluation_figure(self, path, overwrite=overwrite)
+
+    def write(self, folder, *, overwrite: bool = False) -> list:
+        """Write :data:`REPORT_FILES` into ``folder`` (each atomically); returns their paths."""
+        from pathlib import Path
+
+        from .io import save_text
+
+        folder = Path(folder)
+        paths = [save_text(folder / "results.md", self.to_markdown(), overwrite=overwrite),
+                 save_text(folder / "results.csv", self.to_csv(), overwrite=overwrite),
+                 save_text(folder / "results.json", self.to_json(), overwrite=overwrite)]
+        if self.figure_rows:
+            paths.append(self.figure(folder / "figure.png", overwrite=overwrite))
+        return paths
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if v != v else f"{v:.3f}"
+    return str(v)
+
+
+# -------------------------------------------------------------------------------- scoring
+_STATE: dict = {}
+
+
+def _init(root: str, methods: dict, config: dict) -> None:
+    """Open the dataset and keep the methods once per (worker) process."""
+    from .io import open_dataset
+
+    _STATE.clear()
+    _STATE.update(dataset=open_dataset(root), methods=methods, config=config)
+
+
+def _panel(a, shape, *, rgb: bool = False):
+    """Downsample a map for the figure (nearest for depth so invalid 0s stay unmixed)."""
+    import cv2
+
+    h, w = shape
+    f = min(1.0, FIGURE_PANEL / max(h, w))
+    if f == 1.0:
+        return a
+    size = (max(1, round(w * f)), max(1, round(h * f)))
+    return cv2.resize(a, size, interpolation=cv2.INTER_AREA if rgb else cv2.INTER_NEAREST)
+
+
+def _score_image(stem: str, keep_figure: bool) -> dict | None:
+    """All methods on one image: per-method metrics (+ figure panels when ``keep_figure``).
+    ``None`` when the image has no valid depth and ``config["on_invalid"] == "skip"``."""
+    from .metrics import evaluate_depth
+
+    cfg, ds = _STATE["config"], _STATE["dataset"]
+    sample = ds.load(stem)
+    gt = sample.depth
+    if not np.any(gt > 0):
+        if cfg["on_invalid"] == "skip":
+            return None
+        raise InputError(f"{ds.root}/depth/{ds.depth_paths[stem].name}: no valid depth pixel (all 0, NaN or inf)")
+    out = {"stem": stem, "methods": {}, "figure": None}
+    panels = {}
+    for name, fn in _STATE["methods"].items():
+        try:
+            res = as_depth_result(fn(sample.rgb))
+            align = cfg["align"] if res.kind == "relative" else cfg["align_metric"]
+            metrics, aligned = evaluate_depth(
+                np.asarray(res.depth, dtype=np.float32), gt, align=align, max_depth=cfg["max_depth"],
+                min_depth=cfg["min_depth"], sparse=sample.sparse, sparse_shift=cfg["sparse_shift"],
+                return_aligned=True)
+        except InputError as exc:
+            raise InputError(f"{ds.root.name}/{stem}, method {name}: {exc}") from None
+        metrics["kind"] = res.kind
+        out["methods"][name] = metrics
+        if keep_figure:
+            panels[name] = _panel(aligned, gt.shape)
+    if keep_figure:
+        out["figure"] = {"rgb": _panel(sample.rgb, gt.shape, rgb=True), "gt": _panel(gt, gt.shape),
+                         "methods": panels}
+    return out
+
+
+def _summaries(per_image: list, methods: dict, sources: dict) -> dict:
+    out = {}
+    for name, fn in methods.items():
+        rows = [{"image": r["stem"], **r["methods"][name]} for r in per_image]
+        mean = {k: float(np.mean([r[k] for r in rows])) for k in METRIC_NAMES}
+        out[name] = {"source": sources.get(name, getattr(fn, "source", "custom")),
+                     "kind": "/".join(sorted({r["kind"] for r in rows})),
+                     "align": "/".join(sorted({r["align"] for r in rows})),
+                     "n_images": len(rows), "n_valid": int(sum(r["n_valid"] for r in rows)),
+                     "mean": mean,
+                     "images": [{k: v for k, v in r.items() if k not in ("kind", "align")} for r in rows]}
+    return out
+
+
+def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str = "none",
+             max_depth: float | None = None, min_depth: float = MIN_DEPTH, sparse_fit: str = "scale-shift",
+             max_images: int | None = None, figure_rows: int = 0, on_invalid: str = "error",
+             workers: int = 1, progress: bool = False, sources: dict | None = None,
+             settings: dict | None = None, command: str = "") -> Report:
+    """Score ``methods`` on one dataset folder.
+
+    Parameters
+    ----------
+    dataset : path or :class:`uwprior.io.Dataset`
+        A dataset folder (``rgb/``, ``depth/``, optional ``sparse/``; :func:`uwprior.io.open_dataset`).
+    methods : dict
+        ``{name: fn}``, ``fn(rgb float32 HxWx3 [0, 1]) -> DepthResult | PriorResult``.
+    align, align_metric : str
+        Alignment (:data:`uwprior.metrics.ALIGNMENTS`) of relative and of metric predictions
+        (``align_metric="same"``: as ``align``).
+    max_depth, min_depth : float
+        Ground truth above ``max_depth`` m is not scored; aligned predictions are clipped to
+        [min_depth, max_depth].
+    sparse_fit : str
+        For ``"sparse"`` alignment: ``"scale-shift"`` (trimmed lstsq) or ``"scale"``.
+    max_images : int, optional
+        Score only the first ``max_images`` images (in stem order).
+    figure_rows : int
+        Images kept for :meth:`Report.figure`, evenly spaced (0 = none).
+    on_invalid : str
+        An image without any valid depth pixel: ``"error"`` (:class:`InputError`) or ``"skip"``.
+    workers : int
+        Processes over images (spawned; ``methods`` must then be picklable).
+    sources : dict, optional
+        Method name -> where it comes from ("prior", "network", ...) for the report; default the
+        method's ``source`` attribute.
+    settings, command : optional
+        Extra settings and the command line, recorded in the report.
+    """
+    from .io import open_dataset
+
+    if not methods:
+        raise InputError("no method to evaluate")
+    if on_invalid not in ("error", "skip"):
+        raise ValueError(f"on_invalid must be 'error' or 'skip', got {on_invalid!r}")
+    if workers < 1:
+        raise InputError("workers must be >= 1")
+    if not min_depth > 0 or (max_depth is not None and not max_depth > min_depth):
+        raise InputError("need 0 < min_depth < max_depth")
+    ds = dataset if hasattr(dataset, "stems") and hasattr(dataset, "load") else open_dataset(dataset)
+    align_metric = align if align_metric == "same" else align_metric
+    stems = ds.stems if max_images is None else ds.stems[:max_images]
+    if "sparse" in (align, align_metric):
+        missing = [s for s in stems if s not in ds.sparse_paths]
+        if missing:
+            raise InputError(f"{ds.root}: --align sparse needs sparse/<stem>.csv; missing for "
+                             f"{len(missing)} image(s), e.g. '{missing[0]}'")
+    config = {"align": align, "align_metric": align_metric, "max_depth": max_depth, "min_depth": min_depth,
+              "sparse_shift": sparse_fit == "scale-shift", "on_invalid": on_invalid}
+    shown = set()
+    if figure_rows > 0:
+        shown = set(np.unique(np.linspace(0, len(stems) - 1, min(figure_rows, len(stems))).round().astype(int)))
+    tasks = [(s, j in shown) for j, s in enumerate(stems)]
+    results = _run(str(ds.root), methods, config, tasks, workers=workers, progress=progress)
+    per_image = [results[s] for s in stems if results[s] is not None]
+    if not per_image:
+        raise InputError(f"{ds.root}: no image with valid depth to score")
+    report_settings = {k: config[k] for k in ("align", "align_metric", "max_depth", "min_depth")}
+    report_settings.update(settings or {})
+    report_settings["sparse_fit"] = sparse_fit
+    report_settings["aggregation"] = "mean over images of per-image metrics (valid ground-truth pixels only)"
+    return Report(dataset=ds.root.resolve().name, root=str(ds.root), n_images=len(per_image),
+                  settings=report_settings, methods=_summaries(per_image, methods, sources or {}),
+                  command=command, figure_rows=[r for r in per_image if r["figure"] is not None])
+
+
+def _run(root: str, methods: dict, config: dict, tasks: list, *, workers: int, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    results: dict = {}
+    bar = tqdm(total=len(tasks), desc="evaluate", unit="img", disable=None if progress else True)
+    try:
+        if workers == 1 or len(tasks) < 2:
+            _init(root, methods, config)
+            for stem, keep in tasks:
+                results[stem] = _score_image(stem, keep)
+                bar.update()
+        else:
+            import multiprocessing
+
+            n = min(workers, len(tasks), os.cpu_count() or 1)
+            # spawn, not fork: numba and torch thread pools are not fork-safe
+            with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_init, initargs=(root, methods, config)) as pool:
+                futures = {pool.submit(_score_image, *t): t[0] for t in tasks}
+                try:
+                    for f in as_completed(futures):
+                        results[futures[f]] = f.result()
+                        bar.update()
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+    finally:
+        bar.close()
+    return results
+
+
+__all__ = ["evaluate", "Report", "PriorMethod", "BaselineMethod", "prior_methods", "REPORT_FILES"]
