@@ -134,19 +134,23 @@ class Predictor:
     """A loaded model plus what ``predict`` needs around it.
 
     ``Predictor(path=None)`` loads the shipped default model (``uwdepth/refine/weights/fused.pt``).
-    A checkpoint written by ``uwdepth train-ssl`` is recognised and run through
-    :func:`uwdepth.refine.ssl.load_depthnet`; its depth (1 / disparity, arbitrary scale) is divided
-    by the frame's maximum so that it shares the [0, 1] relative range of the supervised models.
+    The file is read once, safely (:func:`uwdepth.refine.runs.read_checkpoint`, ``weights_only``:
+    no code from the file runs), and its header's ``kind`` decides what it is. A checkpoint written
+    by ``uwdepth train-ssl`` runs through :func:`uwdepth.refine.ssl.depthnet_from_checkpoint`; its
+    depth (1 / disparity, arbitrary scale) is divided by the frame's maximum so that it shares the
+    [0, 1] relative range of the supervised models.
     """
 
     def __init__(self, path: str | os.PathLike | None = None, *, device: str = "cpu"):
-        from .model import DEFAULT_WEIGHTS, load_model
-        from .ssl import is_ssl_checkpoint, load_depthnet
+        from .model import DEFAULT_WEIGHTS, model_from_checkpoint
+        from .runs import read_checkpoint
+        from .ssl import CHECKPOINT_KIND, depthnet_from_checkpoint
 
         self.path = Path(path) if path is not None else DEFAULT_WEIGHTS
-        self.ssl = load_depthnet(self.path) if path is not None and is_ssl_checkpoint(self.path) else None
+        ck = read_checkpoint(self.path)
+        self.ssl = depthnet_from_checkpoint(ck) if ck["kind"] == CHECKPOINT_KIND else None
         if self.ssl is None:
-            self.model, self.preprocess = load_model(self.path, device=device)
+            self.model, self.preprocess = model_from_checkpoint(ck, path=self.path, device=device)
         self.variant = "ssl-depthnet" if self.ssl is not None else self.model.config.variant
 
     def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,

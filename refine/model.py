@@ -24,16 +24,18 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from uwprior.errors import InputError
-from uwprior.io import as_float_rgb, atomic_write
+from uwprior.io import as_float_rgb
 from uwprior.result import DepthResult
 
 from .bins import AdaptiveBins
 from .blocks import Decoder, Encoder
 from .config import PRIOR_CHANNELS, ModelConfig
+from .runs import FORMAT, VERSION, header, save_checkpoint_file
+from .runs import read_checkpoint as _read_checkpoint
 from .ssm import FusionMamba, SelfMamba
 
-CHECKPOINT_FORMAT = "uwdepth-refine"
-CHECKPOINT_VERSION = 1
+#: header of the checkpoints written here (:mod:`uwdepth.refine.runs`)
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION, CHECKPOINT_KIND = FORMAT, VERSION, "refine-depthnet"
 #: the shipped default model, found relative to this package (never the working directory)
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "fused.pt"
@@ -215,26 +217,14 @@ def save_checkpoint(path: str | os.PathLike, model: DepthNet, *, extra: dict | N
     """Save weights with their config (atomically). ``half`` stores float16 (halves the size)."""
     sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().contiguous()
           for k, v in model.state_dict().items()}
-    obj = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-           "config": model.config.to_dict(), "state_dict": sd, **(extra or {})}
-    return atomic_write(path, lambda tmp: torch.save(obj, tmp), overwrite=True)
+    obj = {**header(CHECKPOINT_KIND), "config": model.config.to_dict(), "state_dict": sd, **(extra or {})}
+    return save_checkpoint_file(path, obj)
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
-    """Load a checkpoint dict, refusing missing, corrupt or foreign files with :class:`InputError`."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such checkpoint file")
-    try:
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for truncated or foreign files
-        raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"{path}: not a uwdepth refine checkpoint")
-    if obj.get("version") != CHECKPOINT_VERSION:
-        raise InputError(f"{path}: checkpoint version {obj.get('version')} is not supported "
-                         f"(expected {CHECKPOINT_VERSION})")
-    return obj
+    """Load a supervised-network checkpoint dict safely (``weights_only=True``), refusing missing,
+    corrupt, foreign or self-supervised files with :class:`InputError`."""
+    return _read_checkpoint(path, kinds=(CHECKPOINT_KIND,))
 
 
 def load_model(path: str | os.PathLike | None = None, *, config: ModelConfig | None = None,
@@ -250,7 +240,13 @@ def load_model(path: str | os.PathLike | None = None, *, config: ModelConfig | N
         differing fields (a checkpoint from another config is refused).
     """
     path = Path(path) if path is not None else DEFAULT_WEIGHTS
-    obj = read_checkpoint(path)
+    return model_from_checkpoint(read_checkpoint(path), path=path, config=config, device=device)
+
+
+def model_from_checkpoint(obj: dict, *, path: str | os.PathLike = "checkpoint", config: ModelConfig | None = None,
+                          device: str = "cpu") -> tuple[DepthNet, Preprocess]:
+    """The network of a checkpoint dict already read by :func:`read_checkpoint` (see
+    :func:`load_model`; ``path`` only names the file in error messages)."""
     try:
         ck_config = ModelConfig.from_dict(obj["config"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -273,6 +269,6 @@ def load_model(path: str | os.PathLike | None = None, *, config: ModelConfig | N
     return model, model.preprocess
 
 
-__all__ = ["DepthNet", "Preprocess", "create_model", "load_model", "save_checkpoint",
+__all__ = ["DepthNet", "Preprocess", "create_model", "load_model", "model_from_checkpoint", "save_checkpoint",
            "read_checkpoint", "prior_stack", "count_parameters", "DEFAULT_WEIGHTS", "WEIGHTS_DIR",
            "PRIOR_CHANNELS"]

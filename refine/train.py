@@ -22,8 +22,6 @@
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import sys
 import time
@@ -36,12 +34,13 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
 from uwprior.errors import InputError
-from uwprior.io import open_dataset, save_json
+from uwprior.io import open_dataset
 
 from .config import ModelConfig, config_for
 from .data import DepthFolders, collate
 from .losses import LOSS_WEIGHTS, relative_target, total_loss
-from .model import DepthNet, count_parameters, read_checkpoint, save_checkpoint
+from .model import DepthNet, count_parameters, save_checkpoint
+from .runs import RunFolder, warmup_cosine
 
 #: AdamW settings of the paper (ULAD-Depth, Sec. IV-A-2: lr 1e-4, cosine schedule; wd 5e-3)
 DEFAULT_LR = 1e-4
@@ -94,15 +93,6 @@ def _dist_env() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
 
 
-def _lr_lambda(warmup: int, total: int):
-    def f(step: int) -> float:
-        if step < warmup:
-            return (step + 1) / warmup
-        p = min(1.0, (step - warmup) / max(1, total - warmup))
-        return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * p))
-    return f
-
-
 def validate(model: DepthNet, root: str, *, max_images: int = 50) -> dict:
     """Mean metrics over a dataset folder: ``model.infer`` at full resolution, least-squares
     scale-and-shift alignment, through the same :func:`uwprior.evaluation.evaluate` as
@@ -112,16 +102,6 @@ def validate(model: DepthNet, root: str, *, max_images: int = 50) -> dict:
     report = evaluate(root, {"model": model.infer}, align="lstsq", max_images=max_images, on_invalid="skip")
     mean = report.mean("model")
     return {k: mean[k] for k in VAL_METRICS} | {"n": report.n_images}
-
-
-def _prepare_run(opts: TrainOptions, rank: int) -> Path:
-    out = Path(opts.out)
-    if rank == 0 and not opts.resume and out.exists() and any(out.iterdir()) and not opts.overwrite:
-        raise InputError(f"{out}: run folder exists and is not empty (pass --resume to continue "
-                         "it or --overwrite to start over)")
-    if opts.resume and not (out / "last.pt").is_file():
-        raise InputError(f"{out / 'last.pt'}: nothing to resume")
-    return out
 
 
 def _broadcast_buffers(model: torch.nn.Module) -> None:
@@ -152,14 +132,16 @@ def _train(opts, rank, world, device, distributed) -> dict:
     unknown = set(opts.loss_weights) - set(LOSS_WEIGHTS)
     if unknown:
         raise InputError(f"unknown loss weights {sorted(unknown)}; choose from {list(LOSS_WEIGHTS)}")
-    out = _prepare_run(opts, rank)
+    run = RunFolder(opts.out, resume=opts.resume, overwrite=opts.overwrite, resume_file="last.pt",
+                    check=rank == 0)
+    out = run.path
     try:
         cfg = opts.model_config()
     except (TypeError, ValueError) as exc:
         raise InputError(f"invalid model options: {exc}") from None
     state = None
     if opts.resume:
-        state = read_checkpoint(out / "last.pt")
+        state = run.load_resume(kinds=("refine-depthnet",))
         ck_cfg = ModelConfig.from_dict(state["config"])
         if ck_cfg != cfg:
             diff = ", ".join(f"{k}: {a!r} in the run vs {b!r} now" for k, (a, b) in ck_cfg.diff(cfg).items())
@@ -184,7 +166,8 @@ def _train(opts, rank, world, device, distributed) -> dict:
     steps_per_epoch = len(loader) if opts.steps_per_epoch <= 0 else min(opts.steps_per_epoch, len(loader))
     total = steps_per_epoch * opts.epochs
     opt = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(min(opts.warmup, total // 4 + 1), total))
+    warmup = min(opts.warmup, total // 4 + 1)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: warmup_cosine(s, total, warmup))
     start_epoch, step = 0, 0
     if state is not None:
         model.load_state_dict(state["state_dict"])
@@ -197,12 +180,11 @@ def _train(opts, rank, world, device, distributed) -> dict:
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
     if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
+        run.mkdir()
         if state is None:
-            save_json(out / "options.json", {"options": asdict(opts), "model": cfg.to_dict(),
-                                             "world_size": world,
-                                             "parameters": count_parameters(model),
-                                             "command": " ".join(sys.argv)}, overwrite=True)
+            run.save_json("options.json", {"options": asdict(opts), "model": cfg.to_dict(),
+                                           "world_size": world, "parameters": count_parameters(model),
+                                           "command": " ".join(sys.argv)})
     weights = {**LOSS_WEIGHTS, **opts.loss_weights}
     record = {}
     from tqdm import tqdm
@@ -248,8 +230,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
                 model.eval()
                 record.update({f"val_{k}": v for k, v in validate(model, opts.val, max_images=opts.val_max).items()})
             _save(out, model, opt, sched, opts, epoch, step)
-            with open(out / "log.jsonl", "a") as f:
-                f.write(json.dumps(record) + "\n")
+            run.log(record)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in record.items()), flush=True)
         if distributed:

@@ -41,3 +41,47 @@ def test_parse_intrinsics():
     for bad in ("1,2,3", "a,b,c,d", "0,1,2,3"):
         with pytest.raises(InputError):
             parse_intrinsics(bad)
+
+
+class _Payload:
+    """A pickle that would create a file if it were ever unpickled."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_predictor_never_unpickles_code(tmp_path):
+    import torch
+
+    from uwdepth.refine.infer import Predictor
+    from uwdepth.refine.runs import read_checkpoint
+
+    marker = tmp_path / "ran"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "uwdepth-refine", "version": 1, "kind": "ssl-depthnet", "x": _Payload(marker)}, evil)
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        Predictor(evil)
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        read_checkpoint(evil)
+    assert not marker.exists()
+
+
+def test_checkpoint_header_and_legacy_files(tmp_path):
+    import torch
+
+    from uwdepth.refine.model import WEIGHTS_DIR
+    from uwdepth.refine.runs import checkpoint_kind, header, read_checkpoint
+
+    assert header("ssl-depthnet") == {"format": "uwdepth-refine", "version": 1, "kind": "ssl-depthnet"}
+    # the shipped weights predate the kind field: still a refine-depthnet checkpoint
+    assert read_checkpoint(WEIGHTS_DIR / "rgb.pt")["kind"] == "refine-depthnet"
+    assert checkpoint_kind({"kind": "ssl-depthnet", "version": 1}) == "ssl-depthnet"  # early SSL runs
+    assert checkpoint_kind({"kind": "other"}) is None
+    with pytest.raises(InputError, match="expected ssl-depthnet"):
+        read_checkpoint(WEIGHTS_DIR / "rgb.pt", kinds=("ssl-depthnet",))
+    torch.save({**header("refine-depthnet"), "version": 7}, tmp_path / "v7.pt")
+    with pytest.raises(InputError, match="version 7"):
+        read_checkpoint(tmp_path / "v7.pt")

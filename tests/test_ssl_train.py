@@ -48,7 +48,7 @@ def test_a_few_steps_reduce_the_loss(triplets, tmp_path):
     d, p = build_models(cfg)
     before = mean_loss(triplets, cfg, d, p)
     train(triplets, cfg, tmp_path / "run", progress=False)
-    ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
     d.load_state_dict(ck["depth_state"])
     p.load_state_dict(ck["pose_state"])
     after = mean_loss(triplets, cfg, d, p)
@@ -60,10 +60,10 @@ def test_resume_equals_uninterrupted_run(triplets, tmp_path, extra):
     # the lr schedule depends on the total steps, so the split run names them from the start
     train(triplets, _cfg(steps=4, **extra), tmp_path / "straight", progress=False)
     train(triplets, _cfg(steps=4, **extra), tmp_path / "split", progress=False, time_limit_s=0.0)
-    assert torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=False)["step"] == 1
+    assert torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)["step"] == 1
     train(triplets, _cfg(steps=4, **extra), tmp_path / "split", progress=False, resume=True)
-    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)
-    b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=False)
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
     assert a["step"] == b["step"] == 4
     for k, v in a["depth_state"].items():
         assert torch.allclose(v.float(), b["depth_state"][k].float(), atol=1e-6), k
@@ -79,7 +79,7 @@ def test_model_checkpoint_is_self_describing(triplets, tmp_path):
     rgb = np.random.default_rng(0).uniform(size=(50, 70, 3)).astype(np.float32)
     depth = fn(rgb).depth
     assert depth.shape == (50, 70) and depth.dtype == np.float32 and (depth > 0).all()
-    with pytest.raises(InputError, match="not a ssl-depthnet"):
+    with pytest.raises(InputError, match="expected ssl-depthnet"):
         torch.save({"kind": "other"}, tmp_path / "x.pt")
         load_depthnet(tmp_path / "x.pt")
 
@@ -158,7 +158,7 @@ def test_init_encoder_from_shipped_refine_weights():
 
     if not (WEIGHTS_DIR / "rgb.pt").is_file():
         pytest.skip("no shipped rgb weights")
-    state = torch.load(WEIGHTS_DIR / "rgb.pt", weights_only=False)["state_dict"]
+    state = torch.load(WEIGHTS_DIR / "rgb.pt", weights_only=True)["state_dict"]
     cfg = _cfg(init_encoder="shipped:rgb", model=ModelConfig(depth=DepthNetConfig(width=0.75)))
     d, _ = build_models(cfg)
     for k, v in d.encoder.state_dict().items():

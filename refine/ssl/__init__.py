@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from uwprior.errors import InputError
 from uwprior.result import DepthResult
 
+from ..runs import read_checkpoint
 from .nets import DepthNet, DepthNetConfig, ModelConfig, PoseNet, PoseNetConfig, disp_to_depth
 from .train import CHECKPOINT_KIND, TrainConfig
 
@@ -65,16 +66,12 @@ def load_depthnet(path: str | Path) -> SSLDepth:
     Returns a callable ``rgb (HxWx3 float [0, 1] or uint8) -> DepthResult`` (float32 HxW relative
     depth, larger = farther, arbitrary scale). Raises :class:`InputError` for a missing file or another checkpoint kind.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such model file")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many types for a corrupt file
-        raise InputError(f"{path}: cannot read checkpoint ({type(exc).__name__})") from None
-    if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-        kind = ck.get("kind") if isinstance(ck, dict) else type(ck).__name__
-        raise InputError(f"{path}: not a {CHECKPOINT_KIND} checkpoint (kind {kind!r})")
+    return depthnet_from_checkpoint(read_checkpoint(path, kinds=(CHECKPOINT_KIND,)))
+
+
+def depthnet_from_checkpoint(ck: dict) -> SSLDepth:
+    """The :class:`SSLDepth` of a checkpoint dict already read by
+    :func:`uwdepth.refine.runs.read_checkpoint` (kind ``ssl-depthnet``)."""
     cfg = TrainConfig.from_dict(ck["config"]["train"])
     net = DepthNet(cfg.model.depth)
     net.load_state_dict(ck["depth_state"])
@@ -82,12 +79,12 @@ def load_depthnet(path: str | Path) -> SSLDepth:
 
 
 def is_ssl_checkpoint(path: str | Path) -> bool:
-    """True if ``path`` is a checkpoint written by ``uwdepth train-ssl`` (for ``uwdepth predict``)."""
+    """True if ``path`` is a checkpoint written by ``uwdepth train-ssl`` (read safely, with
+    ``weights_only=True``; any unreadable or foreign file is simply not one)."""
     try:
-        ck = torch.load(Path(path), map_location="cpu", weights_only=False)
-    except Exception:  # any unreadable file is simply "not ours"
+        return read_checkpoint(path)["kind"] == CHECKPOINT_KIND
+    except InputError:
         return False
-    return isinstance(ck, dict) and ck.get("kind") == CHECKPOINT_KIND
 
 
 __all__ = ["load_depthnet", "is_ssl_checkpoint", "SSLDepth", "DepthNet", "DepthNetConfig", "PoseNet",

@@ -11,7 +11,6 @@ mask M of Eq. 3 in the photometric terms), ``gradient`` (Eq. 7).
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -23,16 +22,19 @@ import torch.nn.functional as F
 
 from uwprior.errors import InputError
 
+from ..runs import VERSION, RunFolder, header, learning_rate
+
 from .geometry import invert_pose, pose_to_matrix, rigid_correspondence, sample
 from .losses import (ALPHA, consistency, masked_mean, min_reprojection, photometric_error,
                      smoothness, sobel_gradient)
 from .nets import DepthNet, ModelConfig, PoseNet, disp_to_depth
 
-#: Checkpoint ``kind`` understood by :func:`uwdepth.refine.ssl.load_depthnet`.
+#: Checkpoint ``kind`` understood by :func:`uwdepth.refine.ssl.load_depthnet` (header of
+#: :mod:`uwdepth.refine.runs`; the files load with ``torch.load(weights_only=True)``).
 CHECKPOINT_KIND = "ssl-depthnet"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = VERSION
 #: ``constant``; ``step``: x0.1 for the last quarter of the steps (Monodepth2's 15 of 20 epochs);
-#: ``cosine``: half-cosine from lr to lr/100.
+#: ``cosine``: half-cosine from lr to lr/100 (:func:`uwdepth.refine.runs.learning_rate`).
 LR_SCHEDULES = ("constant", "step", "cosine")
 
 
@@ -145,12 +147,7 @@ def predict_poses(pose_net: PoseNet, frames: torch.Tensor) -> list[torch.Tensor]
 
 def lr_at(cfg: TrainConfig, step: int) -> float:
     """Learning rate for ``step`` (0-based) under ``cfg.lr_schedule`` and ``cfg.steps``."""
-    if cfg.lr_schedule == "step":
-        return cfg.lr * (0.1 if step >= 0.75 * cfg.steps else 1.0)
-    if cfg.lr_schedule == "cosine":
-        lo = cfg.lr / 100.0
-        return lo + 0.5 * (cfg.lr - lo) * (1.0 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))
-    return cfg.lr
+    return learning_rate(cfg.lr_schedule, cfg.lr, step, cfg.steps)
 
 
 def augment_batch(batch: dict, cfg: TrainConfig, generator: torch.Generator) -> dict:
@@ -250,16 +247,16 @@ def build_models(cfg: TrainConfig) -> tuple[DepthNet, PoseNet]:
 
 def _refine_checkpoint(source: str) -> tuple[Path, dict, float]:
     """(path, state dict of the RGB encoder, its width) of a refine checkpoint or ``shipped:NAME``."""
-    from ..model import WEIGHTS_DIR
+    from ..model import WEIGHTS_DIR, read_checkpoint as read_refine
 
     path = WEIGHTS_DIR / f"{source[8:]}.pt" if source.startswith("shipped:") else Path(source)
     if not path.is_file():
         raise InputError(f"{path}: no such refine checkpoint (init_encoder {source!r})")
+    ck = read_refine(path)
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
         state = ck["state_dict"]
         width = float(ck["config"]["rgb_width"])
-    except Exception as exc:  # missing keys or an unreadable file
+    except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: not a refine checkpoint with an RGB encoder ({type(exc).__name__})") from None
     enc = {k[len("rgb_encoder."):]: v.float() for k, v in state.items() if k.startswith("rgb_encoder.")}
     if not enc:
@@ -321,8 +318,7 @@ def _batch_indices(n: int, step: int, batch_size: int, seed: int) -> np.ndarray:
 def checkpoint_dict(depth_net, pose_net, optimizer, cfg: TrainConfig, step: int, *, full: bool) -> dict:
     """A self-describing checkpoint (``kind`` = :data:`CHECKPOINT_KIND`)."""
     d = {
-        "kind": CHECKPOINT_KIND,
-        "version": CHECKPOINT_VERSION,
+        **header(CHECKPOINT_KIND),
         "output": "DepthNet sigmoid disparity -> depth = 1/(1/max_depth + (1/min_depth - 1/max_depth) disp); "
                   "relative depth, larger = farther, scale unknown (self-supervised)",
         "input": "RGB float [0, 1], (B, 3, H, W); trained at config.train.height x width "
@@ -336,12 +332,6 @@ def checkpoint_dict(depth_net, pose_net, optimizer, cfg: TrainConfig, step: int,
         d["optim_state"] = optimizer.state_dict()
         d["torch_rng"] = torch.get_rng_state()
     return d
-
-
-def _save(path: Path, obj: dict) -> None:
-    from uwprior.io import atomic_write
-
-    atomic_write(path, lambda tmp: torch.save(obj, tmp), overwrite=True)
 
 
 def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = False,
@@ -373,8 +363,8 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
     dict
         ``step`` reached, ``seconds``, last loss terms.
     """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    run = RunFolder(out_dir, resume=resume, overwrite=True, resume_file="checkpoint.pt")
+    out_dir = run.mkdir()
     ckpt_path = out_dir / "checkpoint.pt"
     torch.manual_seed(cfg.seed)
     depth_net, pose_net = build_models(cfg)
@@ -382,11 +372,7 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
     optimizer = torch.optim.Adam(params, lr=cfg.lr)
     step = 0
     if resume:
-        if not ckpt_path.is_file():
-            raise InputError(f"{ckpt_path}: nothing to resume")
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        if ck.get("kind") != CHECKPOINT_KIND:
-            raise InputError(f"{ckpt_path}: not an SSL checkpoint (kind {ck.get('kind')!r})")
+        ck = run.load_resume(kinds=(CHECKPOINT_KIND,))
         old = dict(ck["config"]["train"])
         new = cfg.to_dict()
         old.pop("steps"), new.pop("steps")
@@ -400,9 +386,7 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
         optimizer.load_state_dict(ck["optim_state"])
         torch.set_rng_state(ck["torch_rng"])
         step = int(ck["step"])
-    from uwprior.io import save_json
-
-    save_json(out_dir / "config.json", cfg.to_dict(), overwrite=True)
+    run.save_json("config.json", cfg.to_dict())
     depth_net.train()
     pose_net.train()
     bar = None
@@ -412,7 +396,6 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
         bar = tqdm(total=cfg.steps, initial=step, desc="train-ssl", unit="step", dynamic_ncols=True)
     t0 = time.time()
     last = {}
-    logf = open(out_dir / "log.jsonl", "a" if resume else "w")
     try:
         gen = torch.Generator()
         while step < cfg.steps:
@@ -432,8 +415,7 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
                     "smooth": terms.smooth, "consistency": terms.consistency,
                     "gradient": terms.gradient, "seconds": round(time.time() - t0, 2)}
             if step % 10 == 0 or step == cfg.steps:
-                logf.write(json.dumps(last) + "\n")
-                logf.flush()
+                run.log(last)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.4f}")
@@ -445,14 +427,13 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
                 hook(step, SSLDepth(precise_bn(depth_net, triplets, cfg), cfg))
             stop = time_limit_s is not None and time.time() - t0 > time_limit_s
             if step % cfg.save_every == 0 or step == cfg.steps or stop:
-                _save(ckpt_path, checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=True))
+                run.save("checkpoint.pt", checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=True))
             if stop:
                 break
     finally:
-        logf.close()
         if bar is not None:
             bar.close()
-    _save(out_dir / "model.pt", checkpoint_dict(precise_bn(depth_net, triplets, cfg), pose_net, optimizer, cfg,
+    run.save("model.pt", checkpoint_dict(precise_bn(depth_net, triplets, cfg), pose_net, optimizer, cfg,
                                                 step, full=False))
     return {"step": step, "seconds": time.time() - t0, **last}
 

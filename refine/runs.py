@@ -1,0 +1,169 @@
+"""The training scaffold shared by the supervised loop (:mod:`uwdepth.refine.train`) and the
+self-supervised one (:mod:`uwdepth.refine.ssl.train`): checkpoint header, safe loading, run
+folders, ``log.jsonl`` and learning-rate schedules.
+
+Checkpoints
+    Every checkpoint is a dict with the header ``format`` (:data:`FORMAT`), ``version``
+    (:data:`VERSION`) and ``kind`` (:data:`KINDS`: ``"refine-depthnet"`` for the supervised
+    network, ``"ssl-depthnet"`` for a self-supervised run), plus tensors and plain values only, so
+    that it loads with ``torch.load(weights_only=True)``: reading a checkpoint never runs code from
+    the file. :func:`read_checkpoint` is the only loader; files written before the header existed
+    (the shipped ``weights/*.pt``: ``format`` without ``kind``; early SSL runs: ``kind`` without
+    ``format``) are recognised.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import torch
+
+from uwprior.errors import InputError
+from uwprior.io import atomic_write
+
+FORMAT = "uwdepth-refine"
+VERSION = 1
+#: checkpoint kinds: the supervised network of :mod:`uwdepth.refine.model`, the self-supervised
+#: DepthNet (+ PoseNet) of :mod:`uwdepth.refine.ssl`
+KINDS = ("refine-depthnet", "ssl-depthnet")
+#: learning-rate schedules (factor of the peak lr): ``warmup-cosine`` (linear warm-up, then cosine
+#: from 1 to 0.01; the supervised loop), ``constant``, ``step`` (x0.1 for the last quarter,
+#: Monodepth2's 15 of 20 epochs), ``cosine`` (half-cosine from 1 to 0.01)
+LR_SCHEDULES = ("warmup-cosine", "constant", "step", "cosine")
+
+
+def header(kind: str) -> dict:
+    """The header every checkpoint starts with."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    return {"format": FORMAT, "version": VERSION, "kind": kind}
+
+
+def save_checkpoint_file(path: str | os.PathLike, obj: dict) -> Path:
+    """Write a checkpoint dict (which must carry :func:`header`) atomically."""
+    if obj.get("format") != FORMAT or obj.get("kind") not in KINDS:
+        raise ValueError("a checkpoint must start with header(kind)")
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp), overwrite=True)
+
+
+def checkpoint_kind(obj) -> str | None:
+    """The kind of a loaded checkpoint dict, also for files older than the header; else None."""
+    if not isinstance(obj, dict):
+        return None
+    kind = obj.get("kind")
+    if obj.get("format") == FORMAT:
+        return kind if kind in KINDS else ("refine-depthnet" if kind is None else None)
+    return "ssl-depthnet" if kind == "ssl-depthnet" else None  # SSL runs before the header
+
+
+def read_checkpoint(path: str | os.PathLike, *, kinds: tuple | None = None) -> dict:
+    """Load a checkpoint safely (``weights_only=True``) and check its header.
+
+    Missing, corrupt, foreign (another format, or a pickle that needs code to load), another
+    version or a kind outside ``kinds`` raise :class:`InputError`. The returned dict has ``kind``
+    set (also for files older than the header).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such checkpoint file")
+    try:
+        obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated, foreign or unsafe files
+        raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
+    kind = checkpoint_kind(obj)
+    if kind is None:
+        want = f" (expected {' or '.join(kinds)})" if kinds else ""
+        raise InputError(f"{path}: not a uwdepth refine checkpoint{want}")
+    if obj.get("version") != VERSION:
+        raise InputError(f"{path}: checkpoint version {obj.get('version')} is not supported "
+                         f"(expected {VERSION})")
+    if kinds is not None and kind not in kinds:
+        raise InputError(f"{path}: a {kind} checkpoint, expected {' or '.join(kinds)}")
+    return {**obj, "kind": kind}
+
+
+# ----------------------------------------------------------------------------------- run folder
+class RunFolder:
+    """One training run's folder: ``log.jsonl``, JSON side files and checkpoints.
+
+    Parameters
+    ----------
+    path : path
+        The folder (created on the first write).
+    resume : bool
+        Continue the run: ``resume_file`` must exist; ``log.jsonl`` is appended to.
+    overwrite : bool
+        Start afresh in a folder that holds files (``log.jsonl`` is truncated). Without it, a
+        non-empty folder is refused unless ``resume``.
+    resume_file : str
+        The checkpoint a resume starts from.
+    check : bool
+        Do the checks above (only one process of a distributed run needs to).
+    """
+
+    def __init__(self, path, *, resume: bool = False, overwrite: bool = False,
+                 resume_file: str = "last.pt", check: bool = True):
+        self.path = Path(path)
+        self.resume = resume
+        self.resume_file = resume_file
+        if check and not resume and self.path.exists() and any(self.path.iterdir()) and not overwrite:
+            raise InputError(f"{self.path}: run folder exists and is not empty (pass --resume to continue "
+                             "it or --overwrite to start over)")
+        if resume and not (self.path / resume_file).is_file():
+            raise InputError(f"{self.path / resume_file}: nothing to resume")
+        self._log_started = resume
+
+    def mkdir(self) -> Path:
+        self.path.mkdir(parents=True, exist_ok=True)
+        return self.path
+
+    def log(self, record: dict) -> None:
+        """Append one JSON line to ``log.jsonl`` (the first line of a fresh run truncates it)."""
+        self.mkdir()
+        with open(self.path / "log.jsonl", "a" if self._log_started else "w") as f:
+            f.write(json.dumps(record) + "\n")
+        self._log_started = True
+
+    def save_json(self, name: str, obj) -> Path:
+        from uwprior.io import save_json
+
+        self.mkdir()
+        return save_json(self.path / name, obj, overwrite=True)
+
+    def save(self, name: str, obj: dict) -> Path:
+        """Write a checkpoint (with its header) atomically."""
+        self.mkdir()
+        return save_checkpoint_file(self.path / name, obj)
+
+    def load_resume(self, *, kinds: tuple | None = None) -> dict:
+        return read_checkpoint(self.path / self.resume_file, kinds=kinds)
+
+
+# -------------------------------------------------------------------------------- lr schedules
+def warmup_cosine(step: int, total: int, warmup: int) -> float:
+    """Factor of the peak lr: linear warm-up over ``warmup`` steps, then cosine from 1 to 0.01."""
+    if step < warmup:
+        return (step + 1) / warmup
+    p = min(1.0, (step - warmup) / max(1, total - warmup))
+    return 0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def learning_rate(schedule: str, lr: float, step: int, total: int, *, warmup: int = 0) -> float:
+    """Learning rate at ``step`` (0-based) of ``total`` with peak ``lr`` (see :data:`LR_SCHEDULES`)."""
+    if schedule == "warmup-cosine":
+        return lr * warmup_cosine(step, total, warmup)
+    if schedule == "step":
+        return lr * (0.1 if step >= 0.75 * total else 1.0)
+    if schedule == "cosine":
+        lo = lr / 100.0
+        return lo + 0.5 * (lr - lo) * (1.0 + math.cos(math.pi * min(step, total) / total))
+    if schedule == "constant":
+        return lr
+    raise ValueError(f"lr schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
+
+
+__all__ = ["FORMAT", "VERSION", "KINDS", "LR_SCHEDULES", "header", "save_checkpoint_file", "checkpoint_kind",
+           "read_checkpoint", "RunFolder", "warmup_cosine", "learning_rate"]
