@@ -1,6 +1,9 @@
-"""Typed configuration of the depth network and its named variants.
+"""Typed configuration of the depth network and its named presets.
 
-Variants (one code path, chosen by :attr:`ModelConfig.variant`):
+What a network has is decided by explicit fields of :class:`ModelConfig` (``rgb_branch``,
+``prior_branch``, the sizes); a *variant* is a named preset of those fields (:data:`PRESETS`,
+:func:`config_for`), and ``variant`` is stored as the preset's name. To add a variant, add one
+entry to :data:`PRESETS`. Presets:
 
 ``fused`` (default)
     RGB encoder + prior encoder (AIS map), FusionMamba cross fusion at 1/32, small decoder to 1/4,
@@ -20,7 +23,19 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-VARIANTS = ("fused", "rgb", "prior", "ulad-paper")
+#: variant name -> the ModelConfig fields that differ from the defaults
+PRESETS = {
+    "fused": {},
+    "rgb": {"prior_branch": False},
+    "prior": {"rgb_branch": False},
+    "ulad-paper": dict(input_size=(480, 640), prior_patch=15, rgb_width=1.0, prior_width=1.0,
+                       fusion=((16, 1), (32, 2)), decoder_channels=(768, 384, 192, 96, 48),
+                       decoder_conv="full", bins=80, bins_embed=128, bins_queries=48, bins_patch=16,
+                       bins_layers=4),
+}
+VARIANTS = tuple(PRESETS)
+#: the branch fields; a config built without them takes them from its variant's preset
+BRANCH_FIELDS = ("rgb_branch", "prior_branch")
 
 #: channels each prior map contributes to the prior stack; any other uwprior method gives 1
 PRIOR_CHANNELS = {"ais": 3}
@@ -34,7 +49,12 @@ class ModelConfig:
     Attributes
     ----------
     variant : str
-        One of :data:`VARIANTS`; decides which branches exist.
+        The name of the preset (:data:`PRESETS`) the config was made from.
+    rgb_branch, prior_branch : bool
+        Which encoders exist: RGB, prior maps, or both (then FusionMamba cross-fuses them; with
+        one branch the fusion layers are self-Mamba layers). ``None`` (the default) takes the
+        value of the ``variant``'s preset, so configs stored before these fields existed load
+        unchanged.
     prior_maps : tuple of str
         Prior maps stacked as the prior encoder's input: ``"ais"`` (3 channels: AD, L, gradient;
         ULAD-Depth, Sec. III-A) or any method of :data:`uwprior.METHODS` (1 channel: its relative
@@ -63,6 +83,8 @@ class ModelConfig:
     """
 
     variant: str = "fused"
+    rgb_branch: bool | None = None
+    prior_branch: bool | None = None
     prior_maps: tuple = ("ais",)
     ais_variant: str = "paper"
     prior_patch: int = 7
@@ -88,6 +110,11 @@ class ModelConfig:
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        for name in BRANCH_FIELDS:
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, PRESETS[self.variant].get(name, True))
+        if not (self.rgb_branch or self.prior_branch):
+            raise ValueError("a network needs rgb_branch or prior_branch")
         if self.uses_prior and not self.prior_maps:
             raise ValueError(f"variant {self.variant!r} needs at least one prior map")
         for stride, n in self.fusion:
@@ -100,11 +127,16 @@ class ModelConfig:
 
     @property
     def uses_rgb(self) -> bool:
-        return self.variant != "prior"
+        return bool(self.rgb_branch)
 
     @property
     def uses_prior(self) -> bool:
-        return self.variant != "rgb"
+        return bool(self.prior_branch)
+
+    @property
+    def cross_fusion(self) -> bool:
+        """Both branches: the fusion layers fuse RGB with prior features (FusionMamba)."""
+        return self.uses_rgb and self.uses_prior
 
     @property
     def prior_channels(self) -> int:
@@ -144,18 +176,10 @@ def _tuples(v):
 
 
 def config_for(variant: str = "fused", **overrides) -> ModelConfig:
-    """The config of a named variant (see module docstring), with optional field overrides."""
-    if variant not in VARIANTS:
+    """The config of a named preset (:data:`PRESETS`), with optional field overrides."""
+    if variant not in PRESETS:
         raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
-    if variant == "ulad-paper":
-        base = dict(variant=variant, input_size=(480, 640), prior_patch=15, rgb_width=1.0,
-                    prior_width=1.0, fusion=((16, 1), (32, 2)),
-                    decoder_channels=(768, 384, 192, 96, 48), decoder_conv="full",
-                    bins=80, bins_embed=128, bins_queries=48, bins_patch=16, bins_layers=4)
-    else:
-        base = dict(variant=variant)
-    base.update(overrides)
-    return ModelConfig(**base)
+    return ModelConfig(variant=variant, **{**PRESETS[variant], **overrides})
 
 
-__all__ = ["ModelConfig", "config_for", "VARIANTS", "PRIOR_CHANNELS"]
+__all__ = ["ModelConfig", "config_for", "PRESETS", "VARIANTS", "PRIOR_CHANNELS"]

@@ -97,7 +97,7 @@ class Preprocess:
 
 # ------------------------------------------------------------------------------------ network
 class DepthNet(nn.Module):
-    """Two-encoder fusion network; the branches present depend on ``config.variant``.
+    """Two-encoder fusion network; the branches present are ``config.rgb_branch`` / ``prior_branch``.
 
     ``forward(rgb, prior)`` (training): rgb (B, 3, H, W) in [0, 1], prior (B, C, H, W) or None;
     returns ``{"depth": (B, 1, H, W), "depth_low": (B, 1, H/s, W/s), "centers": (B, N)}``,
@@ -117,7 +117,7 @@ class DepthNet(nn.Module):
         self.fusion = nn.ModuleDict()
         dec_in = []
         for i, s in enumerate(_STRIDES):
-            if s in fusion_at and c.variant in ("fused", "ulad-paper"):
+            if s in fusion_at and c.cross_fusion:
                 # each layer fuses the running result with the prior features again
                 self.fusion[str(s)] = nn.ModuleList(FusionMamba(rc[i], pc[i], **ssm)
                                                     for _ in range(fusion_at[s]))

@@ -149,3 +149,18 @@ def test_bins_centres_and_head():
     assert d.shape == (2, 1, 6, 10) and cent.shape == (2, 16)
     assert torch.all(cent[:, 1:] > cent[:, :-1])
     assert head(torch.randn(1, 8, 3, 3))[0].shape == (1, 1, 3, 3)  # smaller than one patch
+
+
+def test_variants_are_presets_of_explicit_fields():
+    from uwdepth.refine.config import PRESETS, ModelConfig
+
+    assert (config_for("rgb").rgb_branch, config_for("rgb").prior_branch) == (True, False)
+    assert (config_for("prior").rgb_branch, config_for("prior").prior_branch) == (False, True)
+    assert config_for("fused").cross_fusion and not config_for("rgb").cross_fusion
+    assert ModelConfig(variant="prior") == config_for("prior")  # branch fields come from the preset
+    # a config stored before the branch fields existed (the shipped weights) loads unchanged
+    old = {k: v for k, v in config_for("rgb").to_dict().items() if k not in ("rgb_branch", "prior_branch")}
+    assert ModelConfig.from_dict(old) == config_for("rgb")
+    with pytest.raises(ValueError, match="rgb_branch or prior_branch"):
+        config_for("fused", rgb_branch=False, prior_branch=False)
+    assert set(PRESETS) == {"fused", "rgb", "prior", "ulad-paper"}
