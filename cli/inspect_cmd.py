@@ -29,7 +29,7 @@ def run(args) -> int:
     import uwprior
     from uwprior.errors import InputError
     from uwprior.figures import inspection_figure
-    from uwprior.io import check_writable, read_depth, read_rgb, valid_mask
+    from uwprior.io import check_contrast, check_writable, read_depth, read_rgb, valid_mask
 
     from .prior import parse_methods
 
@@ -37,9 +37,7 @@ def run(args) -> int:
     if out.suffix.lower() != ".png":
         raise InputError(f"{out}: the figure is written as PNG; give a .png path")
     check_writable([out], overwrite=args.overwrite)
-    rgb = read_rgb(args.image, gray=args.gray)
-    if float(rgb.max() - rgb.min()) < 1e-6:
-        raise InputError(f"{args.image}: image is constant (all black or saturated)")
+    rgb = check_contrast(read_rgb(args.image, gray=args.gray), name=args.image)
     methods = parse_methods(args.methods)
     gt = valid = None
     if args.depth:

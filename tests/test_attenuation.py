@@ -81,7 +81,7 @@ def test_beta_check_bad_input():
     d2[0, 0] = np.nan
     with pytest.raises(InputError, match="NaN"):
         beta_check(I, d2)
-    with pytest.raises(InputError, match="constant"):
+    with pytest.raises(InputError, match="all black"):
         beta_check(np.zeros_like(I), d)
     with pytest.raises(InputError, match="shape"):
         beta_check(I, d[:10])

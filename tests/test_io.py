@@ -163,3 +163,16 @@ def test_depth_png16_mm(tmp_path):
     back = cv2.imread(str(tmp_path / "d.png"), cv2.IMREAD_UNCHANGED)
     assert back.dtype == np.uint16
     np.testing.assert_array_equal(back, [[0, 1234], [0, 65535]])  # mm, saturating
+
+
+def test_check_contrast_is_the_one_constant_image_check():
+    from uwprior.io import check_contrast
+
+    img = np.random.default_rng(0).random((6, 7, 3)).astype(np.float32)
+    assert check_contrast(img) is img
+    flat_first_row = img.copy()
+    flat_first_row[0] = flat_first_row[0, 0]  # only the full scan can tell
+    assert check_contrast(flat_first_row) is flat_first_row
+    for value, needle in ((0.0, "all black"), (1.0, "saturated"), (0.4, "one colour")):
+        with pytest.raises(InputError, match=needle):
+            check_contrast(np.full((6, 7, 3), value, np.float32), name="x.png")

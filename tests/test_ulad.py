@@ -7,7 +7,7 @@ from conftest import OCEAN_B, OCEAN_BETA, smooth_depth, textured_radiance
 from uwprior import estimate
 from uwprior.errors import InputError
 from uwprior.formation import render
-from uwprior.priors.ulad import ais, attenuation_degree, ulad
+from uwprior.priors.ulad import ais, ais_prior, attenuation_degree, ulad
 
 
 def _ad_numpy(img, patch):
@@ -61,7 +61,11 @@ def test_ulad_bad_input():
     with pytest.raises(InputError, match="smaller than"):
         ulad(np.zeros((10, 10, 3), np.float32), patch=15)
     with pytest.raises(InputError, match="variant"):
-        ulad(np.zeros((20, 20, 3), np.float32), variant="nope")
+        ulad(np.random.default_rng(0).random((20, 20, 3), np.float32), variant="nope")
+    # the same input check as every other prior (uwprior.io.check_contrast)
+    for fn in (ulad, ais_prior):
+        with pytest.raises(InputError, match="all black"):
+            fn(np.zeros((20, 20, 3), np.float32))
     with pytest.raises(InputError, match="gray"):
         estimate(np.zeros((20, 20), np.float32), "ulad")
     with pytest.raises(InputError, match="unknown method"):

@@ -30,7 +30,7 @@ import numpy as np
 from . import _kernels
 from .background import mean_of, top_fraction
 from .errors import InputError
-from .io import as_float_rgb, check_depth
+from .io import as_float_rgb, check_contrast, check_depth
 
 #: ULAD-Depth Eq. 7: the darkest 0.05 % of pixels are discarded (sensor noise, clipped shadows) ...
 DARK_DISCARD = 0.0005
@@ -157,8 +157,7 @@ def beta_check(image: np.ndarray, depth: np.ndarray, *, discard: float = DARK_DI
     depth = check_depth(depth)
     if depth.shape != image.shape[:2]:
         raise InputError(f"depth shape {depth.shape} != image shape {image.shape[:2]}")
-    if image.max() - image.min() < 1e-6:
-        raise InputError("image is constant (all black or saturated): nothing to check")
+    check_contrast(image)
     B = far_pixels(image, depth, fraction=far_fraction, valid=valid)
     img_for_dark = image if valid is None else np.where(valid[..., None], image, np.inf)
     dark = dark_pixels(img_for_dark, discard=discard, fraction=dark_fraction)

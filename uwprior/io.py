@@ -86,6 +86,24 @@ def as_float_rgb(image: np.ndarray, *, gray: str = "error", name: str = "image")
     return np.ascontiguousarray(out)
 
 
+def check_contrast(image: np.ndarray, *, name: str = "image") -> np.ndarray:
+    """Refuse an RGB image (float32 HxWx3 in [0, 1]) with no contrast; returns it unchanged.
+
+    The one check for images no depth method can read: all black, saturated (all white), or one
+    colour everywhere (every pixel equal to the first within 1e-6). Used by every prior, the
+    beta-ratio check, ``uwdepth inspect`` and ``uwdepth predict``.
+    """
+    first = image[0, 0]
+    # the first row decides almost every real image, so the full scan runs only for suspects
+    if float(np.abs(image[:1] - first).max()) >= 1e-6 or float(np.abs(image - first).max()) >= 1e-6:
+        return image
+    if float(first.max()) <= 1e-6:
+        raise InputError(f"{name} is all black: no light reaches the camera, no depth cue")
+    if float(first.min()) >= 1.0 - 1e-6:
+        raise InputError(f"{name} is saturated (all white): no depth cue")
+    raise InputError(f"{name} is one colour everywhere: no contrast, no depth cue")
+
+
 def _imread_unchanged(path: Path) -> np.ndarray:
     if not path.exists():
         raise InputError(f"{path}: no such file")

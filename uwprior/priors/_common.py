@@ -6,7 +6,7 @@ import numpy as np
 
 from .. import _kernels
 from ..errors import InputError
-from ..io import as_float_rgb
+from ..io import as_float_rgb, check_contrast
 
 
 def prepare(image: np.ndarray, patch: int | None = None) -> np.ndarray:
@@ -27,22 +27,7 @@ def prepare(image: np.ndarray, patch: int | None = None) -> np.ndarray:
             raise InputError(f"image: float image must lie in [0, 1], got [{lo:.3g}, {hi:.3g}]")
     if patch is not None:
         check_patch(img, patch)
-    if _one_colour(img):
-        if hi <= 1e-6:
-            raise InputError("image is all black: no light reaches the camera, no depth cue")
-        if lo >= 1.0 - 1e-6:
-            raise InputError("image is saturated (all white): no depth cue")
-        raise InputError("image is one colour everywhere: no contrast, no depth cue")
-    return img
-
-
-def _one_colour(img: np.ndarray) -> bool:
-    """True where every pixel equals the first within 1e-6 (the first row decides most images)."""
-    first = np.ascontiguousarray(img[0, 0])
-    ones = np.ones(3, np.float32)
-    if float(_kernels.max_abs_diff_scaled(img[:1], first, ones).max()) >= 1e-6:
-        return False
-    return float(_kernels.max_abs_diff_scaled(img, first, ones).max()) < 1e-6
+    return check_contrast(img)
 
 
 def neg_log(t: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from ..filters import min_filter, refine_map, stretch
 from ..colour import LUMA_BT601_MATLAB
 from ..io import as_float_rgb
 from ..result import PriorResult
+from ._common import prepare
 
 AD_VARIANTS = ("paper", "released")
 AIS_VARIANTS = ("paper", "released")
@@ -78,7 +79,7 @@ def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
     arbitrary scale) and ``extras["ad"]`` the unrefined AD. The paper's own analysis (Fig. 2)
     shows where this fails: near range, and white, black or vividly coloured objects.
     """
-    image = as_float_rgb(image)
+    image = prepare(image, patch)
     ad = attenuation_degree(image, patch=patch, variant=variant)
     depth = refine_map(image, ad, refine)
     return PriorResult("ulad", depth.astype(np.float32), extras={"ad": ad},
@@ -88,7 +89,7 @@ def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
 def ais_prior(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> PriorResult:
     """The AIS map as a prior result: ``extras["ais"]`` is the HxWx3 map of :func:`ais`, and
     ``depth`` its attenuation channel (relative, larger = farther), so it can be evaluated too."""
-    m = ais(image, patch=patch, variant=variant)
+    m = ais(prepare(image, patch), patch=patch, variant=variant)
     ad_channel = 0 if variant == "paper" else 1
     return PriorResult("ais", np.ascontiguousarray(m[..., ad_channel]), extras={"ais": m},
                        params={"patch": patch, "variant": variant})
