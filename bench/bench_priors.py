@@ -4,7 +4,7 @@ Run by hand (prints a table; nothing is asserted)::
 
     python bench/bench_priors.py                    # 480x640, 1 thread, median of 7
     python bench/bench_priors.py --compile          # + first call with an empty Numba cache
-    python bench/bench_priors.py --size 240x320 --threads 2 --refine fast
+    python bench/bench_priors.py --size 240x320 --threads 2 --smooth fast
 
 The measuring code is ``uwdepth.cli.bench`` (the ``uwdepth bench`` subcommand); this script only
 calls it, so both print the same numbers.

@@ -37,8 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image", default=None,
                    help="RGB image to time on (default: the bundled sample "
                         "data_samples/underwater/rgb/0000.png, or a synthetic render)")
-    p.add_argument("--refine", choices=("none", "guided", "fast"), default="none",
-                   help="refine option passed to the priors that take it (default none)")
+    p.add_argument("--smooth", "--refine", dest="smooth", choices=("none", "guided", "fast"), default="none",
+                   help="guided-filter smoothing passed to the priors that take it (default none; "
+                        "--refine is its deprecated old name)")
     p.add_argument("--no-reference", action="store_true", help="skip the NumPy/SciPy references")
     p.add_argument("--no-cold", action="store_true",
                    help="skip the first-call measurement in a fresh process")
@@ -100,14 +101,14 @@ def _times_ms(fn, repeat: int) -> tuple[float, float]:
     return 1e3 * times[len(times) // 2], 1e3 * times[0]
 
 
-def _options(method: str, refine: str) -> dict:
+def _options(method: str, smooth: str) -> dict:
     if method == "ais":
         return {}
-    return {"refine": None if refine == "none" else refine}
+    return {"smooth": None if smooth == "none" else smooth}
 
 
 def measure(image, methods=DEFAULT_METHODS, *, repeat: int = 7, reference: bool = True,
-            refine: str = "none") -> list[dict]:
+            smooth: str = "none") -> list[dict]:
     """Time each method's fast implementation (and its reference) on one frame.
 
     Returns one dict per method: ``method``, ``fast_ms`` (median), ``fast_best_ms``, ``ref_ms``
@@ -120,7 +121,7 @@ def measure(image, methods=DEFAULT_METHODS, *, repeat: int = 7, reference: bool 
 
     rows = []
     for m in methods:
-        opts = _options(m, refine)
+        opts = _options(m, smooth)
         fast = uwprior.get_method(m)
         med, best = _times_ms(lambda: fast(image, **opts), repeat)
         row = {"method": m, "fast_ms": med, "fast_best_ms": best, "ref_ms": None,
@@ -138,10 +139,10 @@ def measure_refine(image, *, repeat: int = 7) -> dict:
     """ms of one guided-filter refinement (r=50, eps=1e-3, colour guide) of an HxW map."""
     import numpy as np
 
-    from uwprior.filters import refine_map
+    from uwprior.filters import smooth_map
 
     m = np.ascontiguousarray(image.mean(axis=2), dtype=np.float32)
-    return {r: _times_ms(lambda r=r: refine_map(image, m, r), repeat)[0] for r in ("guided", "fast")}
+    return {r: _times_ms(lambda r=r: smooth_map(image, m, r), repeat)[0] for r in ("guided", "fast")}
 
 
 _COLD = r"""
@@ -228,14 +229,14 @@ def run(args) -> int:
     threads = set_threads(args.threads)
     image, source = bench_image(size, args.image)
     print(f"uwdepth bench: {image.shape[0]}x{image.shape[1]} frame from {source}; "
-          f"{threads} thread(s); median of {args.repeat} runs after warm-up; refine={args.refine}")
+          f"{threads} thread(s); median of {args.repeat} runs after warm-up; smooth={args.smooth}")
     print(f"numpy {np.__version__}, numba {numba.__version__}, opencv {cv2.__version__}, "
           f"python {sys.version.split()[0]}, {os.cpu_count()} CPU(s)")
     rows = measure(image, methods, repeat=args.repeat, reference=not args.no_reference,
-                   refine=args.refine)
+                   smooth=args.smooth)
     print(format_table(rows))
     out = {"size": list(size), "threads": threads, "repeat": args.repeat, "source": source,
-           "refine": args.refine, "rows": rows}
+           "smooth": args.smooth, "rows": rows}
     rf = measure_refine(image, repeat=args.repeat)
     out["refine_ms"] = rf
     print(f"guided-filter refinement of one map (r=50, eps=1e-3): full resolution "

@@ -46,9 +46,10 @@ def add_arguments(p) -> None:
                    help="clip aligned predictions to >= M metres (default 0.001)")
     p.add_argument("--patch", type=int, default=None,
                    help="patch size for the priors that take one (default: each prior's own)")
-    p.add_argument("--refine", choices=("none", "guided", "fast"), default=None,
-                   help="transmission/depth refinement for the priors that take one (default: each "
-                        "prior's own); the reference table in data/README.md is unrefined (none)")
+    p.add_argument("--smooth", "--refine", dest="smooth", choices=("none", "guided", "fast"), default=None,
+                   help="guided-filter smoothing of transmission/depth for the priors that take it "
+                        "(default: each prior's own; the reference table in data/README.md is unsmoothed, "
+                        "none); --refine is its deprecated old name")
     p.add_argument("--figure-rows", type=int, default=6,
                    help="images shown in figure.png, evenly spaced (default 6)")
     p.add_argument("--out", required=True, help="output folder (one subfolder per dataset)")
@@ -57,13 +58,13 @@ def add_arguments(p) -> None:
 
 
 # ------------------------------------------------------------------------- method resolution
-def resolve_methods(spec: str, *, patch: int | None = None, refine: str | None = None) -> tuple[dict, dict]:
+def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None = None) -> tuple[dict, dict]:
     """Parse ``--methods`` into ``({name: callable(rgb) -> DepthResult | PriorResult},
     {name: source})``, source "prior", "baseline" or "network"
     (:func:`uwdepth.refine.methods.evaluation_methods`).
 
     "all" = every prior and the baselines, in registry order; it may be combined ("all,fused").
-    ``patch`` and ``refine`` (None = each prior's default) reach the priors that take them.
+    ``patch`` and ``smooth`` (None = each prior's default) reach the priors that take them.
     Unknown names raise one :class:`InputError` listing every known name.
     """
     import uwprior
@@ -81,7 +82,7 @@ def resolve_methods(spec: str, *, patch: int | None = None, refine: str | None =
         names = names[:i] + [m for m in physics_names if m not in rest] + names[i + 1:]
     if len(set(names)) != len(names):
         raise InputError(f"--methods lists a method twice: {spec}")
-    physics = prior_methods([m for m in names if m in physics_names], patch=patch, refine=refine)
+    physics = prior_methods([m for m in names if m in physics_names], patch=patch, smooth=smooth)
     nets = {}
     if len(physics) < len(names):
         from uwdepth.refine.methods import evaluation_methods
@@ -104,7 +105,7 @@ def _command(args) -> str:
     if args.align == "sparse" or args.align_metric == "sparse":
         parts += ["--sparse-fit", args.sparse_fit]
     for flag, v in (("--max-depth", args.max_depth), ("--min-depth", args.min_depth), ("--patch", args.patch),
-                    ("--refine", args.refine)):
+                    ("--smooth", args.smooth)):
         if v is not None:
             parts += [flag, str(v)]
     parts += ["--out", args.out]
@@ -130,7 +131,7 @@ def run(args) -> int:
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise InputError(f"two --data folders share the name {dup!r}; their outputs would collide")
-    methods, sources = resolve_methods(args.methods, patch=args.patch, refine=args.refine)
+    methods, sources = resolve_methods(args.methods, patch=args.patch, smooth=args.smooth)
     align_metric = args.align if args.align_metric == "same" else args.align_metric
     if "sparse" in (args.align, align_metric):
         for ds in datasets:
@@ -147,7 +148,7 @@ def run(args) -> int:
     reports = [evaluate(ds, methods, align=args.align, align_metric=align_metric, max_depth=args.max_depth,
                         min_depth=min_depth, sparse_fit=args.sparse_fit, figure_rows=args.figure_rows,
                         workers=args.workers, progress=True, sources=sources,
-                        settings={"patch": args.patch, "refine": args.refine}, command=command)
+                        settings={"patch": args.patch, "smooth": args.smooth}, command=command)
                for ds in datasets]
     for report, name in zip(reports, names):
         folder = out / name

@@ -138,9 +138,9 @@ def test_prior_options_reach_only_priors_that_take_them():
     from uwprior.evaluation import prior_methods
 
     rgb = uwprior.read_rgb(SAMPLES / "rgb" / "0000.png")[:64, :96]
-    methods = prior_methods(["ulad", "row"], patch=7, refine="none")
+    methods = prior_methods(["ulad", "row"], patch=7, smooth="none")
     depth = methods["ulad"](rgb).depth
-    np.testing.assert_array_equal(depth, uwprior.estimate(rgb, "ulad", patch=7, refine="none").depth)
+    np.testing.assert_array_equal(depth, uwprior.estimate(rgb, "ulad", patch=7, smooth="none").depth)
     assert not np.array_equal(depth, uwprior.estimate(rgb, "ulad").depth)
     assert methods["row"](rgb).depth.shape == (64, 96)
 

@@ -64,8 +64,8 @@ def test_dcp_brightest_pixel_option():
                                        ("udcp", {}), ("udcp", {"t_range": (0.1, 0.9)})])
 def test_fast_equals_reference(kind, name, opts):
     img, _, _ = scene(kind, seed=3)
-    fast = getattr(dark, name)(img, refine=None, **opts)
-    ref = getattr(reference, name)(img, refine=None, **opts)
+    fast = getattr(dark, name)(img, smooth=None, **opts)
+    ref = getattr(reference, name)(img, smooth=None, **opts)
     np.testing.assert_allclose(fast.depth, ref.depth, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(fast.transmission, ref.transmission, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(fast.background, ref.background, atol=1e-6)
@@ -77,11 +77,11 @@ def test_fast_equals_reference(kind, name, opts):
 @pytest.mark.parametrize("refine", ["fast", "guided"])
 def test_refined_equals_reference_and_keeps_order(fn, refine):
     img, d, _ = scene("dark", seed=2)
-    fast = fn(img, refine=refine)
-    ref = getattr(reference, fn.__name__)(img, refine=refine)
+    fast = fn(img, smooth=refine)
+    ref = getattr(reference, fn.__name__)(img, smooth=refine)
     np.testing.assert_allclose(fast.depth, ref.depth, atol=1e-5)
     assert spearman(fast.depth, d) >= 0.8
-    assert fast.params["refine"] == refine
+    assert fast.params["smooth"] == refine
 
 
 @pytest.mark.parametrize("fn", [dark.dcp, dark.udcp])
@@ -121,8 +121,8 @@ def test_bad_values_and_options(fn):
         fn(img, patch=14)
     with pytest.raises(InputError, match="omega"):
         fn(img, omega=1.5)
-    with pytest.raises(InputError, match="refine"):
-        fn(img, refine="bilateral")
+    with pytest.raises(InputError, match="smooth"):
+        fn(img, smooth="bilateral")
     with pytest.raises(InputError, match="fraction"):
         fn(img, fraction=0.0)
 

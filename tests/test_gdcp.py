@@ -55,7 +55,7 @@ def test_transmission_filter_median_matches_scipy():
 @pytest.mark.parametrize("opts", [{}, {"trans_filter": "max", "patch": 9}])
 def test_fast_equals_reference(kind, opts):
     img, _, _ = scene(kind, seed=3)
-    fast, ref = gdcp.gdcp(img, refine=None, **opts), reference.gdcp(img, refine=None, **opts)
+    fast, ref = gdcp.gdcp(img, smooth=None, **opts), reference.gdcp(img, smooth=None, **opts)
     np.testing.assert_allclose(fast.depth, ref.depth, atol=2e-6)
     np.testing.assert_allclose(fast.transmission, ref.transmission, atol=2e-6)
     np.testing.assert_allclose(fast.background, ref.background, atol=1e-6)
@@ -65,8 +65,8 @@ def test_fast_equals_reference(kind, opts):
 
 def test_refined_equals_reference():
     img, _, _ = scene("dark", seed=2)
-    np.testing.assert_allclose(gdcp.gdcp(img, refine="fast").depth,
-                               reference.gdcp(img, refine="fast").depth, atol=1e-5)
+    np.testing.assert_allclose(gdcp.gdcp(img, smooth="fast").depth,
+                               reference.gdcp(img, smooth="fast").depth, atol=1e-5)
 
 
 def test_integer_input_and_bad_input():

@@ -56,7 +56,7 @@ def test_gaussian_kernel_and_coefficients():
 @pytest.mark.parametrize("refine", [None, "fast"])
 def test_fast_equals_reference(kind, refine):
     img, _, _ = scene(kind, seed=3)
-    fast, ref = ibla.ibla(img, refine=refine), reference.ibla(img, refine=refine)
+    fast, ref = ibla.ibla(img, smooth=refine), reference.ibla(img, smooth=refine)
     np.testing.assert_allclose(fast.depth, ref.depth, atol=2e-6)
     np.testing.assert_allclose(fast.transmission, ref.transmission, atol=2e-6)
     np.testing.assert_allclose(fast.background, ref.background, atol=1e-6)

@@ -44,7 +44,7 @@ def test_mip_difference_definition():
 @pytest.mark.parametrize("opts", [{}, {"patch": 9, "t_min": 0.2}])
 def test_fast_equals_reference(kind, opts):
     img, _, _ = scene(kind, seed=5)
-    fast, ref = mip.mip(img, refine=None, **opts), reference.mip(img, refine=None, **opts)
+    fast, ref = mip.mip(img, smooth=None, **opts), reference.mip(img, smooth=None, **opts)
     np.testing.assert_allclose(fast.depth, ref.depth, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(fast.transmission, ref.transmission, rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(fast.background, ref.background)
@@ -55,7 +55,7 @@ def test_fast_equals_reference(kind, opts):
 
 def test_refined_equals_reference():
     img, d, _ = scene("grey", seed=2)
-    fast, ref = mip.mip(img, refine="fast"), reference.mip(img, refine="fast")
+    fast, ref = mip.mip(img, smooth="fast"), reference.mip(img, smooth="fast")
     np.testing.assert_allclose(fast.depth, ref.depth, atol=1e-5)
     # r = 50 smooths most of a 64x96 frame away; the order must survive, not the detail
     assert spearman(fast.depth, d) >= 0.5
@@ -86,8 +86,8 @@ def test_bad_options():
         mip.mip(img, t_min=0.0)
     with pytest.raises(InputError, match="odd"):
         mip.mip(img, patch=0)
-    with pytest.raises(InputError, match="refine"):
-        mip.mip(img, refine="soft")
+    with pytest.raises(InputError, match="smooth"):
+        mip.mip(img, smooth="soft")
 
 
 def test_no_nan_when_difference_spans_more_than_one():

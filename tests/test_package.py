@@ -73,3 +73,22 @@ def test_papers_are_cited_by_name_and_no_machine_paths():
             if needle in text:
                 bad.append(f"{f.name}: {needle!r}")
     assert not bad, bad
+
+
+def test_priors_take_smooth_and_the_deprecated_refine_alias():
+    import inspect
+
+    import numpy as np
+    import pytest
+
+    img = np.random.default_rng(0).random((32, 40, 3)).astype(np.float32)
+    for name in uwprior.METHODS:
+        params = inspect.signature(uwprior.get_method(name)).parameters
+        assert "refine" not in params, name
+        if "smooth" not in params:
+            continue
+        with pytest.warns(DeprecationWarning, match="smooth"):
+            old = uwprior.estimate(img, name, refine="fast")
+        np.testing.assert_array_equal(old.depth, uwprior.estimate(img, name, smooth="fast").depth)
+    with pytest.raises(uwprior.InputError, match="smooth= only"):
+        uwprior.estimate(img, "udcp", refine="fast", smooth="fast")

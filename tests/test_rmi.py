@@ -43,7 +43,7 @@ def test_rmi_degrades_without_red():
 @pytest.mark.parametrize("refine", [None, "fast"])
 def test_fast_equals_reference(refine):
     img, _, _ = scene("grey", seed=3)
-    fast, ref = rmi.rmi(img, refine=refine), reference.rmi(img, refine=refine)
+    fast, ref = rmi.rmi(img, smooth=refine), reference.rmi(img, smooth=refine)
     np.testing.assert_allclose(fast.depth, ref.depth, atol=1e-6)
     np.testing.assert_array_equal(fast.extras["rmi"], ref.extras["rmi"])
 
@@ -59,5 +59,5 @@ def test_integer_input_and_bad_input():
                         (np.zeros((8, 8, 2), np.float32), "RGB")]:
         with pytest.raises(InputError, match=needle):
             rmi.rmi(bad)
-    with pytest.raises(InputError, match="refine"):
-        rmi.rmi(img, refine="x")
+    with pytest.raises(InputError, match="smooth"):
+        rmi.rmi(img, smooth="x")

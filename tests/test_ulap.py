@@ -64,7 +64,7 @@ def test_nearest_point():
 @pytest.mark.parametrize("refine", [None, "fast"])
 def test_fast_equals_reference(kind, refine):
     img, _, _ = scene(kind, seed=3)
-    fast, ref = ulap.ulap(img, refine=refine), reference.ulap(img, refine=refine)
+    fast, ref = ulap.ulap(img, smooth=refine), reference.ulap(img, smooth=refine)
     np.testing.assert_allclose(fast.depth, ref.depth, atol=2e-6)
     np.testing.assert_allclose(fast.transmission, ref.transmission, atol=2e-6)
     np.testing.assert_array_equal(fast.background, ref.background)

@@ -52,7 +52,7 @@ def estimate(rgb, method: str, **options) -> PriorResult:
     method : str
         A key of :data:`METHODS`.
     **options
-        Keyword options of that method (e.g. ``patch=15``, ``refine="fast"``).
+        Keyword options of that method (e.g. ``patch=15``, ``smooth="fast"``).
 
     Returns
     -------

@@ -41,7 +41,7 @@ REPORT_FILES = ("results.md", "results.csv", "results.json", "figure.png")
 class PriorMethod:
     """A physics prior of :data:`uwprior.METHODS` as an evaluation method (picklable).
 
-    ``options`` (e.g. ``patch``, ``refine``; ``None`` = the prior's default) reach only the
+    ``options`` (e.g. ``patch``, ``smooth``; ``None`` = the prior's default) reach only the
     priors whose function takes them.
     """
 
@@ -133,7 +133,7 @@ class Report:
             f"(> 0, finite{', <= %g m' % s['max_depth'] if s['max_depth'] else ''}); "
             f"relative predictions aligned by `{s['align']}`, metric ones by `{s['align_metric']}`; "
             f"aligned depth clipped to [{s['min_depth']:g}, {s['max_depth'] or 'inf'}] m",
-            f"- prior options: patch {s.get('patch') or 'default'}, refine {s.get('refine') or 'default'} "
+            f"- prior options: patch {s.get('patch') or 'default'}, smooth {s.get('smooth') or 'default'} "
             "(default = each prior's own)",
             "- pearson/spearman: correlation of the prediction *before* alignment with ground truth "
             "(an inverted method scores < 0; a constant one 0); silog = 10 sqrt(mean d² - 0.85 mean(d)²), "

@@ -47,12 +47,12 @@ def guided_filter(guide: np.ndarray, src: np.ndarray, *, radius: int = 50, eps: 
     guide : ndarray
         float32 in [0, 1], gray HxW or colour HxWx3.
     src : ndarray
-        float32 HxW map to refine (a transmission or a depth).
+        float32 HxW map to smooth (a transmission or a depth).
     radius, eps : int, float
         Window radius in full-resolution pixels and the regulariser (He et al. 2013, Eq. 5-6).
     subsample : int
         Run the filter at 1/``subsample`` resolution and upsample the result bilinearly (the fast
-        guided filter idea; 1 = exact). Used by the priors' ``refine="fast"`` option.
+        guided filter idea; 1 = exact). Used by the priors' ``smooth="fast"`` option.
     """
     guide = np.ascontiguousarray(guide, dtype=np.float32)
     src = np.ascontiguousarray(src, dtype=np.float32)
@@ -68,20 +68,20 @@ def guided_filter(guide: np.ndarray, src: np.ndarray, *, radius: int = 50, eps: 
     return cv2.resize(r, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def refine_map(image: np.ndarray, m: np.ndarray, refine: str | None, *, radius: int = 50,
+def smooth_map(image: np.ndarray, m: np.ndarray, smooth: str | None, *, radius: int = 50,
                eps: float = 1e-3) -> np.ndarray:
-    """Apply the refinement named by a prior's ``refine`` option to map ``m``.
+    """Apply the guided-filter smoothing named by a prior's ``smooth`` option to map ``m``.
 
     ``None``/``"none"``: unchanged; ``"guided"``: colour-guided filter at full resolution;
     ``"fast"``: the same at 1/4 resolution (default in the priors, ~10x cheaper, visually equal).
     """
-    if refine in (None, "none"):
+    if smooth in (None, "none"):
         return m
-    if refine == "guided":
+    if smooth == "guided":
         return guided_filter(image, m, radius=radius, eps=eps)
-    if refine == "fast":
+    if smooth == "fast":
         return guided_filter(image, m, radius=radius, eps=eps, subsample=4)
-    raise InputError(f"refine must be 'none', 'guided' or 'fast', got {refine!r}")
+    raise InputError(f"smooth must be 'none', 'guided' or 'fast', got {smooth!r}")
 
 
 def stretch(m: np.ndarray, *, tail: float = 0.0) -> np.ndarray:
@@ -95,3 +95,21 @@ def stretch(m: np.ndarray, *, tail: float = 0.0) -> np.ndarray:
     if hi - lo <= 1e-12:
         return np.zeros_like(m)
     return np.clip((m - lo) / (hi - lo), 0.0, 1.0).astype(np.float32)
+
+
+def smooth_alias(fn):
+    """Let a prior still take ``refine=``, the old name of its ``smooth`` option (deprecated:
+    "refine" now names only the ``uwdepth.refine`` package)."""
+    import functools
+    import warnings
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if "refine" in kwargs:
+            if "smooth" in kwargs:
+                raise InputError("give smooth= only (refine= is its deprecated old name)")
+            warnings.warn(f"{fn.__name__}(refine=...) is deprecated; use smooth=... (guided-filter smoothing)",
+                          DeprecationWarning, stacklevel=2)
+            kwargs["smooth"] = kwargs.pop("refine")
+        return fn(*args, **kwargs)
+    return wrapper

@@ -1,17 +1,17 @@
 """Plain NumPy/SciPy twins of every Numba kernel and every prior, for tests and benchmarks.
 
-Nothing here uses Numba or OpenCV, except the guided-filter refinement (the priors' ``refine``
+Nothing here uses Numba or OpenCV, except the guided-filter refinement (the priors' ``smooth``
 option: the same OpenCV call as the fast path). Patch minima/maxima are
 ``scipy.ndimage.minimum_filter`` / ``maximum_filter`` with ``mode="reflect"`` (identical to
 OpenCV's erode/dilate at the border), Gaussian blurs ``gaussian_filter(mode="mirror")`` (OpenCV's
 default BORDER_REFLECT_101), Sobel ``ndimage.sobel``, the median ``median_filter(mode="nearest")``,
 CIE L* the sRGB formula.
 
-The tests require ``uwprior.<prior>(img, refine=None)`` == ``reference.<prior>(img, refine=None)``
+The tests require ``uwprior.<prior>(img, smooth=None)`` == ``reference.<prior>(img, smooth=None)``
 within float32 rounding, and every ``_kernels.f`` == ``reference.f``. ``bench/bench_priors.py``
 times these functions as the "plain NumPy/SciPy" baseline. The flsea_dev reference numbers in the
 data README (DCP, UDCP, MIP, ULAD with patch 15) are reproduced by these functions with
-``refine=None``.
+``smooth=None``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from .colour import LUMA_BT601, LUMA_BT601_MATLAB
-from .filters import refine_map
+from .filters import smooth_map
 from .io import as_float_rgb
 from .result import PriorResult
 
@@ -206,14 +206,14 @@ def nearest_point(img, B):
     return float(1.0 - (np.abs(img - B) * scale).max())
 
 
-def _refine_t(img, t, refine, lo, hi):
-    if refine not in (None, "none"):
-        t = np.clip(refine_map(img, t, refine), lo, hi).astype(np.float32)
+def _smooth_t(img, t, smooth, lo, hi):
+    if smooth not in (None, "none"):
+        t = np.clip(smooth_map(img, t, smooth), lo, hi).astype(np.float32)
     return t, (-np.log(t)).astype(np.float32)
 
 
 # ============================================================================ priors
-def dcp(image, *, patch=15, omega=0.95, t0=0.1, fraction=0.001, select="mean", refine=None):
+def dcp(image, *, patch=15, omega=0.95, t0=0.1, fraction=0.001, select="mean", smooth=None):
     img = _img(image)
     dark = dark_channel(img, patch)
     idx = top_fraction(dark, fraction)
@@ -221,18 +221,18 @@ def dcp(image, *, patch=15, omega=0.95, t0=0.1, fraction=0.001, select="mean", r
     A = (px.mean(axis=0) if select == "mean" else px[np.argmax(px.sum(axis=1))]).astype(np.float32)
     dark_ia = dark_channel(img, patch, background=A)
     t = np.clip(1 - np.float32(omega) * dark_ia, t0, 1.0).astype(np.float32)
-    t, depth = _refine_t(img, t, refine, t0, 1.0)
+    t, depth = _smooth_t(img, t, smooth, t0, 1.0)
     return PriorResult("dcp", depth, transmission=t, background=A,
                        extras={"dark_channel": dark, "dark_channel_normalised": dark_ia})
 
 
-def udcp(image, *, patch=15, omega=0.95, t_range=(0.1, 1.0), fraction=0.001, refine=None):
+def udcp(image, *, patch=15, omega=0.95, t_range=(0.1, 1.0), fraction=0.001, smooth=None):
     img = _img(image)
     dark = dark_channel(img, patch, channels=(1, 2))
     B = _mean_rgb(img, top_fraction(dark, fraction))
     dark_ia = dark_channel(img, patch, channels=(1, 2), background=B)
     t = np.clip(1 - np.float32(omega) * dark_ia, *t_range).astype(np.float32)
-    t, depth = _refine_t(img, t, refine, *t_range)
+    t, depth = _smooth_t(img, t, smooth, *t_range)
     return PriorResult("udcp", depth, transmission=t, background=B,
                        extras={"dark_channel": dark, "dark_channel_normalised": dark_ia})
 
@@ -242,13 +242,13 @@ def _mip_difference(img, patch):
     return red_max - max_filter(img[..., 1:].max(axis=2), patch), red_max
 
 
-def mip(image, *, patch=15, t_min=0.01, refine=None):
+def mip(image, *, patch=15, t_min=0.01, smooth=None):
     img = _img(image)
     diff, _ = _mip_difference(img, patch)
     t = diff + np.float32(1.0 - diff.max())
     B = img.reshape(-1, 3)[np.argmin(diff)].copy()  # = argmin t; no float32 rounding ties
     t = np.clip(t, t_min, 1.0).astype(np.float32)
-    t, depth = _refine_t(img, t, refine, t_min, 1.0)
+    t, depth = _smooth_t(img, t, smooth, t_min, 1.0)
     return PriorResult("mip", depth, transmission=t, background=B, extras={"mip_difference": diff})
 
 
@@ -256,14 +256,14 @@ ULAP_COEF = (0.51157954, 0.50516165, -0.90511117)
 NRER = (0.83, 0.95, 0.97)
 
 
-def ulap(image, *, patch=15, fraction=0.001, tail=0.0005, d_inf=8.0, refine=None):
+def ulap(image, *, patch=15, fraction=0.001, tail=0.0005, d_inf=8.0, smooth=None):
     img = _img(image)
     mu0, mu1, mu2 = (np.float32(c) for c in ULAP_COEF)
     d_lin = (mu0 + mu2 * img[..., 0] + mu1 * img[..., 1:].max(axis=2)).astype(np.float32)
     lo, hi = np.quantile(d_lin, [tail, 1.0 - tail])
     d = np.clip((d_lin - lo) / (hi - lo), 0, 1).astype(np.float32) if hi > lo else 0 * d_lin
-    if refine not in (None, "none"):
-        d = np.clip(refine_map(img, d, refine), 0.0, 1.0).astype(np.float32)
+    if smooth not in (None, "none"):
+        d = np.clip(smooth_map(img, d, smooth), 0.0, 1.0).astype(np.float32)
     px = img.reshape(-1, 3)[top_fraction(d_lin, fraction)]
     B = px[np.argmax((px.astype(np.float64) ** 2).sum(axis=1))].copy()
     d_f = np.float32(d_inf) * (d + np.float32(nearest_point(img, B)))
@@ -282,7 +282,7 @@ def _quadtree_mean(img, key, variance, largest, min_size):
 
 
 def ibla(image, *, patch=15, fraction=0.001, min_size=16, d_inf=8.0, beta_r=1.0 / 7.0,
-         refine=None):
+         smooth=None):
     img = _img(image)
     n = 4
     gray = weighted_channels(img, LUMA)
@@ -305,8 +305,8 @@ def ibla(image, *, patch=15, fraction=0.001, min_size=16, d_inf=8.0, beta_r=1.0 
     theta_b = _sigmoid(float(img[..., 0].astype(np.float64).mean()), 0.1)
     lo, scale = _stretch_params(red_max, diff, sharp)
     d_n = ibla_depth(red_max, diff, sharp, lo, scale, theta_a, theta_b)
-    if refine not in (None, "none"):
-        d_n = np.clip(refine_map(img, d_n, refine), 0.0, 1.0).astype(np.float32)
+    if smooth not in (None, "none"):
+        d_n = np.clip(smooth_map(img, d_n, smooth), 0.0, 1.0).astype(np.float32)
     d_a = np.float32(d_inf) * (d_n + np.float32(nearest_point(img, B)))
     lam = np.array([620.0, 540.0, 450.0])
     Bc = np.maximum(B.astype(np.float64), 1e-3)
@@ -322,7 +322,7 @@ def _stretch(x):
     return ((x - lo) / (hi - lo)).astype(np.float32) if hi > lo else np.zeros_like(x)
 
 
-def gdcp(image, *, patch=15, t0=0.2, fraction=0.001, trans_filter="median", refine=None):
+def gdcp(image, *, patch=15, t0=0.2, fraction=0.001, trans_filter="median", smooth=None):
     img = _img(image)
     y = weighted_channels(img, LUMA)
     g = np.hypot(ndi.sobel(y, axis=1, mode="nearest"), ndi.sobel(y, axis=0, mode="nearest"))
@@ -341,7 +341,7 @@ def gdcp(image, *, patch=15, t0=0.2, fraction=0.001, trans_filter="median", refi
     r_lo, r_hi = (t0, hi) if hi > t0 else ((t0 * hi, hi) if hi > 0 else (t0, t0))
     t = (T - lo) / (hi - lo) * (r_hi - r_lo) + r_lo if hi > lo else np.full_like(T, r_hi)
     t = np.clip(t, r_lo, 1.0).astype(np.float32)
-    t, depth = _refine_t(img, t, refine, r_lo, 1.0)
+    t, depth = _smooth_t(img, t, smooth, r_lo, 1.0)
     return PriorResult("gdcp", depth, transmission=t, background=A,
                        extras={"generalized_dark_channel": D, "gradient": grad,
                                "fit": fit.astype(np.float32)})
@@ -350,10 +350,10 @@ def gdcp(image, *, patch=15, t0=0.2, fraction=0.001, trans_filter="median", refi
 RMI_COEF = (0.46353632, 0.49598983, -0.38875134)
 
 
-def rmi(image, *, patch=15, refine=None):
+def rmi(image, *, patch=15, smooth=None):
     img = _img(image)
     m, p = rmi_map(img, LUMA, np.asarray(RMI_COEF, np.float32))
-    depth = (1.0 - refine_map(img, p, refine)).astype(np.float32)
+    depth = (1.0 - smooth_map(img, p, smooth)).astype(np.float32)
     return PriorResult("rmi", depth, extras={"rmi": m, "projection": p})
 
 
@@ -388,10 +388,10 @@ def ais(image, *, patch=15, variant="paper"):
     return np.stack([sobel_magnitude(gray), attenuation_degree(img), gray], axis=2)
 
 
-def ulad(image, *, patch=15, variant="paper", refine=None):
+def ulad(image, *, patch=15, variant="paper", smooth=None):
     img = _img(image)
     ad = ulad_attenuation_degree(img, patch=patch, variant=variant)
-    return PriorResult("ulad", refine_map(img, ad, refine).astype(np.float32), extras={"ad": ad})
+    return PriorResult("ulad", smooth_map(img, ad, smooth).astype(np.float32), extras={"ad": ad})
 
 
 def ais_prior(image, *, patch=15, variant="paper"):

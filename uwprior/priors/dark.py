@@ -19,16 +19,16 @@ import numpy as np
 from .. import _kernels
 from ..background import dark_channel, dark_channel_top
 from ..errors import InputError
-from ..filters import refine_map
+from ..filters import smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, neg_log, prepare
 
 
-def _transmission(image, dark_ia, *, omega, t_range, refine):
+def _transmission(image, dark_ia, *, omega, t_range, smooth):
     lo, hi = np.float32(t_range[0]), np.float32(t_range[1])
     t = _kernels.affine_clip(dark_ia, np.float32(1.0), np.float32(-omega), lo, hi)
-    if refine not in (None, "none"):
-        t = _kernels.affine_clip(np.ascontiguousarray(refine_map(image, t, refine), np.float32),
+    if smooth not in (None, "none"):
+        t = _kernels.affine_clip(np.ascontiguousarray(smooth_map(image, t, smooth), np.float32),
                                  np.float32(0.0), np.float32(1.0), lo, hi)
     return t, neg_log(t)
 
@@ -43,8 +43,9 @@ def _check_t_range(t_range) -> tuple[float, float]:
     return lo, hi
 
 
+@smooth_alias
 def dcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95, t0: float = 0.1,
-        fraction: float = 0.001, select: str = "mean", refine: str | None = None) -> PriorResult:
+        fraction: float = 0.001, select: str = "mean", smooth: str | None = None) -> PriorResult:
     """Dark channel prior (He et al. 2009), per-channel atmospheric light.
 
     Parameters
@@ -64,7 +65,7 @@ def dcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95, t0: float = 
         ``"mean"`` (default): A = mean colour of those pixels, as UDCP and as the project's
         reference numbers (data README); ``"brightest"``: the one of largest R+G+B, He's choice,
         which a single white object can capture.
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of t: None (default, unrefined, as the project's reference numbers),
         "guided" (colour guided filter r=50, eps=1e-3) or "fast" (the same at 1/4 resolution).
         The paper used soft matting, later the guided filter.
@@ -88,16 +89,17 @@ def dcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95, t0: float = 
     dark_i = dark_channel(img, patch=patch)
     A = dark_channel_top(img, patch=patch, fraction=fraction, select=select, dark=dark_i)
     dark_ia = dark_channel(img, patch=patch, background=A)
-    t, depth = _transmission(img, dark_ia, omega=omega, t_range=(t0, 1.0), refine=refine)
+    t, depth = _transmission(img, dark_ia, omega=omega, t_range=(t0, 1.0), smooth=smooth)
     return PriorResult("dcp", depth, transmission=t, background=A,
                        extras={"dark_channel": dark_i, "dark_channel_normalised": dark_ia},
                        params={"patch": patch, "omega": omega, "t0": t0, "fraction": fraction,
-                               "select": select, "refine": refine})
+                               "select": select, "smooth": smooth})
 
 
+@smooth_alias
 def udcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95,
          t_range: tuple = (0.1, 1.0), fraction: float = 0.001,
-         refine: str | None = None) -> PriorResult:
+         smooth: str | None = None) -> PriorResult:
     """Underwater dark channel prior (Drews et al. 2013): the dark channel of G and B only.
 
     Parameters
@@ -114,7 +116,7 @@ def udcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95,
     fraction : float
         A (the veiling light B) is the mean colour of the brightest ``fraction`` (0.1 %) of the
         G-B dark channel of I.
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of t: None (default, unrefined, as the project's reference numbers),
         "guided" (colour guided filter r=50, eps=1e-3) or "fast" (the same at 1/4 resolution).
 
@@ -132,8 +134,8 @@ def udcp(image: np.ndarray, *, patch: int = 15, omega: float = 0.95,
     B = dark_channel_top(img, patch=patch, fraction=fraction, channels=(1, 2), select="mean",
                          dark=dark_i)
     dark_ia = dark_channel(img, patch=patch, channels=(1, 2), background=B)
-    t, depth = _transmission(img, dark_ia, omega=omega, t_range=t_range, refine=refine)
+    t, depth = _transmission(img, dark_ia, omega=omega, t_range=t_range, smooth=smooth)
     return PriorResult("udcp", depth, transmission=t, background=B,
                        extras={"dark_channel": dark_i, "dark_channel_normalised": dark_ia},
                        params={"patch": patch, "omega": omega, "t_range": t_range,
-                               "fraction": fraction, "refine": refine})
+                               "fraction": fraction, "smooth": smooth})

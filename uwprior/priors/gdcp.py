@@ -21,7 +21,7 @@ from .. import _kernels
 from ..background import mean_of, top_fraction
 from ..colour import LUMA_BT601
 from ..errors import InputError
-from ..filters import max_filter, min_filter, refine_map
+from ..filters import max_filter, min_filter, smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, neg_log, prepare
 
@@ -46,8 +46,9 @@ def _gradient(img, patch):
                                 np.float32(0.0), np.float32(1.0))
 
 
+@smooth_alias
 def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float = 0.001,
-         trans_filter: str = "median", refine: str | None = None) -> PriorResult:
+         trans_filter: str = "median", smooth: str | None = None) -> PriorResult:
     """GDCP depth, ambient light and transmission.
 
     Steps (Peng et al. 2018 and the released code):
@@ -72,7 +73,7 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
         Filter of step 5: ``"median"`` as in the released code (on the map quantised to 8 bits,
         which is what makes it fast; ~2/3 of GDCP's time), ``"max"`` as written in the paper
         (about 3x faster overall).
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of t: None (default, unrefined, as the project's reference numbers),
         "guided" (colour guided filter r=50, eps=1e-3) or "fast" (the same at 1/4 resolution).
 
@@ -106,15 +107,15 @@ def gdcp(image: np.ndarray, *, patch: int = 15, t0: float = 0.2, fraction: float
     b = (hi - lo) / (t_hi - t_lo) if t_hi - t_lo > 1e-12 else 0.0
     a = lo - t_lo * b if b > 0 else hi
     t = _kernels.affine_clip(T, np.float32(a), np.float32(b), np.float32(lo), np.float32(1.0))
-    if refine not in (None, "none"):
-        t = _kernels.affine_clip(np.ascontiguousarray(refine_map(img, t, refine), np.float32),
+    if smooth not in (None, "none"):
+        t = _kernels.affine_clip(np.ascontiguousarray(smooth_map(img, t, smooth), np.float32),
                                  np.float32(0.0), np.float32(1.0), np.float32(lo), np.float32(1.0))
     depth = neg_log(t)
     return PriorResult("gdcp", depth, transmission=t, background=A,
                        extras={"generalized_dark_channel": D, "gradient": grad,
                                "fit": fit.astype(np.float32)},
                        params={"patch": patch, "t0": t0, "fraction": fraction,
-                               "trans_filter": trans_filter, "refine": refine})
+                               "trans_filter": trans_filter, "smooth": smooth})
 
 
 def rescale_range(T: np.ndarray, t0: float) -> tuple[float, float]:

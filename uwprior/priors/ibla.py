@@ -21,7 +21,7 @@ import numpy as np
 from .. import _kernels
 from ..background import dark_channel, ibla_fusion, mean_of, quadtree, top_fraction
 from ..colour import LUMA_BT601
-from ..filters import max_filter, refine_map
+from ..filters import max_filter, smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, exp_transmission, prepare
 from .mip import _difference
@@ -70,9 +70,10 @@ def _blurriness(img, patch, n):
     return max_filter(_kernels.mean_abs_diff(gray, stack), patch)
 
 
+@smooth_alias
 def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_size: int = 16,
          d_inf: float = D_INF, beta_r: float = BETA_R,
-         refine: str | None = None) -> PriorResult:
+         smooth: str | None = None) -> PriorResult:
     """IBLA depth, background light and per-channel transmissions.
 
     Parameters
@@ -89,7 +90,7 @@ def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_siz
         candidates, see :func:`uwprior.background.quadtree`.
     d_inf, beta_r : float
         D_inf (8 m) and beta_R (1/7 per m) that turn d_n into a range and t_R.
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of the fused depth d_n: None (default), "guided" (colour guided filter r=50,
         eps=1e-3) or "fast" (the same at 1/4 resolution). The paper refines the transmission, a
         monotone function of d_n.
@@ -119,8 +120,8 @@ def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_siz
     theta_b = _sigmoid(float(means[0]), 0.1)
     lo, scale = stretch_params(red_max, diff, sharp)
     d_n = _kernels.ibla_depth(red_max, diff, sharp, lo, scale, theta_a, theta_b)
-    if refine not in (None, "none"):
-        d_n = np.clip(refine_map(img, d_n, refine), 0.0, 1.0).astype(np.float32)
+    if smooth not in (None, "none"):
+        d_n = np.clip(smooth_map(img, d_n, smooth), 0.0, 1.0).astype(np.float32)
     d0 = nearest_point(img, B)
     d_a = (np.float32(d_inf) * (d_n + np.float32(d0))).astype(np.float32)
     t = exp_transmission(d_a, transmission_coefficients(B, beta_r))
@@ -129,7 +130,7 @@ def ibla(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, min_siz
                                "bl_candidates": cands.astype(np.float32),
                                "theta": np.array([theta_a, theta_b], np.float32), "d_a": d_a},
                        params={"patch": patch, "fraction": fraction, "min_size": min_size,
-                               "d_inf": d_inf, "beta_r": beta_r, "refine": refine})
+                               "d_inf": d_inf, "beta_r": beta_r, "smooth": smooth})
 
 
 def stretch_params(*maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

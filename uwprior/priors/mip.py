@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _kernels
-from ..filters import max_filter, refine_map
+from ..filters import max_filter, smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, neg_log, prepare
 
@@ -33,8 +33,9 @@ def _difference(img, patch):
     return diff, red_max
 
 
+@smooth_alias
 def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
-        refine: str | None = None) -> PriorResult:
+        smooth: str | None = None) -> PriorResult:
     """Maximum intensity prior depth.
 
     Parameters
@@ -46,7 +47,7 @@ def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
     t_min : float
         t = D + (1 - max D) can reach 0 or below where D spans more than 1; it is clipped to
         [t_min, 1] so that ``-log t`` is finite (0.01: only clips what is already at the far end).
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of t: None (default, unrefined, as the project's reference numbers),
         "guided" (colour guided filter r=50, eps=1e-3) or "fast" (the same at 1/4 resolution).
 
@@ -65,10 +66,10 @@ def mip(image: np.ndarray, *, patch: int = 15, t_min: float = 0.01,
     B = img.reshape(-1, 3)[int(np.argmin(diff))].copy()
     lo, hi = np.float32(t_min), np.float32(1.0)
     t = _kernels.affine_clip(diff, np.float32(1.0 - d_max), np.float32(1.0), lo, hi)
-    if refine not in (None, "none"):
-        t = _kernels.affine_clip(np.ascontiguousarray(refine_map(img, t, refine), np.float32),
+    if smooth not in (None, "none"):
+        t = _kernels.affine_clip(np.ascontiguousarray(smooth_map(img, t, smooth), np.float32),
                                  np.float32(0.0), np.float32(1.0), lo, hi)
     depth = neg_log(t)
     return PriorResult("mip", depth, transmission=t, background=B,
                        extras={"mip_difference": diff},
-                       params={"patch": patch, "t_min": t_min, "refine": refine})
+                       params={"patch": patch, "t_min": t_min, "smooth": smooth})

@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import _kernels
 from ..colour import LUMA_BT601
-from ..filters import refine_map
+from ..filters import smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import prepare
 
@@ -31,7 +31,8 @@ def rmi_map(image: np.ndarray) -> np.ndarray:
     return _kernels.rmi_map(prepare(image), LUMA_BT601, np.asarray(RMI_COEF, np.float32))[0]
 
 
-def rmi(image: np.ndarray, *, patch: int = 15, refine: str | None = None) -> PriorResult:
+@smooth_alias
+def rmi(image: np.ndarray, *, patch: int = 15, smooth: str | None = None) -> PriorResult:
     """UDepth's RMI projection as relative depth.
 
     Parameters
@@ -41,7 +42,7 @@ def rmi(image: np.ndarray, *, patch: int = 15, refine: str | None = None) -> Pri
     patch : int
         Not used (the projection is per pixel); accepted so that every prior takes the same
         options. Not checked against the image size.
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of the projection: None (default), "guided" (colour guided filter r=50,
         eps=1e-3) or "fast" (the same at 1/4 resolution). UDepth guided-filters its output.
 
@@ -54,8 +55,8 @@ def rmi(image: np.ndarray, *, patch: int = 15, refine: str | None = None) -> Pri
     """
     img = prepare(image)
     m, p = _kernels.rmi_map(img, LUMA_BT601, np.asarray(RMI_COEF, np.float32))
-    q = refine_map(img, p, refine)
+    q = smooth_map(img, p, smooth)
     depth = _kernels.affine_clip(np.ascontiguousarray(q, np.float32), np.float32(1.0),
                                  np.float32(-1.0), np.float32(-np.inf), np.float32(np.inf))
     return PriorResult("rmi", depth, extras={"rmi": m, "projection": p},
-                       params={"patch": patch, "refine": refine})
+                       params={"patch": patch, "smooth": smooth})

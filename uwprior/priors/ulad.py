@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import _kernels
 from ..errors import InputError
-from ..filters import min_filter, refine_map, stretch
+from ..filters import min_filter, smooth_alias, smooth_map, stretch
 from ..colour import LUMA_BT601_MATLAB
 from ..io import as_float_rgb
 from ..result import PriorResult
@@ -71,8 +71,9 @@ def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.nda
     return out
 
 
+@smooth_alias
 def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
-         refine: str | None = None) -> PriorResult:
+         smooth: str | None = None) -> PriorResult:
     """Relative depth from the attenuation degree (ULAD-Depth, Eq. 3; Fig. 2).
 
     Returns a :class:`PriorResult` whose ``depth`` is AD itself (float32 HxW, larger = farther,
@@ -81,9 +82,9 @@ def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
     """
     image = prepare(image, patch)
     ad = attenuation_degree(image, patch=patch, variant=variant)
-    depth = refine_map(image, ad, refine)
+    depth = smooth_map(image, ad, smooth)
     return PriorResult("ulad", depth.astype(np.float32), extras={"ad": ad},
-                       params={"patch": patch, "variant": variant, "refine": refine})
+                       params={"patch": patch, "variant": variant, "smooth": smooth})
 
 
 def ais_prior(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> PriorResult:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import _kernels
 from ..background import top_fraction
-from ..filters import refine_map
+from ..filters import smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, exp_transmission, prepare
 
@@ -82,8 +82,9 @@ def nearest_point(image: np.ndarray, B: np.ndarray) -> float:
     return float(1.0 - _kernels.max_abs_diff_scaled(img, B, scale).max())
 
 
+@smooth_alias
 def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: float = 0.0005,
-         d_inf: float = D_INF, refine: str | None = None) -> PriorResult:
+         d_inf: float = D_INF, smooth: str | None = None) -> PriorResult:
     """ULAP depth, background light and per-channel transmissions.
 
     Parameters
@@ -100,7 +101,7 @@ def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: f
         Fraction clipped at each end before stretching to [0, 1] (0.05 %).
     d_inf : float
         D_inf in metres (8), the scale of ``extras["d_f"]`` and of the transmissions.
-    refine : {None, "none", "guided", "fast"}
+    smooth : {None, "none", "guided", "fast"}
         Refinement of the stretched depth: None (default), "guided" (colour guided filter r=50,
         eps=1e-3, as in the paper) or "fast" (the same at 1/4 resolution).
 
@@ -117,8 +118,8 @@ def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: f
     d_inf = check_range("d_inf", d_inf, 1e-6, 1e6)
     d_lin = _linear(img)
     d = tail_stretch(d_lin, tail)
-    if refine not in (None, "none"):
-        d = np.clip(refine_map(img, d, refine), 0.0, 1.0).astype(np.float32)
+    if smooth not in (None, "none"):
+        d = np.clip(smooth_map(img, d, smooth), 0.0, 1.0).astype(np.float32)
     idx = top_fraction(d_lin, fraction, largest=True)
     flat = img.reshape(-1, 3)
     B = flat[_kernels.argmax_power_at(flat, idx, 2)].copy()
@@ -128,4 +129,4 @@ def ulap(image: np.ndarray, *, patch: int = 15, fraction: float = 0.001, tail: f
     return PriorResult("ulap", d, transmission=t, background=B,
                        extras={"linear_depth": d_lin, "d_f": d_f, "d_0": np.float32(d0)},
                        params={"patch": patch, "fraction": fraction, "tail": tail,
-                               "d_inf": d_inf, "refine": refine})
+                               "d_inf": d_inf, "smooth": smooth})
