@@ -4,7 +4,9 @@ z-buffer against analytic geometry (plane, sphere)."""
 import numpy as np
 import pytest
 
+from uwprior.synth import noise
 from uwprior.synth import raycast as rc
+from uwprior.synth import reference as sref
 from uwprior.synth.camera import Camera, pose
 from uwprior.synth.seabed import grid_faces, icosphere
 
@@ -25,7 +27,7 @@ def test_rasterize_matches_ray_casting_random_triangles():
     cam = Camera.from_fov((30, 40), 70)
     v = rng.uniform([-2, -2, 0.5], [2, 2, 5], (90, 3))
     f = rng.integers(0, 90, (60, 3))
-    _agree(rc.rasterize(v, f, cam), rc.rasterize_reference(v, f, cam), cam)
+    _agree(rc.rasterize(v, f, cam), sref.rasterize_reference(v, f, cam), cam)
 
 
 def test_rasterize_near_plane_clipping_matches_reference():
@@ -38,7 +40,7 @@ def test_rasterize_near_plane_clipping_matches_reference():
     assert (vc[:, 2] < rc.NEAR_M).any() and (vc[:, 2] > 1).any()
     f = grid_faces(7, 8)
     a = rc.rasterize(vc, f, cam)
-    _agree(a, rc.rasterize_reference(vc, f, cam), cam, frac=0.98)
+    _agree(a, sref.rasterize_reference(vc, f, cam), cam, frac=0.98)
     assert (a[0] > 0).mean() > 0.5
 
 
@@ -87,7 +89,7 @@ def test_to_camera_matches_reference():
     rng = np.random.default_rng(1)
     p = rng.normal(size=(50, 3))
     T = pose((1.0, 2.0, 3.0), 33.0, 21.0, 4.0)
-    np.testing.assert_allclose(rc.to_camera(p, T), rc.to_camera_reference(p, T), atol=1e-12)
+    np.testing.assert_allclose(rc.to_camera(p, T), sref.to_camera_reference(p, T), atol=1e-12)
     # the camera centre maps to the origin and a point ahead to +z
     np.testing.assert_allclose(rc.to_camera(T[None, :3, 3], T), 0, atol=1e-12)
     ahead = T[:3, 3] + 2.0 * T[:3, 2]
@@ -97,19 +99,19 @@ def test_to_camera_matches_reference():
 def test_fbm_matches_reference():
     rng = np.random.default_rng(2)
     x, y = rng.uniform(-100, 100, (2, 500))
-    a = rc.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6)
-    np.testing.assert_allclose(a, rc.fbm_reference(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6), atol=1e-12)
+    a = noise.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6)
+    np.testing.assert_allclose(a, sref.fbm_reference(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6), atol=1e-12)
     assert a.std() > 0.1 and np.abs(a).max() < 1 / (1 - 0.6)
     # per-point octave limit: the NumPy twin agrees, long wavelengths only changes little
     mw = rng.uniform(0.0, 4.0, 500)
-    lod = rc.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6, min_wavelength_m=mw)
-    np.testing.assert_allclose(lod, rc.fbm_reference(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6,
+    lod = noise.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6, min_wavelength_m=mw)
+    np.testing.assert_allclose(lod, sref.fbm_reference(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6,
                                                      min_wavelength_m=mw), atol=1e-12)
-    full = rc.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6)
+    full = noise.fbm(x, y, seed=17, octaves=5, base_m=3.0, gain=0.6)
     assert np.array_equal(lod[mw < 3.0 / 16], full[mw < 3.0 / 16])
     assert not np.allclose(lod, full)
     # continuity: nearby points have nearby values
-    assert np.abs(rc.fbm(x + 1e-4, y, seed=17) - rc.fbm(x, y, seed=17)).max() < 0.05
+    assert np.abs(noise.fbm(x + 1e-4, y, seed=17) - noise.fbm(x, y, seed=17)).max() < 0.05
 
 
 def test_mip_atlas_levels_are_box_averages():
@@ -139,7 +141,7 @@ def test_shade_matches_reference():
     tex = rng.uniform(0, 1, (3, 32, 32, 3)).astype(np.float32)
     tile = np.array([0.5, 1.0, 2.0])
     got = rc.shade(face, bary, d, f, world, nrm, tint, mats, tex, tile, cam, T[:3, 3])
-    ref = rc.shade_reference(face, bary, d, f, world, nrm, tint, mats, tex, tile, cam, T[:3, 3])
+    ref = sref.shade_reference(face, bary, d, f, world, nrm, tint, mats, tex, tile, cam, T[:3, 3])
     for a, b in zip(got, ref):
         np.testing.assert_allclose(a, b, atol=2e-5)
     pos, n, alb = got
@@ -173,10 +175,10 @@ def test_ambient_occlusion_matches_reference_and_geometry():
     cam = Camera.from_fov((40, 60), 60)
     flat, n_flat, crease, n_crease = _crease(cam)
     a = rc.ambient_occlusion(flat, n_flat, cam, radius_m=0.3)
-    np.testing.assert_array_equal(a, rc.ambient_occlusion_reference(flat, n_flat, cam, radius_m=0.3))
+    np.testing.assert_array_equal(a, sref.ambient_occlusion_reference(flat, n_flat, cam, radius_m=0.3))
     assert np.all(a == 1.0)  # nothing above an open plane
     b = rc.ambient_occlusion(crease, n_crease, cam, radius_m=0.5)
-    np.testing.assert_array_equal(b, rc.ambient_occlusion_reference(crease, n_crease, cam, radius_m=0.5))
+    np.testing.assert_array_equal(b, sref.ambient_occlusion_reference(crease, n_crease, cam, radius_m=0.5))
     centre = b[:, 28:32].mean()
     edge = np.concatenate([b[:, :5], b[:, -5:]]).mean()
     assert centre < 0.85 and edge > centre + 0.1  # the groove is occluded, its far slopes less

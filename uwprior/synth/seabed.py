@@ -17,7 +17,8 @@ import numpy as np
 
 from ..colour import srgb_to_linear
 from ..errors import InputError
-from .raycast import fbm, mip_atlas
+from .noise import fbm
+from .raycast import mip_atlas
 
 MATERIALS = ("sand", "rock", "weed", "life", "crop")
 SCENE_KINDS = ("rocks", "boulders", "canyon", "wall", "reef", "pilings", "wreck", "flat")
