@@ -8,7 +8,7 @@ from uwprior.synth import noise
 from uwprior.synth import raycast as rc
 from uwprior.synth import reference as sref
 from uwprior.synth.camera import Camera, pose
-from uwprior.synth.seabed import grid_faces, icosphere
+from uwprior.synth.meshes import grid_faces, icosphere
 
 
 def _agree(a, b, cam, frac=0.995):

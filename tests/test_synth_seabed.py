@@ -4,11 +4,12 @@ reproducible frames with exact depth; open water is marked invalid."""
 import numpy as np
 import pytest
 
+from uwprior.colour import linear_to_srgb, srgb_to_linear
 from uwprior.errors import InputError
 from uwprior.synth import render_procedural
-from uwprior.synth.seabed import (MATERIALS, SCENE_KINDS, crop_texture, icosphere, make_scene,
-                                  procedural_textures, vertex_normals)
-from uwprior.colour import linear_to_srgb, srgb_to_linear
+from uwprior.synth.meshes import MATERIALS, icosphere, vertex_normals
+from uwprior.synth.seabed import SCENE_KINDS, make_scene
+from uwprior.synth.textures import crop_texture, procedural_textures
 
 SIZE = (36, 48)
 

@@ -15,7 +15,8 @@ from .camera import Camera, pose as make_pose
 from .raycast import ambient_occlusion, rasterize, shade, to_camera
 from .render import (Effects, artificial_light, camera_effects, daylight_colour, expose, get_effects, lambert,
                      water_image)
-from .seabed import Mesh, Scene, make_scene
+from .meshes import Mesh
+from .seabed import Scene, make_scene
 
 VIEW_MODES = ("forward", "down")
 ALTITUDE_M = (0.5, 5.0)     # camera height above the seabed, as AUVs fly

@@ -20,7 +20,8 @@ from ..water import sample_water
 from .camera import Camera, pose as make_pose, smooth_path
 from .procedural import FOV_DEG, frame_meta, render_geometry, render_view, sample_light_dir
 from .render import get_effects
-from .seabed import MATERIALS, Mesh, icosphere, make_scene
+from .meshes import MATERIALS, Mesh, icosphere
+from .seabed import make_scene
 
 
 def fish_mesh(rng: np.random.Generator, length_m: float) -> Mesh:
