@@ -33,7 +33,9 @@ def main(argv=None) -> int:
     from uwdepth.refine.ssl.data import Sequence, TripletSet, _resize
     from uwprior.synth.sequence import render_sequence
 
-    ck = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    from uwdepth.refine.runs import read_checkpoint
+
+    ck = read_checkpoint(args.checkpoint, kinds=(T.CHECKPOINT_KIND,))
     if "pose_state" not in ck:
         raise SystemExit(f"{args.checkpoint}: no PoseNet state (pass checkpoint.pt, not model.pt)")
     d = dict(ck["config"]["train"])
