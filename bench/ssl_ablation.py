@@ -1,4 +1,4 @@
-"""Seed 001 Table 2 on synthetic sequences: the self-supervised ablation, plus the classical priors.
+"""Yang et al. 2022, Table 2, on synthetic sequences: the self-supervised ablation, plus the classical priors.
 
 Renders training sequences and held-out sequences (different seeds, so different scenes) with
 :func:`uwprior.synth.sequence.render_sequence` (ground-truth z-depth from the renderer), trains the
@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-#: Table 2 rows (seed 001): name -> TrainConfig switches.
+from uwprior.io import parse_size
+
+#: Table 2 rows (Yang et al. 2022): name -> TrainConfig switches.
 CONFIGS = {
     "baseline": dict(enh_bp=False, enh_fp=False, consistency=False, gradient=False),
     "enh_fp": dict(enh_bp=True, enh_fp=True, consistency=False, gradient=False),
@@ -78,7 +80,7 @@ def score(depth_fn, test) -> dict:
     for name, frames, _, depths in test:
         start = len(rows)
         for rgb, gt in zip(frames, depths):
-            pred = depth_fn(rgb)
+            pred = depth_fn(rgb).depth
             try:
                 rows.append(evaluate_depth(pred, gt, align="median"))
             except InputError:
@@ -186,7 +188,7 @@ def main(argv=None) -> int:
     from uwdepth.refine.ssl.train import TrainConfig, refine_encoder_width, train
 
     torch.set_num_threads(args.threads)
-    h, w = (int(v) for v in args.size.split("x"))
+    h, w = parse_size(args.size)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()

@@ -1,6 +1,6 @@
 """uwdepth.refine: the learned part of uwdepth (PyTorch).
 
-A small two-encoder network in the spirit of ULAD-Depth (seed 000, Sec. III-B) that fuses RGB with
+A small two-encoder network in the spirit of ULAD-Depth (Sec. III-B) that fuses RGB with
 physics prior maps from :mod:`uwprior` (the AIS map by default), its losses (Sec. III-C), a
 training loop, inference, and CD-Depth-style hard/soft fusion of network and prior depth.
 
@@ -8,7 +8,7 @@ Heavy modules are imported lazily; ``import uwdepth.refine`` itself only needs t
 
 >>> from uwdepth.refine import create_model, ModelConfig        # doctest: +SKIP
 >>> model, preprocess = create_model(ModelConfig())             # doctest: +SKIP
->>> out = model.infer(rgb)        # out["depth"]: float32 HxW relative depth, larger = farther
+>>> out = model.infer(rgb)        # DepthResult; out.depth: float32 HxW relative depth, larger = farther
 """
 
 from __future__ import annotations

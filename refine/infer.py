@@ -25,12 +25,13 @@ no flicker from per-frame colour ranges) and optionally ``<stem>_depth/<frame>.n
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from uwprior.errors import InputError
+from uwprior.result import DepthResult
+from uwprior.io import parse_intrinsics  # noqa: F401  (one parser; re-exported for callers here)
 
 #: colour range of relative depth PNGs: the network's whole output range
 RELATIVE_RANGE = (0.0, 1.0)
@@ -38,13 +39,8 @@ RELATIVE_RANGE = (0.0, 1.0)
 METRIC_RANGE = (0.0, 10.0)
 
 
-@dataclass
-class Prediction:
-    """depth: float32 HxW; kind: "relative" (larger = farther) or "metric" (metres)."""
-
-    depth: np.ndarray
-    kind: str
-    info: dict
+#: the prediction type of this module is the project's one depth result (depth, kind, info)
+Prediction = DepthResult
 
 
 def to_metric(depth: np.ndarray, sparse: np.ndarray, *, shape: tuple | None = None) -> tuple[np.ndarray, dict]:
@@ -62,17 +58,6 @@ def to_metric(depth: np.ndarray, sparse: np.ndarray, *, shape: tuple | None = No
                          "predicted depth order; check the CSV's row/col order")
     metric = np.clip(s * depth + t, 1e-3, None).astype(np.float32)
     return metric, {"scale": float(s), "shift": float(t), **info}
-
-
-def parse_intrinsics(spec: str) -> tuple[float, float, float, float]:
-    """``"fx,fy,cx,cy"`` in pixels -> floats (fx, fy > 0)."""
-    try:
-        fx, fy, cx, cy = (float(v) for v in spec.split(","))
-    except ValueError:
-        raise InputError(f"intrinsics {spec!r}: expected fx,fy,cx,cy in pixels") from None
-    if not (fx > 0 and fy > 0):
-        raise InputError(f"intrinsics {spec!r}: fx and fy must be > 0")
-    return fx, fy, cx, cy
 
 
 def point_cloud(depth: np.ndarray, rgb: np.ndarray, intrinsics, *, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -149,28 +134,32 @@ class Predictor:
     """A loaded model plus what ``predict`` needs around it.
 
     ``Predictor(path=None)`` loads the shipped default model (``uwdepth/refine/weights/fused.pt``).
-    A checkpoint written by ``uwdepth train-ssl`` is recognised and run through
-    :func:`uwdepth.refine.ssl.load_depthnet`; its depth (1 / disparity, arbitrary scale) is divided
-    by the frame's maximum so that it shares the [0, 1] relative range of the supervised models.
+    The file is read once, safely (:func:`uwdepth.refine.runs.read_checkpoint`, ``weights_only``:
+    no code from the file runs), and its header's ``kind`` decides what it is. A checkpoint written
+    by ``uwdepth train-ssl`` runs through :func:`uwdepth.refine.ssl.depthnet_from_checkpoint`; its
+    depth (1 / disparity, arbitrary scale) is divided by the frame's maximum so that it shares the
+    [0, 1] relative range of the supervised models.
     """
 
     def __init__(self, path: str | os.PathLike | None = None, *, device: str = "cpu"):
-        from .model import DEFAULT_WEIGHTS, load_model
-        from .ssl import is_ssl_checkpoint, load_depthnet
+        from .model import DEFAULT_WEIGHTS, model_from_checkpoint
+        from .runs import read_checkpoint
+        from .ssl import CHECKPOINT_KIND, depthnet_from_checkpoint
 
         self.path = Path(path) if path is not None else DEFAULT_WEIGHTS
-        self.ssl = load_depthnet(self.path) if path is not None and is_ssl_checkpoint(self.path) else None
+        ck = read_checkpoint(self.path)
+        self.ssl = depthnet_from_checkpoint(ck) if ck["kind"] == CHECKPOINT_KIND else None
         if self.ssl is None:
-            self.model, self.preprocess = load_model(self.path, device=device)
+            self.model, self.preprocess = model_from_checkpoint(ck, path=self.path, device=device)
         self.variant = "ssl-depthnet" if self.ssl is not None else self.model.config.variant
 
     def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,
                  sparse_shape: tuple | None = None) -> Prediction:
         if self.ssl is not None:
-            depth = self.ssl(rgb)
+            depth = self.ssl(rgb).depth
             depth = (depth / max(float(depth.max()), 1e-12)).astype(np.float32)
         else:
-            depth = self.model.infer(rgb)["depth"]
+            depth = self.model.infer(rgb).depth
         info = {"model": self.path.name, "variant": self.variant}
         if sparse is None:
             return Prediction(depth, "relative", info)

@@ -86,6 +86,24 @@ def as_float_rgb(image: np.ndarray, *, gray: str = "error", name: str = "image")
     return np.ascontiguousarray(out)
 
 
+def check_contrast(image: np.ndarray, *, name: str = "image") -> np.ndarray:
+    """Refuse an RGB image (float32 HxWx3 in [0, 1]) with no contrast; returns it unchanged.
+
+    The one check for images no depth method can read: all black, saturated (all white), or one
+    colour everywhere (every pixel equal to the first within 1e-6). Used by every prior, the
+    beta-ratio check, ``uwdepth inspect`` and ``uwdepth predict``.
+    """
+    first = image[0, 0]
+    # the first row decides almost every real image, so the full scan runs only for suspects
+    if float(np.abs(image[:1] - first).max()) >= 1e-6 or float(np.abs(image - first).max()) >= 1e-6:
+        return image
+    if float(first.max()) <= 1e-6:
+        raise InputError(f"{name} is all black: no light reaches the camera, no depth cue")
+    if float(first.min()) >= 1.0 - 1e-6:
+        raise InputError(f"{name} is saturated (all white): no depth cue")
+    raise InputError(f"{name} is one colour everywhere: no contrast, no depth cue")
+
+
 def _imread_unchanged(path: Path) -> np.ndarray:
     if not path.exists():
         raise InputError(f"{path}: no such file")
@@ -411,3 +429,35 @@ def save_text(path, text: str, *, overwrite: bool = False) -> Path:
         with open(tmp, "w") as f:
             f.write(text)
     return atomic_write(path, w, overwrite=overwrite)
+
+
+# ------------------------------------------------------------------------ option parsing
+def parse_size(text: str, *, name: str = "--size", min_side: int = 1,
+               max_side: int | None = None) -> tuple[int, int]:
+    """``"HxW"`` (e.g. ``"480x640"``, rows x columns in pixels) -> ``(H, W)`` ints.
+
+    One parser for every size option; a malformed or out-of-range value is one
+    :class:`InputError` naming the option.
+    """
+    try:
+        h, w = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise InputError(f"{name} {text!r}: expected HxW in pixels, e.g. 480x640") from None
+    if min(h, w) < min_side or (max_side is not None and max(h, w) > max_side):
+        rng = f"between {min_side} and {max_side}" if max_side is not None else f"at least {min_side}"
+        raise InputError(f"{name} {text!r}: each side must be {rng} pixels")
+    return h, w
+
+
+def parse_intrinsics(text: str, *, name: str = "--intrinsics") -> tuple[float, float, float, float]:
+    """``"fx,fy,cx,cy"`` (pinhole intrinsics in pixels) -> four floats, fx and fy > 0, all finite."""
+    try:
+        vals = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        raise InputError(f"{name} {text!r}: expected four numbers fx,fy,cx,cy in pixels") from None
+    if len(vals) != 4 or not all(np.isfinite(vals)):
+        raise InputError(f"{name} {text!r}: expected four finite numbers fx,fy,cx,cy in pixels")
+    fx, fy, cx, cy = vals
+    if not (fx > 0 and fy > 0):
+        raise InputError(f"{name} {text!r}: fx and fy must be > 0")
+    return fx, fy, cx, cy

@@ -4,7 +4,7 @@ Sources: a video file, a folder of frames, a dataset folder (``rgb/`` + ``datase
 intrinsics), or a folder of such dataset folders (one sequence each). Frames are subsampled by a
 stride, resized to the training size, and grouped into triplets (previous, target, next) that
 never cross a sequence boundary. Everything the loss needs that does not depend on the networks
-is computed once here: the CLAHE-enhanced frames (seed 001 Sec. 3.2), the forward and backward
+is computed once here: the CLAHE-enhanced frames (Yang et al. 2022, Sec. 3.2), the forward and backward
 optical flow between target and each source, and the occlusion mask M (Eq. 3).
 """
 
@@ -26,7 +26,7 @@ from .geometry import scale_intrinsics
 from .losses import occlusion_mask
 
 #: CLAHE settings (Zuiderveld 1994) on the L channel of CIE-Lab: OpenCV's usual clip limit 2 and
-#: an 8x8 tile grid; seed 001 names CLAHE but not its parameters.
+#: an 8x8 tile grid; Yang et al. 2022 names CLAHE but not its parameters.
 CLAHE_CLIP = 2.0
 CLAHE_TILES = 8
 
@@ -36,13 +36,9 @@ def parse_intrinsics(text: str | None) -> np.ndarray:
     if text is None:
         raise InputError("camera intrinsics are required: pass --intrinsics fx,fy,cx,cy (pixels, "
                          "at the original frame size) or use a dataset folder whose dataset.json has them")
-    try:
-        vals = [float(v) for v in str(text).split(",")]
-    except ValueError:
-        raise InputError(f"--intrinsics {text!r}: expected four numbers fx,fy,cx,cy") from None
-    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
-        raise InputError(f"--intrinsics {text!r}: expected four finite numbers fx,fy,cx,cy with fx, fy > 0")
-    fx, fy, cx, cy = vals
+    from uwprior.io import parse_intrinsics as parse_fx_fy_cx_cy
+
+    fx, fy, cx, cy = parse_fx_fy_cx_cy(text)
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
 
 
@@ -62,7 +58,7 @@ def intrinsics_from_meta(meta: dict) -> np.ndarray | None:
 
 
 def enhance(rgb: np.ndarray) -> np.ndarray:
-    """CLAHE on the L channel of Lab: float32 HxWx3 RGB [0, 1] -> same (seed 001 Sec. 3.2, ref. [59])."""
+    """CLAHE on the L channel of Lab: float32 HxWx3 RGB [0, 1] -> same (Yang et al. 2022, Sec. 3.2, ref. [59])."""
     u8 = np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8)
     lab = cv2.cvtColor(u8, cv2.COLOR_RGB2LAB)
     clahe = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES))

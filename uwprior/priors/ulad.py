@@ -1,7 +1,7 @@
 """ULAD attenuation degree (AD) and the Attenuation Information Space (AIS).
 
 Reference: ULAD-Depth, "Fast Monocular Depth Estimation for Underwater Robotics Leveraging
-Attenuation Differences as Supplementary Information" (seed 000), Sec. III-A, Eq. (3).
+Attenuation Differences as Supplementary Information" (ULAD-Depth), Sec. III-A, Eq. (3).
 """
 
 from __future__ import annotations
@@ -11,18 +11,18 @@ import numpy as np
 
 from .. import _kernels
 from ..errors import InputError
-from ..filters import min_filter, refine_map, stretch
+from ..filters import min_filter, smooth_alias, smooth_map, stretch
+from ..colour import LUMA_BT601_MATLAB
 from ..io import as_float_rgb
 from ..result import PriorResult
+from ._common import prepare
 
 AD_VARIANTS = ("paper", "released")
 AIS_VARIANTS = ("paper", "released")
-# ITU-R BT.601 luma, as in the released ULAD code's gray channel.
-_LUMA = np.array([0.2989, 0.5870, 0.1140], np.float32)
 
 
 def attenuation_degree(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.ndarray:
-    """Attenuation degree AD (seed 000, Eq. 3).
+    """Attenuation degree AD (ULAD-Depth, Eq. 3).
 
     ``variant="paper"``: AD = sqrt((I^r_O - I^g_O)^2 + (I^r_O - I^b_O)^2) on patch minima
     I^c_O = min over a ``patch``x``patch`` window of channel c. ``variant="released"``: the same
@@ -49,7 +49,7 @@ def sobel_magnitude(gray: np.ndarray) -> np.ndarray:
 
 
 def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.ndarray:
-    """Attenuation Information Space map (seed 000, Sec. III-A) -> float32 HxWx3.
+    """Attenuation Information Space map (ULAD-Depth, Sec. III-A) -> float32 HxWx3.
 
     ``variant="paper"`` (default): channels [AD (Eq. 3, patch minima), L of CIE-LAB / 100,
     normalised Sobel magnitude of L]. ``variant="released"``: the authors' released code,
@@ -63,7 +63,7 @@ def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.nda
         out[..., 1] *= np.float32(0.01)
         out[..., 2] = sobel_magnitude(out[..., 1])
     elif variant == "released":
-        gray = image @ _LUMA
+        gray = image @ LUMA_BT601_MATLAB
         ad = _kernels.attenuation_degree(image)
         out = np.stack([sobel_magnitude(gray), ad, gray], axis=2)
     else:
@@ -71,25 +71,26 @@ def ais(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> np.nda
     return out
 
 
+@smooth_alias
 def ulad(image: np.ndarray, *, patch: int = 15, variant: str = "paper",
-         refine: str | None = None) -> PriorResult:
-    """Relative depth from the attenuation degree (seed 000, Eq. 3; Fig. 2).
+         smooth: str | None = None) -> PriorResult:
+    """Relative depth from the attenuation degree (ULAD-Depth, Eq. 3; Fig. 2).
 
     Returns a :class:`PriorResult` whose ``depth`` is AD itself (float32 HxW, larger = farther,
     arbitrary scale) and ``extras["ad"]`` the unrefined AD. The paper's own analysis (Fig. 2)
     shows where this fails: near range, and white, black or vividly coloured objects.
     """
-    image = as_float_rgb(image)
+    image = prepare(image, patch)
     ad = attenuation_degree(image, patch=patch, variant=variant)
-    depth = refine_map(image, ad, refine)
+    depth = smooth_map(image, ad, smooth)
     return PriorResult("ulad", depth.astype(np.float32), extras={"ad": ad},
-                       params={"patch": patch, "variant": variant, "refine": refine})
+                       params={"patch": patch, "variant": variant, "smooth": smooth})
 
 
 def ais_prior(image: np.ndarray, *, patch: int = 15, variant: str = "paper") -> PriorResult:
     """The AIS map as a prior result: ``extras["ais"]`` is the HxWx3 map of :func:`ais`, and
     ``depth`` its attenuation channel (relative, larger = farther), so it can be evaluated too."""
-    m = ais(image, patch=patch, variant=variant)
+    m = ais(prepare(image, patch), patch=patch, variant=variant)
     ad_channel = 0 if variant == "paper" else 1
     return PriorResult("ais", np.ascontiguousarray(m[..., ad_channel]), extras={"ais": m},
                        params={"patch": patch, "variant": variant})
