@@ -160,8 +160,8 @@ def main() -> None:
             for d in range(a.draws):
                 for fi, (s, rgb, gt, pts) in enumerate(frames):
                     rng = np.random.default_rng([999, d, fi])
-                    noisy = pts.copy()
-                    noisy[:, 2] *= np.maximum(1 + 0.05 * rng.standard_normal(len(pts)), 0.05)
+                    noisy = np.unique(pts, axis=0)   # noise on merged duplicates, not on copies
+                    noisy[:, 2] *= np.maximum(1 + 0.05 * rng.standard_normal(len(noisy)), 0.05)
                     with np.errstate(all="ignore"):
                         vals.append(_score(run(n, rgb, noisy, rels[s]), gt, a.max_depth))
             rob[f"{n}, all points, 5 % noise"] = vals
