@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from uwprior.errors import InputError
 
+    from ._runtime import configure_process
+
+    configure_process()  # before torch or OpenCV's FFmpeg start (see cli/_runtime.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):

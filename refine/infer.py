@@ -1,25 +1,10 @@
-"""Prediction for images, folders and videos, with the files ``uwdepth predict`` writes.
+"""Prediction with the shipped (or a given) network: :class:`Predictor` and its helpers.
 
-Outputs per image ``<stem>`` (all written atomically; nothing is overwritten without
-``overwrite``):
-
-``<stem>_depth.npy``
-    float32 HxW at the input's resolution. **Relative depth** (larger = farther, in [1e-4, 1],
-    per-image scale) by default; **metric depth in metres** when sparse ranges are given
-    (least-squares scale and shift fitted to them, :func:`uwprior.metrics.align_sparse`).
-``<stem>_depth.png``
-    Colourised, near = yellow, far = dark blue, with a colour bar. Fixed range: [0, 1] for
-    relative depth, [vmin, vmax] metres (default 0-10 m) for metric depth, never per image.
-``<stem>_depth_mm.png``
-    Metric only: 16-bit PNG, millimetres, 0 = invalid.
-``<stem>_depth.json``
-    What the numbers mean: kind, unit, model, sparse fit.
-``<stem>.ply``
-    With ``intrinsics``: a coloured point cloud, X = (u - cx) z / fx, Y = (v - cy) z / fy, Z = z
-    (depth along the optical axis; metres when metric, relative units otherwise).
-
-A video gives ``<stem>_depth.mp4`` (colourised frames, the same fixed range in every frame, so
-no flicker from per-frame colour ranges) and optionally ``<stem>_depth/<frame>.npy``.
+:class:`Predictor` returns a :class:`Prediction`: float32 HxW at the input's resolution,
+**relative depth** (larger = farther, in [1e-4, 1], per-image scale) by default, **metric depth
+in metres** when sparse ranges are given (least-squares scale and shift fitted to them,
+:func:`uwprior.metrics.align_sparse`). The files ``uwdepth predict`` writes from it (npy, PNG,
+16-bit mm PNG, JSON, PLY, video) are listed once in :mod:`uwdepth.cli.outputs`.
 """
 
 from __future__ import annotations
@@ -31,11 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from uwprior.errors import InputError
-
-#: colour range of relative depth PNGs: the network's whole output range
-RELATIVE_RANGE = (0.0, 1.0)
-#: default colour range of metric depth PNGs in metres (covers typical robot ranges in water)
-METRIC_RANGE = (0.0, 10.0)
 
 
 @dataclass
@@ -87,10 +67,9 @@ def point_cloud(depth: np.ndarray, rgb: np.ndarray, intrinsics, *, stride: int =
     return xyz.astype(np.float32), col
 
 
-def save_ply(path, xyz: np.ndarray, colors: np.ndarray, *, overwrite: bool = False) -> Path:
-    """Binary little-endian PLY with float xyz and uchar rgb, atomically."""
-    from uwprior.io import atomic_write
-
+def ply_writer(xyz: np.ndarray, colors: np.ndarray):
+    """Writer (for :func:`uwprior.io.atomic_write_set`) of a binary little-endian PLY with float
+    xyz and uchar rgb."""
     header = ("ply\nformat binary_little_endian 1.0\n"
               f"element vertex {len(xyz)}\n"
               "property float x\nproperty float y\nproperty float z\n"
@@ -104,45 +83,14 @@ def save_ply(path, xyz: np.ndarray, colors: np.ndarray, *, overwrite: bool = Fal
         with open(tmp, "wb") as f:
             f.write(header.encode("ascii"))
             f.write(rec.tobytes())
-    return atomic_write(path, w, overwrite=overwrite)
+    return w
 
 
-def image_outputs(out: Path, stem: str, *, metric: bool, ply: bool) -> list[Path]:
-    """The files written for one image (for the overwrite check before any work)."""
-    names = [f"{stem}_depth.npy", f"{stem}_depth.png", f"{stem}_depth.json"]
-    if metric:
-        names.append(f"{stem}_depth_mm.png")
-    if ply:
-        names.append(f"{stem}.ply")
-    return [out / n for n in names]
+def save_ply(path, xyz: np.ndarray, colors: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Binary little-endian PLY with float xyz and uchar rgb, atomically."""
+    from uwprior.io import atomic_write
 
-
-def write_image_outputs(out: Path, stem: str, rgb: np.ndarray, pred: Prediction, *,
-                        vmin: float | None = None, vmax: float | None = None,
-                        intrinsics=None, ply_stride: int = 1, overwrite: bool = False) -> list[Path]:
-    """Write the files of one image (see module docstring); returns their paths."""
-    from uwprior.io import save_depth_png16, save_image, save_json, save_npy
-    from uwprior.viz import depth_png
-
-    metric = pred.kind == "metric"
-    lo, hi = METRIC_RANGE if metric else RELATIVE_RANGE
-    lo = lo if vmin is None else float(vmin)
-    hi = hi if vmax is None else float(vmax)
-    label = "depth m" if metric else "relative\ndepth"
-    paths = [save_npy(out / f"{stem}_depth.npy", pred.depth.astype(np.float32), overwrite=overwrite),
-             save_image(out / f"{stem}_depth.png", depth_png(pred.depth, vmin=lo, vmax=hi, label=label),
-                        overwrite=overwrite)]
-    if metric:
-        paths.append(save_depth_png16(out / f"{stem}_depth_mm.png", pred.depth, overwrite=overwrite))
-    if intrinsics is not None:
-        xyz, col = point_cloud(pred.depth, rgb, intrinsics, stride=ply_stride)
-        paths.append(save_ply(out / f"{stem}.ply", xyz, col, overwrite=overwrite))
-    meta = {"kind": pred.kind,
-            "unit": "m" if metric else "relative (larger = farther, [1e-4, 1], per-image scale)",
-            "npy": "float32 HxW depth along the optical axis (not disparity)",
-            "png_range": [lo, hi], **pred.info}
-    paths.append(save_json(out / f"{stem}_depth.json", meta, overwrite=overwrite))
-    return paths
+    return atomic_write(path, ply_writer(xyz, colors), overwrite=overwrite)
 
 
 class Predictor:
@@ -176,72 +124,3 @@ class Predictor:
             return Prediction(depth, "relative", info)
         metric, fit = to_metric(depth, sparse, shape=sparse_shape)
         return Prediction(metric, "metric", {**info, "sparse_fit": fit})
-
-
-def predict_video(path: Path, out: Path, predictor: Predictor, *, vmin: float | None = None,
-                  vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
-                  progress: bool = True) -> dict:
-    """Depth video of a video file; frames already written survive a read error or early end.
-
-    The colourised video uses one fixed range for every frame ([0, 1] relative). Frames are
-    written to a temporary file that is renamed into place when reading stops for any reason
-    (end, early end, decode error, Ctrl-C), so no frame already written is lost.
-    """
-    import cv2
-    from tqdm import tqdm
-
-    from uwprior.io import as_float_rgb, check_writable, save_npy
-    from uwprior.viz import depth_png
-
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise InputError(f"{path}: cannot open video (corrupt or unsupported codec)")
-    ok, frame = cap.read()
-    if not ok or frame is None:
-        cap.release()
-        raise InputError(f"{path}: video has no readable frames")
-    expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or 10.0
-    final = out / f"{path.stem}_depth.mp4"
-    frame_dir = out / f"{path.stem}_depth"
-    check_writable([final] + ([frame_dir] if frames_npy else []), overwrite=overwrite)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{path.stem}_depth.tmp.mp4"
-    lo, hi = RELATIVE_RANGE
-    lo = lo if vmin is None else vmin
-    hi = hi if vmax is None else vmax
-    writer = None
-    n = 0
-    error = None
-    bar = tqdm(total=expected or None, desc=path.name, unit="frame", disable=not progress)
-    try:
-        while ok:
-            rgb = as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
-            pred = predictor(rgb)
-            vis = depth_png(pred.depth, vmin=lo, vmax=hi)
-            if writer is None:
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                                         (vis.shape[1], vis.shape[0]))
-                if not writer.isOpened():
-                    raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
-            writer.write(np.ascontiguousarray(vis[..., ::-1]))
-            if frames_npy:
-                save_npy(frame_dir / f"{n:06d}.npy", pred.depth, overwrite=overwrite)
-            n += 1
-            bar.update(1)
-            try:
-                ok, frame = cap.read()
-            except cv2.error as exc:  # a decode failure mid-stream ends the video here
-                ok, error = False, str(exc)
-    finally:
-        bar.close()
-        cap.release()
-        if writer is not None:
-            writer.release()
-            if n > 0:
-                os.replace(tmp, final)
-        if tmp.exists():
-            tmp.unlink()
-    early = expected > 0 and n < expected
-    return {"frames": n, "expected": expected, "ended_early": early or error is not None,
-            "video": str(final), "error": error}

@@ -22,7 +22,7 @@ import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Sequence
 
 import cv2
 import numpy as np
@@ -31,6 +31,8 @@ from .errors import InputError
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
+#: smallest image side the command line accepts (the priors' default 15x15 patch must fit)
+MIN_SIDE = 16
 
 
 # ----------------------------------------------------------------------------------- images
@@ -92,7 +94,10 @@ def _imread_unchanged(path: Path) -> np.ndarray:
     if not path.is_file():
         raise InputError(f"{path}: not a file")
     data = np.fromfile(str(path), dtype=np.uint8)
-    arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    try:
+        arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    except cv2.error:  # some corrupt headers raise instead of returning None
+        arr = None
     if arr is None and path.suffix.lower() in (".tif", ".tiff"):
         # OpenCV's libtiff reads LZW/Deflate and float TIFFs; tifffile covers the rest.
         import tifffile
@@ -120,6 +125,23 @@ def read_rgb(path: str | os.PathLike, *, gray: str = "error") -> np.ndarray:
     return as_float_rgb(_imread_unchanged(path), gray=gray, name=str(path))
 
 
+def check_min_size(image: np.ndarray, *, name: str = "image") -> None:
+    """Refuse images with a side below :data:`MIN_SIDE` (the same bound for every command)."""
+    h, w = np.shape(image)[:2]
+    if h < MIN_SIDE or w < MIN_SIDE:
+        raise InputError(f"{name}: image {w}x{h} is smaller than the minimum {MIN_SIDE}x{MIN_SIDE} pixels")
+
+
+def _check_scale(scale, name: str) -> float:
+    try:
+        value = float(scale)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: depth_scale must be a number, got {scale!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"{name}: depth_scale must be a finite number > 0, got {scale!r}")
+    return value
+
+
 def read_depth(path: str | os.PathLike, *, scale: float | None = None) -> np.ndarray:
     """Read a depth map as float32 HxW metres, invalid = 0.
 
@@ -132,6 +154,8 @@ def read_depth(path: str | os.PathLike, *, scale: float | None = None) -> np.nda
         are taken to be metres already unless ``scale`` is given.
     """
     path = Path(path)
+    if scale is not None:
+        scale = _check_scale(scale, str(path))
     if path.suffix.lower() == ".npy":
         if not path.is_file():
             raise InputError(f"{path}: no such file")
@@ -146,6 +170,8 @@ def read_depth(path: str | os.PathLike, *, scale: float | None = None) -> np.nda
         arr = arr[..., 0]
     if arr.ndim != 2:
         raise InputError(f"{path}: depth must be a single-channel HxW map, got shape {arr.shape}")
+    if arr.size == 0:
+        raise InputError(f"{path}: empty depth map, shape {arr.shape}")
     if np.issubdtype(arr.dtype, np.integer):
         if scale is None:
             raise InputError(f"{path}: integer depth needs a depth_scale (e.g. 1000 for mm)")
@@ -271,6 +297,26 @@ def _by_stem(folder: Path, exts: Iterable[str]) -> dict:
     return out
 
 
+def _read_meta(meta_path: Path) -> dict:
+    try:
+        meta = json.loads(meta_path.read_bytes())
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
+        raise InputError(f"{meta_path}: invalid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
+    if meta.get("depth_scale") is not None:
+        meta["depth_scale"] = _check_scale(meta["depth_scale"], str(meta_path))
+    return meta
+
+
+def dataset_depth_scale(depth_path: str | os.PathLike) -> float | None:
+    """``depth_scale`` of the dataset folder a depth file lies in (``ROOT/depth/<stem>``), if any."""
+    meta_path = Path(depth_path).resolve().parent.parent / "dataset.json"
+    if not meta_path.is_file():
+        return None
+    return _read_meta(meta_path).get("depth_scale")
+
+
 def open_dataset(root: str | os.PathLike, *, require_depth: bool = True) -> Dataset:
     """Open a dataset folder; raises :class:`InputError` if it is missing or empty."""
     root = Path(root)
@@ -279,10 +325,7 @@ def open_dataset(root: str | os.PathLike, *, require_depth: bool = True) -> Data
     meta = {}
     meta_path = root / "dataset.json"
     if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{meta_path}: invalid JSON ({exc})") from None
+        meta = _read_meta(meta_path)
     rgb = _by_stem(root / "rgb", IMAGE_EXTS)
     if not rgb:
         raise InputError(f"{root}: no images in {root / 'rgb'} (expected rgb/<stem>.png etc.)")
@@ -332,61 +375,119 @@ def check_writable(paths: Iterable[str | os.PathLike], *, overwrite: bool) -> No
             raise InputError(f"{p}: exists (pass --overwrite to replace it)")
 
 
+def _cannot_write(path: Path, exc: OSError) -> InputError:
+    # name the user's path, never the temporary file the OS error carries
+    return InputError(f"{path}: cannot write ({exc.strerror or type(exc).__name__})")
+
+
+def atomic_write_set(items: Sequence[tuple[str | os.PathLike, Callable[[str], None]]], *,
+                     overwrite: bool = False) -> list[Path]:
+    """Write several files as one set: all appear, or none of the new ones does.
+
+    Each ``writer(tmp_path)`` creates its file at a temporary name in the target folder; only
+    when every writer has finished are the files renamed into place. A failure or Ctrl-C while
+    writing removes the temporary files; one during the (fast) renames also removes the files of
+    this set already renamed, so an image never keeps half of its outputs.
+    """
+    paths = [Path(p) for p, _ in items]
+    if not overwrite:
+        check_writable(paths, overwrite=False)
+    tmps: list[str] = []
+    placed: list[Path] = []
+    try:
+        for path, (_, writer) in zip(paths, items):
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
+                                           dir=path.parent)
+            except OSError as exc:
+                raise _cannot_write(path, exc) from None
+            os.close(fd)
+            tmps.append(tmp)
+            try:
+                writer(tmp)
+            except OSError as exc:
+                raise _cannot_write(path, exc) from None
+        umask = os.umask(0)
+        os.umask(umask)
+        for path, tmp in zip(paths, tmps):
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file normal permissions
+            os.replace(tmp, path)
+            placed.append(path)
+    except BaseException:
+        for tmp in tmps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        if len(placed) < len(paths):
+            for path in placed:
+                path.unlink(missing_ok=True)
+        raise
+    return paths
+
+
 def atomic_write(path: str | os.PathLike, writer: Callable[[str], None], *,
                  overwrite: bool = False) -> Path:
     """Write a file through a temporary name in the same folder, then rename it into place.
 
-    ``writer(tmp_path)`` must create the file at ``tmp_path``. A failure leaves no partial output.
+    ``writer(tmp_path)`` must create the file at ``tmp_path``. A failure leaves no partial output;
+    an unwritable folder is an :class:`InputError` naming ``path``.
     """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise InputError(f"{path}: exists (pass --overwrite to replace it)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    try:
-        writer(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file normal permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write_set([(path, writer)], overwrite=overwrite)[0]
 
 
-def save_npy(path, array: np.ndarray, *, overwrite: bool = False) -> Path:
-    """Save an array as ``.npy`` atomically."""
+def npy_writer(array: np.ndarray) -> Callable[[str], None]:
+    """Writer (for :func:`atomic_write_set`) of an array as ``.npy``."""
     def w(tmp):
         with open(tmp, "wb") as f:
             np.save(f, array, allow_pickle=False)
-    return atomic_write(path, w, overwrite=overwrite)
+    return w
 
 
-def save_image(path, image: np.ndarray, *, overwrite: bool = False) -> Path:
-    """Save an RGB image (uint8/uint16 HxWx3, or float in [0, 1] -> uint8) or a 2-D map atomically."""
+def image_writer(image: np.ndarray, ext: str) -> Callable[[str], None]:
+    """Writer of an RGB image (uint8/uint16 HxWx3, or float in [0, 1] -> uint8) or a 2-D map."""
     image = np.asarray(image)
     if np.issubdtype(image.dtype, np.floating):
         image = np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
     if image.ndim == 3:
         image = np.ascontiguousarray(image[..., ::-1])
-    ext = Path(path).suffix
 
     def w(tmp):
         ok, buf = cv2.imencode(ext, image)
         if not ok:
-            raise OSError(f"cannot encode {path}")
+            raise InputError(f"cannot encode a {image.dtype} {image.shape} image as {ext}")
         buf.tofile(tmp)
-    return atomic_write(path, w, overwrite=overwrite)
+    return w
+
+
+def depth_png16_writer(depth_m: np.ndarray) -> Callable[[str], None]:
+    """Writer of metric depth as a 16-bit PNG in **millimetres** (0 = invalid, saturates at 65.535 m)."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    mm = np.where(np.isfinite(d) & (d > 0), np.round(d * 1000.0), 0)
+    return image_writer(np.clip(mm, 0, 65535).astype(np.uint16), ".png")
+
+
+def json_writer(obj) -> Callable[[str], None]:
+    """Writer of JSON (indented, keys in insertion order)."""
+    def w(tmp):
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1)
+            f.write("\n")
+    return w
+
+
+def save_npy(path, array: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Save an array as ``.npy`` atomically."""
+    return atomic_write(path, npy_writer(array), overwrite=overwrite)
+
+
+def save_image(path, image: np.ndarray, *, overwrite: bool = False) -> Path:
+    """Save an RGB image (uint8/uint16 HxWx3, or float in [0, 1] -> uint8) or a 2-D map atomically."""
+    return atomic_write(path, image_writer(image, Path(path).suffix), overwrite=overwrite)
 
 
 def save_depth_png16(path, depth_m: np.ndarray, *, overwrite: bool = False) -> Path:
     """Save metric depth as a 16-bit PNG in **millimetres** (0 = invalid, saturates at 65.535 m)."""
-    d = np.asarray(depth_m, dtype=np.float64)
-    mm = np.where(np.isfinite(d) & (d > 0), np.round(d * 1000.0), 0)
-    return save_image(path, np.clip(mm, 0, 65535).astype(np.uint16), overwrite=overwrite)
+    return atomic_write(path, depth_png16_writer(depth_m), overwrite=overwrite)
 
 
 def save_tiff(path, array: np.ndarray, *, overwrite: bool = False) -> Path:
@@ -398,11 +499,7 @@ def save_tiff(path, array: np.ndarray, *, overwrite: bool = False) -> Path:
 
 def save_json(path, obj, *, overwrite: bool = False) -> Path:
     """Save JSON atomically (indented, keys in insertion order)."""
-    def w(tmp):
-        with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-    return atomic_write(path, w, overwrite=overwrite)
+    return atomic_write(path, json_writer(obj), overwrite=overwrite)
 
 
 def save_text(path, text: str, *, overwrite: bool = False) -> Path:

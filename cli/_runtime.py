@@ -1,0 +1,39 @@
+"""Process-wide settings every subcommand gets, applied once in :func:`uwdepth.cli.main.main`.
+
+Both are environment defaults read by native libraries when they start, so they must be set
+before torch (OpenMP) or OpenCV's FFmpeg back end is first used; a value the user has already
+set is kept.
+
+``OMP_WAIT_POLICY=PASSIVE``
+    With the default (active) policy, idle OpenMP threads spin. On a machine whose cores are
+    busy with other work, that made a tiny ``uwdepth train`` run 113 s instead of 8 s, and
+    ``evaluate --methods fused`` 16 s instead of 5 s (issue 14; bench/bench_refine.py); passive
+    threads sleep and cost nothing measurable on an idle machine.
+``OPENCV_FFMPEG_LOGLEVEL=-8``
+    FFmpeg's own log ("moov atom not found", ...) went to stderr before our one-line error for a
+    file that is not a video; the reader's failure is reported by us instead.
+"""
+
+from __future__ import annotations
+
+import os
+
+DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE", "OPENCV_FFMPEG_LOGLEVEL": "-8"}
+
+
+def configure_process(environ=os.environ) -> None:
+    """Set :data:`DEFAULTS` in ``environ`` where the user has not set them."""
+    for key, value in DEFAULTS.items():
+        environ.setdefault(key, value)
+
+
+def set_torch_threads(threads: int) -> int:
+    """``threads > 0``: use that many torch CPU threads; 0: torch's default (one per core).
+
+    Returns the number of threads torch now uses.
+    """
+    import torch
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    return torch.get_num_threads()

@@ -1,0 +1,322 @@
+"""The files ``uwdepth predict`` writes, listed once: this list drives the overwrite check,
+``--skip-existing`` and the writer.
+
+Per image ``<stem>`` (written as a set: all files of an image appear together, or none does):
+
+``<stem>_depth.npy``
+    float32 HxW at the input's resolution. **Relative depth** (larger = farther, in [1e-4, 1],
+    per-image scale) by default; **metric depth in metres** with ``--sparse``.
+``<stem>_depth.png``
+    Colourised, near = yellow, far = dark blue, with a colour bar. Fixed range, never per image:
+    :data:`RELATIVE_RANGE` for relative depth, ``--vmin/--vmax`` metres (default
+    :data:`METRIC_RANGE`) for metric depth.
+``<stem>_depth_mm.png``
+    Metric only: 16-bit PNG, millimetres, 0 = invalid.
+``<stem>.ply``
+    With ``--intrinsics``: a coloured point cloud, X = (u - cx) z / fx, Y = (v - cy) z / fy, Z = z
+    (depth along the optical axis; metres when metric, relative units otherwise).
+``<stem>_depth.json``
+    What the numbers mean: kind, unit, colour range, model, sparse fit.
+
+A video ``<stem>`` gives ``<stem>_depth.mp4`` (colourised frames, the same fixed range in every
+frame, so no flicker), ``<stem>_depth.json`` and, with ``--frames``, ``<stem>_depth/<frame>.npy``.
+An interrupted video is kept as ``<stem>_depth.partial.mp4`` (and ``<stem>_depth.partial/``),
+never under the final name.
+
+To add an output format, add one :class:`OutputSpec` to :data:`IMAGE_OUTPUTS`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from uwprior.errors import InputError
+
+#: colour range of relative-depth PNGs and videos. The shipped model's output spans about this:
+#: its 1st-99th percentiles over the 13 images in data_samples/ are 0.06-0.83 (issue 14: the
+#: earlier fixed [0, 1] left every frame green/teal). Values outside are clipped to the end colours.
+RELATIVE_RANGE = (0.05, 0.85)
+#: default colour range of metric-depth PNGs in metres (covers typical robot ranges in water)
+METRIC_RANGE = (0.0, 10.0)
+
+
+@dataclass(frozen=True)
+class Wanted:
+    """Which optional outputs a run writes for one input."""
+
+    metric: bool = False
+    ply: bool = False
+
+
+@dataclass
+class Rendered:
+    """Everything the writers need for one image; the depth is used as is (already at the
+    input's resolution), never resampled again here."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    kind: str
+    info: dict
+    vmin: float
+    vmax: float
+    intrinsics: tuple | None = None
+    ply_stride: int = 1
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """One file per image: ``<stem><suffix>``, written when ``applies(wanted)``."""
+
+    suffix: str
+    applies: Callable[[Wanted], bool]
+    writer: Callable[[Rendered], Callable[[str], None]]
+
+
+def _colour_png(r: Rendered):
+    from uwprior.io import image_writer
+    from uwprior.viz import depth_png
+
+    label = "depth m" if r.kind == "metric" else "relative\ndepth"
+    return image_writer(depth_png(r.depth, vmin=r.vmin, vmax=r.vmax, label=label), ".png")
+
+
+def _ply(r: Rendered):
+    from uwdepth.refine.infer import ply_writer, point_cloud
+
+    return ply_writer(*point_cloud(r.depth, r.rgb, r.intrinsics, stride=r.ply_stride))
+
+
+def depth_meta(kind: str, vmin: float, vmax: float, info: dict) -> dict:
+    """The ``_depth.json`` record: what the numbers in the other files mean."""
+    metric = kind == "metric"
+    return {"kind": kind,
+            "unit": "m" if metric else "relative (larger = farther, [1e-4, 1], per-image scale)",
+            "npy": "float32 HxW depth along the optical axis (not disparity)",
+            "png_range": [vmin, vmax], **info}
+
+
+def _json(r: Rendered):
+    from uwprior.io import json_writer
+
+    return json_writer(depth_meta(r.kind, r.vmin, r.vmax, r.info))
+
+
+def _npy(r: Rendered):
+    from uwprior.io import npy_writer
+
+    return npy_writer(r.depth.astype(np.float32))
+
+
+def _mm_png(r: Rendered):
+    from uwprior.io import depth_png16_writer
+
+    return depth_png16_writer(r.depth)
+
+
+IMAGE_OUTPUTS: tuple[OutputSpec, ...] = (
+    OutputSpec("_depth.npy", lambda w: True, _npy),
+    OutputSpec("_depth.png", lambda w: True, _colour_png),
+    OutputSpec("_depth_mm.png", lambda w: w.metric, _mm_png),
+    OutputSpec(".ply", lambda w: w.ply, _ply),
+    OutputSpec("_depth.json", lambda w: True, _json),
+)
+
+
+def colour_range(kind: str, vmin: float | None, vmax: float | None) -> tuple[float, float]:
+    """The fixed colour range of a run: ``--vmin/--vmax`` where given, else the kind's default."""
+    lo, hi = METRIC_RANGE if kind == "metric" else RELATIVE_RANGE
+    return (lo if vmin is None else float(vmin)), (hi if vmax is None else float(vmax))
+
+
+def image_paths(out: Path, stem: str, wanted: Wanted) -> list[Path]:
+    """The files written for one image (for the overwrite check before any work)."""
+    return [out / f"{stem}{s.suffix}" for s in IMAGE_OUTPUTS if s.applies(wanted)]
+
+
+def write_image(out: Path, stem: str, rendered: Rendered, *, overwrite: bool = False) -> list[Path]:
+    """Write every output of one image as a set (see the module docstring); returns the paths."""
+    from uwprior.io import atomic_write_set
+
+    wanted = Wanted(metric=rendered.kind == "metric", ply=rendered.intrinsics is not None)
+    items = [(out / f"{stem}{s.suffix}", s.writer(rendered)) for s in IMAGE_OUTPUTS if s.applies(wanted)]
+    return atomic_write_set(items, overwrite=overwrite)
+
+
+# ------------------------------------------------------------------ overwrite / skip planning
+def check_out_folder(out: Path) -> None:
+    """``--out`` must be a folder (or not exist yet)."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder (--out names the output folder)")
+
+
+@dataclass
+class Plan:
+    """Which inputs to process: ``todo`` maps each input to the overwrite flag its set is written
+    with; ``skipped`` have every output already; ``redone`` had only part of their outputs (an
+    interrupted run) and are written again."""
+
+    todo: dict
+    skipped: list
+    redone: list
+
+
+def plan_outputs(outputs: dict, *, overwrite: bool, skip_existing: bool) -> Plan:
+    """Decide, before any work, what to do with outputs that exist already.
+
+    ``outputs`` maps an input to the list of paths it writes. Without ``overwrite`` or
+    ``skip_existing`` any existing output is refused. With ``skip_existing`` an input whose
+    outputs all exist is skipped, and one with only some of them (left by a run interrupted
+    before this set writer existed, or by a crash) is redone, replacing those files.
+    """
+    if overwrite and skip_existing:
+        raise InputError("--overwrite and --skip-existing exclude each other")
+    todo, skipped, redone = {}, [], []
+    for key, paths in outputs.items():
+        exist = [p for p in paths if Path(p).exists()]
+        if not exist or overwrite:
+            todo[key] = overwrite
+        elif skip_existing and len(exist) == len(paths):
+            skipped.append(key)
+        elif skip_existing:
+            todo[key] = True
+            redone.append(key)
+        else:
+            raise InputError(f"{exist[0]}: exists (pass --overwrite to replace it, or --skip-existing "
+                             "to keep finished outputs and do the rest)")
+    return Plan(todo, skipped, redone)
+
+
+def _remove_if_empty(folders: list[Path]) -> None:
+    for d in folders:
+        try:
+            d.rmdir()  # only succeeds when empty
+        except OSError:
+            break
+
+
+def make_folder(out: Path) -> list[Path]:
+    """Create ``out`` (and parents); returns the folders created, innermost first, so that a
+    failed run can remove them again (:func:`_remove_if_empty`)."""
+    made = []
+    p = out
+    while not p.exists():
+        made.append(p)
+        p = p.parent
+    out.mkdir(parents=True, exist_ok=True)
+    return made
+
+
+# ------------------------------------------------------------------------------------ video
+def video_paths(out: Path, stem: str, *, frames_npy: bool) -> list[Path]:
+    """The outputs of one video (the frame folder only with ``--frames``)."""
+    return ([out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"]
+            + ([out / f"{stem}_depth"] if frames_npy else []))
+
+
+def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
+                vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
+                progress: bool = True) -> dict:
+    """Depth video of a video file.
+
+    Frames go to a temporary file. At the end of the input (also an early end: a truncated or
+    partly undecodable file) it is renamed to ``<stem>_depth.mp4`` together with
+    ``<stem>_depth.json``. On Ctrl-C or an error the frames written so far are kept as
+    ``<stem>_depth.partial.mp4`` (a line on stderr says so), never under the final name, so a
+    rerun is not blocked by a truncated file.
+    """
+    import cv2
+    from tqdm import tqdm
+
+    from uwprior.io import as_float_rgb, atomic_write_set, json_writer, npy_writer
+    from uwprior.viz import depth_png
+
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise InputError(f"{path}: cannot open video (corrupt, not a video, or unsupported codec)")
+    ok, frame = cap.read()
+    if not ok or frame is None:
+        cap.release()
+        raise InputError(f"{path}: video has no readable frames")
+    expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or 10.0
+    stem = path.stem
+    final, meta_path = out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"
+    frame_dir = out / f"{stem}_depth"
+    made = make_folder(out)
+    tmp = out / f".{stem}_depth.tmp.mp4"
+    tmp_frames = out / f".{stem}_depth.tmp"
+    lo, hi = colour_range("relative", vmin, vmax)
+    writer = None
+    n = 0
+    error = None
+    bar = tqdm(total=expected or None, desc=path.name, unit="frame", disable=not progress)
+    try:
+        while ok:
+            rgb = as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
+            pred = predictor(rgb)
+            vis = depth_png(pred.depth, vmin=lo, vmax=hi)
+            if writer is None:
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                         (vis.shape[1], vis.shape[0]))
+                if not writer.isOpened():
+                    raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
+            writer.write(np.ascontiguousarray(vis[..., ::-1]))
+            if frames_npy:
+                tmp_frames.mkdir(exist_ok=True)
+                npy_writer(pred.depth)(str(tmp_frames / f"{n:06d}.npy"))
+            n += 1
+            bar.update(1)
+            try:
+                ok, frame = cap.read()
+            except cv2.error as exc:  # a decode failure mid-stream ends the video here
+                ok, error = False, str(exc)
+        bar.close()
+        writer.release()
+        early = (expected > 0 and n < expected) or error is not None
+        meta = depth_meta("relative", lo, hi, {**pred.info, "frames": n,
+                                               "expected_frames": expected, "fps": fps,
+                                               "ended_early": early})
+        items = [(final, lambda t: os.replace(tmp, t)), (meta_path, json_writer(meta))]
+        atomic_write_set(items, overwrite=overwrite)
+        if frames_npy:
+            _replace_dir(tmp_frames, frame_dir)
+    except BaseException as exc:
+        bar.close()
+        cap.release()
+        if writer is not None:
+            writer.release()
+        _keep_partial(tmp, tmp_frames, out / f"{stem}_depth.partial", n, expected, final, exc)
+        _remove_if_empty(made)
+        raise
+    cap.release()
+    return {"frames": n, "expected": expected, "ended_early": early, "video": str(final),
+            "error": error}
+
+
+def _replace_dir(src: Path, dst: Path) -> None:
+    if dst.exists():
+        shutil.rmtree(dst)
+    os.replace(src, dst)
+
+
+def _keep_partial(tmp: Path, tmp_frames: Path, partial: Path, n: int, expected: int, final: Path,
+                  exc: BaseException) -> None:
+    why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "stopped by an error"
+    video = partial.with_name(partial.name + ".mp4")
+    if tmp.exists() and n > 0:
+        os.replace(tmp, video)
+        if tmp_frames.exists():
+            _replace_dir(tmp_frames, partial)
+        print(f"uwdepth predict: {why} after {n} of {expected or '?'} frames; they are kept as "
+              f"{video} (partial); {final.name} was not written", file=sys.stderr)
+    else:
+        tmp.unlink(missing_ok=True)
+        if tmp_frames.exists():
+            shutil.rmtree(tmp_frames)
