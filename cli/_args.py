@@ -53,3 +53,11 @@ def nonneg_float(text: str) -> float:
 def finite_float(text: str) -> float:
     """Any finite number."""
     return _number(float, text)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are the CLI's one line on stderr (exit 2), without the
+    usage block argparse prints first (``--help`` still shows it)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")

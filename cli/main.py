@@ -37,7 +37,9 @@ def _load(name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from ._args import Parser
+
+    parser = Parser(
         prog="uwdepth",
         description="Monocular depth in water: physics priors, synthetic water, learned refinement.",
     )
@@ -60,7 +62,10 @@ def main(argv: list[str] | None = None) -> int:
 
     configure_process()  # before torch or OpenCV's FFmpeg start (see cli/_runtime.py)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a refused option (one line, exit 2)
+        return int(exc.code or 0)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2

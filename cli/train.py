@@ -11,6 +11,10 @@ Validation folders are only scored, never trained on.
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from ._args import nonneg_float, nonneg_int, positive_float, positive_int
+
 HELP = "train the fusion network on dataset folders (resumable, DDP under torchrun)"
 
 
@@ -25,35 +29,85 @@ def add_arguments(p) -> None:
     p.add_argument("--fusion-16", action="store_true", help="also fuse at 1/16 resolution")
     p.add_argument("--input-size", default=None, metavar="HxW",
                    help="network input (and training crop) size (default 240x320)")
-    p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-4, the paper's)")
-    p.add_argument("--weight-decay", type=float, default=None, help="AdamW weight decay (default 5e-3)")
-    p.add_argument("--warmup", type=int, default=100, help="linear warm-up steps before the cosine decay")
-    p.add_argument("--steps-per-epoch", type=int, default=0, help="cap steps per epoch (0 = one pass)")
+    p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
+    p.add_argument("--batch", type=positive_int, default=8, help="images per step and process (default 8)")
+    p.add_argument("--lr", type=positive_float, default=None, help="peak learning rate (default 1e-4, the paper's)")
+    p.add_argument("--weight-decay", type=nonneg_float, default=None, help="AdamW weight decay (default 5e-3)")
+    p.add_argument("--warmup", type=nonneg_int, default=100,
+                   help="linear warm-up steps before the cosine decay (default 100)")
+    p.add_argument("--steps-per-epoch", type=nonneg_int, default=0,
+                   help="cap steps per epoch (default 0: one pass over the data)")
     p.add_argument("--loss-weight", action="append", default=[], metavar="NAME=W",
                    help="override a loss weight of Eq. 11 (l2, silog, attenuation, edge)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=0, help="data-loader worker processes")
-    p.add_argument("--threads", type=int, default=0, help="torch threads per process (0 = default)")
-    p.add_argument("--val-max", type=int, default=50, help="score at most this many validation images")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the initialisation, sample order and augmentation (default 0)")
+    p.add_argument("--workers", type=nonneg_int, default=0,
+                   help="data-loader worker processes (default 0: load in the training process)")
+    p.add_argument("--threads", type=nonneg_int, default=0,
+                   help="torch CPU threads per process (default 0: torch's default, one per core; "
+                        "on a machine shared with other work, 1-2 is often faster)")
+    p.add_argument("--val-max", type=positive_int, default=50,
+                   help="score at most this many validation images (default 50)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="auto (default): cuda when available, else cpu")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     p.add_argument("--overwrite", action="store_true", help="start over in a non-empty --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--stop-after", type=int, default=0, metavar="N",
+    p.add_argument("--stop-after", type=nonneg_int, default=0, metavar="N",
                    help="run at most N epochs now, then stop as if killed (continue with --resume)")
     p.add_argument("--save-rank-weights", action="store_true",
                    help="each process also saves its final weights as RUN/rank<r>.pt (DDP checks)")
 
 
+#: what a run writes before its first checkpoint; a folder holding only these is not a run yet
+PRE_CHECKPOINT_FILES = ("options.json", "log.jsonl")
+
+
+def check_inputs(opts) -> None:
+    """Everything that can be checked before the first step, so that no epoch is lost to a bad
+    ``--val`` image found only when it is scored, or to a device that is not there."""
+    import torch
+
+    from uwprior.errors import InputError
+    from uwprior.io import open_dataset
+
+    if opts.device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: this torch build or machine has no CUDA device "
+                         f"(torch {torch.__version__}); use --device cpu")
+    for root in opts.data:
+        open_dataset(root, require_depth=True)
+    if opts.val is not None:
+        ds = open_dataset(opts.val, require_depth=True)
+        for stem in ds.stems[:opts.val_max]:  # the images validation will score
+            ds.load(stem)
+
+
+def clear_unstarted_run(out: Path) -> bool:
+    """Remove what a run that never saved a checkpoint left (``options.json``, ``log.jsonl``), so
+    that the folder does not count as an existing run. Returns whether anything was removed."""
+    if not out.is_dir():
+        return False
+    names = {p.name for p in out.iterdir()}
+    if not names or not names <= set(PRE_CHECKPOINT_FILES):
+        return False
+    for n in names:
+        (out / n).unlink()
+    return True
+
+
 def run(args) -> int:
+    import os
+    import sys
+
     from uwprior.errors import InputError
     from uwdepth.refine.train import DEFAULT_LR, DEFAULT_WEIGHT_DECAY, TrainOptions, train
 
     data = [d.strip() for item in args.data for d in item.split(",") if d.strip()]
     if not data:
         raise InputError("--data: no folder given")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder (--out names the run folder)")
     model = {}
     if args.prior_maps:
         model["prior_maps"] = tuple(m.strip() for m in args.prior_maps.split(",") if m.strip())
@@ -92,5 +146,10 @@ def run(args) -> int:
 
     if args.variant not in VARIANTS:
         raise InputError(f"--variant: unknown {args.variant!r}; choose from {', '.join(VARIANTS)}")
+    check_inputs(opts)
+    rank0 = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 touches the folder
+    if rank0 and not args.resume and not args.overwrite and clear_unstarted_run(out):
+        print(f"uwdepth train: {out}: removed options.json/log.jsonl of a run that saved no checkpoint",
+              file=sys.stderr)
     train(opts)
     return 0

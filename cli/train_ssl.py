@@ -8,6 +8,8 @@ scale), ``checkpoint.pt`` (both networks + optimiser, for ``--resume``), ``confi
 
 from __future__ import annotations
 
+from ._args import nonneg_float, nonneg_int, positive_float, positive_int
+
 HELP = "self-supervised depth network from monocular video or frames (Yang et al. 2022)"
 
 
@@ -30,30 +32,30 @@ def add_arguments(p) -> None:
                    help="pinhole intrinsics in pixels at the original frame size (required unless "
                         "dataset.json provides them)")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder")
-    p.add_argument("--stride", type=int, default=1, help="keep every N-th frame (default 1)")
-    p.add_argument("--max-frames", type=int, default=None, help="at most this many frames per sequence (after --stride)")
+    p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames per sequence (after --stride)")
     p.add_argument("--size", type=_size, default=(128, 160), help="training size HxW, multiples of 32 (default 128x160)")
-    p.add_argument("--steps", type=int, default=2000, help="optimiser steps (default 2000)")
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
+    p.add_argument("--steps", type=positive_int, default=2000, help="optimiser steps (default 2000)")
+    p.add_argument("--batch-size", type=positive_int, default=4, help="frame triplets per step (default 4)")
+    p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
     p.add_argument("--lr-schedule", choices=("constant", "step", "cosine"), default="step",
                    help="step: x0.1 for the last quarter of --steps (Monodepth2, default); cosine: to lr/100")
     p.add_argument("--no-augment", action="store_true",
                    help="no random flips and brightness/contrast/saturation jitter (default: on)")
-    p.add_argument("--lambda-s", type=float, default=1e-3,
+    p.add_argument("--lambda-s", type=nonneg_float, default=1e-3,
                    help="edge-aware smoothness weight (default Monodepth2's 1e-3, what bench/ssl_ablation.py "
                         "measured; the paper gives 1e-4)")
-    p.add_argument("--lambda-c", type=float, default=0.05,
+    p.add_argument("--lambda-c", type=nonneg_float, default=0.05,
                    help="depth/optical-flow consistency weight (default 0.05, what bench/ssl_ablation.py "
                         "measured best; the paper gives 8e-3)")
-    p.add_argument("--precise-bn", type=int, default=256, metavar="N",
+    p.add_argument("--precise-bn", type=nonneg_int, default=256, metavar="N",
                    help="recompute the saved DepthNet's BatchNorm statistics over N training frames (0: off)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of initialisation, sampling and augmentation (default 0)")
     p.add_argument("--encoder", choices=("mnv4", "resnet18"), default="mnv4",
                    help="mnv4: refine.blocks MobileNetV4-style (CPU); resnet18: the paper's backbone shape")
     p.add_argument("--scales", type=int, choices=(1, 2, 3, 4), default=4,
                    help="disparity scales in the loss (Monodepth2 / paper: 4; 1 is ~2x faster on a CPU)")
-    p.add_argument("--init-depth", type=float, default=None,
+    p.add_argument("--init-depth", type=positive_float, default=None,
                    help="initial depth the untrained DepthNet predicts (default: sigmoid 0.5, Monodepth2)")
     p.add_argument("--init-encoder", metavar="WEIGHTS", default=None,
                    help="start DepthNet's encoder from a supervised refine model: shipped:rgb, shipped:fused "
@@ -63,10 +65,10 @@ def add_arguments(p) -> None:
     p.add_argument("--no-consistency", action="store_true", help="drop the depth/flow consistency term and mask M")
     p.add_argument("--no-gradient", action="store_true", help="drop the Sobel gradient term")
     p.add_argument("--flow", choices=("dis", "farneback"), default="dis", help="OpenCV optical flow (default dis)")
-    p.add_argument("--save-every", type=int, default=200, help="checkpoint every N steps")
-    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+    p.add_argument("--save-every", type=positive_int, default=200, help="checkpoint every N steps (default 200)")
+    p.add_argument("--time-limit", type=positive_float, default=None, metavar="MIN",
                    help="stop (after saving) once this many minutes have passed")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt")
     p.add_argument("--overwrite", action="store_true", help="start afresh in an existing RUN folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -84,12 +86,6 @@ def run(args) -> int:
         raise InputError(f"{out}: exists and is not a folder")
     if not args.resume and not args.overwrite and any((out / n).exists() for n in ("checkpoint.pt", "model.pt")):
         raise InputError(f"{out}: holds a run already (pass --resume to continue or --overwrite to restart)")
-    if args.stride < 1:
-        raise InputError(f"--stride must be >= 1, got {args.stride}")
-    if args.precise_bn < 0 or args.lambda_c < 0:
-        raise InputError("--precise-bn and --lambda-c must be >= 0")
-    if args.threads < 1:
-        raise InputError(f"--threads must be >= 1, got {args.threads}")
 
     import torch
     from tqdm import tqdm
