@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._args import positive_float
+
 HELP = "one inspection figure: image, every prior, AIS channels, background-light pixels, beta check"
 
 
@@ -16,12 +18,32 @@ def add_arguments(p) -> None:
     p.add_argument("image", help="an RGB image")
     p.add_argument("--out", required=True, help="output figure (.png)")
     p.add_argument("--depth", help="optional ground-truth depth map (metres; used for the beta check and shown)")
-    p.add_argument("--depth-scale", type=float, default=None,
-                   help="divide integer depth by this to get metres (e.g. 1000 for mm)")
+    p.add_argument("--depth-scale", type=positive_float, default=None,
+                   help="divide integer depth by this to get metres (e.g. 1000 for mm; default: the "
+                        "dataset.json depth_scale of the folder the depth file is in)")
     p.add_argument("--methods", default="all", help="comma-separated priors, or 'all' (default)")
     p.add_argument("--patch", type=int, default=15, help="patch size (default 15)")
-    p.add_argument("--gray", choices=("error", "replicate"), default="error")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--gray", choices=("error", "replicate"), default="error",
+                   help="gray input: refuse (default) or copy into R, G, B")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing figure")
+
+
+#: longest side the figure's panels are computed at (a panel is about 380 px wide at 90 dpi)
+PANEL_MAX_SIDE = 640
+
+
+def at_figure_size(rgb, depth=None):
+    """Downscale an image (area average) and its depth (nearest: invalid zeros stay invalid) to
+    at most :data:`PANEL_MAX_SIDE` pixels on the long side; smaller images are returned as is."""
+    import cv2
+
+    h, w = rgb.shape[:2]
+    f = PANEL_MAX_SIDE / max(h, w)
+    if f >= 1:
+        return rgb, depth
+    size = (max(1, round(w * f)), max(1, round(h * f)))
+    small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    return small, None if depth is None else cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
 
 
 def run(args) -> int:
@@ -35,7 +57,8 @@ def run(args) -> int:
     from uwprior.background import top_fraction
     from uwprior.errors import InputError
     from uwprior.formation import beta_check
-    from uwprior.io import atomic_write, check_writable, read_depth, read_rgb, valid_mask
+    from uwprior.io import (atomic_write, check_min_size, check_writable, dataset_depth_scale,
+                            read_depth, read_rgb, valid_mask)
     from uwprior.priors.ulad import ais
     from uwprior.viz import depth_range
 
@@ -46,14 +69,19 @@ def run(args) -> int:
         raise InputError(f"{out}: the figure is written as PNG; give a .png path")
     check_writable([out], overwrite=args.overwrite)
     rgb = read_rgb(args.image, gray=args.gray)
+    check_min_size(rgb, name=args.image)
     if float(rgb.max() - rgb.min()) < 1e-6:
         raise InputError(f"{args.image}: image is constant (all black or saturated)")
     methods = parse_methods(args.methods)
     gt = valid = None
     if args.depth:
-        gt = read_depth(args.depth, scale=args.depth_scale)
+        scale = args.depth_scale if args.depth_scale is not None else dataset_depth_scale(args.depth)
+        gt = read_depth(args.depth, scale=scale)
         if gt.shape != rgb.shape[:2]:
             raise InputError(f"{args.depth}: depth shape {gt.shape} != image shape {rgb.shape[:2]}")
+    full = rgb.shape[:2]
+    rgb, gt = at_figure_size(rgb, gt)  # a 6000x8000 photo needs no more pixels than its panel
+    if gt is not None:
         valid = valid_mask(gt)
         if not valid.any():
             raise InputError(f"{args.depth}: no valid depth pixels")
@@ -120,7 +148,8 @@ def run(args) -> int:
         fig.colorbar(im, ax=im.axes, fraction=0.04, label="depth (m)")
     for ax in axes:
         ax.axis("off")
-    fig.suptitle(f"{Path(args.image).name}: priors are relative depth (larger = farther); "
+    size = "" if rgb.shape[:2] == full else f" (computed at {w}x{h}, input {full[1]}x{full[0]})"
+    fig.suptitle(f"{Path(args.image).name}{size}: priors are relative depth (larger = farther); "
                  f"B = ({', '.join(f'{float(v):.3f}' for v in bc.background)}) from the far 0.1 %", fontsize=10)
     fig.tight_layout()
     atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=90, format="png"), overwrite=args.overwrite)
