@@ -1,0 +1,56 @@
+"""Issue 14 regressions that need a real process: Ctrl-C (SIGINT) during ``predict VIDEO``, and
+native stderr (FFmpeg's log) around the one-line error for a file that is not a video."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from conftest import SAMPLES
+
+# the child restores Python's SIGINT handler: a shell that runs the tests in the background may
+# have set SIGINT to "ignore", which a child process inherits
+CHILD = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+         "from uwdepth.cli.main import main; sys.exit(main(sys.argv[1:]))")
+
+
+def _cli(*args):
+    # without the defaults an in-process test's main() put into this process's environment
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OPENCV_FFMPEG_LOGLEVEL")}
+    return subprocess.Popen([sys.executable, "-c", CHILD, *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+
+
+def test_sigint_during_predict_video_keeps_a_partial_file(tmp_path):
+    vid = tmp_path / "clip.avi"
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (64, 48))
+    rgb = cv2.resize(cv2.imread(str(SAMPLES / "underwater" / "rgb" / "0000.png")), (64, 48))
+    for i in range(400):
+        vw.write(np.roll(rgb, i, axis=1))
+    vw.release()
+    out = tmp_path / "o"
+    proc = _cli("predict", vid, "--out", out, "--no-progress", "--threads", "1")
+    tmp = out / ".clip_depth.tmp.mp4"
+    t0 = time.time()
+    while not (tmp.exists() and tmp.stat().st_size > 0) and proc.poll() is None and time.time() - t0 < 120:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "(partial)" in err and err.strip().endswith("interrupted")
+    assert not (out / "clip_depth.mp4").exists()
+    assert (out / "clip_depth.partial.mp4").is_file() and not tmp.exists()
+
+
+def test_not_a_video_gives_one_line_without_ffmpeg_noise(tmp_path):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"not a video" * 50)
+    proc = _cli("predict", bad, "--out", tmp_path / "o", "--no-progress")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    assert err.strip().splitlines() == [f"uwdepth predict: error: {bad}: cannot open video "
+                                        "(corrupt, not a video, or unsupported codec)"], err
