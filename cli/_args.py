@@ -18,36 +18,31 @@ def _number(kind, text: str):
     return value
 
 
+def _bounded(kind, text: str, low, *, strict: bool):
+    value = _number(kind, text)
+    if value < low or (strict and value == low):
+        raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low}, got {text}")
+    return value
+
+
 def positive_int(text: str) -> int:
     """An integer >= 1."""
-    value = _number(int, text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+    return _bounded(int, text, 1, strict=False)
 
 
 def nonneg_int(text: str) -> int:
     """An integer >= 0."""
-    value = _number(int, text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+    return _bounded(int, text, 0, strict=False)
 
 
 def positive_float(text: str) -> float:
     """A finite number > 0."""
-    value = _number(float, text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
+    return _bounded(float, text, 0, strict=True)
 
 
 def nonneg_float(text: str) -> float:
     """A finite number >= 0."""
-    value = _number(float, text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
+    return _bounded(float, text, 0, strict=False)
 
 
 def finite_float(text: str) -> float:

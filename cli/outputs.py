@@ -193,6 +193,39 @@ def plan_outputs(outputs: dict, *, overwrite: bool, skip_existing: bool) -> Plan
     return Plan(todo, skipped, redone)
 
 
+class FolderProgress:
+    """A progress bar over a folder's images that is closed before an error is reported (so the
+    error starts its own line) and that, on Ctrl-C, says how far the run got and how to finish it.
+
+    Use as ``with FolderProgress("predict", n, disable=...) as progress: ... progress.update()``.
+    """
+
+    def __init__(self, command: str, total: int, *, disable: bool = False):
+        from tqdm import tqdm
+
+        self.command, self.total, self.done = command, total, 0
+        self.bar = tqdm(total=total, desc=command, unit="image", disable=disable)
+
+    def __enter__(self):
+        return self
+
+    def update(self) -> None:
+        self.done += 1
+        self.bar.update()
+
+    def warn(self, message: str) -> None:
+        """A warning line that does not break the bar."""
+        self.bar.write(f"uwdepth {self.command}: warning: {message}", file=sys.stderr)
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        self.bar.close()
+        if kind is not None and issubclass(kind, KeyboardInterrupt):
+            print(f"uwdepth {self.command}: interrupted after {self.done} of {self.total} image(s); "
+                  "every image is written completely or not at all; rerun with --skip-existing to "
+                  "finish", file=sys.stderr)
+        return False
+
+
 def _remove_if_empty(folders: list[Path]) -> None:
     for d in folders:
         try:

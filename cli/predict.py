@@ -133,33 +133,21 @@ def run(args) -> int:
 
     set_torch_threads(args.threads)
     predictor = Predictor(args.model)
-    from tqdm import tqdm
-
     todo = [f for f in images if f in plan.todo]
-    done = 0
-    bar = tqdm(todo, desc="predict", unit="image", disable=args.no_progress or len(todo) < 2)
-    try:
-        for f in bar:
+    with o.FolderProgress("predict", len(todo), disable=args.no_progress or len(todo) < 2) as progress:
+        for f in todo:
             rgb = read_rgb(f, gray=args.gray)
             check_min_size(rgb, name=str(f))
             if float(rgb.max() - rgb.min()) < 1e-6:
                 raise InputError(f"{f}: image is constant (all black or saturated); no depth to read")
             if csv and f not in sparse:
-                bar.write(f"uwdepth predict: warning: {f}: no sparse CSV; written as relative depth",
-                          file=sys.stderr)
+                progress.warn(f"{f}: no sparse CSV; written as relative depth")
             pred = predictor(rgb, sparse=sparse.get(f))
             lo, hi = o.colour_range(pred.kind, args.vmin, args.vmax)
             o.write_image(out, f.stem, o.Rendered(rgb, pred.depth, pred.kind, pred.info, lo, hi,
                                                   intrinsics=intr, ply_stride=args.ply_stride),
                           overwrite=plan.todo[f])
-            done += 1
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"uwdepth predict: interrupted after {done} of {len(todo)} image(s); every image is "
-              "written completely or not at all; rerun with --skip-existing to finish", file=sys.stderr)
-        raise
-    finally:
-        bar.close()  # so that an error starts on a line of its own, not on the progress bar
+            progress.update()
     for v in [v for v in videos if v in plan.todo]:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
                             overwrite=plan.todo[v], progress=not args.no_progress)

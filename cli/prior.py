@@ -95,12 +95,10 @@ def _pairs(paths: list) -> list:
 def run(args) -> int:
     import sys
 
-    from tqdm import tqdm
-
     from uwprior.errors import InputError
     from uwprior.io import list_images
 
-    from .outputs import check_out_folder, plan_outputs
+    from .outputs import FolderProgress, check_out_folder, plan_outputs
 
     methods = parse_methods(args.method)
     images = list_images(args.inputs)
@@ -116,12 +114,11 @@ def run(args) -> int:
         print(f"uwdepth prior: warning: {im}: only part of its outputs exist; writing them again",
               file=sys.stderr)
     work = [(str(p), str(out), methods, args.patch, args.gray, plan.todo[p]) for p in images if p in plan.todo]
-    bar = tqdm(total=len(work), desc="prior", unit="img", disable=len(work) < 2)
-    try:
+    with FolderProgress("prior", len(work), disable=len(work) < 2) as progress:
         if args.workers <= 1 or len(work) < 2:
             for w in work:
                 process_image(*w)
-                bar.update()
+                progress.update()
         else:
             n = min(args.workers, len(work), os.cpu_count() or 1)
             with ProcessPoolExecutor(max_workers=n) as pool:
@@ -129,18 +126,11 @@ def run(args) -> int:
                 try:
                     for f in as_completed(futures):
                         f.result()
-                        bar.update()
+                        progress.update()
                 except BaseException:
                     for f in futures:
                         f.cancel()
                     raise
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"uwdepth prior: interrupted after {bar.n} of {len(work)} image(s); every image is written "
-              "completely or not at all; rerun with --skip-existing to finish", file=sys.stderr)
-        raise
-    finally:
-        bar.close()  # so that an error starts on a line of its own, not on the progress bar
     skipped = f"; {len(plan.skipped)} image(s) skipped (outputs exist)" if plan.skipped else ""
     print(f"wrote {len(methods) * len(work) * 2} files for {len(work)} image(s) x {len(methods)} "
           f"method(s) to {out}{skipped}")

@@ -80,14 +80,19 @@ def _try(fn, check):
     check(result)
 
 
-@FUZZ
-@given(data=st.binary(max_size=2048), ext=st.sampled_from(IMAGE_EXTS + (".npy",)))
-def test_random_bytes(data, ext):
+def _read_both(data: bytes, ext: str) -> None:
+    """Write ``data`` as ``x<ext>`` and read it both as an image and as a depth map."""
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / f"x{ext}"
         p.write_bytes(data)
         _try(lambda: read_rgb(p, gray="replicate"), _valid_rgb)
         _try(lambda: read_depth(p, scale=1000), _valid_depth)
+
+
+@FUZZ
+@given(data=st.binary(max_size=2048), ext=st.sampled_from(IMAGE_EXTS + (".npy",)))
+def test_random_bytes(data, ext):
+    _read_both(data, ext)
 
 
 @FUZZ
@@ -100,12 +105,7 @@ def test_truncated_and_corrupted_files(seed, ext, cut, flips, depth16):
     data = bytearray(_encoded(arr, ext))
     for i in rng.integers(0, len(data), flips):
         data[i] ^= 0xFF
-    data = bytes(data[: max(1, int(len(data) * cut))])
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / f"x{ext}"
-        p.write_bytes(data)
-        _try(lambda: read_rgb(p, gray="replicate"), _valid_rgb)
-        _try(lambda: read_depth(p, scale=1000), _valid_depth)
+    _read_both(bytes(data[: max(1, int(len(data) * cut))]), ext)
 
 
 @FUZZ
