@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ._args import positive_int
+
 HELP = "time the physics priors (ms per frame, one thread) beside their NumPy/SciPy references"
 
 #: the priors benchmarked by default, in table order
@@ -28,9 +30,9 @@ _SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "underwater" / 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", default="480x640", metavar="HxW",
                    help="frame size the image is resized to (default 480x640)")
-    p.add_argument("--repeat", type=int, default=7, metavar="N",
+    p.add_argument("--repeat", type=positive_int, default=7, metavar="N",
                    help="timed runs per method after one warm-up; the median is shown (default 7)")
-    p.add_argument("--threads", type=int, default=1, metavar="N",
+    p.add_argument("--threads", type=positive_int, default=1, metavar="N",
                    help="Numba and OpenCV threads (default 1)")
     p.add_argument("--methods", default="all",
                    help=f"comma-separated methods (default all: {','.join(DEFAULT_METHODS)})")
@@ -222,10 +224,6 @@ def run(args) -> int:
     import numpy as np
 
     size = parse_size(args.size)
-    if args.repeat < 1 or args.threads < 1:
-        from uwprior.errors import InputError
-
-        raise InputError("--repeat and --threads must be >= 1")
     methods = _methods(args.methods)
     if args.json:
         from uwprior.io import check_writable

@@ -12,16 +12,17 @@ depth (the idea behind ULAD-Depth's Fig. 2).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from ._args import positive_float, positive_int
 
 HELP = "render synthetic underwater data (procedural seabed, sequences, RGB-D) or a teaching figure"
 
 
 def add_arguments(p) -> None:
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--procedural", type=int, metavar="N", help="N independent procedural seabed views")
-    src.add_argument("--sequence", type=int, metavar="N", help="one camera sequence of N frames (with poses.txt)")
+    src.add_argument("--procedural", type=positive_int, metavar="N", help="N independent procedural seabed views")
+    src.add_argument("--sequence", type=positive_int, metavar="N", help="one camera sequence of N frames (with poses.txt)")
     src.add_argument("--rgbd", metavar="DIR", help="in-air RGB-D dataset folder to render in water")
     src.add_argument("--teach", metavar="IMAGE", help="in-air image for the teaching figure (needs --depth)")
     p.add_argument("--out", required=True, help="output dataset folder (or FILE.png with --teach)")
@@ -30,7 +31,7 @@ def add_arguments(p) -> None:
                         "with --teach a comma-separated list")
     p.add_argument("--beta", metavar="R,G,B", help="custom attenuation (1/m); needs --binf, replaces --water")
     p.add_argument("--binf", metavar="R,G,B", help="custom background light B_inf in [0, 1]")
-    p.add_argument("--n", type=int, default=None, help="--rgbd: number of frames (default: every frame once)")
+    p.add_argument("--n", type=positive_int, default=None, help="--rgbd: number of frames (default: every frame once)")
     p.add_argument("--seed", type=int, default=0, help="random seed; everything is reproducible (default 0)")
     p.add_argument("--size", default="240x320", help="HxW of the frames (default 240x320; --rgbd: 'native' keeps it)")
     p.add_argument("--effects", default="random", choices=("random", "none", "default"),
@@ -41,18 +42,18 @@ def add_arguments(p) -> None:
     p.add_argument("--kind", default=None, help="procedural scene kind: rocks, boulders, canyon, wall, reef, "
                                                 "pilings, wreck, flat (default random)")
     p.add_argument("--mode", choices=("forward", "down"), default=None, help="camera looks forward or down")
-    p.add_argument("--sequences", type=int, default=1,
+    p.add_argument("--sequences", type=positive_int, default=1,
                    help="--sequence: write this many sequences as seq_0000/, seq_0001/, ... (default 1)")
     p.add_argument("--fish", action="store_true", help="--sequence: add a moving fish and moving/ masks")
-    p.add_argument("--speed", type=float, default=0.15, help="--sequence: metres between frames (default 0.15)")
-    p.add_argument("--views-per-scene", type=int, default=1,
+    p.add_argument("--speed", type=positive_float, default=0.15, help="--sequence: metres between frames (default 0.15)")
+    p.add_argument("--views-per-scene", type=positive_int, default=1,
                    help="--procedural: views rendered from each scene (faster, less varied; default 1)")
     p.add_argument("--crops", metavar="DIR", help="folder of in-air images whose crops texture the seabed")
     p.add_argument("--encoding", choices=("linear", "srgb"), default="linear",
                    help="8-bit RGB encoding: linear light (default, matches the model) or sRGB")
     p.add_argument("--no-transmission", action="store_true", help="do not write transmission/")
     p.add_argument("--depth", metavar="DEPTH", help="--teach: depth map of IMAGE (metres or integer + --depth-scale)")
-    p.add_argument("--depth-scale", type=float, default=None,
+    p.add_argument("--depth-scale", type=positive_float, default=None,
                    help="--teach: integer depth / scale = metres (default: from the folder's dataset.json)")
     p.add_argument("--distances", default="1,3,6,12", help="--teach: median scene distances in metres")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
@@ -100,15 +101,9 @@ def _water(args):
 
 
 def _teach_depth_scale(args):
-    if args.depth_scale is not None:
-        return args.depth_scale
-    meta = Path(args.depth).resolve().parent.parent / "dataset.json"
-    if meta.is_file():
-        try:
-            return json.loads(meta.read_text()).get("depth_scale")
-        except json.JSONDecodeError:
-            return None
-    return None
+    from uwprior.io import dataset_depth_scale
+
+    return args.depth_scale if args.depth_scale is not None else dataset_depth_scale(args.depth)
 
 
 def _run_teach(args) -> int:
@@ -158,8 +153,6 @@ def run(args) -> int:
 
         if args.kind not in SCENE_KINDS:
             raise InputError(f"--kind must be one of {', '.join(SCENE_KINDS)}, got {args.kind!r}")
-    if args.speed <= 0:
-        raise InputError(f"--speed must be > 0, got {args.speed}")
     common = dict(water=water, effects=effects, seed=args.seed, encoding=args.encoding,
                   transmission=not args.no_transmission, crops_dir=args.crops, scene_kind=args.kind,
                   mode=args.mode, overwrite=args.overwrite, progress=True)

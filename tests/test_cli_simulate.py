@@ -39,7 +39,7 @@ def test_teach(tmp_path):
 @pytest.mark.parametrize("args, msg", [
     (["--procedural", "2", "--water", "IV"], "unknown water type"),
     (["--procedural", "2", "--size", "big"], "--size"),
-    (["--procedural", "0"], "at least 1"),
+    (["--procedural", "0"], "--procedural: must be >= 1"),
     (["--procedural", "1", "--beta", "0.1,0.2,0.3"], "--beta and --binf"),
     (["--procedural", "1", "--kind", "volcano"], "--kind"),
     (["--procedural", "1", "--model", "revised"], "--model"),
