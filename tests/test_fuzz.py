@@ -108,6 +108,7 @@ def test_truncated_and_corrupted_files(seed, ext, cut, flips, depth16):
     _read_both(bytes(data[: max(1, int(len(data) * cut))]), ext)
 
 
+@pytest.mark.filterwarnings("ignore:.*zero-size array:UserWarning")  # tifffile, writing the input
 @FUZZ
 @given(arr=ARRAYS, fmt=st.sampled_from([".npy", ".tif"]), scale=st.sampled_from([None, 1000, 0, -1]))
 def test_odd_dtypes_and_shapes_in_files(arr, fmt, scale):
