@@ -1,0 +1,58 @@
+"""Argument types shared by the subcommands: a bad value is refused by argparse (exit 2, one
+``error:`` line naming the option) before any work starts."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def _number(kind, text: str):
+    try:
+        value = kind(text)
+    except (TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                         f"got {text!r}") from None
+    if kind is float and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _bounded(kind, text: str, low, *, strict: bool):
+    value = _number(kind, text)
+    if value < low or (strict and value == low):
+        raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low}, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    return _bounded(int, text, 1, strict=False)
+
+
+def nonneg_int(text: str) -> int:
+    """An integer >= 0."""
+    return _bounded(int, text, 0, strict=False)
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    return _bounded(float, text, 0, strict=True)
+
+
+def nonneg_float(text: str) -> float:
+    """A finite number >= 0."""
+    return _bounded(float, text, 0, strict=False)
+
+
+def finite_float(text: str) -> float:
+    """Any finite number."""
+    return _number(float, text)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are the CLI's one line on stderr (exit 2), without the
+    usage block argparse prints first (``--help`` still shows it)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
