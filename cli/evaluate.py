@@ -32,8 +32,10 @@ def add_arguments(p) -> None:
     p.add_argument("--data", action="append", required=True, metavar="DIR",
                    help="dataset folder (rgb/, depth/, optional sparse/, dataset.json); repeat for several")
     p.add_argument("--methods", default="all",
-                   help="comma-separated priors, baselines (row, constant) and network methods, or 'all' "
-                        "(every available prior + baselines; default)")
+                   help="comma-separated priors, baselines (row, constant), network methods and sparse "
+                        "completion methods (sparse-spline, sparse-learned, sparse-local, sparse-affine, "
+                        "sparse-interp: metric depth from sparse/<stem>.csv; 'sparse' = all of them), "
+                        "or 'all' (every available prior + baselines; default)")
     p.add_argument("--align", choices=ALIGNMENTS, default="lstsq",
                    help="alignment of relative predictions to metres (default lstsq: scale + shift in depth)")
     p.add_argument("--align-metric", choices=ALIGNMENTS + ("same",), default="none",
@@ -50,6 +52,11 @@ def add_arguments(p) -> None:
                    help="guided-filter smoothing of transmission/depth for the priors that take it "
                         "(default: each prior's own; the reference table in data/README.md is unsmoothed, "
                         "none); --refine is its deprecated old name")
+    p.add_argument("--sparse-robustness", action="store_true",
+                   help="also score the sparse-* completion methods with random subsets of 300 / 100 / "
+                        "30 / 10 points and with 5 %% range noise (robustness.md / .json)")
+    p.add_argument("--sparse-draws", type=int, default=3,
+                   help="random subsets per image and count for --sparse-robustness (default 3)")
     p.add_argument("--figure-rows", type=int, default=6,
                    help="images shown in figure.png, evenly spaced (default 6)")
     p.add_argument("--out", required=True, help="output folder (one subfolder per dataset)")
@@ -76,6 +83,11 @@ def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None =
     if not names:
         raise InputError("no method given (--methods)")
     physics_names = list(uwprior.METHODS) + list(BASELINES)
+    if "sparse" in names:  # every completion method (metric depth from sparse/<stem>.csv)
+        from uwdepth.refine.methods import sparse_methods
+
+        i = names.index("sparse")
+        names = names[:i] + [m for m in sparse_methods() if m not in names] + names[i + 1:]
     if "all" in names:
         i = names.index("all")
         rest = names[:i] + names[i + 1:]
@@ -93,7 +105,8 @@ def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None =
         raise InputError(f"unknown method {unknown[0]!r}; known: {', '.join(physics_names + sorted(nets))}, "
                          "or 'all'")
     methods = {m: physics[m] if m in physics else nets[m] for m in names}
-    sources = {m: "network" if m in nets and m not in physics else physics[m].source for m in names}
+    sources = {m: getattr(nets[m], "source", "network") if m in nets and m not in physics
+               else physics[m].source for m in names}
     return methods, sources
 
 
@@ -150,9 +163,34 @@ def run(args) -> int:
                         workers=args.workers, progress=True, sources=sources,
                         settings={"patch": args.patch, "smooth": args.smooth}, command=command)
                for ds in datasets]
-    for report, name in zip(reports, names):
+    robust = []
+    if args.sparse_robustness:
+        from uwprior.evaluation import sparse_robustness
+
+        sparse = {m: fn for m, fn in methods.items() if getattr(fn, "uses_sparse", False)}
+        if not sparse:
+            raise InputError("--sparse-robustness needs sparse-* methods in --methods (e.g. --methods sparse)")
+        if args.sparse_draws < 1:
+            raise InputError("--sparse-draws must be >= 1")
+        robust = [sparse_robustness(ds, sparse, draws=args.sparse_draws, max_depth=args.max_depth)
+                  for ds in datasets]
+        check_writable([out / n / f for n in names for f in ("robustness.md", "robustness.json")],
+                       overwrite=args.overwrite)
+    for i, (report, name) in enumerate(zip(reports, names)):
         folder = out / name
         report.write(folder, overwrite=args.overwrite)
         print(f"{name}: {report.n_images} images\n{report.mean_table()}\n"
               f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
+        if robust:
+            import json
+
+            from uwprior.io import atomic_write
+
+            md = (f"# {name}: sparse completion with fewer / noisier points\n\n"
+                  f"{args.sparse_draws} seeded draws per image; metric, no alignment, "
+                  f"max depth {args.max_depth} m\n\n" + robust[i]["markdown"])
+            atomic_write(folder / "robustness.md", lambda t: Path(t).write_text(md), overwrite=args.overwrite)
+            atomic_write(folder / "robustness.json", lambda t: Path(t).write_text(
+                json.dumps(robust[i]["rows"], indent=1)), overwrite=args.overwrite)
+            print(robust[i]["markdown"] + f"wrote {folder / 'robustness.md'}")
     return 0

@@ -44,6 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(command: str) -> None:
+    """Warnings (e.g. sparse points outside the image) as one line each, without source lines."""
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"uwdepth {command}: warning: {message}", file=sys.stderr)
+    warnings.showwarning = show
+
+
 def main(argv: list[str] | None = None) -> int:
     from uwprior.errors import InputError
 
@@ -58,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    _one_line_warnings(args.command)
     try:
         return int(args._run(args) or 0)
     except InputError as exc:

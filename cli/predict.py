@@ -29,6 +29,13 @@ def add_arguments(p) -> None:
     p.add_argument("--sparse", default=None, metavar="CSV|DIR",
                    help="known ranges row,col,depth_m (a CSV for one image, or a folder of "
                         "<stem>.csv): output becomes metric")
+    p.add_argument("--sparse-method", default=None, metavar="M",
+                   help="how --sparse ranges become metric depth: spline (default, the best measured: "
+                        "a robust thin-plate spline of the points in log depth), learned (the "
+                        "shipped completion network refines it), local (spline of the points' ratio "
+                        "to the network's relative depth, weighted by leave-one-out), affine (one "
+                        "scale + shift of the network's relative depth), interp (the points alone, "
+                        "linear over their triangulation)")
     p.add_argument("--sparse-missing", choices=SPARSE_MISSING, default="error",
                    help="--sparse DIR without <stem>.csv for some images: refuse (default), or write "
                         "those as relative depth with a warning per image")
@@ -132,7 +139,14 @@ def run(args) -> int:
     from uwdepth.refine.infer import Predictor
 
     set_torch_threads(args.threads)
-    predictor = Predictor(args.model)
+    from uwdepth.refine.infer import DEFAULT_SPARSE_METHOD, SPARSE_METHODS
+
+    method = args.sparse_method or DEFAULT_SPARSE_METHOD
+    if method not in SPARSE_METHODS:
+        raise InputError(f"--sparse-method {method!r}: choose from {', '.join(SPARSE_METHODS)}")
+    if args.sparse_method and not args.sparse:
+        raise InputError("--sparse-method needs --sparse")
+    predictor = Predictor(args.model, sparse_method=method)
     todo = [f for f in images if f in plan.todo]
     with o.FolderProgress("predict", len(todo), disable=args.no_progress or len(todo) < 2) as progress:
         for f in todo:
@@ -142,7 +156,7 @@ def run(args) -> int:
                 raise InputError(f"{f}: image is constant (all black or saturated); no depth to read")
             if csv and f not in sparse:
                 progress.warn(f"{f}: no sparse CSV; written as relative depth")
-            pred = predictor(rgb, sparse=sparse.get(f))
+            pred = predictor(rgb, sparse=sparse.get(f), name=str(csv.get(f) or f))
             lo, hi = o.colour_range(pred.kind, args.vmin, args.vmax)
             o.write_image(out, f.stem, o.Rendered(rgb, pred.depth, pred.kind, pred.info, lo, hi,
                                                   intrinsics=intr, ply_stride=args.ply_stride),

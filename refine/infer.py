@@ -22,6 +22,13 @@ from uwprior.io import parse_intrinsics  # noqa: F401  (one parser; re-exported 
 #: the prediction type of this module is the project's one depth result (depth, kind, info)
 Prediction = DepthResult
 
+#: How ``--sparse`` ranges become metric depth (:func:`uwprior.completion.complete`; ``learned``:
+#: :mod:`uwdepth.refine.completion`). ``spline``, ``interp`` and ``learned`` do not run the
+#: relative-depth network at all; ``local`` and ``affine`` use its output.
+SPARSE_METHODS = ("spline", "learned", "local", "affine", "interp")
+#: the best measured method (README "Metric depth from sparse ranges", bench/bench_sparse.py)
+DEFAULT_SPARSE_METHOD = "spline"
+
 
 def to_metric(depth: np.ndarray, sparse: np.ndarray, *, shape: tuple | None = None) -> tuple[np.ndarray, dict]:
     """Fix the metric scale of relative depth from sparse ranges.
@@ -89,7 +96,8 @@ class Predictor:
     [0, 1] relative range of the supervised models.
     """
 
-    def __init__(self, path: str | os.PathLike | None = None, *, device: str = "cpu"):
+    def __init__(self, path: str | os.PathLike | None = None, *, device: str = "cpu",
+                 sparse_method: str = DEFAULT_SPARSE_METHOD, completion: str | os.PathLike | None = None):
         from .model import DEFAULT_WEIGHTS, model_from_checkpoint
         from .runs import read_checkpoint
         from .ssl import CHECKPOINT_KIND, depthnet_from_checkpoint
@@ -100,16 +108,53 @@ class Predictor:
         if self.ssl is None:
             self.model, self.preprocess = model_from_checkpoint(ck, path=self.path, device=device)
         self.variant = "ssl-depthnet" if self.ssl is not None else self.model.config.variant
+        if sparse_method not in SPARSE_METHODS:
+            raise InputError(f"unknown sparse method {sparse_method!r}; choose from {', '.join(SPARSE_METHODS)}")
+        self.sparse_method = sparse_method
+        self._completion_path = completion
+        self._completion = None
 
-    def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,
-                 sparse_shape: tuple | None = None) -> Prediction:
+    def relative(self, rgb: np.ndarray) -> np.ndarray:
+        """Relative depth (larger = farther, [0, 1]) of the loaded network at the input's size."""
         if self.ssl is not None:
             depth = self.ssl(rgb).depth
             depth = (depth / max(float(depth.max()), 1e-12)).astype(np.float32)
         else:
             depth = self.model.infer(rgb).depth
+        return depth
+
+    def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,
+                 sparse_shape: tuple | None = None, name: str = "sparse points") -> Prediction:
+        """Relative depth, or metric depth (metres) when ``sparse`` ranges are given.
+
+        ``sparse``: (N, 3) ``row, col, depth_m`` at full-resolution pixel coordinates of ``rgb``
+        (or of ``sparse_shape``, rescaled with pixel-centre alignment); completed by
+        ``self.sparse_method``.
+        """
+        from uwprior.completion import complete
+        from uwprior.io import as_float_rgb
+
+        rgb = as_float_rgb(rgb)
         info = {"model": self.path.name, "variant": self.variant}
         if sparse is None:
-            return Prediction(depth, "relative", info)
-        metric, fit = to_metric(depth, sparse, shape=sparse_shape)
-        return Prediction(metric, "metric", {**info, "sparse_fit": fit})
+            return Prediction(self.relative(rgb), "relative", info)
+        pts = np.array(sparse, dtype=np.float64, copy=True)
+        h, w = rgb.shape[:2]
+        if sparse_shape is not None and tuple(sparse_shape) != (h, w) and pts.ndim == 2 and pts.shape[1:] == (3,):
+            pts[:, 0] = (pts[:, 0] + 0.5) * h / sparse_shape[0] - 0.5
+            pts[:, 1] = (pts[:, 1] + 0.5) * w / sparse_shape[1] - 0.5
+        method = self.sparse_method
+        if method == "learned":
+            from .completion import load_completion
+
+            if self._completion is None:
+                self._completion = load_completion(self._completion_path)
+            out = self._completion.infer(rgb, pts, name=name)
+            name_ = Path(self._completion_path).name if self._completion_path else "sparse.pt"
+            return Prediction(out["depth"], "metric",
+                              {"completion": "learned", "completion_model": name_, **out["info"]})
+        if method in ("spline", "interp"):
+            res = complete(pts, (h, w), method=method, name=name)
+            return Prediction(res.depth, "metric", {"completion": method, **res.info})
+        res = complete(pts, (h, w), relative=self.relative(rgb), method=method, name=name)
+        return Prediction(res.depth, "metric", {**info, "completion": method, **res.info})

@@ -71,6 +71,61 @@ class FusionMethod:
                                                "fusion": self.kind})
 
 
+@lru_cache(maxsize=None)
+def _predictor(sparse_method: str):
+    from .infer import Predictor
+
+    return Predictor(sparse_method=sparse_method)
+
+
+class SparseNetworkMethod:
+    """Sparse-to-metric completion that uses a network (``local``/``affine`` with the shipped
+    ``fused`` relative depth, ``learned`` = the shipped completion network) as an evaluation method:
+    ``fn(rgb, sparse) -> DepthResult`` (metric). Picklable; ``variant`` as
+    :class:`uwprior.evaluation.CompletionMethod`."""
+
+    source = "completion"
+    uses_sparse = True
+
+    def __init__(self, method: str, *, subset: int | None = None, noise: float = 0.0, seed: int = 0):
+        self.method, self.subset, self.noise, self.seed = method, subset, noise, seed
+
+    variant = None  # set below: the same copy-with-changes as CompletionMethod
+
+    def __call__(self, rgb, sparse):
+        from uwprior.evaluation import perturb_points
+
+        pts = perturb_points(sparse, subset=self.subset, noise=self.noise, seed=self.seed)
+        return _predictor(self.method)(rgb, sparse=pts)
+
+
+def _set_variant():
+    from uwprior.evaluation import CompletionMethod
+
+    SparseNetworkMethod.variant = CompletionMethod.variant
+
+
+_set_variant()
+
+
+def sparse_methods() -> dict:
+    """``{"sparse-<m>": fn(rgb, sparse) -> DepthResult}`` (metric depth from the image's sparse
+    ranges) for every completion method of :data:`uwdepth.refine.infer.SPARSE_METHODS`;
+    ``sparse-learned`` only when its checkpoint is shipped."""
+    from uwprior.evaluation import CompletionMethod
+
+    from .completion import WEIGHTS
+    from .infer import SPARSE_METHODS
+
+    out = {}
+    for m in SPARSE_METHODS:
+        if m in ("interp", "spline"):
+            out[f"sparse-{m}"] = CompletionMethod(m)
+        elif m != "learned" or WEIGHTS.is_file():
+            out[f"sparse-{m}"] = SparseNetworkMethod(m)
+    return out
+
+
 def evaluation_methods() -> dict:
     """``{name: callable(rgb) -> DepthResult}`` (relative depth) for every shipped method."""
     available = [n for n in SHIPPED if (WEIGHTS_DIR / f"{n}.pt").is_file()]
@@ -79,4 +134,4 @@ def evaluation_methods() -> dict:
     if net is not None:
         methods["hard-fusion"] = FusionMethod("hard", net)
         methods["soft-fusion"] = FusionMethod("soft", net)
-    return methods
+    return {**methods, **sparse_methods()}

@@ -12,8 +12,9 @@ Methods
     outside the convex hull (:func:`scipy.interpolate.griddata`). The baseline every table shows.
 ``spline``
     The points alone: a robust smoothing thin-plate spline in log depth. Smooth where the points
-    are sparse, extrapolates by the fitted plane instead of repeating the border point, and drops
-    points whose leave-one-out residual is a gross outlier.
+    are sparse, extrapolates by the fitted plane instead of repeating the border point (held
+    within 1.5x of the measured range), and drops points whose leave-one-out residual is a gross
+    outlier.
 ``affine``
     The relative map with one global scale and shift fitted to the points (trimmed least squares,
     :func:`uwprior.metrics.align_sparse`). Uses nothing local.
@@ -74,6 +75,9 @@ SPLINE_MAX_POINTS = 2000
 OUTLIER_SIGMAS = 5.0
 #: ... but never for a residual below 10 % (log 1.1): range noise of a few percent is not an outlier.
 OUTLIER_FLOOR = float(np.log(1.5))
+#: ``spline`` stays within [min / f, max * f] of the measured ranges (10 random points of the FLSea
+#: dev frames: abs_rel 0.196 unclamped, 0.186 with f = 1.5; no change with 30 or more points).
+EXTRAPOLATION_FACTOR = 1.5
 #: Candidate weights of the relative map in ``local``.
 LOCAL_WEIGHTS = np.linspace(0.0, 1.0, 11)
 #: Exact duplicates are merged; two depths at one pixel that differ by more than this (relative)
@@ -391,7 +395,10 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
         return all_pts[~drop]
     if method == "spline":
         sp, keep = _robust_fit(xy, ld[:, None], smoothing)
-        logd = _grid_eval(sp, shape, scale, step)[..., 0]
+        # outside the points the spline extrapolates its fitted plane; with few points that plane
+        # can run away, so it is held within EXTRAPOLATION_FACTOR of the measured range
+        logd = np.clip(_grid_eval(sp, shape, scale, step)[..., 0], ld.min() - np.log(EXTRAPOLATION_FACTOR),
+                       ld.max() + np.log(EXTRAPOLATION_FACTOR))
         return Completion(np.exp(logd).astype(np.float32), method,
                           {**info, "n_outliers": int((~keep).sum()),
                            "loo_abs_rel": float(np.mean(np.abs(np.expm1(-sp.loo[:, 0]))))},

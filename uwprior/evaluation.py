@@ -6,7 +6,9 @@ validation of ``uwdepth train``.
 >>> print(report.to_markdown())                                       # doctest: +SKIP
 
 A *method* is any callable ``fn(rgb) -> DepthResult`` (or :class:`~uwprior.result.PriorResult`)
-with rgb float32 HxWx3 in [0, 1]; the caller passes them in as ``{name: fn}``. Relative
+with rgb float32 HxWx3 in [0, 1]; the caller passes them in as ``{name: fn}``. A method with the
+attribute ``uses_sparse = True`` is called ``fn(rgb, sparse)`` with the image's ``sparse/<stem>.csv``
+points (``row, col, depth_m``; depth completion, :class:`CompletionMethod`). Relative
 predictions (larger = farther, any scale) are aligned to the ground truth with ``align``, metric
 ones (metres) with ``align_metric`` (:func:`uwprior.metrics.evaluate_depth`). Scores are the
 **mean over images of the per-image metrics** on pixels with valid ground truth (not pooled over
@@ -72,6 +74,56 @@ class BaselineMethod:
         from .baselines import estimate_baseline
 
         return estimate_baseline(rgb, self.name)
+
+
+class CompletionMethod:
+    """Sparse-to-metric completion (:func:`uwprior.completion.complete`, methods that need no
+    network: ``interp``, ``spline``) as an evaluation method: ``fn(rgb, sparse) -> DepthResult``
+    (metric). ``subset``/``noise`` draw a seeded random subset of the points and multiplicative
+    range noise (the robustness protocol); the draw depends on ``seed`` and the points only."""
+
+    source = "completion"
+    uses_sparse = True
+
+    def __init__(self, method: str, *, subset: int | None = None, noise: float = 0.0, seed: int = 0):
+        self.method, self.subset, self.noise, self.seed = method, subset, noise, seed
+
+    def points(self, sparse):
+        return perturb_points(sparse, subset=self.subset, noise=self.noise, seed=self.seed)
+
+    def variant(self, **change):
+        """A copy with other ``subset``/``noise``/``seed`` (the robustness protocol)."""
+        import copy
+
+        new = copy.copy(self)
+        for k, v in change.items():
+            setattr(new, k, v)
+        return new
+
+    def __call__(self, rgb, sparse):
+        from .completion import complete
+        from .result import DepthResult
+
+        res = complete(self.points(sparse), rgb.shape[:2], method=self.method)
+        return DepthResult(res.depth, "metric", {"completion": self.method, **res.info})
+
+
+def perturb_points(sparse, *, subset: int | None = None, noise: float = 0.0, seed: int = 0):
+    """A seeded random subset of ``subset`` points (exact duplicates merged first) with
+    multiplicative range noise ``depth * (1 + noise * N(0, 1))``; the points as given when neither."""
+    import zlib
+
+    pts = np.asarray(sparse, dtype=np.float64)
+    if subset is None and not noise:
+        return pts
+    pts = np.unique(pts, axis=0)
+    rng = np.random.default_rng([seed, zlib.crc32(pts.tobytes())])
+    if subset is not None and subset < len(pts):
+        pts = pts[np.sort(rng.choice(len(pts), subset, replace=False))]
+    if noise:
+        pts = pts.copy()
+        pts[:, 2] *= np.maximum(1.0 + noise * rng.standard_normal(len(pts)), 0.05)
+    return pts
 
 
 def prior_methods(names, **options) -> dict:
@@ -238,7 +290,12 @@ def _score_image(stem: str, keep_figure: bool) -> dict | None:
     panels = {}
     for name, fn in _STATE["methods"].items():
         try:
-            res = as_depth_result(fn(sample.rgb))
+            if getattr(fn, "uses_sparse", False):   # a completion method: image + its sparse ranges
+                if sample.sparse is None:
+                    raise InputError(f"no sparse/{stem}.csv (method {name} completes sparse ranges)")
+                res = as_depth_result(fn(sample.rgb, sample.sparse))
+            else:
+                res = as_depth_result(fn(sample.rgb))
             align = cfg["align"] if res.kind == "relative" else cfg["align_metric"]
             metrics, aligned = evaluate_depth(
                 np.asarray(res.depth, dtype=np.float32), gt, align=align, max_depth=cfg["max_depth"],
@@ -375,3 +432,36 @@ def _run(root: str, methods: dict, config: dict, tasks: list, *, workers: int, p
 
 
 __all__ = ["evaluate", "Report", "PriorMethod", "BaselineMethod", "prior_methods", "REPORT_FILES"]
+
+
+#: The sparse robustness protocol: point counts (random subsets) and the range noise of the last row.
+ROBUSTNESS_COUNTS = (300, 100, 30, 10)
+ROBUSTNESS_NOISE = 0.05
+
+
+def sparse_robustness(dataset, methods: dict, *, counts=ROBUSTNESS_COUNTS, noise: float = ROBUSTNESS_NOISE,
+                      draws: int = 3, max_depth: float | None = 10.0, progress: bool = False) -> dict:
+    """Completion methods with fewer and noisier points: mean metrics over images and draws.
+
+    ``methods``: ``{name: fn}`` of completion methods (``uses_sparse`` and a ``variant(subset=,
+    noise=, seed=)`` copy, e.g. :class:`CompletionMethod`). For every count, ``draws`` seeded random
+    subsets per image; then all points with ``noise`` multiplicative range noise. Scored as metric
+    depth with no alignment. Returns ``{"rows": [{"method", "points", "noise", "abs_rel", "rmse",
+    "a1", "n_draws"}], "markdown": str}``.
+    """
+    rows = []
+    cases = [(k, 0.0) for k in counts] + [(None, noise)]
+    for k, nz in cases:
+        variants = {f"{name}#{d}": fn.variant(subset=k, noise=nz, seed=d)
+                    for name, fn in methods.items() for d in range(draws)}
+        rep = evaluate(dataset, variants, align="none", align_metric="none", max_depth=max_depth,
+                       progress=progress)
+        for name in methods:
+            means = [rep.methods[f"{name}#{d}"]["mean"] for d in range(draws)]
+            rows.append({"method": name, "points": "all" if k is None else k, "noise": nz,
+                         **{m: float(np.mean([x[m] for x in means])) for m in ("abs_rel", "rmse", "a1")},
+                         "n_draws": draws})
+    lines = [f"| method | points | range noise | abs_rel | rmse (m) | a1 |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['method']} | {r['points']} | {100 * r['noise']:.0f} % | {r['abs_rel']:.4f} | "
+              f"{r['rmse']:.3f} | {r['a1']:.3f} |" for r in rows]
+    return {"rows": rows, "markdown": "\n".join(lines) + "\n"}
