@@ -69,6 +69,8 @@ def test_max_images_skip_and_errors(tmp_path):
         evaluate(data, {})
     with pytest.raises(InputError, match="unknown prior"):
         prior_methods(["bogus"])
+    with pytest.warns(DeprecationWarning):
+        assert prior_methods(["ulad"], refine="fast")["ulad"].options == {"smooth": "fast"}
 
 
 def test_result_types():

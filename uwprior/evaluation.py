@@ -51,6 +51,11 @@ class PriorMethod:
         import uwprior
 
         self.name = name
+        if "refine" in options:  # the deprecated old name of ``smooth``
+            import warnings
+
+            warnings.warn("refine= is deprecated; use smooth=", DeprecationWarning, stacklevel=2)
+            options["smooth"] = options.pop("refine")
         params = inspect.signature(uwprior.get_method(name)).parameters
         self.options = {k: v for k, v in options.items() if v is not None and k in params}
 
