@@ -49,8 +49,8 @@ from uwprior.io import as_float_rgb, atomic_write
 
 from .blocks import Decoder, Encoder
 
-CHECKPOINT_FORMAT = "uwdepth-completion"
-CHECKPOINT_VERSION = 1
+#: checkpoint kind in the project's one header (:mod:`uwdepth.refine.runs`)
+CHECKPOINT_KIND = "completion"
 #: the shipped completion checkpoint (``uwdepth predict --sparse`` with ``--sparse-method learned``)
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "sparse.pt"
 #: distances are divided by this (pixels at the network resolution) before entering the network
@@ -214,29 +214,24 @@ class CompletionNet(nn.Module):
 
 # -------------------------------------------------------------------------------- checkpoints
 def save_completion(path, model: CompletionNet, *, extra: dict | None = None, half: bool = False) -> Path:
-    """Weights + config + header, atomically (loadable with ``torch.load(weights_only=True)``)."""
+    """Weights + config under the project's checkpoint header, atomically (loads with
+    ``torch.load(weights_only=True)``); ``half`` stores float16."""
+    from .runs import header, save_checkpoint_file
+
     sd = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().contiguous()
           for k, v in model.state_dict().items()}
-    obj = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": "completion",
-           "config": model.config.to_dict(), "state_dict": sd, **(extra or {})}
-    return atomic_write(path, lambda tmp: torch.save(obj, tmp), overwrite=True)
-
-
-def is_completion_checkpoint(obj: dict) -> bool:
-    return isinstance(obj, dict) and obj.get("format") == CHECKPOINT_FORMAT
+    return save_checkpoint_file(path, {**header(CHECKPOINT_KIND), "config": model.config.to_dict(),
+                                       "state_dict": sd, **(extra or {})})
 
 
 def load_completion(path=None, *, device: str = "cpu") -> CompletionNet:
-    """Load a completion checkpoint (default: the shipped one); foreign files -> InputError."""
+    """Load a completion checkpoint (default: the shipped one); others -> InputError."""
+    from .runs import read_checkpoint
+
     path = Path(path) if path is not None else WEIGHTS
     if not path.is_file():
         raise InputError(f"{path}: no such completion checkpoint")
-    try:
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not is_completion_checkpoint(obj) or obj.get("version") != CHECKPOINT_VERSION:
-        raise InputError(f"{path}: not a uwdepth completion checkpoint (version {CHECKPOINT_VERSION})")
+    obj = read_checkpoint(path, kinds=(CHECKPOINT_KIND,))
     try:
         model = CompletionNet(CompletionConfig.from_dict(obj["config"]))
         model.load_state_dict({k: v.float() if v.is_floating_point() else v
@@ -291,6 +286,8 @@ class SparseFolders(torch.utils.data.Dataset):
             return self[(i + 1) % len(self)]
         spline = complete(pts, (h, w), method="spline")
         ch, _, centre = sparse_channels(spline.points, spline.depth, (h, w), (h, w))
+        if not np.isfinite(ch).all():
+            raise FloatingPointError(f"{ds.root}/{stem}: non-finite network input")
         valid = depth > 0
         tgt = np.where(valid, np.log(np.maximum(depth, 1e-3)) - centre, 0).astype(np.float32)
         return {"rgb": torch.from_numpy(rgb.transpose(2, 0, 1).copy()),
@@ -367,6 +364,8 @@ def train_completion(train_roots, val_roots, out, *, steps: int = 2000, batch: i
         loader = torch.utils.data.DataLoader(train_ds, shuffle=True, generator=g, drop_last=True, **mk)
         for b in loader:
             _, loss = completion_step(model, b)
+            if not torch.isfinite(loss):   # never let one bad batch poison the weights
+                raise FloatingPointError(f"non-finite training loss at step {step}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -393,4 +392,4 @@ def train_completion(train_roots, val_roots, out, *, steps: int = 2000, batch: i
 
 
 __all__ = ["CompletionConfig", "CompletionNet", "load_completion", "save_completion",
-           "train_completion", "sparse_channels", "WEIGHTS"]
+           "train_completion", "sparse_channels", "WEIGHTS", "CHECKPOINT_KIND"]

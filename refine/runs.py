@@ -27,8 +27,9 @@ from uwprior.io import atomic_write
 FORMAT = "uwdepth-refine"
 VERSION = 1
 #: checkpoint kinds: the supervised network of :mod:`uwdepth.refine.model`, the self-supervised
-#: DepthNet (+ PoseNet) of :mod:`uwdepth.refine.ssl`
-KINDS = ("refine-depthnet", "ssl-depthnet")
+#: DepthNet (+ PoseNet) of :mod:`uwdepth.refine.ssl`, the sparse-completion network of
+#: :mod:`uwdepth.refine.completion`
+KINDS = ("refine-depthnet", "ssl-depthnet", "completion")
 #: learning-rate schedules (factor of the peak lr): ``warmup-cosine`` (linear warm-up, then cosine
 #: from 1 to 0.01; the supervised loop), ``constant``, ``step`` (x0.1 for the last quarter,
 #: Monodepth2's 15 of 20 epochs), ``cosine`` (half-cosine from 1 to 0.01)

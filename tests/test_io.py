@@ -121,10 +121,21 @@ def test_dataset_errors(tmp_path):
 
 def test_sparse_csv(tmp_path):
     p = tmp_path / "s.csv"
-    p.write_text("row,col,depth_m\n1.5,2.5,3.0\n4,5,nan\n6,7,-1\n")
-    np.testing.assert_allclose(read_sparse(p), [[1.5, 2.5, 3.0]])
+    p.write_text("row,col,depth_m\n1.5,2.5,3.0\n4,5,6\n")
+    np.testing.assert_allclose(read_sparse(p), [[1.5, 2.5, 3.0], [4, 5, 6]])
     p.write_text("row,col,depth_m\n")
     with pytest.raises(InputError):
+        read_sparse(p)
+    # unreadable ranges are refused, naming the first bad line, never silently dropped
+    for bad, line in (("4,5,nan", 3), ("6,7,-1", 3), ("6,7,0", 3), ("inf,7,1", 3)):
+        p.write_text(f"row,col,depth_m\n1.5,2.5,3.0\n{bad}\n")
+        with pytest.raises(InputError, match=f"line {line}"):
+            read_sparse(p)
+    p.write_text("1.5,2.5,3.0\n4,5,6\n")
+    with pytest.raises(InputError, match="header row,col,depth_m"):
+        read_sparse(p)
+    p.write_text("row,col\n1,2\n")
+    with pytest.raises(InputError, match="header"):
         read_sparse(p)
 
 

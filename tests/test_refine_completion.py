@@ -78,7 +78,7 @@ def test_checkpoint_round_trip_and_foreign_files(tmp_path):
     net = _net()
     path = RC.save_completion(tmp_path / "c.pt", net)
     obj = torch.load(str(path), weights_only=True)
-    assert obj["format"] == RC.CHECKPOINT_FORMAT and obj["kind"] == "completion"
+    assert obj["format"] == "uwdepth-refine" and obj["kind"] == RC.CHECKPOINT_KIND
     back = RC.load_completion(path)
     x, s = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
     with torch.no_grad():
@@ -87,8 +87,10 @@ def test_checkpoint_round_trip_and_foreign_files(tmp_path):
     with pytest.raises(InputError, match="not a readable checkpoint"):
         RC.load_completion(tmp_path / "junk.pt")
     torch.save({"format": "other"}, tmp_path / "other.pt")
-    with pytest.raises(InputError, match="not a uwdepth completion checkpoint"):
+    with pytest.raises(InputError, match="not a uwdepth refine checkpoint"):
         RC.load_completion(tmp_path / "other.pt")
+    with pytest.raises(InputError, match="expected completion"):   # a depth network is refused
+        RC.load_completion(RC.WEIGHTS.parent / "fused.pt")
 
 
 def test_training_runs_logs_and_resumes(tmp_path):

@@ -229,25 +229,47 @@ def check_depth(depth: np.ndarray, *, name: str = "depth") -> np.ndarray:
 def read_sparse(path: str | os.PathLike) -> np.ndarray:
     """Read sparse ranges: CSV with header ``row,col,depth_m`` -> float64 (N, 3) array.
 
-    Rows with non-finite or non-positive depth are dropped; an empty result is an error.
+    ``row, col`` are full-resolution pixel coordinates of the image the CSV belongs to (pixel
+    centres at integers, row down, col right); ``depth_m`` is metric depth along the optical axis,
+    metres > 0. A missing header, another number of columns, or any row with NaN, inf or
+    depth <= 0 is refused (:class:`InputError` naming the first bad row): a range that cannot be
+    read is an error, not something to drop silently. Exact duplicates are merged later, by
+    :func:`uwprior.completion.prepare_points`.
     """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     try:
+        with open(path, encoding="utf-8") as f:
+            head = f.readline().strip()
+        cols = [c.strip().lower() for c in head.split(",")]
+        if len(cols) != 3 or any(_is_number(c) for c in cols):
+            raise InputError(f"{path}: the first line must be the header row,col,depth_m, got {head[:60]!r}")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": handled below
             arr = np.loadtxt(str(path), delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+    except InputError:
+        raise
     except Exception as exc:
-        raise InputError(f"{path}: not a row,col,depth_m CSV ({exc})") from None
+        raise InputError(f"{path}: not a row,col,depth_m CSV ({str(exc).splitlines()[0][:120]})") from None
     if arr.size == 0:
         raise InputError(f"{path}: no sparse depth samples")
     if arr.shape[1] != 3:
         raise InputError(f"{path}: expected 3 columns row,col,depth_m, got {arr.shape[1]}")
-    arr = arr[np.isfinite(arr).all(axis=1) & (arr[:, 2] > 0)]
-    if len(arr) == 0:
-        raise InputError(f"{path}: no valid sparse depth samples")
+    bad = ~np.isfinite(arr).all(axis=1) | ~(arr[:, 2] > 0)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: {int(bad.sum())} of {len(arr)} rows have NaN, inf or depth <= 0 "
+                         f"(first: line {i + 2}: {', '.join(f'{v:g}' for v in arr[i])}); depth_m must be metres > 0")
     return arr
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 # --------------------------------------------------------------------------- dataset folders

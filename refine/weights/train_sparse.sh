@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 RUNS=${RUNS:-runs}
-STEPS=${STEPS:-3000}
+STEPS=${STEPS:-1500}
 SEED=${SEED:-0}
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE
 PY=${PY:-python}
