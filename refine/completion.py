@@ -337,6 +337,8 @@ def train_completion(train_roots, val_roots, out, *, steps: int = 2000, batch: i
     """
     from tqdm import tqdm
 
+    from .runs import optimizer_step
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -366,11 +368,7 @@ def train_completion(train_roots, val_roots, out, *, steps: int = 2000, batch: i
             _, loss = completion_step(model, b)
             if not torch.isfinite(loss):   # never let one bad batch poison the weights
                 raise FloatingPointError(f"non-finite training loss at step {step}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            opt.step()
-            sched.step()
+            optimizer_step(loss, model, opt, sched)
             step += 1
             bar.update(1)
             if step % eval_every == 0 or step == steps:

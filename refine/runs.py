@@ -168,3 +168,12 @@ def learning_rate(schedule: str, lr: float, step: int, total: int, *, warmup: in
 
 __all__ = ["FORMAT", "VERSION", "KINDS", "LR_SCHEDULES", "header", "save_checkpoint_file", "checkpoint_kind",
            "read_checkpoint", "RunFolder", "warmup_cosine", "learning_rate"]
+
+
+def optimizer_step(loss, model, opt, sched, *, clip: float = 1.0) -> None:
+    """One update: backward, gradient-norm clip, optimiser and lr-schedule step."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+    opt.step()
+    sched.step()

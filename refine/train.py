@@ -40,7 +40,7 @@ from .config import ModelConfig, config_for
 from .data import DepthFolders, collate
 from .losses import LOSS_WEIGHTS, relative_target, total_loss
 from .model import DepthNet, count_parameters, save_checkpoint
-from .runs import RunFolder, warmup_cosine
+from .runs import RunFolder, optimizer_step, warmup_cosine
 
 #: AdamW settings of the paper (ULAD-Depth, Sec. IV-A-2: lr 1e-4, cosine schedule; wd 5e-3)
 DEFAULT_LR = 1e-4
@@ -209,11 +209,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
             target = relative_target(depth, mask)
             pred = net(rgb, prior)["depth"]
             loss, parts = total_loss(image, pred, target, mask, weights=weights)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            opt.step()
-            sched.step()
+            optimizer_step(loss, model, opt, sched)
             step += 1
             for k, v in {"loss": float(loss.detach()), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + v

@@ -134,9 +134,9 @@ def test_other_resolution_relative_map_and_output_shape(scene):
 
 @pytest.mark.parametrize("points, msg", [
     (np.zeros((4, 2)), "expected (N, 3)"),
-    (np.array([[1, 1, 1.0], [2, 2, np.nan], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or <= 0"),
-    (np.array([[1, 1, 1.0], [2, 2, -1.0], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or <= 0"),
-    (np.array([[1, 1, 1.0], [2, 2, np.inf], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or <= 0"),
+    (np.array([[1, 1, 1.0], [2, 2, np.nan], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or depth <= 0"),
+    (np.array([[1, 1, 1.0], [2, 2, -1.0], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or depth <= 0"),
+    (np.array([[1, 1, 1.0], [2, 2, np.inf], [3, 3, 1.0], [4, 4, 1.0]]), "NaN, inf or depth <= 0"),
     (np.array([[500, 1, 1.0], [600, 2, 1.0], [700, 3, 1.0]]), "outside the 20x30 image"),
     (np.array([[1, 1, 1.0], [1, 1, 2.0], [3, 3, 1.0], [4, 4, 1.0]]), "different depths"),
     (np.array([[1, 1, 1.0], [2, 2, 1.0]]), "needs >= 3"),

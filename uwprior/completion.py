@@ -54,6 +54,7 @@ import numpy as np
 from scipy.interpolate import griddata
 
 from .errors import InputError
+from .io import check_sparse_values
 
 #: Completion methods of :func:`complete`, default first.
 COMPLETION_METHODS = ("local", "spline", "interp", "affine")
@@ -142,11 +143,7 @@ def prepare_points(points, shape: tuple, *, name: str = "sparse points") -> tupl
     n = len(pts)
     if n == 0:
         raise InputError(f"{name}: no points")
-    bad = ~np.isfinite(pts).all(axis=1) | ~(pts[:, 2] > 0)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{name}: {int(bad.sum())} of {n} points have NaN, inf or <= 0 values "
-                         f"(first: data row {i + 1}: {pts[i].tolist()}); depth_m must be metres > 0")
+    check_sparse_values(pts, name=name, first_line=1)
     h, w = int(shape[0]), int(shape[1])
     inside = (pts[:, 0] >= -0.5) & (pts[:, 0] <= h - 0.5) & (pts[:, 1] >= -0.5) & (pts[:, 1] <= w - 0.5)
     n_out = int((~inside).sum())

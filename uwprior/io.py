@@ -256,12 +256,19 @@ def read_sparse(path: str | os.PathLike) -> np.ndarray:
         raise InputError(f"{path}: no sparse depth samples")
     if arr.shape[1] != 3:
         raise InputError(f"{path}: expected 3 columns row,col,depth_m, got {arr.shape[1]}")
-    bad = ~np.isfinite(arr).all(axis=1) | ~(arr[:, 2] > 0)
+    return check_sparse_values(arr, name=str(path), first_line=2)
+
+
+def check_sparse_values(points: np.ndarray, *, name: str, first_line: int = 1) -> np.ndarray:
+    """Refuse sparse ``row, col, depth_m`` rows with NaN, inf or depth <= 0 (one
+    :class:`InputError` naming the first bad row, numbered from ``first_line``)."""
+    bad = ~np.isfinite(points).all(axis=1) | ~(points[:, 2] > 0)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{path}: {int(bad.sum())} of {len(arr)} rows have NaN, inf or depth <= 0 "
-                         f"(first: line {i + 2}: {', '.join(f'{v:g}' for v in arr[i])}); depth_m must be metres > 0")
-    return arr
+        raise InputError(f"{name}: {int(bad.sum())} of {len(points)} rows have NaN, inf or depth <= 0 "
+                         f"(first: line {i + first_line}: {', '.join(f'{v:g}' for v in points[i])}); "
+                         "depth_m must be metres > 0")
+    return points
 
 
 def _is_number(text: str) -> bool:
