@@ -21,7 +21,7 @@ Per image ``<stem>`` (written as a set: all files of an image appear together, o
 A video ``<stem>`` gives ``<stem>_depth.mp4`` (colourised frames, the same fixed range in every
 frame, so no flicker), ``<stem>_depth.json`` and, with ``--frames``, ``<stem>_depth/<frame>.npy``.
 An interrupted video is kept as ``<stem>_depth.partial.mp4`` (and ``<stem>_depth.partial/``),
-never under the final name.
+never under the final name; a later complete run removes them.
 
 To add an output format, add one :class:`OutputSpec` to :data:`IMAGE_OUTPUTS`.
 """
@@ -320,6 +320,9 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
         atomic_write_set(items, overwrite=overwrite)
         if frames_npy:
             _replace_dir(tmp_frames, frame_dir)
+        for stale in (out / f"{stem}_depth.partial.mp4", out / f"{stem}_depth.partial"):
+            if stale.exists():  # an earlier interrupted run's frames, now superseded
+                shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
     except BaseException as exc:
         bar.close()
         cap.release()

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from ._args import finite_float, nonneg_int, positive_int
+from .outputs import METRIC_RANGE, RELATIVE_RANGE
 
 HELP = "network depth for images, folders or videos (shipped model, no flags needed)"
 
@@ -38,9 +39,11 @@ def add_arguments(p) -> None:
     p.add_argument("--ply-stride", type=positive_int, default=2,
                    help="keep every n-th pixel in the PLY (default 2)")
     p.add_argument("--vmin", type=finite_float, default=None,
-                   help="colour range start (default 0.05 relative, 0 m metric)")
+                   help=f"colour range start (default {RELATIVE_RANGE[0]:g} relative, "
+                        f"{METRIC_RANGE[0]:g} m metric)")
     p.add_argument("--vmax", type=finite_float, default=None,
-                   help="colour range end (default 0.85 relative, 10 m metric)")
+                   help=f"colour range end (default {RELATIVE_RANGE[1]:g} relative, "
+                        f"{METRIC_RANGE[1]:g} m metric)")
     p.add_argument("--frames", action="store_true", help="video: also save every frame's .npy")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
@@ -104,14 +107,15 @@ def run(args) -> int:
     if args.ply and not args.intrinsics:
         raise InputError("--ply needs --intrinsics fx,fy,cx,cy")
     if (args.ply or args.intrinsics) and not images:
-        raise InputError("--ply/--intrinsics: point clouds are written for images only, and every input is a video")
+        raise InputError("--ply/--intrinsics: point clouds are written for images only, and every "
+                         "input is a video")
     stems = [f.stem for f in files]
     if len(set(stems)) != len(stems):
         raise InputError("two inputs share a file stem; their outputs would collide")
     csv = resolve_sparse(args.sparse, images, missing=args.sparse_missing)
     sparse = {img: read_sparse(c) for img, c in csv.items() if c is not None}
-    _check_colour_range({"metric" if f in sparse else "relative" for f in images} | ({"relative"} if videos else set()),
-                        args.vmin, args.vmax)
+    colour_kinds = {"metric" if f in sparse else "relative" for f in images} | ({"relative"} if videos else set())
+    _check_colour_range(colour_kinds, args.vmin, args.vmax)
     from uwdepth.refine.infer import parse_intrinsics
 
     intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None

@@ -94,6 +94,7 @@ def test_interrupted_video_is_kept_as_partial_and_rerun_works(tmp_path, capsys, 
     assert not list(out.glob(".*tmp*"))
     monkeypatch.setattr(infer.Predictor, "__call__", real)
     assert main(["predict", str(vid), "--out", str(out), "--no-progress"]) == 0  # not blocked
+    assert not (out / "clip_depth.partial.mp4").exists()  # superseded by the complete video
     meta = json.loads((out / "clip_depth.json").read_text())
     assert meta["frames"] == 6 and meta["kind"] == "relative"  # item 10: videos get a JSON too
 
