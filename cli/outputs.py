@@ -321,8 +321,10 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
         if frames_npy:
             _replace_dir(tmp_frames, frame_dir)
         for stale in (out / f"{stem}_depth.partial.mp4", out / f"{stem}_depth.partial"):
-            if stale.exists():  # an earlier interrupted run's frames, now superseded
-                shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
+            if stale.is_dir():  # an earlier interrupted run's frames, now superseded
+                shutil.rmtree(stale)
+            elif stale.exists():
+                stale.unlink()
     except BaseException as exc:
         bar.close()
         cap.release()
