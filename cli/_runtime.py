@@ -6,9 +6,8 @@ set is kept.
 
 ``OMP_WAIT_POLICY=PASSIVE``
     With the default (active) policy, idle OpenMP threads spin. On a machine whose cores are
-    busy with other work, that made a tiny ``uwdepth train`` run 113 s instead of 8 s, and
-    ``evaluate --methods fused`` 16 s instead of 5 s (issue 14; bench/bench_refine.py); passive
-    threads sleep and cost nothing measurable on an idle machine.
+    busy with other work that slows torch down: a tiny ``uwdepth train`` run (README,
+    "Threads") took 17.6 s active and 8.7 s passive; passive threads sleep instead.
 ``OPENCV_FFMPEG_LOGLEVEL=-8``
     FFmpeg's own log ("moov atom not found", ...) went to stderr before our one-line error for a
     file that is not a video; the reader's failure is reported by us instead.
