@@ -24,6 +24,7 @@ SUBCOMMANDS = {
     "train": "train",
     "predict": "predict",
     "train-ssl": "train_ssl",
+    "restore": "restore",
 }
 
 

@@ -439,30 +439,36 @@ def _samples(a, z, valid, max_samples, rng_seed=0):
 def binned_log_average(zs: np.ndarray, a: np.ndarray, floor, *, bins: int = ATT_BINS):
     """Median of log a_c in equal range bins, per channel, over bins where at least half the
     pixels have a_c above ``floor[c]`` (below it the direct signal is lost in the backscatter's
-    uncertainty, and dropping single pixels would bias the median upwards).
+    uncertainty, and dropping single pixels would bias the median upwards). A channel left with
+    fewer than 2 such bins keeps every bin with a positive median instead (noted in the result).
 
-    Returns (z centres (K,), log a (K, 3) with NaN for dropped bins, counts (K,)).
+    Returns (z centres (K,), log a (K, 3) with NaN for dropped bins, counts (K,), notes).
     """
     edges = np.linspace(zs.min(), zs.max(), bins + 1)
     which = np.clip(np.searchsorted(edges, zs, side="right") - 1, 0, bins - 1)
-    zc, la, n = [], [], []
+    zc, med, n = [], [], []
     for b in range(bins):
         m = which == b
         if m.sum() < 10:
             continue
         zc.append(float(np.median(zs[m])))
         n.append(int(m.sum()))
-        row = []
-        for c in range(3):
-            v = a[m, c]
-            med = float(np.median(v))
-            row.append(np.log(med) if med > floor[c] else np.nan)
-        la.append(row)
-    return np.array(zc), np.array(la, np.float64).reshape(-1, 3), np.array(n, np.float64)
+        med.append(np.median(a[m], axis=0))
+    med = np.array(med, np.float64).reshape(-1, 3)
+    la = np.full_like(med, np.nan)
+    notes = []
+    for c in range(3):
+        ok = med[:, c] > floor[c]
+        if ok.sum() < 2:
+            ok = med[:, c] > 0
+            notes.append(f"channel {'RGB'[c]}: direct signal near the backscatter's uncertainty at every range")
+        la[ok, c] = np.log(med[ok, c])
+    return np.array(zc), la, np.array(n, np.float64), notes
 
 
 def _constant_fit(zs, la, w):
-    """log a_c = log k_c - beta_c z, weighted least squares over the bins with a value."""
+    """log a_c = log k_c - beta_c z, weighted least squares over the bins with a value; beta_c
+    below 0 (a direct signal that grows with range: scene or lighting, not water) is set to 0."""
     params = np.zeros((3, 4))
     log_k = np.zeros(3)
     for c in range(3):
@@ -472,6 +478,8 @@ def _constant_fit(zs, la, w):
                              f"channel {'RGB'[c]}: the attenuation cannot be fitted")
         X = np.stack([np.ones(ok.sum()), -zs[ok]], axis=1) * np.sqrt(w[ok])[:, None]
         coef = np.linalg.lstsq(X, la[ok, c] * np.sqrt(w[ok]), rcond=None)[0]
+        if coef[1] < 0:
+            coef = [float(np.average(la[ok, c], weights=w[ok])), 0.0]
         log_k[c], params[c, 0] = coef
     return params, log_k
 
@@ -609,8 +617,12 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
         zs_all.append(zs)
         a_all.append(aa)
     floor = np.maximum(2.0 * bs.rms, 1e-4) * np.ones(3)
-    zc, la, counts = binned_log_average(np.concatenate(zs_all), np.concatenate(a_all), floor)
+    zc, la, counts, notes = binned_log_average(np.concatenate(zs_all), np.concatenate(a_all), floor)
     att = fit_attenuation(zc, la, counts, model=attenuation)
+    for note in notes + ([att.note] if att.note else []):
+        warnings.append(f"attenuation: {note}")
+    if (att.params[:, 0] == 0).any() and att.model == "constant":
+        warnings.append("attenuation: a channel's direct signal does not fall with range; its beta_D is set to 0")
     # normalised fit z' = (z + shift * scale) / scale
     return Coefficients(bs, att, scale=scale, offset=shift * scale, depth_kind=depth_kind, warnings=warnings)
 
@@ -652,7 +664,8 @@ def restore(image: np.ndarray, depth: np.ndarray, coefficients: Coefficients, *,
     Pixels without depth get the depth of the nearest valid pixel (their share is reported as
     ``filled_fraction``). ``stats`` reports the fractions of pixels whose direct signal was negative
     (``clipped_low``: I below the backscatter), whose gain hit ``gain_cap`` (``gain_capped``) and
-    that were clipped at 1 after white balance (``clipped_high``), per channel.
+    that were clipped at 1 after white balance (``clipped_high``), per channel. With a white balance the
+    output is also scaled down (``exposure_scale`` <= 1) so that its 99th percentile is at most 1.
     """
     if not gain_cap >= 1:
         raise InputError(f"gain cap must be >= 1, got {gain_cap}")
@@ -669,11 +682,17 @@ def restore(image: np.ndarray, depth: np.ndarray, coefficients: Coefficients, *,
     gain = np.minimum(gain, np.float32(gain_cap)).astype(np.float32)
     J = (D * gain).astype(np.float32)
     out = white_balance(J, white_balance_method, mask=v)
+    expo = 1.0
+    if white_balance_method != "none":
+        # a display image: bring the 99th percentile into range rather than clip large areas
+        expo = float(min(1.0, 1.0 / max(float(np.percentile(out[v], 99)), 1e-6)))
+        out = out * np.float32(expo)
     high = (out > 1).reshape(-1, 3).mean(axis=0)
     out = np.clip(out, 0, 1)
     illum = (np.exp(coefficients.attenuation.log_k).astype(np.float32) * np.exp(-np.minimum(bz, 80.0))).astype(np.float32)
     stats = {"clipped_low": _r(low), "gain_capped": _r(capped), "clipped_high": _r(high),
              "gain_cap": float(gain_cap), "white_balance": white_balance_method,
+             "exposure_scale": round(expo, 6),
              "filled_fraction": round(float(1 - v.mean()), 6)}
     return Restoration(J=J, output=out, backscatter=B, illuminant=illum, gain=gain,
                        coefficients=coefficients, stats=stats)

@@ -1,0 +1,96 @@
+"""End-to-end tests of ``uwdepth restore`` (in-process CLI) on a small revised-model rendering."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from uwdepth.cli.main import main
+from uwprior.formation import render_revised
+from uwprior.io import save_image, save_tiff
+from uwprior.water import jerlov
+
+from conftest import SAMPLES, smooth_depth, textured_radiance
+
+
+def _folder(root, n=2, h=72, w=96):
+    w3 = jerlov("1C")
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for i in range(n):
+        d = smooth_depth(h, w, near=1.0, far=9.0 + i, seed=i)
+        J = textured_radiance(h, w, seed=i, dark_every=6)
+        I = render_revised(J, d, w3.beta, w3.beta_b, w3.B_inf)
+        save_image(root / "rgb" / f"f{i}.png", I)
+        save_tiff(root / "depth" / f"f{i}.tif", d)
+    (root / "dataset.json").write_text(json.dumps({"rgb_encoding": "linear", "depth_units": "m"}))
+    return root
+
+
+@pytest.fixture
+def data(tmp_path):
+    return _folder(tmp_path / "data")
+
+
+def test_restore_folder_with_depth(data, tmp_path):
+    out = tmp_path / "out"
+    assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(out),
+                 "--no-progress"]) == 0
+    img = cv2.imread(str(out / "f0_restored.png"))
+    assert img is not None and img.shape == (72, 96, 3) and img.dtype == np.uint8
+    meta = json.loads((out / "f0_restore.json").read_text())
+    assert meta["input_encoding"] == "linear"  # from dataset.json
+    assert meta["coefficients"]["coefficient_unit"] == "1/m"
+    assert meta["checks"]["jerlov"]["nearest_jerlov"] is not None
+    assert cv2.imread(str(out / "f0_restore_figure.png")).shape[1] > 4 * 96
+    # refusing to overwrite; per-survey and a float TIFF on request
+    assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(out),
+                 "--no-progress"]) == 2
+    assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(out),
+                 "--per-survey", "--format", "tiff32", "--overwrite", "--no-progress"]) == 0
+    import tifffile
+
+    t = tifffile.imread(str(out / "f1_restored.tif"))
+    assert t.dtype == np.float32 and t.shape == (72, 96, 3)
+    a = json.loads((out / "f0_restore.json").read_text())["coefficients"]
+    b = json.loads((out / "f1_restore.json").read_text())["coefficients"]
+    assert a["B_inf"] == b["B_inf"] and a["beta_D_params_abcd"] == b["beta_D_params_abcd"]
+
+
+def test_restore_bad_input_one_line_nothing_written(data, tmp_path, capsys):
+    out = tmp_path / "bad"
+    small = tmp_path / "small.tif"
+    save_tiff(small, np.ones((10, 10), np.float32))
+    cases = [
+        ["restore", str(data / "rgb" / "f0.png"), "--depth", str(small)],       # another size
+        ["restore", str(data / "rgb"), "--depth", str(tmp_path / "nowhere")],    # missing
+        ["restore", str(data / "rgb" / "f0.png"), "--depth", str(data / "depth" / "f0.tif"),
+         "--gain-cap", "0.5"],
+    ]
+    nan = tmp_path / "nan.npy"
+    np.save(nan, np.full((72, 96), np.nan, np.float32))
+    cases.append(["restore", str(data / "rgb" / "f0.png"), "--depth", str(nan)])  # NaN = no depth
+    flat = tmp_path / "flat.npy"
+    np.save(flat, np.full((72, 96), 4.0, np.float32))
+    cases.append(["restore", str(data / "rgb" / "f0.png"), "--depth", str(flat)])  # constant depth
+    gray = tmp_path / "gray.png"
+    cv2.imwrite(str(gray), np.full((72, 96), 128, np.uint8))
+    cases.append(["restore", str(gray), "--depth", str(data / "depth" / "f0.tif")])
+    cases.append(["restore", str(data / "rgb"), "--model", str(tmp_path / "x.pt"), "--per-survey"])
+    for argv in cases:
+        assert main(argv + ["--out", str(out), "--no-progress"]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "error" in err and "Traceback" not in err, (argv, err)
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_restore_with_network_and_sparse(tmp_path):
+    out = tmp_path / "net"
+    img = SAMPLES / "underwater" / "rgb" / "0000.png"
+    assert main(["restore", str(img), "--sparse", str(SAMPLES / "underwater" / "sparse" / "0000.csv"),
+                 "--out", str(out), "--no-progress", "--no-figure"]) == 0
+    meta = json.loads((out / "0000_restore.json").read_text())
+    assert meta["depth"]["kind"] == "metric" and "sparse_fit" in meta["depth"]
+    assert meta["depth"]["source"].startswith("network")
+    assert not (out / "0000_restore_figure.png").exists()
