@@ -1,0 +1,164 @@
+"""Colour restoration from depth (``uwprior.seathru``) on synthetic renders with exact ground truth.
+
+Scenes (not used by the tests): a forward-looking seabed, far at the top, with rocks, 1-15 m of range;
+its radiance J is a patchwork of the renderer's procedural albedo textures (sand, rock, weed,
+encrusting life, basalt; :func:`uwprior.synth.seabed.procedural_textures`) whose material is chosen
+by low-frequency noise independent of range, with soft shading and small dark shadows (~3 % of the
+area) everywhere -- the statistics Sea-thru assumes (a scene whose average colour does not change with
+range, and dark pixels at every range). The water is the revised model
+(:func:`uwprior.formation.render_revised`) with Jerlov types I, IA, II, III, 1C, 3C, 5C
+(:mod:`uwprior.water`). "noisy" adds the renderer's sensor noise (shot 2e-3 I + read 5e-3^2) and
+8-bit rounding (:func:`uwprior.synth.render.sensor_noise`, :func:`~uwprior.synth.render.quantize8`).
+All images are linear light; PSNR of each result against the true J, over the whole frame.
+
+Rows: no correction (I itself); grey world on I; DCP and UDCP dehazing with their own transmission
+and background light (:func:`uwprior.formation.restore`); ``seathru`` with the shipped network's
+relative depth (offset fitted), with that depth made metric by 50 sparse true ranges (global scale +
+shift), and with the true depth (refined beta_D(z), and the constant fallback). Restorations are
+compared before white balance (``white_balance_method="none"``), because the truth is J itself, with
+the gain uncapped on clean renders and the default cap (30) on noisy ones.
+
+    OMP_NUM_THREADS=1 python bench/bench_restore.py            # table + timing
+    OMP_NUM_THREADS=1 python bench/bench_restore.py --no-network --repeat 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from uwprior import estimate
+from uwprior import seathru as st
+from uwprior.formation import render_revised, restore
+from uwprior.synth.render import quantize8, sensor_noise
+from uwprior.synth.seabed import procedural_textures
+from uwprior.water import jerlov
+
+WATERS = ("I", "IA", "II", "III", "1C", "3C", "5C")
+SEEDS = (1000, 2000)  # bench scenes; the tests use tests/conftest.py scenes
+
+
+def seabed_scene(seed: int, size=(240, 320), near_m: float = 1.0, far_m: float = 15.0):
+    """(J linear HxWx3, range HxW metres) of one bench scene (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    h, w = size
+    tex = procedural_textures(rng, 256)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    d = (1.0 - yy / (h - 1)) ** 1.5
+    for _ in range(6):
+        cy, cx, r = rng.uniform(0, h), rng.uniform(0, w), rng.uniform(0.05, 0.15) * w
+        d = d - rng.uniform(0.05, 0.2) * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * r * r))
+    d = (d - d.min()) / (d.max() - d.min())
+    z = (near_m + (far_m - near_m) * d).astype(np.float32)
+    blur = lambda s: cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), s)
+    n = [blur(18) for _ in range(4)]
+    label = np.argmax(np.stack(n + [0.5 * n[0] - 0.5 * n[1]]), axis=0)
+    s = 320.0 / w  # same texture scale at any size
+    J = tex[label, (yy * 1.3 * s).astype(int) % 256, (xx * 1.3 * s).astype(int) % 256]
+    sh = blur(2.0 / s)
+    shadow = np.where(sh > np.quantile(sh, 0.97), 0.03, 1.0).astype(np.float32)
+    shade = 0.6 + 0.4 * cv2.GaussianBlur(rng.uniform(size=(h, w)).astype(np.float32), (0, 0), 6 / s)
+    return np.clip(J * (shade * shadow)[..., None] * 1.4, 0, 1).astype(np.float32), z
+
+
+def psnr(a, b) -> float:
+    return float(10 * np.log10(1.0 / np.mean((np.clip(a, 0, 1) - b) ** 2)))
+
+
+def sparse_points(z, rng, n=50):
+    r, c = rng.integers(0, z.shape[0], n), rng.integers(0, z.shape[1], n)
+    return np.stack([r, c, z[r, c]], axis=1).astype(np.float64)
+
+
+def run_table(network: bool):
+    predictor = None
+    if network:
+        from uwdepth.refine.infer import Predictor
+
+        predictor = Predictor()
+    from uwdepth.cli.restore import metric_from_sparse  # the one place sparse depth is made metric
+
+    rows = {}
+    params = {"B_inf": [], "beta_B": []}
+    for noisy in (False, True):
+        rng = np.random.default_rng(7)
+        # clean: gain uncapped (the truth is recoverable); noisy: the default cap against noise
+        opts = dict(encoding="linear", white_balance_method="none",
+                    gain_cap=st.DEFAULT_GAIN_CAP if noisy else 1e6)
+        for wname in WATERS:
+            w = jerlov(wname)
+            for seed in SEEDS:
+                J, z = seabed_scene(seed + WATERS.index(wname))
+                I = render_revised(J, z, w.beta, w.beta_b, w.B_inf)
+                if noisy:
+                    I = quantize8(sensor_noise(I, rng, shot=2e-3, read=5e-3))
+                res = {"no correction": I, "grey world": st.white_balance(I, "grey-world")}
+                for m in ("dcp", "udcp"):
+                    pr = estimate(I, m)
+                    res[m.upper() + " (own t, B)"] = restore(I, pr.transmission, pr.background)
+                if predictor is not None:
+                    rel = predictor(I).depth
+                    res["seathru, network depth (relative)"] = st.seathru(I, rel, depth_kind="relative", **opts).J
+                    metric, _ = metric_from_sparse(rel, sparse_points(z, rng))
+                    res["seathru, network + 50 sparse ranges"] = st.seathru(I, metric, **opts).J
+                true = st.seathru(I, z, **opts)
+                res["seathru, true depth (refined beta_D(z))"] = true.J
+                res["seathru, true depth (constant beta_D)"] = st.seathru(I, z, attenuation="constant", **opts).J
+                res["seathru, true depth + 3 m"] = st.seathru(I, z + np.float32(3), **opts).J
+                for k, v in res.items():
+                    rows.setdefault(k, {}).setdefault(noisy, {}).setdefault(wname, []).append(psnr(v, J))
+                if not noisy:
+                    c = true.coefficients.to_dict()
+                    params["B_inf"].append(np.asarray(c["B_inf"]) / w.B_inf - 1)
+                    params["beta_B"].append(np.asarray(c["beta_B"]) / w.beta_b - 1)
+    head = "| method | " + " | ".join(WATERS) + " | mean clean | mean noisy |"
+    print("PSNR (dB) of the result against the true J; per water: clean / noisy, mean of "
+          f"{len(SEEDS)} scenes\n")
+    print(head)
+    print("|" + "---|" * (len(WATERS) + 3))
+    for k, by in rows.items():
+        cells = [f"{np.mean(by[False][t]):.1f} / {np.mean(by[True][t]):.1f}" for t in WATERS]
+        mc = np.mean([v for t in WATERS for v in by[False][t]])
+        mn = np.mean([v for t in WATERS for v in by[True][t]])
+        print(f"| {k} | " + " | ".join(cells) + f" | {mc:.1f} | {mn:.1f} |")
+    for k, errs in params.items():
+        e = np.abs(np.array(errs))
+        print(f"\n{k} relative error, true depth, clean ({e.size} channel values): median {np.median(e):.3f}, "
+              f"within 10 %: {np.mean(e <= 0.10):.2f}, max {e.max():.3f}; per channel R,G,B median "
+              f"{np.round(np.median(e, axis=0), 3).tolist()}")
+
+
+def run_timing(repeat: int):
+    J, z = seabed_scene(99, size=(480, 640))
+    w = jerlov("II")
+    I = render_revised(J, z, w.beta, w.beta_b, w.B_inf)
+    st.seathru(I, z, encoding="linear")  # warm-up
+    fit_t, all_t = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        c = st.fit(I, z)
+        t1 = time.perf_counter()
+        st.restore(I, z, c)
+        t2 = time.perf_counter()
+        fit_t.append(t1 - t0)
+        all_t.append(t2 - t0)
+    print(f"\n480x640, one thread: fit {1e3 * np.median(fit_t):.0f} ms, fit + restore "
+          f"{1e3 * np.median(all_t):.0f} ms (median of {repeat}; best {1e3 * min(all_t):.0f} ms)")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--no-network", action="store_true", help="skip the rows that need the network")
+    ap.add_argument("--repeat", type=int, default=11, help="timing repeats (default 11)")
+    ap.add_argument("--no-table", action="store_true")
+    args = ap.parse_args()
+    if not args.no_table:
+        run_table(not args.no_network)
+    run_timing(args.repeat)
+
+
+if __name__ == "__main__":
+    main()
