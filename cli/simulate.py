@@ -55,6 +55,8 @@ def add_arguments(p) -> None:
     p.add_argument("--depth-scale", type=float, default=None,
                    help="--teach: integer depth / scale = metres (default: from the folder's dataset.json)")
     p.add_argument("--distances", default="1,3,6,12", help="--teach: median scene distances in metres")
+    p.add_argument("--restore-panel", action="store_true",
+                   help="--teach: also write <out>_restore.png (restored with true, offset and network depth)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
 
 
@@ -130,6 +132,13 @@ def _run_teach(args) -> int:
     teaching_figure(rgb, depth, out, waters=waters, distances_m=_floats(args.distances, "--distances", None),
                     overwrite=args.overwrite)
     print(f"wrote {out}")
+    if args.restore_panel:
+        from uwdepth.refine.infer import Predictor
+        from uwprior.synth.teach import restoration_panel
+
+        panel = out.with_name(out.stem + "_restore.png")
+        restoration_panel(rgb, depth, panel, network_depth=Predictor()(rgb).depth, overwrite=args.overwrite)
+        print(f"wrote {panel}")
     return 0
 
 

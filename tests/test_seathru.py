@@ -154,3 +154,17 @@ def test_flat_depth_warns_and_bad_input_refused(scene):
         st.fit(I, np.where(np.arange(W) < W // 2, 2.0, 4.0)[None].repeat(H, 0).astype(np.float32))
     with pytest.raises(InputError, match="valid"):
         st.fit(I, np.zeros_like(depth))
+
+
+def test_teaching_restoration_panel(tmp_path):
+    from uwprior.io import read_rgb
+    from uwprior.synth.teach import restoration_panel
+
+    J, depth, _, _ = _scene(water="I")
+    out = restoration_panel(J, depth, tmp_path / "panel.png", network_depth=depth / 10, dpi=40)
+    assert read_rgb(out).std() > 0.05
+    with pytest.raises(InputError):
+        restoration_panel(J, depth, out)  # exists
+    with pytest.raises(InputError):
+        restoration_panel(J, depth[:10], tmp_path / "b.png")
+    assert not (tmp_path / "b.png").exists()

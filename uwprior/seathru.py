@@ -12,8 +12,8 @@ again; :func:`seathru` does both when ``encoding="srgb"``.
 Steps (Sea-thru Sec. 4):
 
 1. Backscatter (Sec. 4.2): the range is cut into ``bins`` equal bins; in each bin the darkest
-   ``percentile`` % of pixels (by R + G + B, on a 3x3-averaged image so that sensor noise does not
-   pick them) are taken as J ~ 0 and ``B_c(z) = B^inf_c (1 - exp(-beta^B_c z)) + J'_c exp(-beta'_c z)``
+   ``percentile`` % of pixels (by R + G + B; optionally of a box-averaged image against noise,
+   ``dark_smooth``) are taken as J ~ 0 and ``B_c(z) = B^inf_c (1 - exp(-beta^B_c z)) + J'_c exp(-beta'_c z)``
    is fitted to them per channel by bounded non-linear least squares (``scipy.optimize.least_squares``;
    the second term is Sea-thru's residual direct signal of the "dark" pixels, Eq. 10).
 2. Illuminant (Sec. 4.3): the direct signal ``D = I - B`` is averaged locally over pixels of similar

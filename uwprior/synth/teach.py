@@ -155,3 +155,58 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     finally:
         plt.close(fig)
     return out
+
+
+def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water: str = "III",
+                      median_m: float = 6.0, offset_m: float = 3.0, network_depth: np.ndarray | None = None,
+                      overwrite: bool = False, dpi: int = 110) -> Path:
+    """A lecture panel on why depth matters for colour restoration.
+
+    The in-air scene is moved to a median range of ``median_m`` metres in Jerlov ``water`` (revised
+    model, :func:`uwprior.formation.render_revised`) and restored by :func:`uwprior.seathru.seathru`
+    with the true depth, with the true depth + ``offset_m`` (a wrong offset) and, if given, with
+    ``network_depth`` (relative, larger = farther; its offset is fitted). Each restoration is shown
+    before white balance with its PSNR against the in-air radiance.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..formation import render_revised
+    from .. import seathru
+
+    depth = check_depth(depth_m)
+    rgb = np.asarray(rgb_srgb, np.float32)
+    if rgb.shape[:2] != depth.shape:
+        raise InputError(f"image {rgb.shape[:2]} and depth {depth.shape} differ in size")
+    valid = valid_mask(depth)
+    if valid.mean() < 0.05:
+        raise InputError("depth map has fewer than 5 % valid pixels")
+    step = max(1, int(np.ceil(rgb.shape[0] / 240)))
+    J = srgb_to_linear(rgb[::step, ::step])
+    valid = valid[::step, ::step]
+    d = _scaled(depth[::step, ::step], valid, median_m)
+    w = jerlov(water)
+    I = render_revised(J, d, w.beta, w.beta_b, w.B_inf)
+    opts = dict(encoding="linear", white_balance_method="none")
+    panels = [("in air (truth)", J), (f"in water, Jerlov {w.name}, median {median_m:g} m", I)]
+    panels.append(("restored, true depth", seathru.seathru(I, d, **opts).J))
+    panels.append((f"restored, depth + {offset_m:g} m", seathru.seathru(I, d + np.float32(offset_m), **opts).J))
+    if network_depth is not None:
+        nd = np.asarray(network_depth, np.float32)[::step, ::step]
+        panels.append(("restored, network depth", seathru.seathru(I, nd, depth_kind="relative", **opts).J))
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.6 * J.shape[0] / J.shape[1] + 0.6),
+                             layout="constrained", squeeze=False)
+    for a, (name, img) in zip(axes[0], panels):
+        img = np.clip(img, 0, 1)
+        psnr = 10 * np.log10(1.0 / max(float(np.mean((img - J) ** 2)), 1e-12))
+        a.imshow(linear_to_srgb(img))
+        a.set_title(name if name.startswith("in air") else f"{name}\nPSNR {psnr:.1f} dB", fontsize=8)
+        a.axis("off")
+    out = Path(out_png)
+    try:
+        atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"), overwrite=overwrite)
+    finally:
+        plt.close(fig)
+    return out
