@@ -7,14 +7,20 @@ by low-frequency noise independent of range, with soft shading and small dark sh
 area) everywhere -- the statistics Sea-thru assumes (a scene whose average colour does not change with
 range, and dark pixels at every range). The water is the revised model
 (:func:`uwprior.formation.render_revised`) with Jerlov types I, IA, II, III, 1C, 3C, 5C
-(:mod:`uwprior.water`). "noisy" adds the renderer's sensor noise (shot 2e-3 I + read 5e-3^2) and
-8-bit rounding (:func:`uwprior.synth.render.sensor_noise`, :func:`~uwprior.synth.render.quantize8`).
+(:mod:`uwprior.water`). "low noise" and "mid noise" add the renderer's sensor noise, variance
+a I + b^2 with (a, b) = (5e-4, 2e-3) and (2e-3, 5e-3) (inside the renderer's random range
+a in [1e-4, 4e-3], b in [1e-3, 1e-2]), and 8-bit rounding (:func:`uwprior.synth.render.sensor_noise`,
+:func:`~uwprior.synth.render.quantize8`). The method was developed on scenes of seeds 100-150 of the
+same generator; the table uses seeds 1000-1006 and 2000-2006.
 All images are linear light; PSNR of each result against the true J, over the whole frame.
 
 Rows: no correction (I itself); grey world on I; DCP and UDCP dehazing with their own transmission
 and background light (:func:`uwprior.formation.restore`); ``seathru`` with the shipped network's
 relative depth (offset fitted), with that depth made metric by 50 sparse true ranges (global scale +
-shift), and with the true depth (refined beta_D(z), and the constant fallback). Restorations are
+shift), with the true depth (refined beta_D(z), and the constant fallback), with the true depth + 3 m,
+with the true depth and ``denoise=True``, and with the true coefficients (what noise and the gain cap
+leave at best). For the noisy renders PSNR is also given over the pixels whose true gain is at most
+the cap (30) in every channel, i.e. where a capped restoration can recover J at all. Restorations are
 compared before white balance (``white_balance_method="none"``), because the truth is J itself, with
 the gain uncapped on clean renders and the default cap (30) on noisy ones.
 
@@ -73,6 +79,20 @@ def sparse_points(z, rng, n=50):
     return np.stack([r, c, z[r, c]], axis=1).astype(np.float64)
 
 
+NOISE = {"clean": None, "low noise": (5e-4, 2e-3), "mid noise": (2e-3, 5e-3)}
+
+
+def oracle(I, z, w, cap):
+    """Restoration with the TRUE coefficients: the ceiling the noise and the gain cap leave."""
+    from uwprior.seathru import Attenuation, Backscatter, Coefficients
+
+    s = float(np.median(z))
+    zero = np.zeros(3, np.float32)
+    bs = Backscatter(w.B_inf.copy(), (w.beta_b * s).astype(np.float32), zero, zero)
+    at = Attenuation(np.stack([w.beta * s, zero, zero, zero], 1), zero.astype(np.float64), "constant")
+    return st.restore(I, z, Coefficients(bs, at, s, 0.0, "metric"), white_balance_method="none", gain_cap=cap).J
+
+
 def run_table(network: bool):
     predictor = None
     if network:
@@ -83,47 +103,55 @@ def run_table(network: bool):
 
     rows = {}
     params = {"B_inf": [], "beta_B": []}
-    for noisy in (False, True):
+    for cond, noise in NOISE.items():
         rng = np.random.default_rng(7)
         # clean: gain uncapped (the truth is recoverable); noisy: the default cap against noise
-        opts = dict(encoding="linear", white_balance_method="none",
-                    gain_cap=st.DEFAULT_GAIN_CAP if noisy else 1e6)
+        cap = 1e6 if noise is None else st.DEFAULT_GAIN_CAP
+        opts = dict(encoding="linear", white_balance_method="none", gain_cap=cap)
         for wname in WATERS:
             w = jerlov(wname)
             for seed in SEEDS:
                 J, z = seabed_scene(seed + WATERS.index(wname))
                 I = render_revised(J, z, w.beta, w.beta_b, w.B_inf)
-                if noisy:
-                    I = quantize8(sensor_noise(I, rng, shot=2e-3, read=5e-3))
+                if noise is not None:
+                    I = quantize8(sensor_noise(I, rng, shot=noise[0], read=noise[1]))
                 res = {"no correction": I, "grey world": st.white_balance(I, "grey-world")}
                 for m in ("dcp", "udcp"):
                     pr = estimate(I, m)
                     res[m.upper() + " (own t, B)"] = restore(I, pr.transmission, pr.background)
                 if predictor is not None:
                     rel = predictor(I).depth
-                    res["seathru, network depth (relative)"] = st.seathru(I, rel, depth_kind="relative", **opts).J
+                    res["restore, network depth (relative, offset fitted)"] = st.seathru(
+                        I, rel, depth_kind="relative", **opts).J
                     metric, _ = metric_from_sparse(rel, sparse_points(z, rng))
-                    res["seathru, network + 50 sparse ranges"] = st.seathru(I, metric, **opts).J
+                    res["restore, network + 50 sparse true ranges"] = st.seathru(I, metric, **opts).J
                 true = st.seathru(I, z, **opts)
-                res["seathru, true depth (refined beta_D(z))"] = true.J
-                res["seathru, true depth (constant beta_D)"] = st.seathru(I, z, attenuation="constant", **opts).J
-                res["seathru, true depth + 3 m"] = st.seathru(I, z + np.float32(3), **opts).J
+                res["restore, true depth (refined beta_D(z), default)"] = true.J
+                res["restore, true depth (constant beta_D)"] = st.seathru(I, z, attenuation="constant", **opts).J
+                res["restore, true depth, --denoise"] = st.seathru(I, z, denoise=True, **opts).J
+                res["restore, true depth + 3 m"] = st.seathru(I, z + np.float32(3), **opts).J
+                res["true coefficients (ceiling)"] = oracle(I, z, w, cap)
+                # pixels whose true gain exp(beta_D z) is at most the cap in every channel: the
+                # ones a capped restoration can recover at all
+                ok = np.all(np.exp(w.beta * z[..., None]) <= st.DEFAULT_GAIN_CAP, axis=2)
                 for k, v in res.items():
-                    rows.setdefault(k, {}).setdefault(noisy, {}).setdefault(wname, []).append(psnr(v, J))
-                if not noisy:
+                    rows.setdefault(k, {}).setdefault(cond, {}).setdefault(wname, []).append(psnr(v, J))
+                    if noise is not None:
+                        rows[k].setdefault(cond + ", gain <= 30 px", {}).setdefault(wname, []).append(
+                            psnr(v[ok], J[ok]))
+                if noise is None:
                     c = true.coefficients.to_dict()
                     params["B_inf"].append(np.asarray(c["B_inf"]) / w.B_inf - 1)
                     params["beta_B"].append(np.asarray(c["beta_B"]) / w.beta_b - 1)
-    head = "| method | " + " | ".join(WATERS) + " | mean clean | mean noisy |"
-    print("PSNR (dB) of the result against the true J; per water: clean / noisy, mean of "
-          f"{len(SEEDS)} scenes\n")
-    print(head)
-    print("|" + "---|" * (len(WATERS) + 3))
+    print(f"PSNR (dB) of the result against the true J; per water: clean, mean of {len(SEEDS)} scenes; "
+          "then the mean over waters and scenes for each noise level\n")
+    conds = list(next(iter(rows.values())))
+    print("| method | " + " | ".join(WATERS) + " | " + " | ".join(f"mean {c}" for c in conds) + " |")
+    print("|" + "---|" * (len(WATERS) + 1 + len(conds)))
     for k, by in rows.items():
-        cells = [f"{np.mean(by[False][t]):.1f} / {np.mean(by[True][t]):.1f}" for t in WATERS]
-        mc = np.mean([v for t in WATERS for v in by[False][t]])
-        mn = np.mean([v for t in WATERS for v in by[True][t]])
-        print(f"| {k} | " + " | ".join(cells) + f" | {mc:.1f} | {mn:.1f} |")
+        cells = [f"{np.mean(by['clean'][t]):.1f}" for t in WATERS]
+        means = [f"{np.mean([v for t in WATERS for v in by[c][t]]):.1f}" for c in conds]
+        print(f"| {k} | " + " | ".join(cells) + " | " + " | ".join(means) + " |")
     for k, errs in params.items():
         e = np.abs(np.array(errs))
         print(f"\n{k} relative error, true depth, clean ({e.size} channel values): median {np.median(e):.3f}, "

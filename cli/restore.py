@@ -48,6 +48,8 @@ def add_arguments(p) -> None:
     p.add_argument("--offset", choices=("auto", "check", "fit", "none"), default="auto",
                    help="depth offset: check (metric), fit (relative) by default")
     p.add_argument("--gain-cap", type=float, default=None, help="largest gain exp(beta_D z) per pixel (default 30)")
+    p.add_argument("--denoise", action="store_true",
+                   help="damp the amplified sensor noise (gain-weighted guided filter; for noisy photos)")
     p.add_argument("--format", choices=tuple(FORMATS), default="png",
                    help="png (8-bit sRGB, default), png16 / tiff16 (16-bit sRGB), tiff32 (float32 linear)")
     p.add_argument("--no-figure", action="store_true", help="skip <stem>_restore_figure.png")
@@ -280,7 +282,7 @@ def run(args) -> int:
             raise InputError(f"{f}: depth is constant: nothing separates attenuation from scene colour")
         res = st.seathru(lin, depth, encoding="linear", depth_kind=kind, attenuation=args.attenuation,
                          offset=args.offset, white_balance_method=args.white_balance, gain_cap=gain_cap,
-                         coefficients=coefficients)
+                         denoise=args.denoise, coefficients=coefficients)
         res.stats["encoding"] = enc
         med = float(np.median(depth[v]))
         c = res.coefficients
@@ -292,7 +294,8 @@ def run(args) -> int:
                 "coefficients": c.to_dict((float(np.percentile(depth[v], 5)), med, float(np.percentile(depth[v], 95)))),
                 "checks": {"jerlov": res.stats["jerlov"], "warnings": res.stats["warnings"]},
                 "clipping": {k2: res.stats[k2] for k2 in ("clipped_low", "gain_capped", "clipped_high",
-                                                          "gain_cap", "filled_fraction")},
+                                                          "gain_cap", "filled_fraction", "exposure_scale")},
+                "denoise": bool(args.denoise),
                 "white_balance": args.white_balance}
         for w in res.stats["warnings"]:
             print(f"uwdepth restore: warning: {f.name}: {w}", file=sys.stderr)

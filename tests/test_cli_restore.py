@@ -48,7 +48,7 @@ def test_restore_folder_with_depth(data, tmp_path):
     assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(out),
                  "--no-progress"]) == 2
     assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(out),
-                 "--per-survey", "--format", "tiff32", "--overwrite", "--no-progress"]) == 0
+                 "--per-survey", "--format", "tiff32", "--denoise", "--overwrite", "--no-progress"]) == 0
     import tifffile
 
     t = tifffile.imread(str(out / "f1_restored.tif"))

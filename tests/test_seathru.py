@@ -168,3 +168,15 @@ def test_teaching_restoration_panel(tmp_path):
     with pytest.raises(InputError):
         restoration_panel(J, depth[:10], tmp_path / "b.png")
     assert not (tmp_path / "b.png").exists()
+
+
+def test_denoise_helps_noisy_render(scene):
+    from uwprior.synth.render import quantize8, sensor_noise
+
+    J, depth, I, _ = scene
+    noisy = quantize8(sensor_noise(I, np.random.default_rng(0), shot=2e-3, read=5e-3))
+    c = st.fit(noisy, depth)
+    plain = st.restore(noisy, depth, c, white_balance_method="none")
+    damped = st.restore(noisy, depth, c, white_balance_method="none", denoise=True)
+    assert damped.stats["denoise"] and not plain.stats["denoise"]
+    assert _psnr(np.clip(damped.J, 0, 1), J) > _psnr(np.clip(plain.J, 0, 1), J) + 0.5

@@ -31,7 +31,8 @@ Steps (Sea-thru Sec. 4):
 4. Restoration (Eq. 11): ``J_c = D_c exp(beta^D_c(z) z)``, the gain per pixel capped at
    ``gain_cap``; then an optional white balance (grey world, or first-order grey edge of van de
    Weijer, Gevers & Gijsenij, TIP 2007) and clipping to [0, 1]; how many pixels were clipped or capped
-   is reported.
+   is reported. Optionally (``denoise``, off by default; not part of Sea-thru) the amplified noise
+   is damped by a gain-weighted guided filter.
 
 Depth, scale and offset. Only ``beta z`` enters the model, so the **scale of the depth map is
 absorbed** by the fitted coefficients: depth x 0.2 restores the same image, with every beta x 5.
@@ -89,6 +90,10 @@ FLAT_SPAN = 0.15
 #: an offset |z0| larger than this fraction of the median range (and the fit clearly better with it)
 #: is reported for metric depth
 OFFSET_WARN = 0.1
+#: guided filter of the direct signal against amplified noise (radius px, eps): the best of
+#: r = 4, 8 and eps = 1e-4, 1e-3 on development renders (bench/bench_restore.py's generator, seeds 100-150)
+DENOISE_RADIUS = 4
+DENOISE_EPS = 1e-4
 #: bounds of the fits in median-range units (z / median z); generous: beta^B up to 50 / median range
 _BETA_MAX = 50.0
 
@@ -484,10 +489,14 @@ def _constant_fit(zs, la, w):
     return params, log_k
 
 
-def _refined_residual(x, zs, la, log_k):
+def _refined_residual(x, zs, la, log_k, beta0):
+    """(z - z_hat) beta(z) / beta0: the implied-range error (Sea-thru Eq. 13), weighted by how much
+    the channel attenuates at that range relative to its constant fit ``beta0``. Unweighted, the
+    noise of log a is divided by beta, and a weakly attenuated channel is pushed to a larger beta
+    just to shrink that noise."""
     a, b, c, d = x
     beta = a * np.exp(b * zs) + c * np.exp(d * zs)
-    return zs - (log_k - la) / np.maximum(beta, 1e-6)
+    return (zs - (log_k - la) / np.maximum(beta, 1e-6)) * beta / beta0
 
 
 def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, model: str = "refined",
@@ -519,7 +528,7 @@ def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, mo
         sw = np.sqrt(counts[ok] / counts[ok].mean())
         x0 = np.clip([max(params[c, 0], 1e-3), -1e-3, 1e-3, -1e-3], np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         try:
-            r = optimize.least_squares(lambda x: sw * _refined_residual(x, zc[ok], log_a[ok, c], log_k[c]),
+            r = optimize.least_squares(lambda x: sw * _refined_residual(x, zc[ok], log_a[ok, c], log_k[c], max(params[c, 0], 1e-3)),
                                        x0, bounds=(lo, hi), loss="soft_l1", f_scale=0.1, method="trf",
                                        max_nfev=200)
         except (ValueError, np.linalg.LinAlgError):
@@ -658,7 +667,8 @@ def _fill(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def restore(image: np.ndarray, depth: np.ndarray, coefficients: Coefficients, *, valid=None,
-            gain_cap: float = DEFAULT_GAIN_CAP, white_balance_method: str = "grey-world") -> Restoration:
+            gain_cap: float = DEFAULT_GAIN_CAP, white_balance_method: str = "grey-world",
+            denoise: bool = True) -> Restoration:
     """Apply fitted coefficients to a linear-light image (Sea-thru Eq. 11).
 
     Pixels without depth get the depth of the nearest valid pixel (their share is reported as
@@ -680,6 +690,13 @@ def restore(image: np.ndarray, depth: np.ndarray, coefficients: Coefficients, *,
     gain = np.exp(np.minimum(bz, 80.0))
     capped = (gain > gain_cap).reshape(-1, 3).mean(axis=0)
     gain = np.minimum(gain, np.float32(gain_cap)).astype(np.float32)
+    if denoise:
+        from .filters import guided_filter
+
+        smooth = np.stack([guided_filter(image, np.ascontiguousarray(D[..., c]), radius=DENOISE_RADIUS,
+                                         eps=DENOISE_EPS) for c in range(3)], axis=-1)
+        wgt = 1.0 - 1.0 / gain
+        D = wgt * smooth + (1.0 - wgt) * D
     J = (D * gain).astype(np.float32)
     out = white_balance(J, white_balance_method, mask=v)
     expo = 1.0
@@ -692,7 +709,7 @@ def restore(image: np.ndarray, depth: np.ndarray, coefficients: Coefficients, *,
     illum = (np.exp(coefficients.attenuation.log_k).astype(np.float32) * np.exp(-np.minimum(bz, 80.0))).astype(np.float32)
     stats = {"clipped_low": _r(low), "gain_capped": _r(capped), "clipped_high": _r(high),
              "gain_cap": float(gain_cap), "white_balance": white_balance_method,
-             "exposure_scale": round(expo, 6),
+             "exposure_scale": round(expo, 6), "denoise": bool(denoise),
              "filled_fraction": round(float(1 - v.mean()), 6)}
     return Restoration(J=J, output=out, backscatter=B, illuminant=illum, gain=gain,
                        coefficients=coefficients, stats=stats)
@@ -733,7 +750,7 @@ def jerlov_check(coefficients: Coefficients, depth_m: float) -> dict:
 def seathru(image: np.ndarray, depth: np.ndarray, *, valid=None, encoding: str = "srgb",
             depth_kind: str = "metric", attenuation: str = "refined", offset: str = "auto",
             white_balance_method: str = "grey-world", gain_cap: float = DEFAULT_GAIN_CAP,
-            coefficients: Coefficients | None = None) -> Restoration:
+            denoise: bool = False, coefficients: Coefficients | None = None) -> Restoration:
     """Restore one image from its range map (fit, then :func:`restore`).
 
     ``image`` is decoded with ``encoding`` ("srgb" for ordinary photographs, "linear" for raw or
@@ -746,7 +763,7 @@ def seathru(image: np.ndarray, depth: np.ndarray, *, valid=None, encoding: str =
         coefficients = fit(lin, depth, valids=valid, depth_kind=depth_kind, attenuation=attenuation,
                            offset=offset)
     res = restore(lin, depth, coefficients, valid=valid, gain_cap=gain_cap,
-                  white_balance_method=white_balance_method)
+                  white_balance_method=white_balance_method, denoise=denoise)
     d = np.asarray(depth)
     v = d > 0 if valid is None else (np.asarray(valid, bool) & (d > 0))
     med = float(np.median(d[v]))

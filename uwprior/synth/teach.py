@@ -204,6 +204,8 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
         a.imshow(linear_to_srgb(img))
         a.set_title(name if name.startswith("in air") else f"{name}\nPSNR {psnr:.1f} dB", fontsize=8)
         a.axis("off")
+    fig.suptitle("Restoration (Sea-thru style, uwprior.seathru) needs the right depth, and assumes the scene's "
+                 "average colour does not change with range", fontsize=8)
     out = Path(out_png)
     try:
         atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"), overwrite=overwrite)
