@@ -668,7 +668,7 @@ def _fill(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def restore(image: np.ndarray, depth: np.ndarray, coefficients: Coefficients, *, valid=None,
             gain_cap: float = DEFAULT_GAIN_CAP, white_balance_method: str = "grey-world",
-            denoise: bool = True) -> Restoration:
+            denoise: bool = False) -> Restoration:
     """Apply fitted coefficients to a linear-light image (Sea-thru Eq. 11).
 
     Pixels without depth get the depth of the nearest valid pixel (their share is reported as
