@@ -102,6 +102,7 @@ def run_table(network: bool):
     from uwdepth.cli.restore import metric_from_sparse  # the one place sparse depth is made metric
 
     rows = {}
+    caught: dict = {}
     params = {"B_inf": [], "beta_B": []}
     for cond, noise in NOISE.items():
         rng = np.random.default_rng(7)
@@ -129,7 +130,11 @@ def run_table(network: bool):
                 res["restore, true depth (refined beta_D(z), default)"] = true.J
                 res["restore, true depth (constant beta_D)"] = st.seathru(I, z, attenuation="constant", **opts).J
                 res["restore, true depth, --denoise"] = st.seathru(I, z, denoise=True, **opts).J
-                res["restore, true depth + 3 m"] = st.seathru(I, z + np.float32(3), **opts).J
+                off = st.seathru(I, z + np.float32(3), **opts)
+                res["restore, true depth + 3 m"] = off.J
+                for name, r in (("true depth", true), ("true depth + 3 m", off)):
+                    caught.setdefault(cond, {}).setdefault(name, []).append(
+                        any("offset" in m for m in r.coefficients.warnings))
                 res["true coefficients (ceiling)"] = oracle(I, z, w, cap)
                 # pixels whose true gain exp(beta_D z) is at most the cap in every channel: the
                 # ones a capped restoration can recover at all
@@ -152,6 +157,8 @@ def run_table(network: bool):
         cells = [f"{np.mean(by['clean'][t]):.1f}" for t in WATERS]
         means = [f"{np.mean([v for t in WATERS for v in by[c][t]]):.1f}" for c in conds]
         print(f"| {k} | " + " | ".join(cells) + " | " + " | ".join(means) + " |")
+    for cond, by in caught.items():
+        print(f"\noffset warning ({cond}): " + ", ".join(f"{k} {sum(v)} of {len(v)}" for k, v in by.items()))
     for k, errs in params.items():
         e = np.abs(np.array(errs))
         print(f"\n{k} relative error, true depth, clean ({e.size} channel values): median {np.median(e):.3f}, "

@@ -19,15 +19,19 @@ Steps (Sea-thru Sec. 4):
 2. Illuminant (Sec. 4.3): the direct signal ``D = I - B`` is averaged locally over pixels of similar
    range (the local space average colour, LSAC, of Ebner as Sea-thru uses it: a = p D + (1 - p)
    mean of the neighbours within ``eps`` in range), computed at <= ``grid`` pixels per side by one
-   sparse linear solve of that fixed point.
-3. Attenuation (Sec. 4.4): the illuminant ``E_c = k_c exp(-beta^D_c(z) z)`` gives
-   ``beta^D_c(z) = a e^{bz} + c e^{dz}`` (Sea-thru Eq. 12), fitted so that the range it implies,
-   ``z_hat = (log k_c - log a_c) / beta^D_c(z)``, matches the given range (Sea-thru Eq. 13). Unlike
-   Sea-thru, which fixes ``E = f a`` with f = 2, the per-channel level ``k_c`` (the mean scene colour
-   times the surface light) is fitted too, so that a scene that is not grey on average does not bias
-   ``beta^D``. **Fallback** (``attenuation="constant"``, and used automatically when the refined fit
-   fails or the range span is too small for it): one constant ``beta^D_c`` per channel from the
-   least-squares line ``log a_c = log k_c - beta^D_c z``.
+   sparse linear solve of that fixed point (conjugate gradients). Its medians in
+   :data:`ATT_BINS` range bins are what the attenuation is fitted to; bins where the direct signal is
+   below twice the backscatter fit's residual are left out.
+3. Attenuation (Sec. 4.4): the illuminant ``E_c = k_c exp(-beta^D_c(z) z)``. The **fallback**
+   (``attenuation="constant"``, and used automatically when the refined fit fails or the range span
+   is too small for it) is one constant ``beta^D_c`` per channel and the level ``log k_c`` from the
+   least-squares line ``log a_c = log k_c - beta^D_c z``. The refined model (default) is Sea-thru's
+   ``beta^D_c(z) = a e^{bz} + c e^{dz}`` (Eq. 12), fitted with ``k_c`` held at that level so that the
+   range it implies, ``z_hat = (log k_c - log a_c) / beta^D_c(z)``, matches the given range (Eq. 13;
+   the range error is weighted by beta(z) / beta_const, see :func:`_refined_residual`). Sea-thru
+   fixes ``E = f a`` with f = 2 instead; taking ``k_c`` from the data keeps a scene that is not grey
+   on average from biasing ``beta^D``. Both assume the scene's average colour does not change with
+   range; a scene that is brighter near than far makes beta^D too large.
 4. Restoration (Eq. 11): ``J_c = D_c exp(beta^D_c(z) z)``, the gain per pixel capped at
    ``gain_cap``; then an optional white balance (grey world, or first-order grey edge of van de
    Weijer, Gevers & Gijsenij, TIP 2007) and clipping to [0, 1]; how many pixels were clipped or capped
@@ -541,7 +545,7 @@ def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, mo
 
 
 # ------------------------------------------------------------------------------ fitting
-def _offset_check(zd, rd, bs, z_min, warnings, kind):
+def _offset_check(zd, rd, bs, z_min):
     """Refit with a free offset; returns z0 (median-range units) and whether it is clear."""
     step = max(1, zd.size // 500)  # a check: 500 points are plenty
     order = np.argsort(zd, kind="stable")[::step]
@@ -603,7 +607,7 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
     shift = 0.0
     if offset in ("check", "fit"):
         z_min = float(min(z[v].min() for z, (_, _, v) in zip(zn, prepped)))
-        alt, clear = _offset_check(zd, rd, bs, z_min, warnings, depth_kind)
+        alt, clear = _offset_check(zd, rd, bs, z_min)
         if offset == "fit":
             shift = alt.z0
             alt.n_bins = bs.n_bins
