@@ -166,6 +166,26 @@ def run_table(network: bool):
               f"{np.round(np.median(e, axis=0), 3).tolist()}")
 
 
+def run_beta_spread(water: str = "3C", seeds=range(300, 306)):
+    """beta_D from the LSAC of the TRUE direct signal (true backscatter removed), constant fit:
+    how far the illuminant step alone is off, scene to scene."""
+    w = jerlov(water)
+    betas = []
+    for seed in seeds:
+        J, z = seabed_scene(seed)
+        s = float(np.median(z))
+        zn, valid = z / s, z > 0
+        dg, zg, vg = st._grid(J * np.exp(-w.beta * z[..., None]), zn, valid, st.LSAC_GRID)
+        a = st.local_space_average(dg, zg, vg)
+        zs, aa = st._samples(a, zg, vg, 10 ** 6)
+        zc, la, n, _ = st.binned_log_average(zs, aa, [1e-6] * 3)
+        betas.append(st._constant_fit(zc, la, n)[0][:, 0] / s)
+    b = np.array(betas)
+    print(f"\nbeta_D (1/m) from the true direct signal, Jerlov {water}, {len(b)} scenes (seeds "
+          f"{seeds[0]}-{seeds[-1]}): mean {np.round(b.mean(0), 3).tolist()}, sd {np.round(b.std(0), 3).tolist()}, "
+          f"true {np.round(w.beta, 3).tolist()}")
+
+
 def run_timing(repeat: int):
     J, z = seabed_scene(99, size=(480, 640))
     w = jerlov("II")
@@ -192,6 +212,7 @@ def main():
     args = ap.parse_args()
     if not args.no_table:
         run_table(not args.no_network)
+        run_beta_spread()
     run_timing(args.repeat)
 
 
