@@ -158,23 +158,25 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
 
 
 def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water: str = "III",
-                      median_m: float = 6.0, offset_m: float = 3.0, network_depth: np.ndarray | None = None,
+                      median_m: float = 4.0, offset_m: float = 3.0, network_depth: np.ndarray | None = None,
                       overwrite: bool = False, dpi: int = 110) -> Path:
     """A lecture panel on why depth matters for colour restoration.
 
     The in-air scene is moved to a median range of ``median_m`` metres in Jerlov ``water`` (revised
-    model, :func:`uwprior.formation.render_revised`) and restored by :func:`uwprior.seathru.seathru`
-    with the true depth, with the true depth + ``offset_m`` (a wrong offset) and, if given, with
-    ``network_depth`` (relative, larger = farther; its offset is fitted). Each restoration is shown
-    before white balance with its PSNR against the in-air radiance.
+    model, :func:`uwprior.formation.render_revised`). Top row: inverted with the TRUE water
+    coefficients and the true depth (perfect), the depth + ``offset_m`` and, if given,
+    ``network_depth`` (relative, larger = farther; scaled to the true median for this row) -- what
+    the depth alone does. Bottom row: the same three depths with the coefficients estimated from
+    the image by :func:`uwprior.seathru.seathru` (the network's depth as relative, its offset fitted).
+    Every restoration is shown before white balance with its PSNR against the in-air radiance.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..formation import render_revised
     from .. import seathru
+    from ..formation import render_revised
 
     depth = check_depth(depth_m)
     rgb = np.asarray(rgb_srgb, np.float32)
@@ -189,23 +191,40 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
     d = _scaled(depth[::step, ::step], valid, median_m)
     w = jerlov(water)
     I = render_revised(J, d, w.beta, w.beta_b, w.B_inf)
-    opts = dict(encoding="linear", white_balance_method="none")
-    panels = [("in air (truth)", J), (f"in water, Jerlov {w.name}, median {median_m:g} m", I)]
-    panels.append(("restored, true depth", seathru.seathru(I, d, **opts).J))
-    panels.append((f"restored, depth + {offset_m:g} m", seathru.seathru(I, d + np.float32(offset_m), **opts).J))
+    depths = [("true depth", d, "metric"), (f"depth + {offset_m:g} m", d + np.float32(offset_m), "metric")]
     if network_depth is not None:
         nd = np.asarray(network_depth, np.float32)[::step, ::step]
-        panels.append(("restored, network depth", seathru.seathru(I, nd, depth_kind="relative", **opts).J))
-    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.6 * J.shape[0] / J.shape[1] + 0.6),
+        if nd.shape != d.shape:
+            raise InputError(f"network depth {nd.shape} and image {d.shape} differ in size")
+        depths.append(("network depth", nd, "relative"))
+
+    def true_water(z):
+        Dt = I - w.B_inf * (1 - np.exp(-z[..., None] * w.beta_b))
+        return np.maximum(Dt, 0) * np.exp(z[..., None] * w.beta)
+
+    opts = dict(encoding="linear", white_balance_method="none")
+    top = [("in air (truth)", J), (f"in water, Jerlov {w.name}, median {median_m:g} m", I)]
+    bottom = [None, None]
+    for name, z, kind in depths:
+        zt = z * np.float32(median_m / max(float(np.median(z)), 1e-12)) if kind == "relative" else z
+        top.append((f"true water, {name}", true_water(zt)))
+        bottom.append((f"estimated water, {name}", seathru.seathru(I, z, depth_kind=kind, **opts).J))
+    panels = top + bottom
+    ncol = len(top)
+    fig, axes = plt.subplots(2, ncol, figsize=(2.6 * ncol, 2 * (2.6 * J.shape[0] / J.shape[1] + 0.5)),
                              layout="constrained", squeeze=False)
-    for a, (name, img) in zip(axes[0], panels):
+    for a, item in zip(axes.ravel(), panels):
+        a.axis("off")
+        if item is None:
+            continue
+        name, img = item
         img = np.clip(img, 0, 1)
         psnr = 10 * np.log10(1.0 / max(float(np.mean((img - J) ** 2)), 1e-12))
         a.imshow(linear_to_srgb(img))
         a.set_title(name if name.startswith("in air") else f"{name}\nPSNR {psnr:.1f} dB", fontsize=8)
-        a.axis("off")
-    fig.suptitle("Restoration (Sea-thru style, uwprior.seathru) needs the right depth, and assumes the scene's "
-                 "average colour does not change with range", fontsize=8)
+    fig.suptitle("Top: inverting the water with its true coefficients; bottom: coefficients estimated from "
+                 "the image (uwprior.seathru, which assumes the scene's average colour does not change with "
+                 "range)", fontsize=8)
     out = Path(out_png)
     try:
         atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"), overwrite=overwrite)
