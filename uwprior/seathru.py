@@ -77,7 +77,7 @@ MIN_BIN_PIXELS = 50
 #: at least this many bins must give dark pixels, or the backscatter curve is not determined
 MIN_BINS = 3
 #: dark points given to the fit at most (evenly thinned in range order; keeps the fit fast)
-MAX_DARK_POINTS = 1500
+MAX_DARK_POINTS = 1000
 #: gain exp(beta^D z) allowed per pixel; 30x keeps 8-bit noise (1/255) below ~0.12 after restoring
 DEFAULT_GAIN_CAP = 30.0
 #: LSAC grid side (pixels) and its parameters in grid pixels / median-range units: p = 0.02 gives a
@@ -321,12 +321,13 @@ def _fit_channel(z, y, *, with_offset, z0_bounds, starts=(0.5, 3.0)):
 
 
 def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, fit_offset: bool = False,
-                    z0_bounds: tuple = (0.0, 0.0)) -> Backscatter:
+                    z0_bounds: tuple = (0.0, 0.0), refit: bool = True) -> Backscatter:
     """Fit B_c(z) per channel to dark points (z (N,), rgb (N, 3)), Sea-thru Eq. 10.
 
     Bounds (z in median-range units): B_inf, J' in [0, 1]; beta_B, beta' in [0, 50]; with
     ``fit_offset`` the range offset z0 in ``z0_bounds``, shared by the three channels (the channel
-    fits are done independently first, then jointly over the median of their z0).
+    fits are done independently first, then, with ``refit``, again at the median of their z0; without
+    it the per-channel fits are returned with that median, enough for a check).
     """
     z = np.asarray(z, np.float64)
     if z.size > MAX_DARK_POINTS:  # every k-th point in range order: all bins stay represented
@@ -343,6 +344,7 @@ def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, fit_offset: bool = False,
     if fit_offset:
         # one offset for the whole map: the median of the channels', then refit the rest with it
         z0 = float(np.median(out[:, 4]))
+    if fit_offset and refit:
         cost = 0.0
         for c in range(3):
             r = _fit_channel(z + z0, rgb[:, c], with_offset=False, z0_bounds=z0_bounds)
@@ -397,7 +399,7 @@ def local_space_average(direct: np.ndarray, z: np.ndarray, valid: np.ndarray, *,
     pre = sparse.diags(1.0 / diag)
     sol = np.empty_like(D)
     for c in range(3):
-        sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=D[:, c], rtol=1e-7, atol=0.0, M=pre, maxiter=2000)
+        sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=D[:, c], rtol=1e-6, atol=0.0, M=pre, maxiter=2000)
     return sol.reshape(h, w, 3).astype(np.float32)
 
 
@@ -547,9 +549,9 @@ def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, mo
 # ------------------------------------------------------------------------------ fitting
 def _offset_check(zd, rd, bs, z_min):
     """Refit with a free offset; returns z0 (median-range units) and whether it is clear."""
-    step = max(1, zd.size // 500)  # a check: 500 points are plenty
+    step = max(1, zd.size // 300)  # a check: 300 points are plenty
     order = np.argsort(zd, kind="stable")[::step]
-    alt = fit_backscatter(zd[order], rd[order], fit_offset=True, z0_bounds=(-z_min, 2.0))
+    alt = fit_backscatter(zd[order], rd[order], fit_offset=True, z0_bounds=(-z_min, 2.0), refit=False)
     clear = abs(alt.z0) > OFFSET_WARN and alt.rms < 0.8 * bs.rms
     return alt, clear
 
@@ -607,16 +609,17 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
     shift = 0.0
     if offset in ("check", "fit"):
         z_min = float(min(z[v].min() for z, (_, _, v) in zip(zn, prepped)))
-        alt, clear = _offset_check(zd, rd, bs, z_min)
         if offset == "fit":
+            alt = fit_backscatter(zd, rd, fit_offset=True, z0_bounds=(-z_min, 2.0))
             shift = alt.z0
-            alt.n_bins = bs.n_bins
-            bs = alt
-            bs = Backscatter(bs.B_inf, bs.beta_b, bs.J_res, bs.beta_res, 0.0, bs.rms, bs.n_points, bs.n_bins)
-        elif clear:
-            warnings.append(f"depth looks offset: the backscatter fits best with range = depth "
-                            f"{alt.z0 * scale:+.3g} (it should vanish at range 0); restoring with the "
-                            "depth as given (pass offset='fit' / --offset fit to remove it)")
+            # the depth is shifted below, so the curve is used without its own offset
+            bs = Backscatter(alt.B_inf, alt.beta_b, alt.J_res, alt.beta_res, 0.0, alt.rms, alt.n_points, bs.n_bins)
+        else:
+            alt, clear = _offset_check(zd, rd, bs, z_min)
+            if clear:
+                warnings.append(f"depth looks offset: the backscatter fits best with range = depth "
+                                f"{alt.z0 * scale:+.3g} (it should vanish at range 0); restoring with the "
+                                "depth as given (pass offset='fit' / --offset fit to remove it)")
     if shift != 0.0:
         zn = [np.maximum(z + np.float32(shift), 0).astype(np.float32) for z in zn]
     # illuminant (LSAC) samples, pooled, then binned by range
