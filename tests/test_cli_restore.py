@@ -94,3 +94,12 @@ def test_restore_with_network_and_sparse(tmp_path):
     assert meta["depth"]["kind"] == "metric" and "sparse_fit" in meta["depth"]
     assert meta["depth"]["source"].startswith("network")
     assert not (out / "0000_restore_figure.png").exists()
+
+
+def test_simulate_teach_restore_panel(tmp_path):
+    out = tmp_path / "teach.png"
+    assert main(["simulate", "--teach", str(SAMPLES / "inair" / "rgb" / "1.png"), "--depth",
+                 str(SAMPLES / "inair" / "depth" / "1.png"), "--water", "III", "--distances", "3",
+                 "--out", str(out), "--restore-panel"]) == 0
+    panel = cv2.imread(str(tmp_path / "teach_restore.png"))
+    assert panel is not None and panel.shape[1] > panel.shape[0]
