@@ -123,7 +123,8 @@ def _run_teach(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise InputError(f"--teach writes a PNG figure; --out must end in .png, got {out}")
-    check_writable([out], overwrite=args.overwrite)
+    check_writable([out] + ([out.with_name(out.stem + "_restore.png")] if args.restore_panel else []),
+                   overwrite=args.overwrite)
     rgb = read_rgb(args.teach)
     depth = read_depth(args.depth, scale=_teach_depth_scale(args))
     waters = [w.strip() for w in args.water.split(",") if w.strip()]
