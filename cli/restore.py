@@ -6,6 +6,10 @@ integer PNG with ``--depth-scale`` / the folder's ``dataset.json``), or the netw
 Writes per image ``<stem>_restored.png`` (8-bit sRGB; ``--format png16|tiff16`` 16-bit sRGB,
 ``tiff32`` float32 linear light), ``<stem>_restore.json`` (coefficients, checks, warnings, what
 was clipped) and ``<stem>_restore_figure.png`` (input, depth, backscatter, illuminant, output).
+A video gives ``<stem>_restored.mp4`` (8-bit sRGB) and ``<stem>_restore.json``; its depth comes
+from the network, or from ``--depth DIR`` holding ``<index>.tif/.npy/.png`` per frame (index from 0,
+six digits, as ``uwdepth predict --frames`` names them); with ``--per-survey`` (metric depth) one set
+of coefficients is fitted over up to :data:`SURVEY_FRAMES` frames spread over the video.
 See :mod:`uwprior.seathru` for the method and what scale and offset of the depth do.
 """
 
@@ -19,10 +23,12 @@ HELP = "colour restoration from depth (Sea-thru style): remove backscatter and a
 
 FORMATS = {"png": ".png", "png16": ".png", "tiff16": ".tif", "tiff32": ".tif"}
 DEPTH_EXTS = (".tif", ".tiff", ".npy", ".png")
+#: frames of a video that a --per-survey fit uses at most (evenly spread)
+SURVEY_FRAMES = 30
 
 
 def add_arguments(p) -> None:
-    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR")
+    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR|VIDEO")
     p.add_argument("--out", required=True, help="output folder")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--depth", metavar="FILE|DIR",
@@ -203,6 +209,120 @@ def _write(out: Path, stem: str, rgb_in, depth, res, meta: dict, args) -> None:
     save_json(out / f"{stem}_restore.json", meta, overwrite=ow)
 
 
+# -------------------------------------------------------------------------------- video
+def _frame_depth(depth_dir: Path, index: int, scale):
+    from uwprior.errors import InputError
+    from uwprior.io import read_depth
+
+    for e in DEPTH_EXTS:
+        p = depth_dir / f"{index:06d}{e}"
+        if p.is_file():
+            return read_depth(p, scale=scale)
+    raise InputError(f"{depth_dir}: no depth map for frame {index} (expected {index:06d}.tif/.npy/.png)")
+
+
+def _frames(path: Path):
+    import cv2
+
+    from uwprior.errors import InputError
+    from uwprior.io import as_float_rgb
+
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise InputError(f"{path}: cannot open video (corrupt or unsupported codec)")
+    try:
+        n = 0
+        while True:
+            ok, frame = cap.read()
+            if not ok or frame is None:
+                break
+            yield n, as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
+            n += 1
+        if n == 0:
+            raise InputError(f"{path}: video has no readable frames")
+    finally:
+        cap.release()
+
+
+def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bool) -> int:
+    """Restore every frame of a video into ``<stem>_restored.mp4`` (written under a temporary name
+    and renamed when complete). Returns the number of warnings printed."""
+    import os
+
+    import cv2
+    import numpy as np
+    from tqdm import tqdm
+
+    from uwprior import seathru as st
+    from uwprior.errors import InputError
+    from uwprior.io import save_json
+
+    depth_dir = Path(args.depth) if args.depth else None
+    if depth_dir is not None and not depth_dir.is_dir():
+        raise InputError(f"--depth for a video must be a folder of per-frame depth maps, got {depth_dir}")
+    scale = args.depth_scale
+    if depth_dir is not None and scale is None:
+        meta = depth_dir.resolve() / "dataset.json"
+        scale = json.loads(meta.read_text()).get("depth_scale") if meta.is_file() else None
+    kind = args.depth_kind or ("metric" if depth_dir is not None else "relative")
+    enc = "srgb" if args.encoding == "auto" else args.encoding
+
+    def depth_of(i, rgb):
+        d = _frame_depth(depth_dir, i, scale) if depth_dir is not None else predictor(rgb).depth
+        if d.shape != rgb.shape[:2]:
+            raise InputError(f"{path} frame {i}: depth {d.shape} and frame {rgb.shape[:2]} differ in size")
+        return d
+
+    probe = cv2.VideoCapture(str(path))
+    total = int(probe.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    fps = float(probe.get(cv2.CAP_PROP_FPS) or 0) or 10.0
+    probe.release()
+    coefficients = None
+    if args.per_survey:
+        stride = max(1, total // SURVEY_FRAMES) if total > 0 else 1
+        picked = [(st.linearize(rgb, enc), depth_of(i, rgb)) for i, rgb in _frames(path) if i % stride == 0]
+        coefficients = st.fit([x[0] for x in picked[:SURVEY_FRAMES]], [x[1] for x in picked[:SURVEY_FRAMES]],
+                              depth_kind="metric", attenuation=args.attenuation, offset=args.offset)
+    out.mkdir(parents=True, exist_ok=True)
+    final = out / f"{path.stem}_restored.mp4"
+    tmp = out / f".{path.stem}_restored.tmp.mp4"
+    writer, n, warned, first = None, 0, 0, None
+    try:
+        for i, rgb in tqdm(_frames(path), desc=path.name, unit="frame", disable=not show):
+            res = st.seathru(st.linearize(rgb, enc), depth_of(i, rgb), encoding="linear", depth_kind=kind,
+                             attenuation=args.attenuation, offset=args.offset,
+                             white_balance_method=args.white_balance, gain_cap=gain_cap,
+                             denoise=args.denoise, coefficients=coefficients)
+            frame = np.clip(np.round(st.encode(res.output, "srgb") * 255), 0, 255).astype(np.uint8)
+            if writer is None:
+                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                         (frame.shape[1], frame.shape[0]))
+                if not writer.isOpened():
+                    raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
+                first = res
+            writer.write(np.ascontiguousarray(frame[..., ::-1]))
+            for w in res.stats["warnings"]:
+                print(f"uwdepth restore: warning: {path.name} frame {i}: {w}", file=sys.stderr)
+                warned += 1
+            n += 1
+        writer.release()
+        writer = None
+        os.replace(tmp, final)
+    finally:
+        if writer is not None:
+            writer.release()
+        if tmp.exists():
+            tmp.unlink()
+    meta = {"video": str(path), "frames": n, "depth": {"kind": kind, "source": str(depth_dir) if depth_dir
+                                                        else f"network {predictor.path.name}"},
+            "per_survey": bool(args.per_survey), "input_encoding": enc, "output": "mp4, 8-bit sRGB",
+            "coefficients": (coefficients or first.coefficients).to_dict(),
+            "coefficients_note": "one set for every frame" if args.per_survey else "of the first frame; "
+                                 "every frame was fitted on its own", "warnings_printed": warned}
+    save_json(out / f"{path.stem}_restore.json", meta, overwrite=args.overwrite)
+    return warned
+
+
 # ---------------------------------------------------------------------------------- run
 def run(args) -> int:
     import numpy as np
@@ -212,8 +332,16 @@ def run(args) -> int:
     from uwprior.errors import InputError
     from uwprior.io import check_writable, list_images, read_depth, read_rgb
 
-    images = list_images(args.inputs)
-    stems = [f.stem for f in images]
+    from uwprior.io import VIDEO_EXTS
+
+    files = list_images(args.inputs, allow_video=True)
+    videos = [f for f in files if f.suffix.lower() in VIDEO_EXTS]
+    images = [f for f in files if f not in videos]
+    if videos and (images or len(videos) > 1):
+        raise InputError("give one video on its own (its frames are restored into one video)")
+    if videos and args.sparse:
+        raise InputError("--sparse is not supported for videos yet")
+    stems = [f.stem for f in files]
     if len(set(stems)) != len(stems):
         raise InputError("two inputs share a file stem; their outputs would collide")
     gain_cap = st.DEFAULT_GAIN_CAP if args.gain_cap is None else args.gain_cap
@@ -221,7 +349,7 @@ def run(args) -> int:
         raise InputError(f"--gain-cap must be >= 1, got {gain_cap}")
     if args.depth_scale is not None and not args.depth_scale > 0:
         raise InputError(f"--depth-scale must be > 0, got {args.depth_scale}")
-    depth_files = _depth_files(args.depth, images) if args.depth else {}
+    depth_files = _depth_files(args.depth, images) if args.depth and images else {}
     sparse = _sparse_files(args.sparse, images)
     if args.per_survey:
         kinds = {args.depth_kind} if args.depth_kind else set()
@@ -230,8 +358,12 @@ def run(args) -> int:
             raise InputError("--per-survey needs metric depth (--depth in metres, or --sparse): relative "
                              "maps differ in scale from frame to frame")
     out = Path(args.out)
-    check_writable([p for s in stems for p in _outputs(out, s, args.format, not args.no_figure)],
-                   overwrite=args.overwrite)
+    if videos:
+        check_writable([out / f"{videos[0].stem}_restored.mp4", out / f"{videos[0].stem}_restore.json"],
+                       overwrite=args.overwrite)
+    else:
+        check_writable([p for s in stems for p in _outputs(out, s, args.format, not args.no_figure)],
+                       overwrite=args.overwrite)
     predictor = None
     if not args.depth:
         from uwdepth.refine.infer import Predictor
@@ -267,6 +399,11 @@ def run(args) -> int:
         info["kind"] = kind
         return rgb, st.linearize(rgb, enc), depth, kind, enc, info
 
+    if videos:
+        warned = _run_video(videos[0], out, args, predictor, gain_cap, not args.no_progress)
+        print(f"restored {videos[0]} into {out / (videos[0].stem + '_restored.mp4')}"
+              + (f" ({warned} warning(s))" if warned else ""))
+        return 0
     show = not args.no_progress and len(images) > 1
     coefficients = None
     if args.per_survey:

@@ -103,3 +103,34 @@ def test_simulate_teach_restore_panel(tmp_path):
                  "--out", str(out), "--restore-panel"]) == 0
     panel = cv2.imread(str(tmp_path / "teach_restore.png"))
     assert panel is not None and panel.shape[1] > panel.shape[0]
+
+
+def test_restore_video_per_survey(tmp_path):
+    w3 = jerlov("1C")
+    h, w = 64, 96
+    vid = tmp_path / "dive.avi"
+    depth_dir = tmp_path / "depth"
+    depth_dir.mkdir()
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (w, h))
+    for i in range(4):
+        d = smooth_depth(h, w, near=1.0, far=9.0, seed=i)
+        I = render_revised(textured_radiance(h, w, seed=i, dark_every=6), d, w3.beta, w3.beta_b, w3.B_inf)
+        vw.write(np.round(I[..., ::-1] * 255).astype(np.uint8))
+        save_tiff(depth_dir / f"{i:06d}.tif", d)
+    vw.release()
+    out = tmp_path / "v"
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--per-survey", "--encoding", "linear",
+                 "--out", str(out), "--no-progress"]) == 0
+    cap = cv2.VideoCapture(str(out / "dive_restored.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    assert n == 4
+    meta = json.loads((out / "dive_restore.json").read_text())
+    assert meta["frames"] == 4 and meta["per_survey"] and meta["coefficients"]["coefficient_unit"] == "1/m"
+    # a missing frame depth is bad input: exit 2 and no video left behind
+    (depth_dir / "000003.tif").unlink()
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--out", str(tmp_path / "w"),
+                 "--no-progress"]) == 2
+    assert not (tmp_path / "w" / "dive_restored.mp4").exists()
