@@ -56,6 +56,8 @@ def add_arguments(p) -> None:
     p.add_argument("--depth-scale", type=positive_float, default=None,
                    help="--teach: integer depth / scale = metres (default: from the folder's dataset.json)")
     p.add_argument("--distances", default="1,3,6,12", help="--teach: median scene distances in metres")
+    p.add_argument("--restore-panel", action="store_true",
+                   help="--teach: also write <out>_restore.png (restored with true, offset and network depth)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
 
 
@@ -116,7 +118,8 @@ def _run_teach(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise InputError(f"--teach writes a PNG figure; --out must end in .png, got {out}")
-    check_writable([out], overwrite=args.overwrite)
+    check_writable([out] + ([out.with_name(out.stem + "_restore.png")] if args.restore_panel else []),
+                   overwrite=args.overwrite)
     rgb = read_rgb(args.teach)
     depth = read_depth(args.depth, scale=_teach_depth_scale(args))
     waters = [w.strip() for w in args.water.split(",") if w.strip()]
@@ -125,6 +128,13 @@ def _run_teach(args) -> int:
     teaching_figure(rgb, depth, out, waters=waters, distances_m=_floats(args.distances, "--distances", None),
                     overwrite=args.overwrite)
     print(f"wrote {out}")
+    if args.restore_panel:
+        from uwdepth.refine.infer import Predictor
+        from uwprior.synth.teach import restoration_panel
+
+        panel = out.with_name(out.stem + "_restore.png")
+        restoration_panel(rgb, depth, panel, network_depth=Predictor()(rgb).depth, overwrite=args.overwrite)
+        print(f"wrote {panel}")
     return 0
 
 
