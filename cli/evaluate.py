@@ -5,9 +5,12 @@ For every ``--data`` folder (dataset layout of :mod:`uwprior.io`) it writes, und
 
 * ``results.md``, ``results.csv``, ``results.json``: per method the **mean over images of the
   per-image metrics** (not pooled over all pixels) and one row per image;
-* ``figure.png``: rows = images, columns = RGB, ground truth, each method's aligned depth, all in
-  metres with one colour range per row (the ground truth's 2-98th percentile; near = yellow,
-  far = dark blue, invalid ground truth = black).
+* ``figure.png``: one block per image: RGB, ground truth and each method's aligned depth, grouped
+  (priors / baselines / networks / fusion) and wrapped to at most 2 400 px wide, all in metres with
+  one colour range per image (the ground truth's 2-98th percentile; near = yellow, far = dark
+  blue, invalid ground truth = black);
+* ``summary.png``: per method the mean abs_rel and Spearman as bars with every image's value,
+  sorted by abs_rel, baselines hatched.
 
 Methods: a prior of :data:`uwprior.METHODS`, a baseline of :data:`uwprior.baselines.BASELINES`
 ("row", "constant"), "all" (every prior and the baselines; may be combined, e.g. "all,fused"), or
@@ -50,6 +53,12 @@ def add_arguments(p) -> None:
                    help="guided-filter smoothing of transmission/depth for the priors that take it "
                         "(default: each prior's own; the reference table in data/README.md is unsmoothed, "
                         "none); --refine is its deprecated old name")
+    p.add_argument("--fuse-prior", default=None, metavar="PRIOR",
+                   help="prior the hard-fusion/soft-fusion methods combine with the network "
+                        "(default: the best measured, uwdepth.refine.methods.FUSION_PRIOR)")
+    p.add_argument("--fuse-cue", default=None, choices=("transmission", "bins", "agreement", "ratio"),
+                   help="expected-error cue of the fusion rule, at its default threshold "
+                        "(default: the best measured, uwdepth.refine.fusion.DEFAULT_CUE)")
     p.add_argument("--figure-rows", type=int, default=6,
                    help="images shown in figure.png, evenly spaced (default 6)")
     p.add_argument("--out", required=True, help="output folder (one subfolder per dataset)")
@@ -58,13 +67,15 @@ def add_arguments(p) -> None:
 
 
 # ------------------------------------------------------------------------- method resolution
-def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None = None) -> tuple[dict, dict]:
+def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None = None,
+                    fuse_prior: str | None = None, fuse_cue: str | None = None) -> tuple[dict, dict]:
     """Parse ``--methods`` into ``({name: callable(rgb) -> DepthResult | PriorResult},
     {name: source})``, source "prior", "baseline" or "network"
     (:func:`uwdepth.refine.methods.evaluation_methods`).
 
     "all" = every prior and the baselines, in registry order; it may be combined ("all,fused").
-    ``patch`` and ``smooth`` (None = each prior's default) reach the priors that take them.
+    ``patch`` and ``smooth`` (None = each prior's default) reach the priors that take them;
+    ``fuse_prior`` and ``fuse_cue`` set the fusion methods' prior and cue (None = the default).
     Unknown names raise one :class:`InputError` listing every known name.
     """
     import uwprior
@@ -87,13 +98,14 @@ def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None =
     if len(physics) < len(names):
         from uwdepth.refine.methods import evaluation_methods
 
-        nets = evaluation_methods()
+        nets = evaluation_methods(fuse_prior=fuse_prior, fuse_cue=fuse_cue)
     unknown = [m for m in names if m not in physics and m not in nets]
     if unknown:
         raise InputError(f"unknown method {unknown[0]!r}; known: {', '.join(physics_names + sorted(nets))}, "
                          "or 'all'")
     methods = {m: physics[m] if m in physics else nets[m] for m in names}
-    sources = {m: "network" if m in nets and m not in physics else physics[m].source for m in names}
+    sources = {m: getattr(nets[m], "source", "network") if m in nets and m not in physics else physics[m].source
+               for m in names}
     return methods, sources
 
 
@@ -105,7 +117,8 @@ def _command(args) -> str:
     if args.align == "sparse" or args.align_metric == "sparse":
         parts += ["--sparse-fit", args.sparse_fit]
     for flag, v in (("--max-depth", args.max_depth), ("--min-depth", args.min_depth), ("--patch", args.patch),
-                    ("--smooth", args.smooth)):
+                    ("--smooth", args.smooth), ("--fuse-prior", args.fuse_prior),
+                    ("--fuse-cue", args.fuse_cue)):
         if v is not None:
             parts += [flag, str(v)]
     parts += ["--out", args.out]
@@ -131,7 +144,8 @@ def run(args) -> int:
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise InputError(f"two --data folders share the name {dup!r}; their outputs would collide")
-    methods, sources = resolve_methods(args.methods, patch=args.patch, smooth=args.smooth)
+    methods, sources = resolve_methods(args.methods, patch=args.patch, smooth=args.smooth,
+                                       fuse_prior=args.fuse_prior, fuse_cue=args.fuse_cue)
     align_metric = args.align if args.align_metric == "same" else args.align_metric
     if "sparse" in (args.align, align_metric):
         for ds in datasets:
@@ -148,7 +162,9 @@ def run(args) -> int:
     reports = [evaluate(ds, methods, align=args.align, align_metric=align_metric, max_depth=args.max_depth,
                         min_depth=min_depth, sparse_fit=args.sparse_fit, figure_rows=args.figure_rows,
                         workers=args.workers, progress=True, sources=sources,
-                        settings={"patch": args.patch, "smooth": args.smooth}, command=command)
+                        settings={"patch": args.patch, "smooth": args.smooth,
+                                  "fuse_prior": args.fuse_prior, "fuse_cue": args.fuse_cue},
+                        command=command)
                for ds in datasets]
     for report, name in zip(reports, names):
         folder = out / name

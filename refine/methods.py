@@ -7,8 +7,9 @@ and returns a :class:`uwprior.result.DepthResult` (float32 HxW depth, kind ``"re
 * ``fused``, ``rgb``, ``prior``: the shipped networks (``weights/<name>.pt``; a variant whose
   checkpoint is not shipped is left out).
 * ``hard-fusion``, ``soft-fusion``: CD-Depth-style fusion (:mod:`uwdepth.refine.fusion`) of the
-  shipped ``rgb`` network (the ``fused`` one if ``rgb`` is not shipped) with the UDCP transmission
-  depth of :mod:`uwprior`.
+  shipped ``rgb`` network (the ``fused`` one if ``rgb`` is not shipped) with one prior of
+  :mod:`uwprior` (``fuse_prior``; default :data:`FUSION_PRIOR`), with the rule and threshold of
+  :mod:`uwdepth.refine.fusion` (the network's bin spread and the other priors are computed here).
 
 Checkpoints are found relative to this package, never the working directory; each is loaded once,
 on first use.
@@ -18,10 +19,13 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numpy as np
+
 from .model import WEIGHTS_DIR
 
-#: the physics prior the fusion methods combine with the network (CD-Depth: UDCP transmission)
-FUSION_PRIOR = "udcp"
+#: the physics prior the fusion methods combine with the network by default: the best one measured
+#: in fusion on rendered validation scenes (``bench/fusion_select.py``; README "Hard fusion")
+FUSION_PRIOR = "ulap"
 SHIPPED = ("fused", "rgb", "prior")
 
 
@@ -49,34 +53,64 @@ class NetworkMethod:
 
 
 class FusionMethod:
-    """CD-Depth-style ``kind`` ("hard" or "soft") fusion of a shipped network with
-    :data:`FUSION_PRIOR` -> ``DepthResult`` (relative depth in the network's scale). Picklable."""
+    """CD-Depth-style ``kind`` ("hard" or "soft") fusion of a shipped network with the prior
+    ``prior`` -> ``DepthResult`` (relative depth in the network's scale). Picklable.
 
-    source = "network"
+    ``cue``/``threshold``/``align``: the rule of :func:`uwdepth.refine.fusion.hard_fusion`
+    (default the module's chosen one). The other priors (for the agreement cue) are every prior of
+    :data:`uwprior.METHODS` but ``ais`` and ``prior``, at their defaults.
+    """
 
-    def __init__(self, kind: str, net_name: str):
-        self.kind, self.net_name = kind, net_name
+    source = "fusion"
+
+    def __init__(self, kind: str, net_name: str, prior: str = FUSION_PRIOR, *, cue: str | None = None,
+                 threshold: float | None = None, align: str | None = None):
+        self.kind, self.net_name, self.prior = kind, net_name, prior
+        self.cue, self.threshold, self.align = cue, threshold, align
 
     def __call__(self, rgb):
         import uwprior
         from uwprior.result import DepthResult
 
-        from .fusion import hard_fusion, soft_fusion
+        from .fusion import DEFAULT_ALIGN, DEFAULT_CUE, hard_fusion, infer_with_spread, soft_fusion
 
-        net = _model(self.net_name).infer(rgb).depth
-        res = uwprior.estimate(rgb, FUSION_PRIOR)
+        cue = self.cue or DEFAULT_CUE
+        net, spread = infer_with_spread(_model(self.net_name), rgb)
+        res = uwprior.estimate(rgb, self.prior)
+        others = None
+        if cue in ("agreement", "ratio"):
+            others = [uwprior.estimate(rgb, m).depth for m in uwprior.METHODS if m not in ("ais", self.prior)]
         f = hard_fusion if self.kind == "hard" else soft_fusion
-        depth, _ = f(net, res.depth, transmission=res.transmission)
-        return DepthResult(depth, "relative", {"network": self.net_name, "prior": FUSION_PRIOR,
-                                               "fusion": self.kind})
+        depth, conf = f(net, res.depth, cue=cue, threshold=self.threshold, transmission=res.transmission,
+                        net_spread=spread, others=others, align=self.align or DEFAULT_ALIGN)
+        return DepthResult(depth, "relative", {"network": self.net_name, "prior": self.prior,
+                                               "fusion": self.kind, "cue": cue,
+                                               "prior_fraction": float(np.mean(conf))})
 
 
-def evaluation_methods() -> dict:
-    """``{name: callable(rgb) -> DepthResult}`` (relative depth) for every shipped method."""
+def evaluation_methods(*, fuse_prior: str | None = None, fuse_cue: str | None = None) -> dict:
+    """``{name: callable(rgb) -> DepthResult}`` (relative depth) for every shipped method.
+
+    ``fuse_prior``: the prior of :data:`uwprior.METHODS` the fusion methods use (default
+    :data:`FUSION_PRIOR`) and ``fuse_cue`` their expected-error cue
+    (:data:`uwdepth.refine.fusion.CUES`, default its ``DEFAULT_CUE``, at that cue's default
+    threshold); an unknown name raises :class:`uwprior.errors.InputError`.
+    """
+    import uwprior
+    from uwprior.errors import InputError
+
+    fuse_prior = fuse_prior or FUSION_PRIOR
+    if fuse_prior not in uwprior.METHODS or fuse_prior == "ais":
+        raise InputError(f"unknown prior to fuse {fuse_prior!r}; known: "
+                         f"{', '.join(m for m in uwprior.METHODS if m != 'ais')}")
+    from .fusion import CUES
+
+    if fuse_cue is not None and fuse_cue not in CUES:
+        raise InputError(f"unknown fusion cue {fuse_cue!r}; known: {', '.join(CUES)}")
     available = [n for n in SHIPPED if (WEIGHTS_DIR / f"{n}.pt").is_file()]
     methods = {n: NetworkMethod(n) for n in available}
     net = "rgb" if "rgb" in available else ("fused" if "fused" in available else None)
     if net is not None:
-        methods["hard-fusion"] = FusionMethod("hard", net)
-        methods["soft-fusion"] = FusionMethod("soft", net)
+        methods["hard-fusion"] = FusionMethod("hard", net, fuse_prior, cue=fuse_cue)
+        methods["soft-fusion"] = FusionMethod("soft", net, fuse_prior, cue=fuse_cue)
     return methods

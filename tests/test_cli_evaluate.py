@@ -15,7 +15,7 @@ import pytest
 from uwdepth.cli.main import main
 
 SAMPLES = Path(__file__).resolve().parent.parent / "data_samples" / "underwater"
-OUTPUTS = ("results.md", "results.csv", "results.json", "figure.png")
+OUTPUTS = ("results.md", "results.csv", "results.json", "figure.png", "summary.png")
 
 
 def _one_line_error(capsys, rc):

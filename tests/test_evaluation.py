@@ -46,7 +46,7 @@ def test_scores_known_predictions_and_writes_every_format(tmp_path):
     assert doc["methods"]["row"]["mean"] == rep.mean("row")
     assert "| truth | metric | none |" in rep.to_markdown() and rep.mean_table().startswith("| method |")
     paths = rep.write(tmp_path / "r")
-    assert [p.name for p in paths] == ["results.md", "results.csv", "results.json", "figure.png"]
+    assert [p.name for p in paths] == ["results.md", "results.csv", "results.json", "figure.png", "summary.png"]
     with pytest.raises(InputError, match="overwrite"):
         rep.write(tmp_path / "r")
 

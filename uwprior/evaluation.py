@@ -34,7 +34,7 @@ from .result import as_depth_result
 #: Longest side of each figure panel in pixels (keeps the figure small for big frames).
 FIGURE_PANEL = 320
 #: Files a report is written as by :meth:`Report.write`.
-REPORT_FILES = ("results.md", "results.csv", "results.json", "figure.png")
+REPORT_FILES = ("results.md", "results.csv", "results.json", "figure.png", "summary.png")
 
 
 # ------------------------------------------------------------------------------------- methods
@@ -177,6 +177,12 @@ class Report:
 
         return evaluation_figure(self, path, overwrite=overwrite)
 
+    def summary(self, path, *, overwrite: bool = False):
+        """Write the per-method bar chart (:func:`uwprior.figures.summary_figure`) as PNG."""
+        from .figures import summary_figure
+
+        return summary_figure(self, path, overwrite=overwrite)
+
     def write(self, folder, *, overwrite: bool = False) -> list:
         """Write :data:`REPORT_FILES` into ``folder`` (each atomically); returns their paths."""
         from pathlib import Path
@@ -189,6 +195,7 @@ class Report:
                  save_text(folder / "results.json", self.to_json(), overwrite=overwrite)]
         if self.figure_rows:
             paths.append(self.figure(folder / "figure.png", overwrite=overwrite))
+        paths.append(self.summary(folder / "summary.png", overwrite=overwrite))
         return paths
 
 

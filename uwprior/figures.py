@@ -33,42 +33,151 @@ def _save(fig, path, plt, *, dpi: int, overwrite: bool) -> Path:
         plt.close(fig)
 
 
-def evaluation_figure(report, path, *, overwrite: bool = False) -> Path:
-    """Rows = the report's figure images; columns = RGB, ground truth, each method's aligned depth.
+#: Widest figure in pixels (readable at 100 % on a laptop screen).
+MAX_WIDTH_PX = 2400
+#: Most panels in one row of the evaluation grid (groups wrap beyond it).
+MAX_COLUMNS = 9
+#: Method groups of the figures, in this order, by the method's ``source``; labels as shown.
+GROUPS = (("prior", "priors"), ("baseline", "baselines"), ("network", "networks"), ("fusion", "fusion"))
+_DPI = 100
+_PANEL_IN = 2.45    # panel width in inches at _DPI: MAX_COLUMNS panels + colour bar < MAX_WIDTH_PX
+_GROUP_COLOURS = {"prior": "tab:blue", "baseline": "tab:gray", "network": "tab:green", "fusion": "tab:red"}
 
-    All in metres with one colour range per row (the ground truth's 2-98th percentile).
-    ``report``: a :class:`uwprior.evaluation.Report` with ``figure_rows``.
+
+def method_groups(methods: dict) -> list:
+    """``[(label, [method, ...]), ...]``: the report's methods grouped by source (:data:`GROUPS`,
+    then anything else as "other"), each group in the report's order; empty groups left out."""
+    known = dict(GROUPS)
+    out = [(label, [m for m, r in methods.items() if r.get("source") == src]) for src, label in GROUPS]
+    out.append(("other", [m for m, r in methods.items() if r.get("source") not in known]))
+    return [(label, ms) for label, ms in out if ms]
+
+
+def _layout(groups: list, ncol: int) -> list:
+    """Panel rows for one image: ``[[(group label, name), ...], ...]``. The first row holds RGB and
+    ground truth; groups follow, the small ones first (networks, fusion, baselines, then priors);
+    each group goes on the current row if it fits there, else starts a new one; a group longer
+    than ``ncol`` wraps."""
+    order = {"networks": 0, "fusion": 1, "baselines": 2, "priors": 3}
+    rows = [[("input", "RGB"), ("input", "ground truth")]]
+    for label, names in sorted(groups, key=lambda g: order.get(g[0], 4)):
+        items = [(label, n) for n in names]
+        if len(rows[-1]) + len(items) > ncol:
+            rows.append([])
+        while items:
+            room = ncol - len(rows[-1])
+            rows[-1] += items[:room]
+            items = items[room:]
+            if items:
+                rows.append([])
+    return rows
+
+
+def evaluation_figure(report, path, *, overwrite: bool = False) -> Path:
+    """One block per figure image: RGB, ground truth and each method's aligned depth (metres).
+
+    Methods are grouped (priors / baselines / networks / fusion, :func:`method_groups`), each
+    panel titled with the method and its abs_rel on that image, wrapped to at most
+    :data:`MAX_COLUMNS` panels (the figure is <= :data:`MAX_WIDTH_PX` pixels wide). One colour
+    range per image: the ground truth's 2-98th percentile. ``report``: a
+    :class:`uwprior.evaluation.Report` with ``figure_rows``.
     """
     matplotlib, plt = _pyplot()
     rows, summary = report.figure_rows, report.methods
-    names = list(summary)
-    ncol = 2 + len(names)
-    fig, axes = plt.subplots(len(rows), ncol, figsize=(2.3 * ncol + 0.6, 1.9 * len(rows) + 0.6),
-                             squeeze=False, constrained_layout=True)
+    groups = method_groups(summary)
+    layout = _layout(groups, MAX_COLUMNS)
+    ncol = max(len(r) for r in layout)
+    h0, w0 = rows[0]["figure"]["gt"].shape
+    panel_h = _PANEL_IN * h0 / w0 + 0.45  # + title
+    nrow = len(rows) * len(layout)
+    fig_w = min(_PANEL_IN * ncol + 1.2, MAX_WIDTH_PX / _DPI)
+    fig = plt.figure(figsize=(fig_w, panel_h * nrow + 0.7), constrained_layout=True)
+    subfigs = np.atleast_1d(fig.subfigures(len(rows), 1, hspace=0.02))
     cmap = matplotlib.colormaps["viridis_r"].with_extremes(bad="black")
-    for i, r in enumerate(rows):
+    for sf, r in zip(subfigs, rows):
         fig_data = r["figure"]
         gt = fig_data["gt"].astype(np.float64)
         valid = np.isfinite(gt) & (gt > 0)
         vmin, vmax = np.percentile(gt[valid], FIGURE_PERCENTILES)
         vmax = max(vmax, vmin + 1e-6)
-        axes[i, 0].imshow(fig_data["rgb"])
-        axes[i, 0].set_ylabel(r["stem"])
-        im = axes[i, 1].imshow(np.ma.masked_where(~valid, gt), cmap=cmap, vmin=vmin, vmax=vmax)
-        for j, m in enumerate(names):
-            axes[i, 2 + j].imshow(fig_data["methods"][m], cmap=cmap, vmin=vmin, vmax=vmax)
-            axes[i, 2 + j].set_xlabel(f"abs_rel {r['methods'][m]['abs_rel']:.3f}", fontsize=8)
-        if i == 0:
-            for ax, title in zip(axes[0], ["RGB", "ground truth"] + [f"{m} ({summary[m]['align']})"
-                                                                     for m in names]):
-                ax.set_title(title, fontsize=9)
-        for ax in axes[i]:
-            ax.set_xticks([])
-            ax.set_yticks([])
-        fig.colorbar(im, ax=axes[i, -1], fraction=0.08, pad=0.02).set_label("depth (m)", fontsize=8)
-    fig.suptitle(f"aligned depth; colour range per row = ground truth {FIGURE_PERCENTILES[0]:g}-"
-                 f"{FIGURE_PERCENTILES[1]:g}th percentile; invalid ground truth black", fontsize=9)
-    return _save(fig, path, plt, dpi=100, overwrite=overwrite)
+        axes = sf.subplots(len(layout), ncol, squeeze=False)
+        im = None
+        for i, prow in enumerate(layout):
+            for j in range(ncol):
+                ax = axes[i, j]
+                ax.set_xticks([])
+                ax.set_yticks([])
+                if j >= len(prow):
+                    ax.axis("off")
+                    continue
+                group, name = prow[j]
+                if name == "RGB":
+                    ax.imshow(fig_data["rgb"])
+                    ax.set_title(f"{r['stem']}: RGB", fontsize=11)
+                elif name == "ground truth":
+                    im = ax.imshow(np.ma.masked_where(~valid, gt), cmap=cmap, vmin=vmin, vmax=vmax)
+                    ax.set_title("ground truth (m)", fontsize=11)
+                else:
+                    src = summary[name].get("source")
+                    ax.imshow(fig_data["methods"][name], cmap=cmap, vmin=vmin, vmax=vmax)
+                    ax.set_title(f"{name}  {r['methods'][name]['abs_rel']:.3f}", fontsize=11,
+                                 color=_GROUP_COLOURS.get(src, "black"))
+                if j == 0 or prow[j - 1][0] != group:
+                    ax.set_ylabel(group, fontsize=11, color=_GROUP_COLOURS.get(
+                        next((s for s, lab in GROUPS if lab == group), ""), "black"))
+        sf.colorbar(im, ax=axes[:, -1], fraction=0.6, aspect=25, pad=0.02).set_label("depth (m)", fontsize=10)
+    fig.suptitle(f"{report.dataset}: aligned depth ({', '.join(sorted({r['align'] for r in summary.values()}))}); "
+                 "panel title = method and its abs_rel on this image; colour range per image = ground truth "
+                 f"{FIGURE_PERCENTILES[0]:g}-{FIGURE_PERCENTILES[1]:g}th percentile; invalid ground truth black",
+                 fontsize=11)
+    return _save(fig, path, plt, dpi=_DPI, overwrite=overwrite)
+
+
+def summary_figure(report, path, *, overwrite: bool = False) -> Path:
+    """Per method: mean abs_rel and mean Spearman as horizontal bars with every image's value as a
+    dot and the per-image range as a line, sorted by mean abs_rel (best at the top); colour = group
+    (:data:`GROUPS`), baselines hatched, the best baseline's value a dashed line.
+
+    ``report``: a :class:`uwprior.evaluation.Report`.
+    """
+    _, plt = _pyplot()
+    summary = report.methods
+    names = sorted(summary, key=lambda m: summary[m]["mean"]["abs_rel"])
+    n = len(names)
+    fig, axes = plt.subplots(1, 2, figsize=(12.0, 1.2 + 0.36 * n), sharey=True, constrained_layout=True)
+    y = np.arange(n)
+    for ax, metric, label in ((axes[0], "abs_rel", "abs_rel (lower is better)"),
+                              (axes[1], "spearman", "Spearman ρ vs ground truth (higher is better)")):
+        for k, m in enumerate(names):
+            r = summary[m]
+            src = r.get("source")
+            per = np.array([row[metric] for row in r["images"]], np.float64)
+            ax.barh(k, r["mean"][metric], color=_GROUP_COLOURS.get(src, "tab:purple"), alpha=0.55,
+                    hatch="//" if src == "baseline" else None, edgecolor="black", linewidth=0.5)
+            fin = per[np.isfinite(per)]
+            if fin.size:
+                ax.plot([fin.min(), fin.max()], [k, k], color="black", linewidth=1)
+                ax.plot(fin, np.full(fin.size, k), "o", color="black", markersize=3)
+            right = max(r["mean"][metric], float(fin.max()) if fin.size else -np.inf, 0.0)
+            ax.text(right, k, f"  {r['mean'][metric]:.3f}", va="center", ha="left", fontsize=9)
+        base = [summary[m]["mean"][metric] for m in names if summary[m].get("source") == "baseline"]
+        if base:
+            best = min(base) if metric == "abs_rel" else max(base)
+            ax.axvline(best, color="black", linestyle="--", linewidth=1)
+        lo, hi = ax.get_xlim()
+        ax.set_xlim(lo, hi + 0.12 * (hi - lo))  # room for the value labels
+        ax.set_xlabel(label, fontsize=11)
+        ax.grid(axis="x", alpha=0.3)
+        if metric == "spearman":
+            ax.axvline(0.0, color="black", linewidth=0.8)
+    axes[0].set_yticks(y, [f"{m} (baseline)" if summary[m].get("source") == "baseline" else m for m in names],
+                       fontsize=10)
+    axes[0].invert_yaxis()
+    handles = [plt.Rectangle((0, 0), 1, 1, color=_GROUP_COLOURS[s], alpha=0.55) for s, _ in GROUPS]
+    fig.legend(handles, [lab for _, lab in GROUPS], loc="outside upper right", ncol=4, fontsize=9)
+    fig.suptitle(f"{report.dataset}, {report.n_images} images: bar = mean over images, dots = each image, "
+                 "dashed = best baseline", fontsize=11, x=0.02, ha="left")
+    return _save(fig, path, plt, dpi=_DPI, overwrite=overwrite)
 
 
 def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | None = None,
@@ -97,7 +206,8 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
         check_src = "ULAD AD (no --depth given)"
     bc = beta_check(rgb, check_depth, valid=valid)
 
-    panels = 1 + len(results) + 3 + 1 + (gt is not None)
+    # the input, its legend panel (the legend never covers the image), priors, AIS, beta check, gt
+    panels = 2 + len(results) + 3 + 1 + (gt is not None)
     ncol = 4
     nrow = -(-panels // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
@@ -120,11 +230,20 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
     for m, r in results.items():
         if r.background is not None:
             ax.plot([], [], "s", color=np.clip(r.background, 0, 1), label=f"B {m}")
-    ax.legend(fontsize=6, loc="lower left", markerscale=3, framealpha=0.7)
+    handles, labels = ax.get_legend_handles_labels()
+    lax = axes.pop(0)
+    lax.axis("off")
+    lax.legend(handles, labels, loc="center left", fontsize=8, markerscale=2, ncol=2 if len(labels) > 8 else 1,
+               title="left: marked pixels; B = each prior's background light", title_fontsize=8)
 
     for m, r in results.items():
         lo, hi = depth_range(r.depth)
-        im = show(axes.pop(0), r.depth, f"{m}: relative depth", cmap="viridis_r", vmin=lo, vmax=hi)
+        label = f"{m}: relative depth"
+        if gt is not None:
+            from .metrics import spearman
+
+            label += f"\nSpearman ρ vs ground truth {spearman(r.depth[valid], gt[valid]):+.2f}"
+        im = show(axes.pop(0), r.depth, label, cmap="viridis_r", vmin=lo, vmax=hi)
         fig.colorbar(im, ax=im.axes, fraction=0.04, label="larger = farther")
     for i, name in enumerate(("AD (Eq. 3)", "L (CIE-LAB)/100", "Sobel |∇L| (norm.)")):
         im = show(axes.pop(0), aismap[..., i], f"AIS: {name}", cmap="magma")
@@ -154,4 +273,5 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
     return {"violation_fraction": bc.violation_fraction, "check_source": check_src}
 
 
-__all__ = ["evaluation_figure", "inspection_figure", "FIGURE_PERCENTILES"]
+__all__ = ["evaluation_figure", "summary_figure", "inspection_figure", "method_groups", "FIGURE_PERCENTILES",
+           "MAX_WIDTH_PX"]
