@@ -1,8 +1,9 @@
 """``uwdepth inspect``: one figure for a scientist looking at one image
 (:func:`uwprior.figures.inspection_figure`; this module only parses arguments).
 
-Panels: the image with the pixels the background light was taken from; every prior's relative
-depth; the three AIS channels; the beta-ratio check (ULAD-Depth Eq. 6-8) map at the dark pixels and
+Panels: the image with the pixels the background light was taken from (legend in its own panel);
+every prior's relative depth (with its Spearman rank correlation against ``--depth`` when given);
+the three AIS channels; the beta-ratio check (ULAD-Depth Eq. 6-8) map at the dark pixels and
 its violation fraction; and the ground-truth depth when ``--depth`` is given.
 """
 

@@ -47,7 +47,7 @@ DEFAULT_CUE = "bins"
 #: Per-cue threshold (transmission units for "transmission", a ratio of spreads otherwise): the
 #: best of each cue's grid in bench/fusion_select.py for the default prior (ULAP) on the same
 #: rendered frames ("transmission": CD-Depth's 0.7, the project's first rule, kept for comparison).
-THRESHOLDS = {"transmission": 0.7, "bins": 1.5, "agreement": 0.5, "ratio": 8.0}
+THRESHOLDS = {"transmission": 0.7, "bins": 1.5, "agreement": 0.25, "ratio": 8.0}
 #: Width of the soft transition in z units (transmission units, or natural-log units of a ratio).
 TAUS = {"transmission": 0.05, "bins": 0.5, "agreement": 0.5, "ratio": 0.5}
 #: Side of the window the spreads are averaged over, as a fraction of the shorter image side.
@@ -115,15 +115,16 @@ def prior_spread(net_depth: np.ndarray, aligned_prior: np.ndarray, others, *,
 
     ``others``: relative depths (larger = farther) of other priors, each aligned to the network
     here (``align``, :func:`align_to`); those ordered against the network (scale <= 0) are left out. Returns float32 HxW in
-    network depth units (local rms of ``a_j - a`` over the others).
+    network depth units (local rms of ``a_j - a`` over the others); inf everywhere when no other
+    prior is ordered like the network (the cues then never take the prior).
     """
     diffs = []
     for o in others:
         a, s = align_to(net_depth, o, align=align)
         if s > 0:
             diffs.append((a.astype(np.float64) - aligned_prior) ** 2)
-    if not diffs:
-        raise ValueError("the agreement cue needs at least one other prior ordered like the network")
+    if not diffs:  # nothing to agree with: the prior's expected error is unknown, never trust it
+        return np.full(np.shape(aligned_prior), np.inf, np.float32)
     return _local_rms(np.mean(diffs, axis=0)).astype(np.float32)
 
 
@@ -165,13 +166,16 @@ def cue_score(cue: str, *, threshold: float | None = None, transmission: np.ndar
         raise ValueError(f"the {cue!r} threshold is a ratio and must be > 0, got {thr}")
     if cue == "bins":
         s = _positive(net_spread)
-        z = np.log(s / np.median(s)) - np.log(thr)
-    elif cue == "agreement":
-        s = _positive(prior_spread)
-        z = np.log(thr) - np.log(s / np.median(s))
+        return (np.log(s / np.median(s)) - np.log(thr)).astype(np.float32)
+    known = np.isfinite(prior_spread)
+    if not known.any():
+        return np.full(np.shape(prior_spread), -np.inf, np.float32)
+    ps = _positive(np.where(known, prior_spread, np.median(np.asarray(prior_spread)[known])))
+    if cue == "agreement":
+        z = np.log(thr) - np.log(ps / np.median(ps))
     else:
-        z = np.log(_positive(net_spread) / _positive(prior_spread)) - np.log(thr)
-    return z.astype(np.float32)
+        z = np.log(_positive(net_spread) / ps) - np.log(thr)
+    return np.where(known, z, -np.inf).astype(np.float32)
 
 
 def _prepare(net_depth, prior_depth, maps: dict, align: str):

@@ -124,13 +124,25 @@ def test_network_hook(tmp_path, monkeypatch):
         return DepthResult(np.repeat(np.arange(h - 1, -1, -1, dtype=np.float32)[:, None], w, 1), "relative")
 
     hook = types.ModuleType("uwdepth.refine.methods")
-    hook.evaluation_methods = lambda: {"halfrow": half_row}
+    hook.evaluation_methods = lambda **options: {"halfrow": half_row}
     monkeypatch.setitem(sys.modules, "uwdepth.refine.methods", hook)
     out = tmp_path / "o"
     assert main(["evaluate", "--data", str(SAMPLES), "--methods", "halfrow,row", "--out", str(out)]) == 0
     doc = json.loads((out / "underwater" / "results.json").read_text())["methods"]
     assert doc["halfrow"]["source"] == "network" and doc["halfrow"]["kind"] == "relative"
     assert doc["halfrow"]["mean"]["abs_rel"] == pytest.approx(doc["row"]["mean"]["abs_rel"], abs=0.01)
+
+
+def test_fusion_options(tmp_path, capsys):
+    from uwdepth.cli.evaluate import resolve_methods
+
+    methods, sources = resolve_methods("hard-fusion,soft-fusion,rgb", fuse_prior="udcp", fuse_cue="ratio")
+    assert methods["hard-fusion"].prior == "udcp" and methods["soft-fusion"].cue == "ratio"
+    assert sources == {"hard-fusion": "fusion", "soft-fusion": "fusion", "rgb": "network"}
+    rc = main(["evaluate", "--data", str(SAMPLES), "--methods", "hard-fusion", "--fuse-prior", "bogus",
+               "--out", str(tmp_path / "o")])
+    err = _one_line_error(capsys, rc)
+    assert "bogus" in err and "ulap" in err and not (tmp_path / "o").exists()
 
 
 def test_prior_options_reach_only_priors_that_take_them():

@@ -82,8 +82,13 @@ def test_alignment_and_prior_spread():
     assert np.abs(a_t - true)[:, :18].max() < 1e-3 < np.abs(a_l - true)[:, :18].mean()
     # agreeing priors have zero spread; one ordered against the network is left out
     assert np.allclose(prior_spread(true, a, [3.0 * prior - 1.0, -prior]), 0.0, atol=1e-4)
-    with pytest.raises(ValueError, match="at least one"):
-        prior_spread(true, a, [-prior])
+    # with nothing to agree with, the prior is never taken
+    assert np.all(np.isinf(prior_spread(true, a, [-prior])))
+    for cue in ("agreement", "ratio"):
+        fused, conf = hard_fusion(net, prior, cue=cue, net_spread=np.ones_like(net), others=[-prior])
+        assert conf.sum() == 0 and np.array_equal(fused, net)
+        _, w = soft_fusion(net, prior, cue=cue, net_spread=np.ones_like(net), others=[-prior])
+        assert w.max() == 0.0
 
 
 def test_transmission_from_depth_and_errors():

@@ -18,3 +18,15 @@ def test_hook_methods_return_relative_depth():
         assert res.kind == "relative", name
         assert depth.shape == rgb.shape[:2] and depth.dtype == np.float32, name
         assert np.all(np.isfinite(depth)), name
+
+
+def test_fusion_method_reports_its_rule():
+    from uwdepth.refine.fusion import DEFAULT_CUE
+    from uwdepth.refine.methods import FUSION_PRIOR
+
+    methods = evaluation_methods(fuse_prior="udcp")
+    assert methods["hard-fusion"].source == "fusion" and methods["fused"].source == "network"
+    rgb = read_rgb(SAMPLES / "underwater" / "rgb" / "0000.png")[::4, ::4]
+    info = methods["hard-fusion"](rgb).info
+    assert info["prior"] == "udcp" and info["cue"] == DEFAULT_CUE and 0.0 <= info["prior_fraction"] <= 1.0
+    assert evaluation_methods()["soft-fusion"].prior == FUSION_PRIOR

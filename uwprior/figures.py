@@ -183,9 +183,10 @@ def summary_figure(report, path, *, overwrite: bool = False) -> Path:
 def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | None = None,
                       valid: np.ndarray | None = None, patch: int = 15, title: str = "",
                       overwrite: bool = False) -> dict:
-    """One figure for one image: the image with the background-light pixels, every prior's
-    relative depth, the three AIS channels, the beta-ratio check (ULAD-Depth Eq. 6-8) at the dark
-    pixels, and the ground truth when given.
+    """One figure for one image: the image with the background-light pixels (the legend in a panel
+    of its own beside it), every prior's relative depth (titled with its Spearman rank correlation
+    against ``gt`` on the ``valid`` pixels when ``gt`` is given), the three AIS channels, the
+    beta-ratio check (ULAD-Depth Eq. 6-8) at the dark pixels, and the ground truth when given.
 
     ``results``: ``{method: PriorResult}``. The check uses ``gt`` when given, else the ULAD AD
     depth. Returns ``{"violation_fraction", "check_source"}``.
