@@ -6,12 +6,12 @@
 
 Never run this on real data to *choose* anything (the real frames are for reporting only).
 For every image: the shipped network's depth and bin spread (:func:`uwdepth.refine.fusion.
-infer_with_spread`), every prior's relative depth; then for every (prior, cue, threshold) the hard
-fusion, scored like ``uwdepth evaluate --align lstsq`` (mean over images of per-image abs_rel).
+infer_with_spread`), every prior's relative depth; then for every (prior, cue, alignment,
+threshold) the hard and the soft fusion, scored like ``uwdepth evaluate --align lstsq`` (mean over images of per-image abs_rel).
 Also printed: the network and each prior alone, the per-pixel oracle (the choice made with the
 ground truth: the bound any 0/1 rule can reach with that prior), how well each cue separates the
-pixels where the prior is better (ROC AUC of z), the soft variant at the chosen threshold and the
-β-ratio check (ULAD-Depth Eq. 8) as an image-level gate.
+pixels where the prior is better (ROC AUC of z), and the β-ratio check (ULAD-Depth Eq. 8) as an
+image-level gate on the chosen rule.
 """
 
 from __future__ import annotations

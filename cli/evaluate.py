@@ -30,6 +30,7 @@ HELP = "score priors, baselines and networks against ground-truth depth (tables 
 
 
 def add_arguments(p) -> None:
+    from uwdepth.refine.fusion import CUES  # NumPy only: no torch at parse time
     from uwprior.metrics import ALIGNMENTS
 
     p.add_argument("--data", action="append", required=True, metavar="DIR",
@@ -56,7 +57,7 @@ def add_arguments(p) -> None:
     p.add_argument("--fuse-prior", default=None, metavar="PRIOR",
                    help="prior the hard-fusion/soft-fusion methods combine with the network "
                         "(default: the best measured, uwdepth.refine.methods.FUSION_PRIOR)")
-    p.add_argument("--fuse-cue", default=None, choices=("transmission", "bins", "agreement", "ratio"),
+    p.add_argument("--fuse-cue", default=None, choices=CUES,
                    help="expected-error cue of the fusion rule, at its default threshold "
                         "(default: the best measured, uwdepth.refine.fusion.DEFAULT_CUE)")
     p.add_argument("--figure-rows", type=int, default=6,

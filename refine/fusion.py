@@ -5,8 +5,9 @@ physics-prior depth with a per-pixel 0/1 confidence map, keeping at each pixel t
 the smaller expected error (only its test script is public). The rule implemented here, stated:
 
 1. **Align.** The prior's relative depth is aligned to the network's by least squares (scale and
-   shift over all pixels). If the fitted scale is <= 0 the prior orders the scene against the
-   network everywhere; it is then not used (confidence 0 everywhere).
+   shift over all pixels, or ``align="trimmed"``: refit on the better-fitting half, see
+   :func:`align_to`). If the fitted scale is <= 0 the prior orders the scene against the network
+   everywhere; it is then not used (confidence 0 everywhere).
 2. **Expected error.** A *cue* (:data:`CUES`) turns what the project can measure into a score
    ``z(x)``: ``z > 0`` where the aligned prior is expected to be the better estimate.
 
@@ -28,9 +29,12 @@ the smaller expected error (only its test script is public). The rule implemente
 3. **Hard**: c(x) = 1 (take the aligned prior) where z(x) > 0, else 0 (take the network).
 4. **Soft**: w(x) = sigmoid(z(x) / tau), depth = w d_prior + (1 - w) d_net.
 
-The defaults (:data:`DEFAULT_CUE`, :data:`THRESHOLDS`) were chosen on rendered validation scenes,
-never on real data: ``python bench/fusion_select.py`` (command and numbers in the README, section
-"Hard fusion"). Both fusions return relative depth (larger = farther) in the network's scale.
+The defaults (:data:`DEFAULT_CUE`, :data:`THRESHOLDS`, :data:`DEFAULT_ALIGN`, and the prior
+``uwdepth.refine.methods.FUSION_PRIOR``) were chosen on rendered validation scenes, never on real
+data: ``python bench/fusion_select.py`` (commands and numbers in the README, "Hard fusion
+(CD-Depth rule), measured"). Measured there: no cue separates the pixels where the prior is better
+much above chance (ROC AUC 0.46-0.57), and no rule beats the network on held-out renders or on
+FLSea. Both fusions return relative depth (larger = farther) in the network's scale.
 """
 
 from __future__ import annotations
