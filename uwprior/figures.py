@@ -230,7 +230,7 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
     ax.scatter(bc.dark_index % w, bc.dark_index // w, s=2, c="yellow", label="dark pixels (beta check)")
     for m, r in results.items():
         if r.background is not None:
-            ax.plot([], [], "s", color=np.clip(r.background, 0, 1), label=f"B {m}")
+            ax.plot([], [], "s", markersize=4, color=np.clip(r.background, 0, 1), label=f"B {m}")
     handles, labels = ax.get_legend_handles_labels()
     lax = axes.pop(0)
     lax.axis("off")
