@@ -48,7 +48,8 @@ def add_arguments(p) -> None:
                    help="fit one set of coefficients over all inputs (needs metric depth), no colour seams")
     p.add_argument("--encoding", choices=("auto", "srgb", "linear"), default="auto",
                    help="input encoding (default auto: the dataset.json of the image folder's parent, else sRGB)")
-    p.add_argument("--white-balance", choices=("grey-world", "grey-edge", "none"), default="grey-world")
+    p.add_argument("--white-balance", choices=("grey-world", "grey-edge", "none"), default="grey-world",
+                   help="white balance of the restored image (default grey-world)")
     p.add_argument("--attenuation", choices=("refined", "constant"), default="refined",
                    help="beta_D(z) as Sea-thru (refined, default) or one constant per channel")
     p.add_argument("--offset", choices=("auto", "check", "fit", "none"), default="auto",
@@ -60,7 +61,7 @@ def add_arguments(p) -> None:
                    help="png (8-bit sRGB, default), png16 / tiff16 (16-bit sRGB), tiff32 (float32 linear)")
     p.add_argument("--no-figure", action="store_true", help="skip <stem>_restore_figure.png")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 # ------------------------------------------------------------------------------- inputs
