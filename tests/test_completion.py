@@ -117,6 +117,19 @@ def test_closed_form_leave_one_out_matches_refitting():
             np.testing.assert_allclose(sp.loo[i], v[i] - pred[0], rtol=1e-6, atol=1e-9)
 
 
+def test_outlier_refit_by_downdate_equals_a_fresh_fit():
+    rng = np.random.default_rng(2)
+    xy = rng.random((40, 2))
+    v = np.column_stack([np.cos(2 * xy[:, 0]) + xy[:, 1], xy[:, 0] * xy[:, 1]])
+    v[[3, 17], 0] += 3.0                       # two gross outliers
+    sp, keep = C._robust_fit(xy, v, 1e-3)
+    assert not keep[3] and not keep[17] and keep.sum() >= 30
+    ref = C._fit_spline(xy[keep], v[keep], 1e-3)
+    np.testing.assert_allclose(sp.weights, ref.weights, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(sp.poly, ref.poly, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(sp.loo, ref.loo, rtol=1e-5, atol=1e-8)
+
+
 def test_spline_without_smoothing_interpolates_the_points(scene):
     _, depth, pts = scene
     res = C.complete(pts, depth.shape, method="spline", smoothing=0.0, step=1)

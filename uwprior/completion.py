@@ -206,11 +206,10 @@ class _Spline:
         return k @ self.weights + self.poly[0] + q[:, :1] * self.poly[1] + q[:, 1:2] * self.poly[2]
 
 
-def _fit_spline(xy: np.ndarray, values: np.ndarray, smoothing: float) -> _Spline:
-    """Smoothing TPS through (xy, values), values (N, k). Minimises
-    sum (f(x_i) - v_i)^2 + smoothing * J(f) (Wahba 1990), solved as the bordered system
-    [[K + s I, P], [P^T, 0]] [w; c] = [v; 0]. With A^-1 of that system, the fitted values are
-    v - s w and the leave-one-out residual is w_i / (A^-1)_ii: exact, no refits."""
+def _system_inverse(xy: np.ndarray, smoothing: float) -> np.ndarray:
+    """A^-1 of the bordered smoothing-spline system [[K + s I, P], [P^T, 0]], P = [1, x, y]."""
+    import scipy.linalg
+
     n = len(xy)
     a = np.zeros((n + 3, n + 3))
     a[:n, :n] = _tps_kernel(_sqdist(xy, xy)) + smoothing * np.eye(n)
@@ -218,18 +217,36 @@ def _fit_spline(xy: np.ndarray, values: np.ndarray, smoothing: float) -> _Spline
     a[:n, n:] = p
     a[n:, :n] = p.T
     try:
-        ainv = np.linalg.inv(a)
-    except np.linalg.LinAlgError:
-        ainv = np.linalg.pinv(a)
-    rhs = np.zeros((n + 3, values.shape[1]))
-    rhs[:n] = values
-    sol = ainv @ rhs
+        return scipy.linalg.inv(a, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):   # e.g. collinear points: least-squares solution
+        return np.linalg.pinv(a)
+
+
+def _solve(ainv: np.ndarray, xy: np.ndarray, values: np.ndarray) -> _Spline:
+    """Weights, plane and leave-one-out residuals of the spline with system inverse ``ainv``.
+    The fitted values are v - s w and the leave-one-out residual is w_i / (A^-1)_ii (Wahba 1990):
+    exact, no refits; also for smoothing = 0 (interpolation), where (A^-1)_ii < 0."""
+    n = len(xy)
+    sol = ainv[:, :n] @ values
     w = sol[:n]
-    diag = np.diag(ainv)[:n]
-    # smoothing = 0 interpolates: the LOO residual is still w_i / (A^-1)_ii (diag < 0 for TPS)
+    diag = np.diag(ainv)[:n, None]
     with np.errstate(divide="ignore", invalid="ignore"):
-        loo = np.where(np.abs(diag[:, None]) > 1e-300, w / diag[:, None], 0.0)
+        loo = np.where(np.abs(diag) > 1e-300, w / diag, 0.0)
     return _Spline(xy, w, sol[n:], loo)
+
+
+def _fit_spline(xy: np.ndarray, values: np.ndarray, smoothing: float) -> _Spline:
+    """Smoothing TPS through (xy, values), values (N, k): minimises
+    sum (f(x_i) - v_i)^2 + smoothing * J(f) (Wahba 1990), as the bordered linear system."""
+    return _solve(_system_inverse(xy, smoothing), xy, values)
+
+
+def _drop_points(ainv: np.ndarray, drop: np.ndarray) -> np.ndarray:
+    """The system inverse without the points ``drop`` (indices < N), from the full one, with no
+    new inversion: inv(A_SS) = (A^-1)_SS - (A^-1)_SR ((A^-1)_RR)^-1 (A^-1)_RS (Schur complement)."""
+    keep = np.setdiff1d(np.arange(len(ainv)), drop)
+    a_sr = ainv[np.ix_(keep, drop)]
+    return ainv[np.ix_(keep, keep)] - a_sr @ np.linalg.solve(ainv[np.ix_(drop, drop)], a_sr.T)
 
 
 def _robust_sigma(x: np.ndarray) -> float:
@@ -238,18 +255,21 @@ def _robust_sigma(x: np.ndarray) -> float:
 
 def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float) -> tuple[_Spline, np.ndarray]:
     """Fit, drop gross outliers of ``values[:, 0]`` by their leave-one-out residual, refit (at
-    most twice). Returns the final spline (fitted on the kept points) and the kept mask."""
+    most twice; the refit downdates the system inverse instead of inverting again). Returns the
+    final spline (fitted on the kept points) and the kept mask."""
     keep = np.ones(len(xy), bool)
-    sp = _fit_spline(xy, values, smoothing)
+    ainv = _system_inverse(xy, smoothing)
+    sp = _solve(ainv, xy, values)
     for _ in range(2):
         if keep.sum() <= MIN_POINTS + 1:
             break
         e = sp.loo[:, 0]
         bad = np.abs(e) > max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
-        if not bad.any():
+        if not bad.any() or keep.sum() - bad.sum() < MIN_POINTS:
             break
+        ainv = _drop_points(ainv, np.flatnonzero(bad))
         keep[np.flatnonzero(keep)[bad]] = False
-        sp = _fit_spline(xy[keep], values[keep], smoothing)
+        sp = _solve(ainv, xy[keep], values[keep])
     return sp, keep
 
 
