@@ -111,7 +111,7 @@ def _teach_depth_scale(args):
 def _run_teach(args) -> int:
     from uwprior.errors import InputError
     from uwprior.io import check_writable, read_depth, read_rgb
-    from uwprior.synth.teach import teaching_figure
+    from uwprior.teaching import teaching_figure
 
     if not args.depth:
         raise InputError("--teach needs --depth DEPTH (the depth map of the image)")
@@ -130,7 +130,7 @@ def _run_teach(args) -> int:
     print(f"wrote {out}")
     if args.restore_panel:
         from uwdepth.refine.infer import Predictor
-        from uwprior.synth.teach import restoration_panel
+        from uwprior.teaching import restoration_panel
 
         panel = out.with_name(out.stem + "_restore.png")
         restoration_panel(rgb, depth, panel, network_depth=Predictor()(rgb).depth, overwrite=args.overwrite)

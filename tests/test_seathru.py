@@ -158,7 +158,7 @@ def test_flat_depth_warns_and_bad_input_refused(scene):
 
 def test_teaching_restoration_panel(tmp_path):
     from uwprior.io import read_rgb
-    from uwprior.synth.teach import restoration_panel
+    from uwprior.teaching import restoration_panel
 
     J, depth, _, _ = _scene(water="I")
     out = restoration_panel(J, depth, tmp_path / "panel.png", network_depth=depth / 10, dpi=40)

@@ -1,6 +1,7 @@
 """Figures for people looking at results: the evaluation grid and the one-image inspection figure.
 
-(The teaching figure of the formation model is :func:`uwprior.synth.teach.teaching_figure`.)
+(The teaching figures of the formation model, :func:`uwprior.teaching.teaching_figure` and
+:func:`uwprior.teaching.restoration_panel`, are in the module beside this one.)
 Colour convention everywhere: near = yellow, far = dark blue (``viridis_r``), invalid = black.
 matplotlib is imported inside each function (Agg backend), so importing this module is cheap.
 """

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colour import linear_to_srgb, srgb_to_linear
-from ..errors import InputError
-from ..formation import render
-from ..io import atomic_write, check_depth, valid_mask
-from ..priors.ulad import attenuation_degree
-from ..water import jerlov
+from .colour import linear_to_srgb, srgb_to_linear
+from .errors import InputError
+from .formation import render
+from .io import atomic_write, check_depth, valid_mask
+from .priors.ulad import attenuation_degree
+from .water import jerlov
 
 DEFAULT_WATERS = ("I", "III", "3C", "7C")
 DEFAULT_DISTANCES_M = (1.0, 3.0, 6.0, 12.0)
@@ -175,8 +175,8 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .. import seathru
-    from ..formation import render_revised
+    from . import seathru
+    from .formation import render_revised
 
     depth = check_depth(depth_m)
     rgb = np.asarray(rgb_srgb, np.float32)

@@ -1,11 +1,11 @@
-"""Tests for uwprior.synth.teach: the lecture figure is written atomically and refuses bad input."""
+"""Tests for uwprior.teaching: the lecture figure is written atomically and refuses bad input."""
 
 import numpy as np
 import pytest
 
 from uwprior.errors import InputError
 from uwprior.io import read_rgb
-from uwprior.synth.teach import extreme_colour, teaching_figure
+from uwprior.teaching import extreme_colour, teaching_figure
 
 
 def test_figure_written(tmp_path):
