@@ -10,9 +10,12 @@ set writer are in :mod:`uwdepth.cli.outputs`; the network in :mod:`uwdepth.refin
 
 from __future__ import annotations
 
+import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
+from . import batch
 from ._args import finite_float, nonneg_int, positive_int
 from .outputs import METRIC_RANGE, RELATIVE_RANGE
 
@@ -55,7 +58,9 @@ def add_arguments(p) -> None:
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
     p.add_argument("--threads", type=nonneg_int, default=0,
-                   help="torch CPU threads (default 0: torch's default, one per core)")
+                   help="torch CPU threads per process (default 0: torch's default, one per core; "
+                        "with --workers N, cores / N)")
+    batch.add_arguments(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--skip-existing", action="store_true",
                    help="keep inputs whose outputs all exist, do the rest (resume an interrupted run)")
@@ -100,15 +105,69 @@ def _check_colour_range(kinds: set, vmin, vmax) -> None:
                              "(vmin must be below vmax)")
 
 
+@dataclass(frozen=True)
+class PredictJob(batch.FrameJob):
+    """``predict`` for one image (the per-frame job of :mod:`uwdepth.cli.batch`); a frame's
+    ``data`` is ``(sparse points, their CSV's name)`` or ``None`` (relative depth)."""
+
+    out: str
+    model: str | None
+    sparse_method: str
+    threads: int = 0
+    gray: str = "error"
+    vmin: float | None = None
+    vmax: float | None = None
+    intrinsics: tuple | None = None
+    ply_stride: int = 2
+    command = "predict"
+
+    def outputs(self, frame) -> list[Path]:
+        from . import outputs as o
+
+        wanted = o.Wanted(metric=frame.data is not None, ply=self.intrinsics is not None)
+        return o.image_paths(Path(self.out), frame.name, wanted)
+
+    def kind(self, frame) -> str:
+        return "relative" if frame.data is None else "metric"
+
+    def load(self):
+        from ._runtime import set_torch_threads
+        from uwdepth.refine.infer import Predictor
+
+        set_torch_threads(self.threads)
+        return Predictor(self.model, sparse_method=self.sparse_method)
+
+    def write(self, predictor, frame, *, overwrite: bool) -> None:
+        from uwprior.errors import InputError
+        from uwprior.io import check_min_size, read_rgb
+
+        from . import outputs as o
+
+        f = frame.path
+        rgb = read_rgb(f, gray=self.gray)
+        check_min_size(rgb, name=str(f))
+        if float(rgb.max() - rgb.min()) < 1e-6:
+            raise InputError(f"{f}: image is constant (all black or saturated); no depth to read")
+        points, csv_name = frame.data if frame.data is not None else (None, None)
+        pred = predictor(rgb, sparse=points, name=str(csv_name or f))
+        lo, hi = o.colour_range(pred.kind, self.vmin, self.vmax)
+        o.write_image(Path(self.out), frame.name, o.Rendered(rgb, pred.depth, pred.kind, pred.info, lo, hi,
+                                                             intrinsics=self.intrinsics,
+                                                             ply_stride=self.ply_stride),
+                      overwrite=overwrite)
+
+
 def run(args) -> int:
     from uwprior.errors import InputError
-    from uwprior.io import VIDEO_EXTS, check_min_size, list_images, read_rgb, read_sparse
+    from uwprior.io import VIDEO_EXTS, read_sparse
 
     from . import outputs as o
 
-    out = Path(args.out)
+    out = Path(args.out).absolute()
     o.check_out_folder(out)
-    files = list_images(args.inputs, allow_video=True)
+    found = batch.collect_inputs(args.inputs, recursive=args.recursive, allow_video=True)
+    names = {f: name for f, name in found}
+    files = list(names)
     videos = [f for f in files if f.suffix.lower() in VIDEO_EXTS]
     images = [f for f in files if f not in videos]
     if args.ply and not args.intrinsics:
@@ -116,9 +175,6 @@ def run(args) -> int:
     if (args.ply or args.intrinsics) and not images:
         raise InputError("--ply/--intrinsics: point clouds are written for images only, and every "
                          "input is a video")
-    stems = [f.stem for f in files]
-    if len(set(stems)) != len(stems):
-        raise InputError("two inputs share a file stem; their outputs would collide")
     csv = resolve_sparse(args.sparse, images, missing=args.sparse_missing)
     sparse = {img: read_sparse(c) for img, c in csv.items() if c is not None}
     colour_kinds = {"metric" if f in sparse else "relative" for f in images} | ({"relative"} if videos else set())
@@ -126,9 +182,7 @@ def run(args) -> int:
     from uwdepth.refine.infer import parse_intrinsics
 
     intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
-    wanted = {f: o.Wanted(metric=f in sparse, ply=intr is not None) for f in images}
-    plan = o.plan_outputs({**{f: o.image_paths(out, f.stem, wanted[f]) for f in images},
-                           **{v: o.video_paths(out, v.stem, frames_npy=args.frames) for v in videos}},
+    plan = o.plan_outputs({v: o.video_paths(out, v.stem, frames_npy=args.frames) for v in videos},
                           overwrite=args.overwrite, skip_existing=args.skip_existing)
     for f in plan.skipped:
         print(f"uwdepth predict: {f}: outputs exist, skipped (--skip-existing)", file=sys.stderr)
@@ -151,21 +205,17 @@ def run(args) -> int:
     if args.sparse_method and not args.sparse:
         raise InputError("--sparse-method needs --sparse")
     predictor = Predictor(args.model, sparse_method=method)
-    todo = [f for f in images if f in plan.todo]
-    with o.FolderProgress("predict", len(todo), disable=args.no_progress or len(todo) < 2) as progress:
-        for f in todo:
-            rgb = read_rgb(f, gray=args.gray)
-            check_min_size(rgb, name=str(f))
-            if float(rgb.max() - rgb.min()) < 1e-6:
-                raise InputError(f"{f}: image is constant (all black or saturated); no depth to read")
-            if csv and f not in sparse:
-                progress.warn(f"{f}: no sparse CSV; written as relative depth")
-            pred = predictor(rgb, sparse=sparse.get(f), name=str(csv.get(f) or f))
-            lo, hi = o.colour_range(pred.kind, args.vmin, args.vmax)
-            o.write_image(out, f.stem, o.Rendered(rgb, pred.depth, pred.kind, pred.info, lo, hi,
-                                                  intrinsics=intr, ply_stride=args.ply_stride),
-                          overwrite=plan.todo[f])
-            progress.update()
+    threads = args.threads or (max(1, (os.cpu_count() or 1) // args.workers) if args.workers > 1 else 0)
+    job = PredictJob(str(out), args.model, method, threads, args.gray, args.vmin, args.vmax, intr,
+                     args.ply_stride)
+    frames = [batch.Frame(str(f.absolute()), names[f],
+                          (sparse[f], str(csv[f])) if f in sparse else None) for f in images]
+    for f in images:
+        if csv and f not in sparse:
+            print(f"uwdepth predict: warning: {f}: no sparse CSV; written as relative depth", file=sys.stderr)
+    summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
+                            workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
+                            progress=not args.no_progress, state=predictor) if images else batch.Summary()
     for v in [v for v in videos if v in plan.todo]:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
                             overwrite=plan.todo[v], progress=not args.no_progress)
@@ -173,10 +223,12 @@ def run(args) -> int:
             print(f"uwdepth predict: warning: {v} ended early after {res['frames']} of "
                   f"{res['expected'] or '?'} frames; the {res['frames']} frames are in {res['video']}",
                   file=sys.stderr)
-    n_metric = sum(1 for f in todo if f in sparse)
-    kinds = (f"{n_metric} metric (--sparse), {len(todo) - n_metric} relative" if sparse
+    n_metric = summary.kinds.get("metric", 0)
+    kinds = (f"{n_metric} metric (--sparse), {summary.done - n_metric} relative" if sparse
              else "relative depth")
-    skipped = f"; {len(plan.skipped)} skipped (outputs exist)" if plan.skipped else ""
-    print(f"wrote depth for {len(todo)} image(s) [{kinds}] and {len(plan.todo) - len(todo)} video(s) "
-          f"to {out}{skipped}; see <stem>_depth.json")
-    return 0
+    n_skipped = summary.skipped + len(plan.skipped)
+    skipped = f"; {n_skipped} skipped (outputs exist)" if n_skipped else ""
+    print(f"wrote depth for {summary.done} image(s) [{kinds}] and {len(plan.todo)} video(s) "
+          f"to {args.out}{skipped}; see <stem>_depth.json"
+          + (f"; {batch.describe(summary, len(frames))}" if summary.failed else ""))
+    return 2 if summary.failed else 0

@@ -8,10 +8,10 @@ all of them appear, or none does, so ``--skip-existing`` can finish an interrupt
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
+from . import batch
 from ._args import positive_int
 
 HELP = "physics-prior relative depth (ULAD, UDCP, MIP, ...) for images or folders"
@@ -29,7 +29,7 @@ def add_arguments(p) -> None:
                    help="patch size for patch-based priors (default: each method's)")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
-    p.add_argument("--workers", type=positive_int, default=1, help="worker processes for folders (default 1)")
+    batch.add_arguments(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--skip-existing", action="store_true",
                    help="keep images whose outputs all exist, do the rest (resume an interrupted run)")
@@ -59,13 +59,13 @@ def parse_methods(spec: str) -> list[str]:
     return names
 
 
-def _outputs(image: Path, out: Path, methods: list[str]) -> list[Path]:
-    return [out / f"{image.stem}_{m}{ext}" for m in methods for ext in (".npy", ".png")]
+def _outputs(out: Path, name: str, methods) -> list[Path]:
+    return [out / f"{name}_{m}{ext}" for m in methods for ext in (".npy", ".png")]
 
 
-def process_image(path: str, out: str, methods: list[str], patch: int | None, gray: str,
-                  overwrite: bool) -> str:
-    """Compute and write every method for one image (runs in a worker process)."""
+def process_image(path: str, outputs: list[Path], methods, patch: int | None, gray: str,
+                  overwrite: bool) -> None:
+    """Compute every method for one image and write ``outputs`` (``.npy``, ``.png`` per method)."""
     import uwprior
     from uwprior.errors import InputError
     from uwprior.io import atomic_write_set, check_min_size, image_writer, npy_writer, read_rgb
@@ -76,7 +76,7 @@ def process_image(path: str, out: str, methods: list[str], patch: int | None, gr
     if float(rgb.max() - rgb.min()) < 1e-6:
         raise InputError(f"{path}: image is constant (all black or saturated); no prior can read depth from it")
     items = []
-    for m, (npy, png) in zip(methods, _pairs(_outputs(Path(path), Path(out), methods))):
+    for m, (npy, png) in zip(methods, _pairs(outputs)):
         opts = {} if patch is None or m in ("rmi",) else {"patch": patch}
         try:
             depth = uwprior.estimate(rgb, m, **opts).depth
@@ -85,53 +85,41 @@ def process_image(path: str, out: str, methods: list[str], patch: int | None, gr
         items += [(npy, npy_writer(depth.astype("float32"))),
                   (png, image_writer(depth_png(depth, label=f"{m}\nrelative\ndepth"), ".png"))]
     atomic_write_set(items, overwrite=overwrite)  # all of this image's files, or none
-    return path
 
 
 def _pairs(paths: list) -> list:
     return list(zip(paths[::2], paths[1::2]))
 
 
+@dataclass(frozen=True)
+class PriorJob(batch.FrameJob):
+    """``prior`` for one frame (the per-frame job of :mod:`uwdepth.cli.batch`)."""
+
+    out: str
+    methods: tuple
+    patch: int | None = None
+    gray: str = "error"
+    command = "prior"
+
+    def outputs(self, frame) -> list[Path]:
+        return _outputs(Path(self.out), frame.name, self.methods)
+
+    def write(self, state, frame, *, overwrite: bool) -> None:
+        process_image(frame.path, self.outputs(frame), self.methods, self.patch, self.gray, overwrite)
+
+
 def run(args) -> int:
-    import sys
-
-    from uwprior.errors import InputError
-    from uwprior.io import list_images
-
-    from .outputs import FolderProgress, check_out_folder, plan_outputs
+    from .outputs import check_out_folder
 
     methods = parse_methods(args.method)
-    images = list_images(args.inputs)
-    stems = [p.stem for p in images]
-    if len(set(stems)) != len(stems):
-        dup = next(s for s in stems if stems.count(s) > 1)
-        raise InputError(f"two inputs share the stem {dup!r}; their outputs would collide")
-    out = Path(args.out)
+    found = batch.collect_inputs(args.inputs, recursive=args.recursive)
+    out = Path(args.out).absolute()
     check_out_folder(out)
-    plan = plan_outputs({im: _outputs(im, out, methods) for im in images},
-                        overwrite=args.overwrite, skip_existing=args.skip_existing)
-    for im in plan.redone:
-        print(f"uwdepth prior: warning: {im}: only part of its outputs exist; writing them again",
-              file=sys.stderr)
-    work = [(str(p), str(out), methods, args.patch, args.gray, plan.todo[p]) for p in images if p in plan.todo]
-    with FolderProgress("prior", len(work), disable=len(work) < 2) as progress:
-        if args.workers <= 1 or len(work) < 2:
-            for w in work:
-                process_image(*w)
-                progress.update()
-        else:
-            n = min(args.workers, len(work), os.cpu_count() or 1)
-            with ProcessPoolExecutor(max_workers=n) as pool:
-                futures = [pool.submit(process_image, *w) for w in work]
-                try:
-                    for f in as_completed(futures):
-                        f.result()
-                        progress.update()
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
-    skipped = f"; {len(plan.skipped)} image(s) skipped (outputs exist)" if plan.skipped else ""
-    print(f"wrote {len(methods) * len(work) * 2} files for {len(work)} image(s) x {len(methods)} "
-          f"method(s) to {out}{skipped}")
-    return 0
+    job = PriorJob(str(out), tuple(methods), args.patch, args.gray)
+    frames = [batch.Frame(str(p.absolute()), name) for p, name in found]
+    summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
+                            workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast)
+    skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
+    print(f"wrote {len(methods) * summary.done * 2} files for {summary.done} image(s) x {len(methods)} "
+          f"method(s) to {args.out}{skipped}; {batch.describe(summary, len(frames))}")
+    return 2 if summary.failed else 0

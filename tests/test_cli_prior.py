@@ -30,7 +30,8 @@ def test_prior_writes_npy_and_png(tmp_path, capsys):
     assert d.dtype == np.float32 and d.shape == (304, 484) and np.isfinite(d).all()
     png = cv2.imread(str(tmp_path / "0000_ulad.png"))
     assert png.shape[0] == 304 and png.shape[1] > 484  # colour bar appended
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["0000_ais.npy", "0000_ais.png", "0000_ulad.npy", "0000_ulad.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0000_ais.npy", "0000_ais.png", "0000_ulad.npy", "0000_ulad.png",
+                                                         "manifest.jsonl"]
     # no overwrite without --overwrite, and nothing touched
     before = (tmp_path / "0000_ulad.npy").stat().st_mtime_ns
     rc, _, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "ulad", "--out", tmp_path)
@@ -55,7 +56,7 @@ def _img(path, arr):
     ("missing", "no such file"),
     ("empty_dir", "no images"),
     ("corrupt", "not a readable image"),
-    ("text", "not an image file"),
+    ("text", "a list of image paths"),
     ("gray", "gray image"),
     ("small", "smaller than"),
     ("black", "constant"),

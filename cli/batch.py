@@ -1,0 +1,532 @@
+"""Archive jobs: one per-frame function, mapped by a local process pool or by Dask distributed,
+with a manifest that lets a rerun resume exactly.
+
+A command says what it does to one image with a :class:`FrameJob` (``prior``: :class:`PriorJob
+<uwdepth.cli.prior.PriorJob>`, ``predict``: :class:`PredictJob <uwdepth.cli.predict.PredictJob>`;
+``restore`` plugs in the same way). :func:`run_frame` is the per-frame function, the same
+wherever it runs; :func:`run_job` plans, maps it and reports. Schedulers:
+
+* ``--workers 1`` (default): in this process.
+* ``--workers N``: a local pool of N processes (spawned, so torch and Numba start clean).
+* ``--scheduler tcp://HOST:PORT``: an existing Dask cluster. Workers must see the inputs and the
+  output folder under the same paths as this machine (a shared filesystem) and have uwdepth
+  installed. ``--scheduler local:N``: a Dask ``LocalCluster`` of N one-thread worker processes.
+
+A job's state (the network of ``predict``) is loaded once per worker process
+(:meth:`FrameJob.load`), not per frame.
+
+The manifest ``<out>/manifest.jsonl`` has one JSON object per processed frame: ``input`` (the
+absolute path the workers read), ``size`` (bytes) and ``mtime`` (seconds since the epoch) of the
+input when it was read, ``outputs`` (paths relative to ``<out>``), ``status`` (``done`` or
+``failed``), ``error`` (the one-line reason, or null), ``seconds`` (time spent on the frame),
+``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
+command writes it, one line per finished frame, flushed at once, so a killed run keeps the
+records of what it finished. The file is only appended to: the **last** record of an input is its
+state (:func:`read_manifest`). It is created with the first frame written, so a run that wrote
+nothing leaves nothing behind.
+
+``--skip-existing`` skips a frame whose outputs all exist, unless the manifest's last record of it
+was ``done`` with another size or mtime than the input has now (the input changed: done again).
+Frames that failed have no outputs and are tried again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+from uwprior.errors import InputError
+
+from ._args import positive_int
+
+MANIFEST = "manifest.jsonl"
+#: an input with one of these suffixes is a text file listing image paths, one per line
+LIST_EXTS = (".txt", ".lst")
+#: how many failures (and skipped / redone inputs) are listed one by one on stderr
+LIST_LIMIT = 20
+
+
+# ------------------------------------------------------------------------------ arguments
+def scheduler_address(text: str) -> str:
+    """``local:N`` (N >= 1) or a Dask scheduler address ``tcp://HOST:PORT`` / ``tls://HOST:PORT``."""
+    import argparse
+
+    if text.startswith("local:"):
+        positive_int(text[len("local:"):])
+        return text
+    scheme, _, rest = text.partition("://")
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("tcp", "tls") or not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected local:N or tcp://HOST:PORT, got {text!r}")
+    return text
+
+
+def add_arguments(p) -> None:
+    """The options every archive command shares (``--overwrite``/``--skip-existing`` are the
+    command's own)."""
+    p.add_argument("--workers", type=positive_int, default=1,
+                   help="local worker processes (default 1: this process)")
+    p.add_argument("--scheduler", type=scheduler_address, default=None, metavar="ADDR",
+                   help="run on Dask: tcp://HOST:PORT of an existing scheduler (workers must see "
+                        "the same paths), or local:N for a local cluster of N workers; needs "
+                        "pip install 'uwdepth[cluster]'")
+    p.add_argument("--recursive", action="store_true",
+                   help="walk folders into subfolders; outputs mirror the folder tree under --out")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first frame that fails (default: do the others, list failures)")
+
+
+# ---------------------------------------------------------------------------------- inputs
+@dataclass(frozen=True)
+class Frame:
+    """One input image: ``path`` absolute; ``name`` its outputs' name relative to ``--out``
+    without suffix (``0001``, or ``dive3/cam/0001`` from ``--recursive``); ``data`` what the
+    command needs besides the image (``predict``: the sparse ranges)."""
+
+    path: str
+    name: str
+    data: Any = field(default=None, compare=False, hash=False)
+
+
+def _read_list(path: Path, exts: tuple) -> list[tuple[Path, str]]:
+    base = path.parent.resolve()
+    found = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        entry = line.strip()
+        if not entry or entry.startswith("#"):
+            continue
+        p = Path(entry) if Path(entry).is_absolute() else path.parent / entry
+        if not p.is_file():
+            raise InputError(f"{path} line {n}: {entry}: no such file (a {path.suffix} input is a list "
+                             "of image paths, one a line, relative to the list's folder)")
+        if p.suffix.lower() not in exts:
+            raise InputError(f"{path} line {n}: {entry}: not an image file (expected one of {', '.join(exts)})")
+        rel = p.resolve()
+        name = rel.relative_to(base).with_suffix("").as_posix() if rel.is_relative_to(base) else p.stem
+        found.append((p, name))
+    if not found:
+        raise InputError(f"{path}: the list names no images")
+    return found
+
+
+def collect_inputs(inputs: Iterable[str | os.PathLike], *, recursive: bool = False,
+                   allow_video: bool = False) -> list[tuple[Path, str]]:
+    """Expand files, folders and list files into ``(path, name)`` pairs in a stable order.
+
+    ``name`` is the input's path relative to the folder or list file that named it, without the
+    suffix; a file named directly is its stem. Folders give their images (and subfolders' with
+    ``recursive``); a ``.txt``/``.lst`` file lists image paths, one a line (relative to the list's
+    folder; blank lines and ``# ...`` skipped). Videos count only when named directly. Two inputs
+    with one name (their outputs would collide) are refused.
+    """
+    from uwprior.io import IMAGE_EXTS, list_images
+
+    found: list[tuple[Path, str]] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_file() and p.suffix.lower() in LIST_EXTS:
+            found += _read_list(p, IMAGE_EXTS)
+        elif p.is_dir() and recursive:
+            imgs = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in IMAGE_EXTS
+                          and not any(part.startswith(".") for part in q.relative_to(p).parts))
+            if not imgs:
+                raise InputError(f"{p}: folder tree holds no images ({', '.join(IMAGE_EXTS)})")
+            found += [(q, q.relative_to(p).with_suffix("").as_posix()) for q in imgs]
+        else:
+            found += [(q, q.stem) for q in list_images([p], allow_video=allow_video)]
+    seen: dict[str, Path] = {}
+    for path, name in found:
+        if name in seen:
+            raise InputError(f"{seen[name]} and {path} share the output name {name!r}; their outputs "
+                             "would collide (use --recursive to mirror folders, or rename)")
+        seen[name] = path
+    return found
+
+
+# ------------------------------------------------------------------------------- the job
+class FrameJob:
+    """What a command does to one frame. Subclasses are frozen dataclasses of plain options (they
+    are pickled to the workers and are the key of the per-worker cache), with ``command`` (the
+    subcommand's name) and ``out`` (the output folder)."""
+
+    command = "batch"
+    out: str
+
+    def outputs(self, frame: Frame) -> list[Path]:
+        """The files :meth:`write` makes for ``frame`` (known before any work)."""
+        raise NotImplementedError
+
+    def kind(self, frame: Frame) -> str:
+        """A label the summary counts done frames by (``predict``: metric or relative)."""
+        return "frame"
+
+    def load(self) -> Any:
+        """State loaded once per worker process (e.g. the network); ``None`` if there is none."""
+        return None
+
+    def write(self, state: Any, frame: Frame, *, overwrite: bool) -> None:
+        """Read ``frame``, compute, write :meth:`outputs` as one set (all or none)."""
+        raise NotImplementedError
+
+
+class SetupError(RuntimeError):
+    """A worker could not load the job's state: no frame can be done there."""
+
+
+_LOADED: dict = {}
+_LOAD_LOCK = threading.Lock()
+
+
+def _state(job: FrameJob) -> Any:
+    with _LOAD_LOCK:  # a Dask worker may run several threads
+        if job not in _LOADED:
+            while len(_LOADED) >= 2:  # a long-lived worker serving another job: drop the oldest
+                _LOADED.pop(next(iter(_LOADED)))
+            try:
+                _LOADED[job] = job.load()
+            except Exception as exc:
+                raise SetupError(f"{socket.gethostname()}: cannot set up {job.command}: "
+                                 f"{one_line(exc)}") from None
+        return _LOADED[job]
+
+
+def preload(job: FrameJob, state: Any) -> None:
+    """Give this process the state the command has already loaded (the in-process scheduler)."""
+    with _LOAD_LOCK:
+        _LOADED[job] = state
+
+
+def one_line(exc: BaseException, path: str = "") -> str:
+    """The one-line reason of a failure, naming ``path`` if the message does not."""
+    msg = str(exc) if isinstance(exc, (InputError, OSError)) else f"{type(exc).__name__}: {exc}"
+    msg = (msg.strip().splitlines() or [type(exc).__name__])[0]
+    return msg if not path or path in msg or Path(path).name in msg else f"{path}: {msg}"
+
+
+def run_frame(job: FrameJob, frame: Frame, overwrite: bool) -> dict:
+    """The per-frame function: write one frame's outputs; returns its manifest record.
+
+    A failure of this frame (bad image, ...) is returned as ``status: failed`` with its one-line
+    reason; a failure to set the worker up raises :class:`SetupError`.
+    """
+    t0 = time.perf_counter()
+    state = _state(job)
+    rec = {"input": frame.path, "size": None, "mtime": None,
+           "outputs": [Path(p).relative_to(job.out).as_posix() for p in job.outputs(frame)],
+           "status": "done", "error": None}
+    try:
+        st = os.stat(frame.path)
+        rec["size"], rec["mtime"] = st.st_size, st.st_mtime
+        job.write(state, frame, overwrite=overwrite)
+    except Exception as exc:
+        rec.update(status="failed", error=one_line(exc, frame.path))
+    rec["seconds"] = round(time.perf_counter() - t0, 4)
+    rec["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return rec
+
+
+# -------------------------------------------------------------------------------- manifest
+def read_manifest(out: str | os.PathLike) -> dict[str, dict]:
+    """The last record of each input in ``<out>/manifest.jsonl`` (``{}`` without one). A line cut
+    short by a killed run is ignored."""
+    path = Path(out) / MANIFEST
+    records: dict[str, dict] = {}
+    if not path.is_file():
+        return records
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                rec = json.loads(line)
+                records[rec["input"]] = rec
+            except (ValueError, KeyError, TypeError):
+                continue
+    return records
+
+
+class Manifest:
+    """Appends records to ``<out>/manifest.jsonl``; created with the first frame done (failures
+    before it wait in memory, and are dropped if nothing is ever written to a new folder)."""
+
+    def __init__(self, out: Path, run: str):
+        self.path, self.run, self._fh, self._waiting = out / MANIFEST, run, None, []
+
+    def add(self, rec: dict) -> None:
+        rec = {**rec, "run": self.run}
+        if self._fh is None and rec["status"] != "done" and not self.path.exists():
+            self._waiting.append(rec)
+            return
+        if self._fh is None:
+            self._fh = open(self.path, "a", encoding="utf-8")
+            for w in self._waiting:
+                self._fh.write(json.dumps(w) + "\n")
+            self._waiting = []
+        self._fh.write(json.dumps(rec) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+# -------------------------------------------------------------------------------- schedulers
+def _in_process(job, tasks):
+    for frame, overwrite in tasks:
+        yield run_frame(job, frame, overwrite)
+
+
+def _window(n: int) -> int:
+    # frames in flight: enough to keep every worker busy, few enough that a stop is quick and that
+    # a million-frame archive never sits in the scheduler at once
+    return 2 * n + 2
+
+
+def _pool(job, tasks, n: int):
+    import multiprocessing
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    todo = deque(tasks)
+    ctx = multiprocessing.get_context("spawn")
+    while todo:
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+        pending: dict = {}
+        broken = False
+        try:
+            while todo or pending:
+                while todo and not broken and len(pending) < _window(n):
+                    frame, ow = todo[0]
+                    try:
+                        pending[pool.submit(run_frame, job, frame, ow)] = frame
+                    except BrokenProcessPool:
+                        broken = True
+                        break
+                    todo.popleft()
+                if not pending:
+                    break
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    frame = pending.pop(fut)
+                    try:
+                        rec = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        rec = _died(job, frame, "a worker process died while this frame was in "
+                                                "flight (killed or out of memory)")
+                    yield rec
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        # a pool whose worker died is unusable: the frames in flight were reported as failed;
+        # the rest go to a new pool
+
+
+def _take(it, k: int) -> list:
+    out = []
+    for _ in range(k):
+        nxt = next(it, None)
+        if nxt is None:
+            break
+        out.append(nxt)
+    return out
+
+
+def _died(job, frame: Frame, why: str) -> dict:
+    return {"input": frame.path, "size": None, "mtime": None,
+            "outputs": [Path(p).relative_to(job.out).as_posix() for p in job.outputs(frame)],
+            "status": "failed", "error": f"{frame.path}: {why}", "seconds": None, "worker": None}
+
+
+def dask_client(address: str):
+    """A ``distributed.Client`` for ``local:N`` (a new ``LocalCluster`` on 127.0.0.1, closed with
+    the client) or a scheduler address."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError("--scheduler needs Dask distributed: pip install 'uwdepth[cluster]'") from None
+    if address.startswith("local:"):
+        cluster = LocalCluster(n_workers=int(address[len("local:"):]), threads_per_worker=1,
+                               processes=True, host="127.0.0.1", dashboard_address=None)
+        client = Client(cluster)
+        client._uwdepth_cluster = cluster
+        return client
+    try:
+        return Client(address, timeout=30)
+    except OSError as exc:
+        raise InputError(f"--scheduler {address}: cannot reach the Dask scheduler ({one_line(exc)})") from None
+
+
+def close_client(client) -> None:
+    cluster = getattr(client, "_uwdepth_cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
+def _dask(job, tasks, client):
+    from distributed import KilledWorker, as_completed
+
+    n = max(1, sum(client.nthreads().values()))
+    todo = iter(tasks)
+    pending: dict = {}
+    ac = as_completed()
+
+    def submit(k):
+        for frame, ow in _take(todo, k):
+            fut = client.submit(run_frame, job, frame, ow, pure=False)
+            pending[fut.key] = (fut, frame)
+            ac.add(fut)
+
+    submit(_window(n))
+    try:
+        for fut in ac:
+            _, frame = pending.pop(fut.key)
+            try:
+                rec = fut.result()
+            except KilledWorker:
+                rec = _died(job, frame, "the Dask worker died while processing this frame, on every "
+                                        "try (killed, out of memory, or a crash in native code)")
+            yield rec
+            submit(1)
+    finally:
+        client.cancel([f for f, _ in pending.values()])
+
+
+# ---------------------------------------------------------------------------------- the run
+@dataclass
+class Summary:
+    """What a run did: frames written, skipped (outputs existed) and failed (their records)."""
+
+    done: int = 0
+    skipped: int = 0
+    kinds: dict = field(default_factory=dict)
+    failed: list = field(default_factory=list)
+    stopped: str | None = None
+    seconds: float = 0.0
+
+
+def _say(command: str, lines: list[str]) -> None:
+    for line in lines[:LIST_LIMIT]:
+        print(f"uwdepth {command}: {line}", file=sys.stderr)
+    if len(lines) > LIST_LIMIT:
+        print(f"uwdepth {command}: ... and {len(lines) - LIST_LIMIT} more like this", file=sys.stderr)
+
+
+def plan(job: FrameJob, frames: list[Frame], *, overwrite: bool, skip_existing: bool):
+    """``(tasks, skipped)``: the ``(frame, overwrite)`` pairs to do, and the frames skipped.
+
+    Refuses existing outputs without ``overwrite``/``skip_existing`` before any work (see
+    :func:`uwdepth.cli.outputs.plan_outputs`); with ``skip_existing`` a frame whose input changed
+    since the manifest recorded it done is done again.
+    """
+    from .outputs import plan_outputs
+
+    by_path = {f.path: f for f in frames}
+    p = plan_outputs({f.path: job.outputs(f) for f in frames}, overwrite=overwrite,
+                     skip_existing=skip_existing)
+    skipped, changed = [], []
+    if p.skipped:
+        seen = read_manifest(job.out)
+        for path in p.skipped:
+            rec = seen.get(path)
+            if rec is not None and rec.get("status") == "done" and rec.get("size") is not None:
+                st = os.stat(path)
+                if (st.st_size, st.st_mtime) != (rec["size"], rec["mtime"]):
+                    changed.append(path)
+                    continue
+            skipped.append(path)
+    _say(job.command, [f"{f}: outputs exist, skipped (--skip-existing)" for f in skipped])
+    _say(job.command, [f"warning: {f}: only part of its outputs exist; writing them again" for f in p.redone])
+    _say(job.command, [f"warning: {f}: changed since its outputs were written (manifest); writing "
+                       "them again" for f in changed])
+    todo = {**p.todo, **{c: True for c in changed}}
+    tasks = [(f, todo[f.path]) for f in frames if f.path in todo]
+    return tasks, [by_path[s] for s in skipped]
+
+
+def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip_existing: bool = False,
+            workers: int = 1, scheduler: str | None = None, fail_fast: bool = False,
+            progress: bool = True, state: Any = None) -> Summary:
+    """Plan, map :func:`run_frame` over ``frames``, write the manifest, report failures.
+
+    ``state``: the job's state already loaded here (used by the in-process scheduler instead of
+    loading it again). Failures are listed on stderr as ``uwdepth CMD: error: ...`` lines (the
+    first :data:`LIST_LIMIT`; all are in the manifest). Returns the :class:`Summary`; the command
+    prints its own last line and exits 2 when ``summary.failed``.
+    """
+    from .outputs import FolderProgress
+
+    t0 = time.perf_counter()
+    if scheduler and workers > 1:
+        raise InputError("--workers is for the local pool; with --scheduler give the workers to "
+                         "the Dask cluster (local:N, or start N dask workers)")
+    tasks, skipped = plan(job, frames, overwrite=overwrite, skip_existing=skip_existing)
+    summary = Summary(skipped=len(skipped))
+    if not tasks:
+        return summary
+    client = dask_client(scheduler) if scheduler else None
+    if state is not None:
+        preload(job, state)
+    out = Path(job.out)
+    by_path = {f.path: f for f, _ in tasks}
+    manifest = Manifest(out, datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    n = min(workers, len(tasks), os.cpu_count() or 1)
+    if client is not None:
+        results = _dask(job, tasks, client)
+        dash = getattr(client, "dashboard_link", None) if not address_is_local(scheduler) else None
+        if dash and progress:
+            print(f"uwdepth {job.command}: Dask dashboard: {dash}", file=sys.stderr)
+    elif n > 1:
+        results = _pool(job, tasks, n)
+    else:
+        results = _in_process(job, tasks)
+    try:
+        with FolderProgress(job.command, len(tasks), disable=not progress or len(tasks) < 2) as bar:
+            for rec in results:
+                manifest.add(rec)
+                if rec["status"] == "done":
+                    summary.done += 1
+                    kind = job.kind(by_path[rec["input"]])
+                    summary.kinds[kind] = summary.kinds.get(kind, 0) + 1
+                else:
+                    summary.failed.append(rec)
+                    if fail_fast:
+                        summary.stopped = "--fail-fast"
+                        break
+                bar.update()
+    except SetupError as exc:
+        raise InputError(str(exc)) from None
+    finally:
+        results.close()
+        manifest.close()
+        if client is not None:
+            close_client(client)
+    for rec in summary.failed[:LIST_LIMIT]:  # at the end, after the bar, each on its own line
+        print(f"uwdepth {job.command}: error: {rec['error']}", file=sys.stderr)
+    if len(summary.failed) > LIST_LIMIT:
+        print(f"uwdepth {job.command}: error: ... and {len(summary.failed) - LIST_LIMIT} more failed "
+              f"frames (all in {out / MANIFEST})", file=sys.stderr)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def address_is_local(scheduler: str | None) -> bool:
+    return bool(scheduler) and scheduler.startswith("local:")
+
+
+def describe(summary: Summary, total: int) -> str:
+    """``"N done, M skipped, K failed"`` (and how many were not started after a stop)."""
+    left = total - summary.done - summary.skipped - len(summary.failed)
+    parts = [f"{summary.done} done", f"{summary.skipped} skipped (outputs exist)",
+             f"{len(summary.failed)} failed"]
+    if left > 0:
+        parts.append(f"{left} not started ({summary.stopped or 'stopped'})")
+    return ", ".join(parts)
