@@ -18,7 +18,8 @@ A job's state (the network of ``predict``) is loaded once per worker process
 The manifest ``<out>/manifest.jsonl`` has one JSON object per processed frame: ``input`` (the
 absolute path the workers read), ``size`` (bytes) and ``mtime`` (seconds since the epoch) of the
 input when it was read, ``outputs`` (paths relative to ``<out>``), ``status`` (``done`` or
-``failed``), ``error`` (the one-line reason, or null), ``seconds`` (time spent on the frame),
+``failed``), ``error`` (the one-line reason, or null), ``seconds`` (time spent on the frame, without
+loading the worker's state),
 ``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
 command writes it, one line per finished frame, flushed at once, so a killed run keeps the
 records of what it finished. The file is only appended to: the **last** record of an input is its
@@ -50,6 +51,8 @@ from ._args import positive_int
 MANIFEST = "manifest.jsonl"
 #: an input with one of these suffixes is a text file listing image paths, one per line
 LIST_EXTS = (".txt", ".lst")
+#: how long to try to reach a Dask scheduler before giving up
+CONNECT_TIMEOUT_S = 30
 #: how many failures (and skipped / redone inputs) are listed one by one on stderr
 LIST_LIMIT = 20
 
@@ -217,8 +220,8 @@ def run_frame(job: FrameJob, frame: Frame, overwrite: bool) -> dict:
     A failure of this frame (bad image, ...) is returned as ``status: failed`` with its one-line
     reason; a failure to set the worker up raises :class:`SetupError`.
     """
-    t0 = time.perf_counter()
     state = _state(job)
+    t0 = time.perf_counter()
     rec = {"input": frame.path, "size": None, "mtime": None,
            "outputs": [Path(p).relative_to(job.out).as_posix() for p in job.outputs(frame)],
            "status": "done", "error": None}
@@ -306,7 +309,7 @@ def _pool(job, tasks, n: int):
                 while todo and not broken and len(pending) < _window(n):
                     frame, ow = todo[0]
                     try:
-                        pending[pool.submit(run_frame, job, frame, ow)] = frame
+                        pending[pool.submit(run_frame, job, frame, ow)] = (frame, ow)
                     except BrokenProcessPool:
                         broken = True
                         break
@@ -315,12 +318,12 @@ def _pool(job, tasks, n: int):
                     break
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    frame = pending.pop(fut)
+                    frame, ow = pending.pop(fut)
                     try:
                         rec = fut.result()
                     except BrokenProcessPool:
                         broken = True
-                        rec = _died(job, frame, "a worker process died while this frame was in "
+                        rec = _died(job, frame, ow, "a worker process died while this frame was in "
                                                 "flight (killed or out of memory)")
                     yield rec
         finally:
@@ -339,10 +342,17 @@ def _take(it, k: int) -> list:
     return out
 
 
-def _died(job, frame: Frame, why: str) -> dict:
-    return {"input": frame.path, "size": None, "mtime": None,
-            "outputs": [Path(p).relative_to(job.out).as_posix() for p in job.outputs(frame)],
-            "status": "failed", "error": f"{frame.path}: {why}", "seconds": None, "worker": None}
+def _died(job, frame: Frame, overwrite: bool, why: str) -> dict:
+    """The record of a frame whose worker died. Its outputs, written as a set, may all be there
+    (the worker died after writing them, before its result came back): then it is done."""
+    outputs = job.outputs(frame)
+    rec = {"input": frame.path, "size": None, "mtime": None,
+           "outputs": [Path(p).relative_to(job.out).as_posix() for p in outputs],
+           "status": "failed", "error": f"{frame.path}: {why}", "seconds": None, "worker": None}
+    if not overwrite and all(p.exists() for p in outputs):  # absent before the run: written by it
+        st = os.stat(frame.path)
+        rec.update(status="done", error=None, size=st.st_size, mtime=st.st_mtime)
+    return rec
 
 
 def dask_client(address: str):
@@ -359,7 +369,7 @@ def dask_client(address: str):
         client._uwdepth_cluster = cluster
         return client
     try:
-        return Client(address, timeout=30)
+        return Client(address, timeout=CONNECT_TIMEOUT_S)
     except OSError as exc:
         raise InputError(f"--scheduler {address}: cannot reach the Dask scheduler ({one_line(exc)})") from None
 
@@ -382,22 +392,22 @@ def _dask(job, tasks, client):
     def submit(k):
         for frame, ow in _take(todo, k):
             fut = client.submit(run_frame, job, frame, ow, pure=False)
-            pending[fut.key] = (fut, frame)
+            pending[fut.key] = (fut, frame, ow)
             ac.add(fut)
 
     submit(_window(n))
     try:
         for fut in ac:
-            _, frame = pending.pop(fut.key)
+            _, frame, ow = pending.pop(fut.key)
             try:
                 rec = fut.result()
             except KilledWorker:
-                rec = _died(job, frame, "the Dask worker died while processing this frame, on every "
+                rec = _died(job, frame, ow, "the Dask worker died while processing this frame, on every "
                                         "try (killed, out of memory, or a crash in native code)")
             yield rec
             submit(1)
     finally:
-        client.cancel([f for f, _ in pending.values()])
+        client.cancel([f for f, _, _ in pending.values()])
 
 
 # ---------------------------------------------------------------------------------- the run
@@ -481,7 +491,8 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
     n = min(workers, len(tasks), os.cpu_count() or 1)
     if client is not None:
         results = _dask(job, tasks, client)
-        dash = getattr(client, "dashboard_link", None) if not address_is_local(scheduler) else None
+        has_dashboard = "dashboard" in client.scheduler_info().get("services", {})
+        dash = client.dashboard_link if has_dashboard and not address_is_local(scheduler) else None
         if dash and progress:
             print(f"uwdepth {job.command}: Dask dashboard: {dash}", file=sys.stderr)
     elif n > 1:
