@@ -228,7 +228,11 @@ def run_frame(job: FrameJob, frame: Frame, overwrite: bool) -> dict:
     try:
         st = os.stat(frame.path)
         rec["size"], rec["mtime"] = st.st_size, st.st_mtime
-        job.write(state, frame, overwrite=overwrite)
+        # the plan found none of these files (else overwrite or skipped): if they are all there,
+        # this run wrote them already (Dask reruns a task whose result was lost with its worker)
+        outputs = job.outputs(frame)
+        if overwrite or not outputs or not all(p.exists() for p in outputs):
+            job.write(state, frame, overwrite=overwrite)
     except Exception as exc:
         rec.update(status="failed", error=one_line(exc, frame.path))
     rec["seconds"] = round(time.perf_counter() - t0, 4)
@@ -267,6 +271,7 @@ class Manifest:
             self._waiting.append(rec)
             return
         if self._fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = open(self.path, "a", encoding="utf-8")
             for w in self._waiting:
                 self._fh.write(json.dumps(w) + "\n")
@@ -287,9 +292,25 @@ def _in_process(job, tasks):
 
 
 def _window(n: int) -> int:
-    # frames in flight: enough to keep every worker busy, few enough that a stop is quick and that
+    # tasks in flight: enough to keep every worker busy, few enough that a stop is quick and that
     # a million-frame archive never sits in the scheduler at once
     return 2 * n + 2
+
+
+#: frames per task of the pool and of Dask at most: a task costs about 1.5 ms (pool) and 5 ms
+#: (Dask, scheduler on the same 2 busy cores) of bookkeeping (bench/bench_archive.py)
+CHUNK = 4
+
+
+def chunks(tasks: list, n: int) -> list[list]:
+    """Group ``tasks`` into lists of up to :data:`CHUNK`, keeping >= 4 tasks per worker."""
+    k = max(1, min(CHUNK, len(tasks) // (4 * n)))
+    return [tasks[i:i + k] for i in range(0, len(tasks), k)]
+
+
+def run_frames(job: FrameJob, chunk: list) -> list[dict]:
+    """:func:`run_frame` over ``(frame, overwrite)`` pairs: one task of the pool or of Dask."""
+    return [run_frame(job, frame, ow) for frame, ow in chunk]
 
 
 def _pool(job, tasks, n: int):
@@ -298,7 +319,7 @@ def _pool(job, tasks, n: int):
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    todo = deque(tasks)
+    todo = deque(chunks(tasks, n))
     ctx = multiprocessing.get_context("spawn")
     while todo:
         pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
@@ -307,9 +328,8 @@ def _pool(job, tasks, n: int):
         try:
             while todo or pending:
                 while todo and not broken and len(pending) < _window(n):
-                    frame, ow = todo[0]
                     try:
-                        pending[pool.submit(run_frame, job, frame, ow)] = (frame, ow)
+                        pending[pool.submit(run_frames, job, todo[0])] = todo[0]
                     except BrokenProcessPool:
                         broken = True
                         break
@@ -318,18 +338,18 @@ def _pool(job, tasks, n: int):
                     break
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    frame, ow = pending.pop(fut)
+                    chunk = pending.pop(fut)
                     try:
-                        rec = fut.result()
+                        recs = fut.result()
                     except BrokenProcessPool:
                         broken = True
-                        rec = _died(job, frame, ow, "a worker process died while this frame was in "
-                                                "flight (killed or out of memory)")
-                    yield rec
+                        recs = [_died(job, frame, ow, "a worker process died while this frame was in "
+                                                      "flight (killed or out of memory)") for frame, ow in chunk]
+                    yield from recs
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-        # a pool whose worker died is unusable: the frames in flight were reported as failed;
-        # the rest go to a new pool
+        # a pool whose worker died is unusable: the frames in flight were reported (as failed,
+        # or done where their outputs were complete); the rest go to a new pool
 
 
 def _take(it, k: int) -> list:
@@ -385,29 +405,30 @@ def _dask(job, tasks, client):
     from distributed import KilledWorker, as_completed
 
     n = max(1, sum(client.nthreads().values()))
-    todo = iter(tasks)
+    todo = iter(chunks(tasks, n))
     pending: dict = {}
     ac = as_completed()
 
     def submit(k):
-        for frame, ow in _take(todo, k):
-            fut = client.submit(run_frame, job, frame, ow, pure=False)
-            pending[fut.key] = (fut, frame, ow)
+        for chunk in _take(todo, k):
+            fut = client.submit(run_frames, job, chunk, pure=False)
+            pending[fut.key] = (fut, chunk)
             ac.add(fut)
 
     submit(_window(n))
     try:
         for fut in ac:
-            _, frame, ow = pending.pop(fut.key)
+            _, chunk = pending.pop(fut.key)
             try:
-                rec = fut.result()
+                recs = fut.result()
             except KilledWorker:
-                rec = _died(job, frame, ow, "the Dask worker died while processing this frame, on every "
-                                        "try (killed, out of memory, or a crash in native code)")
-            yield rec
+                recs = [_died(job, frame, ow, "the Dask worker died while processing this frame, on "
+                                              "every try (killed, out of memory, or a crash in native "
+                                              "code)") for frame, ow in chunk]
+            yield from recs
             submit(1)
     finally:
-        client.cancel([f for f, _, _ in pending.values()])
+        client.cancel([f for f, _ in pending.values()])
 
 
 # ---------------------------------------------------------------------------------- the run
