@@ -14,7 +14,8 @@ left of wall N. A Dask cluster is started before the clock and reported on its o
 existing cluster would be. The overhead is measured with a
 job that does nothing (no image read, no output): its seconds per frame are what the manifest,
 the per-frame function's bookkeeping and the scheduler cost a frame, to compare with the
-per-frame work of ``predict``.
+per-frame work of ``predict`` (its steady s/frame in process). Pool and Dask tasks carry up to
+``batch.CHUNK`` frames each.
 """
 
 from __future__ import annotations
@@ -105,16 +106,17 @@ def main(argv=None) -> int:
                 _time(make(str(tmp / f"{jname}-{wname}-warm")), frames[:2], **kw)  # imports, Numba cache
                 w1 = _time(make(str(tmp / f"{jname}-{wname}-n")), frames, **kw)
                 w2 = _time(make(str(tmp / f"{jname}-{wname}-2n")), frames2, **kw)
-                steady = max(w2 - w1, 1e-9) / len(frames)
+                steady = (w2 - w1) / len(frames)
                 per_frame[(jname, wname)] = steady
-                print(f"{jname:<12}{wname:<12}{w2:10.2f}{len(frames2) / w2:8.2f}{1 / steady:11.2f}"
-                      f"{steady:9.3f}{w1 - len(frames) * steady:9.2f}")
+                cols = (f"{1 / steady:11.2f}{steady:9.3f}{w1 - len(frames) * steady:9.2f}" if steady > 0
+                        else f"{'n/a':>11}{'n/a':>9}{'n/a':>9}")  # start-up noise larger than N frames
+                print(f"{jname:<12}{wname:<12}{w2:10.2f}{len(frames2) / w2:8.2f}{cols}")
         print(f"\noverhead per frame (do-nothing job, {args.null_frames} frames, manifest written):")
         for wname, kw in where.items():
             wall = _time(NullJob(str(tmp / f"null-{wname}")), null_frames, **kw)
             over = wall / len(null_frames)
-            share = (f"; {100 * over / per_frame[('predict', wname)]:.2f} % of predict's steady s/frame"
-                     if ("predict", wname) in per_frame else "")
+            work = per_frame.get(("predict", "in process"), 0)
+            share = f"; {100 * over / work:.2f} % of predict's s/frame in process" if work > 0 else ""
             print(f"  {wname:<12}{1e3 * over:8.3f} ms{share}")
         for c in clusters.values():
             c.close()

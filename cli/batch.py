@@ -536,6 +536,11 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
                 bar.update()
     except SetupError as exc:
         raise InputError(str(exc)) from None
+    except Exception as exc:  # the scheduler lost, a connection closed, ...
+        if client is None:
+            raise
+        raise InputError(f"--scheduler {scheduler}: the job stopped ({one_line(exc)}); the frames done "
+                         f"are in {out / MANIFEST}: rerun with --skip-existing") from None
     finally:
         results.close()
         manifest.close()

@@ -206,7 +206,8 @@ def run(args) -> int:
         raise InputError("--sparse-method needs --sparse")
     predictor = Predictor(args.model, sparse_method=method)
     threads = args.threads or (max(1, (os.cpu_count() or 1) // args.workers) if args.workers > 1 else 0)
-    job = PredictJob(str(out), args.model, method, threads, args.gray, args.vmin, args.vmax, intr,
+    model = str(Path(args.model).absolute()) if args.model else None  # the same file on every worker
+    job = PredictJob(str(out), model, method, threads, args.gray, args.vmin, args.vmax, intr,
                      args.ply_stride)
     frames = [batch.Frame(str(f.absolute()), names[f],
                           (sparse[f], str(csv[f])) if f in sparse else None) for f in images]
