@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-predict", action="store_true", help="priors only")
     args = ap.parse_args(argv)
 
-    from distributed import Client, LocalCluster
+    from distributed import LocalCluster
 
     from uwdepth.cli.predict import PredictJob
     from uwdepth.cli.prior import PriorJob

@@ -18,9 +18,8 @@ A job's state (the network of ``predict``) is loaded once per worker process
 The manifest ``<out>/manifest.jsonl`` has one JSON object per processed frame: ``input`` (the
 absolute path the workers read), ``size`` (bytes) and ``mtime`` (seconds since the epoch) of the
 input when it was read, ``outputs`` (paths relative to ``<out>``), ``status`` (``done`` or
-``failed``), ``error`` (the one-line reason, or null), ``seconds`` (time spent on the frame, without
-loading the worker's state),
-``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
+``failed``), ``error`` (the one-line reason, or null), ``seconds`` (time spent on the frame,
+not counting the worker's set-up), ``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
 command writes it, one line per finished frame, flushed at once, so a killed run keeps the
 records of what it finished. The file is only appended to: the **last** record of an input is its
 state (:func:`read_manifest`). It is created with the first frame written, so a run that wrote
@@ -42,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable
 
 from uwprior.errors import InputError
 

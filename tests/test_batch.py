@@ -8,12 +8,10 @@ import json
 import os
 
 import cv2
-import numpy as np
 import pytest
 
 from uwdepth.cli import batch
 from uwdepth.cli.main import main
-from uwdepth.cli.prior import PriorJob
 from uwprior.errors import InputError
 
 from batch_jobs import CountingPriorJob, DyingPriorJob
