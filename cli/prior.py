@@ -121,5 +121,6 @@ def run(args) -> int:
                             workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast)
     skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
     print(f"wrote {len(methods) * summary.done * 2} files for {summary.done} image(s) x {len(methods)} "
-          f"method(s) to {args.out}{skipped}; {batch.describe(summary, len(frames))}")
+          f"method(s) to {args.out}{skipped}"
+          + (f"; {batch.describe(summary, len(frames))}" if summary.failed else ""))
     return 2 if summary.failed else 0

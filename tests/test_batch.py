@@ -103,13 +103,14 @@ def test_manifest_records_and_resume_exactly(tmp_path, capsys):
     before = _mtimes(out)
     capsys.readouterr()
     assert main(["prior", str(src), "--method", "ulad", "--out", str(out), "--skip-existing"]) == 0
-    assert "0 done, 3 skipped" in capsys.readouterr().out and _mtimes(out) == before
+    said = capsys.readouterr().out
+    assert "for 0 image(s) x 1 method(s)" in said and "3 image(s) skipped" in said and _mtimes(out) == before
     # an input replaced after its outputs were written is done again, the others are not
     _frames(tmp_path / "other", 1, offset=4)
     os.replace(tmp_path / "other" / "f04.png", src / "f01.png")
     assert main(["prior", str(src), "--method", "ulad", "--out", str(out), "--skip-existing"]) == 0
     cap = capsys.readouterr()
-    assert "f01.png: changed since its outputs were written" in cap.err and "1 done, 2 skipped" in cap.out
+    assert "f01.png: changed since its outputs were written" in cap.err and "for 1 image(s)" in cap.out
     after = _mtimes(out)
     assert after["f00_ulad.npy"] == before["f00_ulad.npy"] and after["f01_ulad.npy"] != before["f01_ulad.npy"]
     assert batch.read_manifest(out)[str(src / "f01.png")]["size"] == (src / "f01.png").stat().st_size
@@ -192,7 +193,7 @@ def test_dask_writes_the_same_files_bit_for_bit(tmp_path, capsys, cluster):
 def test_local_cluster_scheduler(tmp_path, capsys):
     src = _frames(tmp_path / "in", 3)
     assert main(["prior", str(src), "--method", "mip", "--out", str(tmp_path / "o"), "--scheduler", "local:2"]) == 0
-    assert "3 done" in capsys.readouterr().out and len(_files(tmp_path / "o")) == 6
+    assert "for 3 image(s)" in capsys.readouterr().out and len(_files(tmp_path / "o")) == 6
 
 
 # ------------------------------------------------- a worker killed mid-job, then resumed
@@ -213,7 +214,8 @@ def test_worker_killed_mid_job_then_skip_existing_finishes_and_redoes_nothing(tm
     capsys.readouterr()
     argv = ["prior", str(src), "--method", "mip", "--out", str(out), "--skip-existing"]
     assert main(argv + (["--workers", "2"] if where == "pool" else ["--scheduler", cluster])) == 0
-    assert f"{len(failed)} done, {first.done} skipped" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert f"for {len(failed)} image(s) x 1 method(s)" in said and f"{first.done} image(s) skipped" in said
     now = _mtimes(out)
     assert len(now) == 16 and all(now[k] == v for k, v in kept.items())  # nothing redone
     assert all(r["status"] == "done" for r in batch.read_manifest(out).values())
