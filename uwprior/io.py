@@ -126,8 +126,10 @@ def _imread_unchanged(path: Path) -> np.ndarray:
             raise InputError(f"{path}: cannot read TIFF ({type(exc).__name__}: {exc})") from None
     if arr is None:
         raise InputError(f"{path}: not a readable image (corrupt or unsupported format)")
-    if arr.ndim == 3 and arr.shape[2] == 3:
-        arr = arr[..., ::-1]  # OpenCV decodes to BGR
+    if arr.ndim == 3 and arr.shape[2] == 3 and arr.dtype in (np.uint8, np.uint16, np.float32):
+        arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)  # OpenCV decodes to BGR; = arr[..., ::-1], faster
+    elif arr.ndim == 3 and arr.shape[2] == 3:
+        arr = arr[..., ::-1]
     elif arr.ndim == 3 and arr.shape[2] == 4:
         arr = arr[..., [2, 1, 0, 3]]
     return np.ascontiguousarray(arr)
@@ -495,7 +497,9 @@ def image_writer(image: np.ndarray, ext: str) -> Callable[[str], None]:
     image = np.asarray(image)
     if np.issubdtype(image.dtype, np.floating):
         image = np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
-    if image.ndim == 3:
+    if image.ndim == 3 and image.shape[2] == 3 and image.dtype in (np.uint8, np.uint16):
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR)  # = [..., ::-1], faster
+    elif image.ndim == 3:
         image = np.ascontiguousarray(image[..., ::-1])
 
     def w(tmp):
