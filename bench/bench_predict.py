@@ -4,7 +4,7 @@
 
 Makes a folder of 21 frames (the images of ``data_samples/underwater/rgb`` resized to 480x640,
 cycled) and a folder of 1, then times whole ``uwdepth predict`` processes over each (start-up,
-model load, reading, resizes, prior maps, network, writing every output), alternating the two,
+model load, reading, resizes, prior maps, network, writing every output to a new folder), alternating the two,
 ``--repeats`` times. Per frame = (median 21-frame time - median 1-frame time) / 20, so process
 start-up and model loading cancel out. The machine load average is printed before and after:
 on a shared machine, compare only numbers taken at similar load.
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -44,15 +45,17 @@ def _child_cpu() -> float:
 
 
 def time_predict(folder: Path, out: Path, threads: int, extra: list) -> tuple[float, float]:
-    """(wall seconds, CPU seconds) of one fresh ``uwdepth predict`` process over ``folder``."""
+    """(wall seconds, CPU seconds) of one fresh ``uwdepth predict`` process over ``folder``,
+    writing to a new folder ``out`` (removed afterwards, outside the timing)."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     cmd = [sys.executable, "-m", "uwdepth.cli.main", "predict", str(folder), "--out", str(out),
-           "--overwrite", "--no-progress", "--threads", str(threads), *extra]
+           "--no-progress", "--threads", str(threads), *extra]
     c, t = _child_cpu(), time.perf_counter()
     r = subprocess.run(cmd, env=env, capture_output=True, text=True)
     dt, dc = time.perf_counter() - t, _child_cpu() - c
     if r.returncode:
         sys.exit(f"predict failed ({r.returncode}): {r.stderr.strip()[-800:]}")
+    shutil.rmtree(out)
     return dt, dc
 
 

@@ -54,6 +54,10 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", action="store_true", help="video: also save every frame's .npy")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
+    p.add_argument("--flip-tta", action="store_true",
+                   help="horizontal-flip test-time averaging: average the depth of the image and of "
+                        "its mirror image (off by default; README, 'Learned depth', gives its measured "
+                        "effect and cost)")
     p.add_argument("--threads", type=nonneg_int, default=0,
                    help="torch CPU threads (default 0: torch's default, one per core)")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
@@ -150,7 +154,7 @@ def run(args) -> int:
         raise InputError(f"--sparse-method {method!r}: choose from {', '.join(SPARSE_METHODS)}")
     if args.sparse_method and not args.sparse:
         raise InputError("--sparse-method needs --sparse")
-    predictor = Predictor(args.model, sparse_method=method)
+    predictor = Predictor(args.model, sparse_method=method, flip_tta=args.flip_tta)
     todo = [f for f in images if f in plan.todo]
     with o.FolderProgress("predict", len(todo), disable=args.no_progress or len(todo) < 2) as progress:
         for f in todo:

@@ -94,10 +94,14 @@ class Predictor:
     by ``uwdepth train-ssl`` runs through :func:`uwdepth.refine.ssl.depthnet_from_checkpoint`; its
     depth (1 / disparity, arbitrary scale) is divided by the frame's maximum so that it shares the
     [0, 1] relative range of the supervised models.
+
+    ``flip_tta=True``: horizontal-flip test-time averaging of the relative depth (the network sees
+    the image and its mirror image; :meth:`DepthNet.infer` ``flip``); off by default.
     """
 
     def __init__(self, path: str | os.PathLike | None = None, *, device: str = "cpu",
-                 sparse_method: str = DEFAULT_SPARSE_METHOD, completion: str | os.PathLike | None = None):
+                 sparse_method: str = DEFAULT_SPARSE_METHOD, completion: str | os.PathLike | None = None,
+                 flip_tta: bool = False):
         from .model import DEFAULT_WEIGHTS, model_from_checkpoint
         from .runs import read_checkpoint
         from .ssl import CHECKPOINT_KIND, depthnet_from_checkpoint
@@ -111,6 +115,7 @@ class Predictor:
         if sparse_method not in SPARSE_METHODS:
             raise InputError(f"unknown sparse method {sparse_method!r}; choose from {', '.join(SPARSE_METHODS)}")
         self.sparse_method = sparse_method
+        self.flip_tta = bool(flip_tta)
         self._completion_path = completion
         self._completion = None
 
@@ -118,9 +123,11 @@ class Predictor:
         """Relative depth (larger = farther, [0, 1]) of the loaded network at the input's size."""
         if self.ssl is not None:
             depth = self.ssl(rgb).depth
+            if self.flip_tta:
+                depth = 0.5 * (depth + self.ssl(np.ascontiguousarray(rgb[:, ::-1])).depth[:, ::-1])
             depth = (depth / max(float(depth.max()), 1e-12)).astype(np.float32)
         else:
-            depth = self.model.infer(rgb).depth
+            depth = self.model.infer(rgb, flip=self.flip_tta).depth
         return depth
 
     def __call__(self, rgb: np.ndarray, *, sparse: np.ndarray | None = None,
@@ -135,7 +142,7 @@ class Predictor:
         from uwprior.io import as_float_rgb
 
         rgb = as_float_rgb(rgb)
-        info = {"model": self.path.name, "variant": self.variant}
+        info = {"model": self.path.name, "variant": self.variant, **({"flip_tta": True} if self.flip_tta else {})}
         if sparse is None:
             return Prediction(self.relative(rgb), "relative", info)
         pts = np.array(sparse, dtype=np.float64, copy=True)

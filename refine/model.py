@@ -170,13 +170,18 @@ class DepthNet(nn.Module):
         return {"depth": depth, "depth_low": low, "centers": centers}
 
     @torch.inference_mode()
-    def infer(self, rgb: np.ndarray) -> dict:
+    def infer(self, rgb: np.ndarray, *, flip: bool = False) -> dict:
         """Depth of one image.
 
         Parameters
         ----------
         rgb : ndarray
             HxWx3 RGB, float in [0, 1] or uint8/uint16.
+        flip : bool
+            Horizontal-flip test-time averaging: the network also sees the mirrored image (one
+            batch of two) and the mirrored-back depth is averaged with the plain one. The prior
+            maps are mirrored rather than recomputed (AIS is mirror-symmetric: per-pixel colour,
+            a square min filter and a Sobel magnitude, reflected borders).
 
         Returns
         -------
@@ -188,9 +193,17 @@ class DepthNet(nn.Module):
         x = self.preprocess(self.preprocess.resize(rgb), resize=False)
         net = self.inference_net()
         dev = next(net.parameters()).device
-        cl = torch.channels_last
-        out = net(x["rgb"][None].to(dev).contiguous(memory_format=cl) if self.config.uses_rgb else None,
-                  x["prior"][None].to(dev).contiguous(memory_format=cl) if "prior" in x else None)["depth"]
+        def batch(name):
+            if name not in x:
+                return None
+            t = x[name][None].to(dev)
+            if flip:
+                t = torch.cat([t, t.flip(-1)])
+            return t.contiguous(memory_format=torch.channels_last)
+
+        out = net(batch("rgb") if self.config.uses_rgb else None, batch("prior"))["depth"]
+        if flip:
+            out = 0.5 * (out[:1] + out[1:].flip(-1))
         h, w = rgb.shape[:2]
         if out.shape[-2:] != (h, w):
             out = F.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)

@@ -98,3 +98,13 @@ def test_predict_bad_input_one_line(tmp_path, capsys, case):
     err = capsys.readouterr().err.strip()
     assert err.startswith("uwdepth predict: error:") and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_predict_flip_tta_is_recorded_and_changes_little(tmp_path):
+    plain, flip = tmp_path / "plain", tmp_path / "flip"
+    assert main(["predict", str(IMAGE), "--out", str(plain), "--no-progress"]) == 0
+    assert main(["predict", str(IMAGE), "--out", str(flip), "--flip-tta", "--no-progress"]) == 0
+    a, b = np.load(plain / "0000_depth.npy"), np.load(flip / "0000_depth.npy")
+    assert a.shape == b.shape and 0 < np.abs(a - b).max() < 0.5
+    assert '"flip_tta": true' in (flip / "0000_depth.json").read_text()
+    assert "flip_tta" not in (plain / "0000_depth.json").read_text()

@@ -164,3 +164,71 @@ def test_variants_are_presets_of_explicit_fields():
     with pytest.raises(ValueError, match="rgb_branch or prior_branch"):
         config_for("fused", rgb_branch=False, prior_branch=False)
     assert set(PRESETS) == {"fused", "rgb", "prior", "ulad-paper"}
+
+
+def _plain_eval_depth(model, rgb):
+    """Reference of DepthNet.infer: preprocessing, eval-mode forward of the network itself
+    (unfolded BatchNorm, default memory format), bilinear resize back to the input's size."""
+    x = model.preprocess(rgb)
+    was = model.training
+    model.eval()
+    with torch.no_grad():
+        out = model(x["rgb"][None] if model.config.uses_rgb else None,
+                    x["prior"][None] if "prior" in x else None)["depth"]
+        out = torch.nn.functional.interpolate(out, size=rgb.shape[:2], mode="bilinear", align_corners=False)
+    model.train(was)
+    return out[0, 0].numpy()
+
+
+def _randomise_batchnorm(model, seed=0):
+    # non-trivial running statistics and affine parameters, so that folding them is exercised
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.2)
+                m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+                m.weight.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+                m.bias.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+
+
+@pytest.mark.parametrize("variant", ["fused", "rgb", "prior"])
+def test_infer_folded_copy_equals_plain_network_and_follows_training(variant):
+    torch.manual_seed(0)
+    model, _ = create_model(config_for(variant, **SMALL))
+    _randomise_batchnorm(model)
+    rgb = np.random.default_rng(1).random((50, 70, 3)).astype(np.float32)
+    model.train()
+    np.testing.assert_allclose(model.infer(rgb).depth, _plain_eval_depth(model, rgb), atol=1e-5)
+    assert model.training  # infer leaves the network's own mode and layers alone
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    assert not any(k.startswith("_inference") for k in model.state_dict())
+    # a training step changes weights and BatchNorm statistics: infer must see the new network
+    before = model.infer(rgb).depth
+    opt = torch.optim.SGD(model.parameters(), lr=0.5)
+    rgb_t, prior_t = _inputs(model.config)
+    model(rgb_t, prior_t)["depth"].mean().backward()
+    opt.step()
+    after = model.infer(rgb).depth
+    assert np.abs(after - before).max() > 1e-4
+    np.testing.assert_allclose(after, _plain_eval_depth(model, rgb), atol=1e-5)
+    # loading other weights in place is seen as well
+    other, _ = create_model(config_for(variant, **SMALL))
+    model.load_state_dict(other.state_dict())
+    np.testing.assert_allclose(model.infer(rgb).depth, _plain_eval_depth(other, rgb), atol=1e-5)
+
+
+@pytest.mark.parametrize("variant", ["fused", "prior"])
+def test_infer_flip_averages_the_mirrored_prediction(variant):
+    torch.manual_seed(0)
+    model, _ = create_model(config_for(variant, **SMALL))
+    _randomise_batchnorm(model, seed=3)
+    rgb = np.random.default_rng(2).random((64, 96, 3)).astype(np.float32)
+    mirrored = np.ascontiguousarray(rgb[:, ::-1])
+    # reference: priors recomputed on the mirror image, not mirrored
+    want = 0.5 * (_plain_eval_depth(model, rgb) + _plain_eval_depth(model, mirrored)[:, ::-1])
+    got = model.infer(rgb, flip=True).depth
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    assert np.abs(got - model.infer(rgb).depth).max() > 1e-5  # the network is not mirror-symmetric
+    # flip averaging is itself mirror-symmetric
+    np.testing.assert_allclose(model.infer(mirrored, flip=True).depth[:, ::-1], got, atol=1e-5)
