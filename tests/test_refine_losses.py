@@ -110,3 +110,13 @@ def test_total_loss_weights_and_shape_errors():
     assert p.grad is not None
     with pytest.raises(ValueError):
         l2_loss(p[0], t[0], m[0])
+
+
+def test_box_max_equals_max_pool():
+    import torch.nn.functional as F
+
+    from uwdepth.refine.losses import _box_max
+
+    x = torch.randn(2, 1, 19, 27, generator=torch.Generator().manual_seed(0))
+    for size in (1, 3, 5):
+        assert torch.equal(_box_max(x, size), F.max_pool2d(x, size, stride=1))
