@@ -41,7 +41,8 @@ def selective_scan(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: tor
     chunk : int
         0: plain loop over l (the reference; on CPU also the fastest here, 9 ms per FusionMamba
         layer at 8x10 tokens vs 44 ms with chunks of 8). > 0: chunked scan with chunks of that
-        many steps (one batched matrix product per chunk; an option for accelerators).
+        many steps (one batched matrix product per chunk; an option for accelerators). With
+        gradients, the loop runs through :class:`_LoopScan` (a hand-written backward).
 
     Returns
     -------
@@ -64,7 +65,12 @@ def selective_scan(u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: tor
     Cx = C.permute(0, 1, 3, 2).repeat_interleave(d // g, dim=1)
     dA = delta.unsqueeze(-1) * A[None, :, None, :]           # log of the decay, <= 0
     dBu = (delta * u).unsqueeze(-1) * Bx
-    y = _scan_loop(dA, dBu, Cx) if chunk <= 0 else _scan_chunked(dA, dBu, Cx, chunk)
+    if chunk > 0:
+        y = _scan_chunked(dA, dBu, Cx, chunk)
+    elif torch.is_grad_enabled() and any(t.requires_grad for t in (dA, dBu, Cx)):
+        y = _LoopScan.apply(torch.exp(dA), dBu, Cx)
+    else:
+        y = _scan_loop(dA, dBu, Cx)
     if D is not None:
         y = y + u * D[None, :, None]
     return y
@@ -82,6 +88,48 @@ def _scan_loop(dA, dBu, Cx):
         h = torch.addcmul(inp[t], decay[t], h)
         hs.append(h)
     return (torch.stack(hs, dim=2) * Cx).sum(-1)
+
+
+class _LoopScan(torch.autograd.Function):
+    """:func:`_scan_loop` (given ``decay = exp(dA)``) with a hand-written backward.
+
+    Forward: h_t = decay_t h_{t-1} + inp_t, y_t = <C_t, h_t>, the same operations as
+    :func:`_scan_loop`. Backward, the adjoint recurrence run backwards in time:
+    g_t = C_t dy_t + decay_{t+1} g_{t+1}; then d inp_t = g_t, d decay_t = g_t h_{t-1} (h_{-1} = 0),
+    d C_t = dy_t h_t. One fused op per step instead of autograd's several per step (the training
+    step's scans took about twice as long through autograd). Equal to autograd of
+    :func:`_scan_loop` up to float rounding (tests/test_refine_ssm.py).
+    """
+
+    @staticmethod
+    def forward(ctx, decay, inp, Cx):
+        dec, src = decay.unbind(2), inp.unbind(2)
+        h = torch.zeros_like(src[0])
+        hs = []
+        for t in range(len(src)):
+            h = torch.addcmul(src[t], dec[t], h)
+            hs.append(h)
+        H = torch.stack(hs, dim=2)                                  # (b, d, l, n)
+        ctx.save_for_backward(decay, H, Cx)
+        return (H * Cx).sum(-1)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, gy):
+        decay, H, Cx = ctx.saved_tensors
+        gy = gy.unsqueeze(-1)
+        direct = (gy * Cx).unbind(2)
+        dec = decay.unbind(2)
+        g = direct[-1]
+        gs = [g]
+        for t in range(len(direct) - 2, -1, -1):
+            g = torch.addcmul(direct[t], dec[t + 1], g)
+            gs.append(g)
+        G = torch.stack(gs[::-1], dim=2)                            # d inp, (b, d, l, n)
+        g_decay = torch.zeros_like(G)
+        g_decay[:, :, 1:] = G[:, :, 1:] * H[:, :, :-1]
+        g_C = gy * H if ctx.needs_input_grad[2] else None
+        return g_decay, G, g_C
 
 
 def _scan_chunked(dA, dBu, Cx, chunk):

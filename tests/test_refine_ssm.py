@@ -76,3 +76,22 @@ def test_parallel_ssm_equals_separate_calls():
     x, z = torch.randn(2, 7, 8), torch.randn(2, 7, 8)
     y1, y2 = parallel_ssm([(m1, x, None), (m2, z, x)])
     assert torch.allclose(y1, m1(x), atol=1e-5) and torch.allclose(y2, m2(z, x), atol=1e-5)
+
+
+def test_scan_backward_equals_autograd_of_naive_recurrence():
+    # the hand-written adjoint (ssm._LoopScan) against autograd through the plain recurrence,
+    # every input including A and D, groups shared by channels
+    args = _inputs(b=2, d=6, l=33, n=4, g=3, seed=1)
+    w = torch.randn(2, 6, 33, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    grads = []
+    for fn in (selective_scan, _naive):
+        xs = [a.clone().requires_grad_(True) for a in args]
+        (fn(*xs) * w).sum().backward()
+        grads.append([x.grad for x in xs])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-10, rtol=1e-9)
+    # only some inputs needing gradients
+    u, delta, A, B, C, D = (a.clone() for a in args)
+    delta.requires_grad_(True)
+    (selective_scan(u, delta, A, B, C, D) * w).sum().backward()
+    assert torch.allclose(delta.grad, grads[1][1], atol=1e-10, rtol=1e-9)
