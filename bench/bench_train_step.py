@@ -56,7 +56,12 @@ def main() -> None:
         fmt = torch.channels_last if args.layout == "channels_last" else torch.contiguous_format
         model = model.to(memory_format=fmt)
         ds = DepthFolders([data], model.preprocess, size=tuple(cfg.input_size), augment=True, seed=0)
-        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=5e-3)
+        try:  # the optimiser uwdepth train builds (older versions: plain AdamW)
+            from uwdepth.refine.train import make_optimizer
+        except ImportError:
+            def make_optimizer(m, **kw):
+                return torch.optim.AdamW(m.parameters(), **kw)
+        opt = make_optimizer(model, lr=1e-4, weight_decay=5e-3)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: warmup_cosine(s, 1000, 10))
         parts = {k: [] for k in ("data", "forward", "loss", "backward+step", "step (wall)", "step (cpu)")}
         for i in range(args.steps + 2):
