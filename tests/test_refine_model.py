@@ -232,3 +232,17 @@ def test_infer_flip_averages_the_mirrored_prediction(variant):
     assert np.abs(got - model.infer(rgb).depth).max() > 1e-5  # the network is not mirror-symmetric
     # flip averaging is itself mirror-symmetric
     np.testing.assert_allclose(model.infer(mirrored, flip=True).depth[:, ::-1], got, atol=1e-5)
+
+
+def test_channels_last_training_gradients_equal_in_float64():
+    # uwdepth train runs channels-last; the gradients are the same function (float64: ~1e-9;
+    # float32 differs by rounding that this network's gradients amplify to ~1 %)
+    grads = []
+    for fmt in (torch.contiguous_format, torch.channels_last):
+        torch.manual_seed(0)
+        model, _ = create_model(config_for("fused", **SMALL))
+        model = model.double().to(memory_format=fmt).train()
+        rgb, prior = (t.double().contiguous(memory_format=fmt) for t in _inputs(model.config))
+        model(rgb, prior)["depth"].square().mean().backward()
+        grads.append(torch.cat([p.grad.flatten() for p in model.parameters()]))
+    assert float((grads[0] - grads[1]).norm() / grads[0].norm()) < 1e-7
