@@ -27,3 +27,10 @@ def test_predict_uses_an_ssl_checkpoint(tmp_path, capsys):
     assert np.isfinite(depth).all() and 0 < depth.max() <= 1.0 + 1e-6
     meta = json.loads((tmp_path / "pred" / "0000_depth.json").read_text())
     assert meta["kind"] == "relative" and meta["variant"] == "ssl-depthnet"
+    # flip averaging works for such a model too (the mirrored prediction averaged, then scaled)
+    rc = main(["predict", str(tmp_path / "frames" / "0000.png"), "--model", str(tmp_path / "run" / "model.pt"),
+               "--out", str(tmp_path / "flip"), "--flip-tta", "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    flip = np.load(tmp_path / "flip" / "0000_depth.npy")
+    assert flip.shape == depth.shape and np.isfinite(flip).all() and 0 < flip.max() <= 1.0 + 1e-6
+    assert json.loads((tmp_path / "flip" / "0000_depth.json").read_text())["flip_tta"] is True
