@@ -57,6 +57,10 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", action="store_true", help="video: also save every frame's .npy")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
+    p.add_argument("--flip-tta", action="store_true",
+                   help="horizontal-flip test-time averaging: average the depth of the image and of "
+                        "its mirror image (off by default; README, 'Learned depth', gives its measured "
+                        "effect and cost)")
     p.add_argument("--threads", type=nonneg_int, default=0,
                    help="torch CPU threads per process (default 0: torch's default, one per core; "
                         "with --workers N, cores / N)")
@@ -119,6 +123,7 @@ class PredictJob(batch.FrameJob):
     vmax: float | None = None
     intrinsics: tuple | None = None
     ply_stride: int = 2
+    flip_tta: bool = False
     command = "predict"
 
     def outputs(self, frame) -> list[Path]:
@@ -135,7 +140,7 @@ class PredictJob(batch.FrameJob):
         from uwdepth.refine.infer import Predictor
 
         set_torch_threads(self.threads)
-        return Predictor(self.model, sparse_method=self.sparse_method)
+        return Predictor(self.model, sparse_method=self.sparse_method, flip_tta=self.flip_tta)
 
     def write(self, predictor, frame, *, overwrite: bool) -> None:
         from uwprior.errors import InputError
@@ -204,11 +209,11 @@ def run(args) -> int:
         raise InputError(f"--sparse-method {method!r}: choose from {', '.join(SPARSE_METHODS)}")
     if args.sparse_method and not args.sparse:
         raise InputError("--sparse-method needs --sparse")
-    predictor = Predictor(args.model, sparse_method=method)
+    predictor = Predictor(args.model, sparse_method=method, flip_tta=args.flip_tta)
     threads = args.threads or (max(1, (os.cpu_count() or 1) // args.workers) if args.workers > 1 else 0)
     model = str(Path(args.model).absolute()) if args.model else None  # the same file on every worker
     job = PredictJob(str(out), model, method, threads, args.gray, args.vmin, args.vmax, intr,
-                     args.ply_stride)
+                     args.ply_stride, flip_tta=args.flip_tta)
     frames = [batch.Frame(str(f.absolute()), names[f],
                           (sparse[f], str(csv[f])) if f in sparse else None) for f in images]
     for f in images:
