@@ -271,8 +271,10 @@ def infer_with_spread(model, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     import torch.nn.functional as F
 
     seen: dict = {}
-    hooks = [model.head.logits.register_forward_hook(lambda mod, inp, out: seen.__setitem__("logits", out)),
-             model.head.register_forward_hook(lambda mod, inp, out: seen.__setitem__("centers", out[1]))]
+    # infer() runs the model's inference copy (BatchNorm folded): the hooks go on that copy's head
+    net = model.inference_net() if hasattr(model, "inference_net") else model
+    hooks = [net.head.logits.register_forward_hook(lambda mod, inp, out: seen.__setitem__("logits", out)),
+             net.head.register_forward_hook(lambda mod, inp, out: seen.__setitem__("centers", out[1]))]
     try:
         depth = model.infer(rgb).depth
     finally:

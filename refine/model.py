@@ -201,7 +201,8 @@ class DepthNet(nn.Module):
                 t = torch.cat([t, t.flip(-1)])
             return t.contiguous(memory_format=torch.channels_last)
 
-        out = net(batch("rgb") if self.config.uses_rgb else None, batch("prior"))["depth"]
+        # the head's low-resolution depth is upsampled once, straight to the input's size
+        out = net(batch("rgb") if self.config.uses_rgb else None, batch("prior"))["depth_low"]
         if flip:
             out = 0.5 * (out[:1] + out[1:].flip(-1))
         h, w = rgb.shape[:2]

@@ -32,7 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage, stats
 
 from .errors import InputError
 
@@ -166,7 +165,9 @@ def spearman(pred, gt) -> float:
     ``p`` or ``g`` is constant, as :func:`pearson`.
     """
     p, g = _pair(pred, gt)
-    return pearson(stats.rankdata(p), stats.rankdata(g))
+    from scipy.stats import rankdata  # imported here: scipy.stats costs ~0.7 s at start-up
+
+    return pearson(rankdata(p), rankdata(g))
 
 
 def compute_metrics(pred, gt, *, order=None) -> dict:
@@ -272,7 +273,9 @@ def sample_at(image: np.ndarray, rows, cols, *, shape: tuple | None = None,
     if mode == "nearest":
         return img[np.rint(r).astype(np.intp), np.rint(c).astype(np.intp)]
     if mode == "bilinear":
-        return ndimage.map_coordinates(img, [r, c], order=1, mode="nearest")
+        from scipy.ndimage import map_coordinates
+
+        return map_coordinates(img, [r, c], order=1, mode="nearest")
     raise ValueError(f"mode must be 'bilinear' or 'nearest', got {mode!r}")
 
 
