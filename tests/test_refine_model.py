@@ -168,13 +168,14 @@ def test_variants_are_presets_of_explicit_fields():
 
 def _plain_eval_depth(model, rgb):
     """Reference of DepthNet.infer: preprocessing, eval-mode forward of the network itself
-    (unfolded BatchNorm, default memory format), bilinear resize back to the input's size."""
+    (unfolded BatchNorm, default memory format), the head's depth resized once, bilinearly, to the
+    input's size."""
     x = model.preprocess(rgb)
     was = model.training
     model.eval()
     with torch.no_grad():
         out = model(x["rgb"][None] if model.config.uses_rgb else None,
-                    x["prior"][None] if "prior" in x else None)["depth"]
+                    x["prior"][None] if "prior" in x else None)["depth_low"]
         out = torch.nn.functional.interpolate(out, size=rgb.shape[:2], mode="bilinear", align_corners=False)
     model.train(was)
     return out[0, 0].numpy()
