@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -25,13 +23,9 @@ METRICS = ("abs_rel", "rmse", "a1", "spearman")
 
 
 def _median_ms(fn, repeats: int = 15) -> float:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return 1000.0 * statistics.median(ts)
+    from bench_refine import _median_ms as median_ms   # bench/ is on sys.path when run as a script
+
+    return median_ms(fn, repeats, warmup=1)
 
 
 def main() -> None:

@@ -473,7 +473,7 @@ def sparse_robustness(dataset, methods: dict, *, counts=ROBUSTNESS_COUNTS, noise
             rows.append({"method": name, "points": "all" if k is None else k, "noise": nz,
                          **{m: float(np.mean([x[m] for x in means])) for m in ("abs_rel", "rmse", "a1")},
                          "n_draws": draws})
-    lines = [f"| method | points | range noise | abs_rel | rmse (m) | a1 |", "|---|---|---|---|---|---|"]
+    lines = ["| method | points | range noise | abs_rel | rmse (m) | a1 |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['method']} | {r['points']} | {100 * r['noise']:.0f} % | {r['abs_rel']:.4f} | "
               f"{r['rmse']:.3f} | {r['a1']:.3f} |" for r in rows]
     return {"rows": rows, "markdown": "\n".join(lines) + "\n"}

@@ -38,6 +38,18 @@ def extreme_colour(J: np.ndarray, *, patch: int = AD_PATCH) -> np.ndarray:
     return (lo > 0.6) | (hi < 0.03) | (spread > 0.3)
 
 
+def _scene(rgb_srgb, depth_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lecture scene checked once: float32 RGB, depth in metres, its valid mask."""
+    depth = check_depth(depth_m)
+    rgb = np.asarray(rgb_srgb, np.float32)
+    if rgb.shape[:2] != depth.shape:
+        raise InputError(f"image {rgb.shape[:2]} and depth {depth.shape} differ in size")
+    valid = valid_mask(depth)
+    if valid.mean() < 0.05:
+        raise InputError("depth map has fewer than 5 % valid pixels")
+    return rgb, depth, valid
+
+
 def _scaled(depth: np.ndarray, valid: np.ndarray, median_m: float) -> np.ndarray:
     d = depth * (median_m / float(np.median(depth[valid])))
     return np.where(valid, d, median_m).astype(np.float32)  # holes at the median for display only
@@ -64,13 +76,7 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     import matplotlib.pyplot as plt
     from scipy.stats import spearmanr
 
-    depth = check_depth(depth_m)
-    rgb = np.asarray(rgb_srgb, np.float32)
-    if rgb.shape[:2] != depth.shape:
-        raise InputError(f"image {rgb.shape[:2]} and depth {depth.shape} differ in size")
-    valid = valid_mask(depth)
-    if valid.mean() < 0.05:
-        raise InputError("depth map has fewer than 5 % valid pixels")
+    rgb, depth, valid = _scene(rgb_srgb, depth_m)
     waters = [jerlov(w) for w in (waters or DEFAULT_WATERS)]
     dists = [float(d) for d in (distances_m or DEFAULT_DISTANCES_M)]
     if not dists or min(dists) <= 0:
@@ -178,13 +184,7 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
     from . import seathru
     from .formation import render_revised
 
-    depth = check_depth(depth_m)
-    rgb = np.asarray(rgb_srgb, np.float32)
-    if rgb.shape[:2] != depth.shape:
-        raise InputError(f"image {rgb.shape[:2]} and depth {depth.shape} differ in size")
-    valid = valid_mask(depth)
-    if valid.mean() < 0.05:
-        raise InputError("depth map has fewer than 5 % valid pixels")
+    rgb, depth, valid = _scene(rgb_srgb, depth_m)
     step = max(1, int(np.ceil(rgb.shape[0] / 240)))
     J = srgb_to_linear(rgb[::step, ::step])
     valid = valid[::step, ::step]
