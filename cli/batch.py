@@ -2,8 +2,8 @@
 with a manifest that lets a rerun resume exactly.
 
 A command says what it does to one image with a :class:`FrameJob` (``prior``: :class:`PriorJob
-<uwdepth.cli.prior.PriorJob>`, ``predict``: :class:`PredictJob <uwdepth.cli.predict.PredictJob>`;
-``restore`` plugs in the same way). :func:`run_frame` is the per-frame function, the same
+<uwdepth.cli.prior.PriorJob>`, ``predict``: :class:`PredictJob <uwdepth.cli.predict.PredictJob>`, ``restore``:
+:class:`RestoreJob <uwdepth.cli.restore.RestoreJob>`). :func:`run_frame` is the per-frame function, the same
 wherever it runs; :func:`run_job` plans, maps it and reports. Schedulers:
 
 * ``--workers 1`` (default): in this process.
@@ -18,7 +18,8 @@ A job's state (the network of ``predict``) is loaded once per worker process
 The manifest ``<out>/manifest.jsonl`` has one JSON object per processed frame: ``input`` (the
 absolute path the workers read), ``size`` (bytes) and ``mtime`` (seconds since the epoch) of the
 input when it was read, ``outputs`` (paths relative to ``<out>``), ``status`` (``done`` or
-``failed``), ``error`` (the one-line reason, or null), ``seconds`` (time spent on the frame,
+``failed``), ``error`` (the one-line reason, or null), ``warnings`` (only where the job
+returned some: its one-line warnings), ``seconds`` (time spent on the frame,
 not counting the worker's set-up), ``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
 command writes it, one line per finished frame, flushed at once, so a killed run keeps the
 records of what it finished. The file is only appended to: the **last** record of an input is its
@@ -174,8 +175,9 @@ class FrameJob:
         """State loaded once per worker process (e.g. the network); ``None`` if there is none."""
         return None
 
-    def write(self, state: Any, frame: Frame, *, overwrite: bool) -> None:
-        """Read ``frame``, compute, write :meth:`outputs` as one set (all or none)."""
+    def write(self, state: Any, frame: Frame, *, overwrite: bool) -> list[str] | None:
+        """Read ``frame``, compute, write :meth:`outputs` as one set (all or none). May return
+        one-line warnings: they go into the frame's record (``warnings``) and onto stderr."""
         raise NotImplementedError
 
 
@@ -231,7 +233,9 @@ def run_frame(job: FrameJob, frame: Frame, overwrite: bool) -> dict:
         # this run wrote them already (Dask reruns a task whose result was lost with its worker)
         outputs = job.outputs(frame)
         if overwrite or not outputs or not all(p.exists() for p in outputs):
-            job.write(state, frame, overwrite=overwrite)
+            notes = job.write(state, frame, overwrite=overwrite)
+            if notes:
+                rec["warnings"] = list(notes)
     except Exception as exc:
         rec.update(status="failed", error=one_line(exc, frame.path))
     rec["seconds"] = round(time.perf_counter() - t0, 4)
@@ -439,6 +443,7 @@ class Summary:
     skipped: int = 0
     kinds: dict = field(default_factory=dict)
     failed: list = field(default_factory=list)
+    warnings: int = 0
     stopped: str | None = None
     seconds: float = 0.0
 
@@ -523,6 +528,9 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
         with FolderProgress(job.command, len(tasks), disable=not progress or len(tasks) < 2) as bar:
             for rec in results:
                 manifest.add(rec)
+                for w in rec.get("warnings", ()):
+                    print(f"uwdepth {job.command}: warning: {w}", file=sys.stderr)
+                summary.warnings += len(rec.get("warnings", ()))
                 if rec["status"] == "done":
                     summary.done += 1
                     kind = job.kind(by_path[rec["input"]])

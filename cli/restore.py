@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+
+from . import batch
 
 HELP = "colour restoration from depth (Sea-thru style): remove backscatter and attenuation"
 
@@ -60,7 +63,10 @@ def add_arguments(p) -> None:
     p.add_argument("--format", choices=tuple(FORMATS), default="png",
                    help="png (8-bit sRGB, default), png16 / tiff16 (16-bit sRGB), tiff32 (float32 linear)")
     p.add_argument("--no-figure", action="store_true", help="skip <stem>_restore_figure.png")
+    batch.add_arguments(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument("--skip-existing", action="store_true",
+                   help="keep images whose outputs all exist, do the rest (resume an interrupted run)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -75,27 +81,37 @@ def _dataset_json(folder: Path) -> dict:
     return {}
 
 
+def _candidates(folder: Path, name: str, stem: str, patterns) -> list:
+    """Files in ``folder`` for an input named ``name`` (``dive3/0001`` with ``--recursive``, the
+    folder tree mirrored) or, failing that, its ``stem``."""
+    keys = [name] + ([stem] if stem != name else [])
+    return [folder / pat.format(k) for k in keys for pat in patterns]
+
+
 def _depth_files(spec: str, images: list) -> dict:
+    """``{image: depth path}`` for ``(path, name)`` pairs, from ``--depth FILE|DIR``."""
     from uwprior.errors import InputError
 
     p = Path(spec)
     if p.is_file():
         if len(images) != 1:
             raise InputError("--depth FILE applies to one image; pass a folder of <stem> depth maps for several")
-        return {images[0]: p}
+        return {images[0][0]: p}
     if not p.is_dir():
         raise InputError(f"{p}: no such depth file or folder")
     found = {}
-    for img in images:
-        cands = [p / f"{img.stem}{e}" for e in DEPTH_EXTS] + [p / f"{img.stem}_depth.npy"]
-        hit = next((c for c in cands if c.is_file()), None)
+    patterns = [f"{{}}{e}" for e in DEPTH_EXTS] + ["{}_depth.npy"]
+    for img, name in images:
+        hit = next((c for c in _candidates(p, name, img.stem, patterns) if c.is_file()), None)
         if hit is None:
-            raise InputError(f"{p}: no depth map for '{img.stem}' (expected {img.stem}.tif/.npy/.png)")
+            raise InputError(f"{p}: no depth map for '{name}' (expected {name}.tif/.npy/.png)")
         found[img] = hit
     return found
 
 
 def _sparse_files(spec: str | None, images: list) -> dict:
+    """``{image: sparse points}`` for ``(path, name)`` pairs, from ``--sparse CSV|DIR`` (read here,
+    so that a bad CSV is refused before any work)."""
     from uwprior.errors import InputError
     from uwprior.io import read_sparse
 
@@ -103,14 +119,16 @@ def _sparse_files(spec: str | None, images: list) -> dict:
         return {}
     p = Path(spec)
     if p.is_dir():
-        found = {img: read_sparse(p / f"{img.stem}.csv") for img in images if (p / f"{img.stem}.csv").is_file()}
-        if len(found) != len(images):
-            missing = next(img.stem for img in images if img not in found)
-            raise InputError(f"{p}: no sparse ranges for '{missing}' (expected {missing}.csv)")
+        found = {}
+        for img, name in images:
+            hit = next((c for c in _candidates(p, name, img.stem, ["{}.csv"]) if c.is_file()), None)
+            if hit is None:
+                raise InputError(f"{p}: no sparse ranges for '{name}' (expected {name}.csv)")
+            found[img] = read_sparse(hit)
         return found
     if len(images) != 1:
         raise InputError("--sparse CSV applies to one image; pass a folder of <stem>.csv for several")
-    return {images[0]: read_sparse(p)}
+    return {images[0][0]: read_sparse(p)}
 
 
 def metric_from_sparse(depth, points, *, name: str = "sparse points"):
@@ -173,34 +191,6 @@ def _outputs(out: Path, stem: str, fmt: str, figure: bool) -> list:
     if figure:
         paths.append(out / f"{stem}_restore_figure.png")
     return paths
-
-
-def _write(out: Path, stem: str, rgb_in, depth, res, meta: dict, args) -> None:
-    import numpy as np
-
-    import tifffile
-
-    from uwprior.io import atomic_write, save_image, save_json
-    from uwprior.seathru import encode
-
-    def save_tiff(path, arr, overwrite):
-        atomic_write(path, lambda tmp: tifffile.imwrite(tmp, arr, photometric="rgb"), overwrite=overwrite)
-
-    ow = args.overwrite
-    srgb = encode(res.output, "srgb")
-    target = out / f"{stem}_restored{FORMATS[args.format]}"
-    if args.format == "png":
-        save_image(target, srgb, overwrite=ow)
-    elif args.format == "png16":
-        save_image(target, np.round(srgb * 65535).astype(np.uint16), overwrite=ow)
-    elif args.format == "tiff16":
-        save_tiff(target, np.round(srgb * 65535).astype(np.uint16), overwrite=ow)
-    else:
-        save_tiff(target, res.output.astype(np.float32), overwrite=ow)
-    if not args.no_figure:
-        save_image(out / f"{stem}_restore_figure.png",
-                   _figure(rgb_in, depth, res, srgb, metric=meta["depth"]["kind"] == "metric"), overwrite=ow)
-    save_json(out / f"{stem}_restore.json", meta, overwrite=ow)
 
 
 # -------------------------------------------------------------------------------- video
@@ -317,120 +307,288 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
     return warned
 
 
-# ---------------------------------------------------------------------------------- run
-def run(args) -> int:
+# -------------------------------------------------------------------- survey coefficients
+def pack_coefficients(c) -> str:
+    """:class:`uwprior.seathru.Coefficients` as a JSON string that :func:`unpack_coefficients`
+    turns back into the same values bit for bit (arrays and NumPy scalars keep their dtype;
+    floats are written with ``repr``, which round-trips exactly). A string is hashable, so the
+    ``--per-survey`` coefficients can be a field of the frozen :class:`RestoreJob`."""
+    import dataclasses
+
     import numpy as np
+
+    def enc(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: enc(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, np.ndarray):
+            return {"__array__": v.dtype.str, "shape": list(v.shape), "values": v.ravel().tolist()}
+        if isinstance(v, np.generic):
+            return {"__scalar__": v.dtype.str, "value": v.item()}
+        if isinstance(v, (list, tuple)):
+            return [enc(x) for x in v]
+        return v
+
+    return json.dumps(enc(c), sort_keys=True)
+
+
+def unpack_coefficients(text: str):
+    """The :class:`uwprior.seathru.Coefficients` that :func:`pack_coefficients` wrote."""
+    import numpy as np
+
+    from uwprior import seathru as st
+
+    def dec(v):
+        if isinstance(v, dict) and "__array__" in v:
+            return np.array(v["values"], dtype=np.dtype(v["__array__"])).reshape(v["shape"])
+        if isinstance(v, dict) and "__scalar__" in v:
+            return np.dtype(v["__scalar__"]).type(v["value"])
+        if isinstance(v, list):
+            return [dec(x) for x in v]
+        return v
+
+    d = json.loads(text)
+    return st.Coefficients(backscatter=st.Backscatter(**{k: dec(x) for k, x in d.pop("backscatter").items()}),
+                           attenuation=st.Attenuation(**{k: dec(x) for k, x in d.pop("attenuation").items()}),
+                           **{k: dec(x) for k, x in d.items()})
+
+
+# ------------------------------------------------------------------------------- the job
+@dataclass(frozen=True)
+class RestoreJob(batch.FrameJob):
+    """``restore`` for one image (the per-frame job of :mod:`uwdepth.cli.batch`).
+
+    A frame's ``data`` is ``(image as given, depth file or None, sparse points or None)``: the
+    image's path as the user named it (it goes into the JSON, as before the batch layer), its
+    ``--depth`` map (``None``: depth from the network, loaded once per worker by :meth:`load`)
+    and its ``--sparse`` ranges. ``coefficients``: the ``--per-survey`` fit
+    (:func:`pack_coefficients`), the same for every frame, or ``None`` (each frame fitted alone).
+    """
+
+    out: str
+    network: bool
+    model: str | None = None
+    threads: int = 0
+    fmt: str = "png"
+    figure: bool = True
+    encoding: str = "auto"
+    white_balance: str = "grey-world"
+    attenuation: str = "refined"
+    offset: str = "auto"
+    gain_cap: float = 30.0
+    denoise: bool = False
+    depth_kind: str | None = None
+    depth_scale: float | None = None
+    coefficients: str | None = None
+    command = "restore"
+
+    def outputs(self, frame) -> list[Path]:
+        return _outputs(Path(self.out), frame.name, self.fmt, self.figure)
+
+    def load(self):
+        if not self.network:
+            return None
+        from ._runtime import set_torch_threads
+        from uwdepth.refine.infer import Predictor
+
+        set_torch_threads(self.threads)
+        return Predictor(self.model)
+
+    def read(self, predictor, frame):
+        """``(rgb, linear rgb, depth, depth kind, encoding, depth info)`` of one frame."""
+        from uwprior import seathru as st
+        from uwprior.errors import InputError
+        from uwprior.io import read_depth, read_rgb
+
+        shown, dp, points = frame.data
+        f = Path(frame.path)
+        enc = self.encoding
+        if enc == "auto":
+            enc = "linear" if _dataset_json(f.parent).get("rgb_encoding") == "linear" else "srgb"
+        rgb = read_rgb(f)
+        info = {}
+        if dp is None:
+            depth = predictor(rgb).depth
+            kind = "relative"
+            info["source"] = f"network {predictor.path.name} ({predictor.variant})"
+        else:
+            scale = self.depth_scale
+            if scale is None:
+                scale = _dataset_json(Path(dp).parent).get("depth_scale")
+            depth = read_depth(dp, scale=scale)
+            kind = self.depth_kind or _depth_kind_of(Path(dp)) or "metric"
+            info["source"] = str(dp)
+        if depth.shape != rgb.shape[:2]:
+            raise InputError(f"{shown}: depth {depth.shape} and image {rgb.shape[:2]} differ in size")
+        if points is not None:
+            depth, fit = metric_from_sparse(depth, points)
+            kind = "metric"
+            info["sparse_fit"] = fit
+        if dp is None and self.depth_kind:
+            kind = self.depth_kind
+        info["kind"] = kind
+        return rgb, st.linearize(rgb, enc), depth, kind, enc, info
+
+    def write(self, predictor, frame, *, overwrite: bool) -> list:
+        """Restore one frame and write its outputs as one set; returns its warnings."""
+        import numpy as np
+
+        from uwprior import seathru as st
+        from uwprior.errors import InputError
+
+        shown = frame.data[0]
+        rgb, lin, depth, kind, enc, info = self.read(predictor, frame)
+        v = depth > 0
+        span = st.depth_span(depth, v) if v.mean() >= 0.05 else 0.0
+        if span == 0.0 and v.any() and np.ptp(depth[v]) == 0:
+            raise InputError(f"{shown}: depth is constant: nothing separates attenuation from scene colour")
+        coefficients = unpack_coefficients(self.coefficients) if self.coefficients else None
+        res = st.seathru(lin, depth, encoding="linear", depth_kind=kind, attenuation=self.attenuation,
+                         offset=self.offset, white_balance_method=self.white_balance, gain_cap=self.gain_cap,
+                         denoise=self.denoise, coefficients=coefficients)
+        res.stats["encoding"] = enc
+        med = float(np.median(depth[v]))
+        c = res.coefficients
+        meta = {"image": shown, "depth": {**info, "median": round(med, 4), "span_p95_p5_over_median": round(span, 4)},
+                "method": "Sea-thru style (Akkaynak & Treibitz 2019) on the revised model; uwprior.seathru",
+                "input_encoding": enc, "output": f"{self.fmt}: " + ("float32 linear light" if self.fmt == "tiff32"
+                                                                    else "sRGB-encoded"),
+                "per_survey": self.coefficients is not None,
+                "coefficients": c.to_dict((float(np.percentile(depth[v], 5)), med, float(np.percentile(depth[v], 95)))),
+                "checks": {"jerlov": res.stats["jerlov"], "warnings": res.stats["warnings"]},
+                "clipping": {k2: res.stats[k2] for k2 in ("clipped_low", "gain_capped", "clipped_high",
+                                                          "gain_cap", "filled_fraction", "exposure_scale")},
+                "denoise": bool(self.denoise),
+                "white_balance": self.white_balance}
+        self._save(frame, rgb, depth, res, meta, overwrite)
+        return [f"{Path(shown).name}: {w}" for w in res.stats["warnings"]]
+
+    def _save(self, frame, rgb_in, depth, res, meta: dict, overwrite: bool) -> None:
+        import numpy as np
+
+        import tifffile
+
+        from uwprior.io import atomic_write_set, image_writer, json_writer
+        from uwprior.seathru import encode
+
+        def tiff_writer(arr):
+            return lambda tmp: tifffile.imwrite(tmp, arr, photometric="rgb")
+
+        srgb = encode(res.output, "srgb")
+        paths = self.outputs(frame)
+        if self.fmt == "png":
+            img = image_writer(srgb, ".png")
+        elif self.fmt == "png16":
+            img = image_writer(np.round(srgb * 65535).astype(np.uint16), ".png")
+        elif self.fmt == "tiff16":
+            img = tiff_writer(np.round(srgb * 65535).astype(np.uint16))
+        else:
+            img = tiff_writer(res.output.astype(np.float32))
+        items = [(paths[0], img), (paths[1], json_writer(meta))]
+        if self.figure:
+            fig = _figure(rgb_in, depth, res, srgb, metric=meta["depth"]["kind"] == "metric")
+            items.append((paths[2], image_writer(fig, ".png")))
+        atomic_write_set(items, overwrite=overwrite)  # all of this image's files, or none
+
+
+# ---------------------------------------------------------------------------------- run
+def _survey_fit(job: RestoreJob, predictor, frames: list, show: bool) -> str:
+    """The ``--per-survey`` coefficients over every frame (packed), fitted here once. A frame
+    that cannot be read is left out with a warning; it fails again (and is listed) in the job."""
     from tqdm import tqdm
 
     from uwprior import seathru as st
     from uwprior.errors import InputError
-    from uwprior.io import check_writable, list_images, read_depth, read_rgb
 
-    from uwprior.io import VIDEO_EXTS
+    lins, depths = [], []
+    for frame in tqdm(frames, desc="restore: read", unit="image", disable=not show):
+        try:
+            _, lin, depth, *_ = job.read(predictor, frame)
+        except InputError as exc:
+            print(f"uwdepth restore: warning: {batch.one_line(exc, frame.data[0])}; left out of the "
+                  "--per-survey fit", file=sys.stderr)
+            continue
+        lins.append(lin)
+        depths.append(depth)
+    if not lins:
+        raise InputError("--per-survey: no input could be read to fit the coefficients")
+    c = st.fit(lins, depths, depth_kind="metric", attenuation=job.attenuation, offset=job.offset)
+    return pack_coefficients(c)
 
-    files = list_images(args.inputs, allow_video=True)
+
+def run(args) -> int:
+    import dataclasses
+    import os
+
+    from uwprior import seathru as st
+    from uwprior.errors import InputError
+    from uwprior.io import VIDEO_EXTS, check_writable
+
+    from .outputs import check_out_folder
+
+    found = batch.collect_inputs(args.inputs, recursive=args.recursive, allow_video=True)
+    names = dict(found)
+    files = list(names)
     videos = [f for f in files if f.suffix.lower() in VIDEO_EXTS]
     images = [f for f in files if f not in videos]
     if videos and (images or len(videos) > 1):
         raise InputError("give one video on its own (its frames are restored into one video)")
     if videos and args.sparse:
         raise InputError("--sparse is not supported for videos yet")
-    stems = [f.stem for f in files]
-    if len(set(stems)) != len(stems):
-        raise InputError("two inputs share a file stem; their outputs would collide")
     gain_cap = st.DEFAULT_GAIN_CAP if args.gain_cap is None else args.gain_cap
     if not gain_cap >= 1:
         raise InputError(f"--gain-cap must be >= 1, got {gain_cap}")
     if args.depth_scale is not None and not args.depth_scale > 0:
         raise InputError(f"--depth-scale must be > 0, got {args.depth_scale}")
-    depth_files = _depth_files(args.depth, images) if args.depth and images else {}
-    sparse = _sparse_files(args.sparse, images)
+    pairs = [(f, names[f]) for f in images]
+    depth_files = _depth_files(args.depth, pairs) if args.depth and images else {}
+    sparse = _sparse_files(args.sparse, pairs)
     if args.per_survey:
         kinds = {args.depth_kind} if args.depth_kind else set()
         if not sparse and (not args.depth or "relative" in kinds
                            or any(_depth_kind_of(p) == "relative" for p in depth_files.values())):
             raise InputError("--per-survey needs metric depth (--depth in metres, or --sparse): relative "
                              "maps differ in scale from frame to frame")
-    out = Path(args.out)
+    out = Path(args.out).absolute()
+    check_out_folder(out)
+    show = not args.no_progress
     if videos:
-        check_writable([out / f"{videos[0].stem}_restored.mp4", out / f"{videos[0].stem}_restore.json"],
-                       overwrite=args.overwrite)
-    else:
-        check_writable([p for s in stems for p in _outputs(out, s, args.format, not args.no_figure)],
-                       overwrite=args.overwrite)
+        video_outputs = [out / f"{videos[0].stem}_restored.mp4", out / f"{videos[0].stem}_restore.json"]
+        if args.skip_existing and all(p.exists() for p in video_outputs):
+            print(f"uwdepth restore: {videos[0]}: outputs exist, skipped (--skip-existing)", file=sys.stderr)
+            return 0
+        check_writable(video_outputs, overwrite=args.overwrite or args.skip_existing)
+    job = RestoreJob(str(out), network=not args.depth,
+                     model=str(Path(args.model).absolute()) if args.model else None,  # the same file on every worker
+                     threads=max(1, (os.cpu_count() or 1) // args.workers) if args.workers > 1 else 0,
+                     fmt=args.format, figure=not args.no_figure, encoding=args.encoding,
+                     white_balance=args.white_balance, attenuation=args.attenuation, offset=args.offset,
+                     gain_cap=gain_cap, denoise=args.denoise, depth_kind=args.depth_kind,
+                     depth_scale=args.depth_scale)
+    frames = [batch.Frame(str(f.absolute()), names[f],
+                          (str(f), str(depth_files[f]) if f in depth_files else None, sparse.get(f)))
+              for f in images]
+    if args.per_survey and not (args.overwrite or args.skip_existing):
+        # refuse existing outputs before the (long) fit, as the job would after it
+        check_writable([p for fr in frames for p in job.outputs(fr)], overwrite=False)
     predictor = None
-    if not args.depth:
+    if job.network:
         from uwdepth.refine.infer import Predictor
 
         predictor = Predictor(args.model)
-
-    def load(f):
-        enc = args.encoding
-        if enc == "auto":
-            enc = "linear" if _dataset_json(f.parent).get("rgb_encoding") == "linear" else "srgb"
-        rgb = read_rgb(f)
-        info = {}
-        if predictor is not None:
-            depth = predictor(rgb).depth
-            kind = "relative"
-            info["source"] = f"network {predictor.path.name} ({predictor.variant})"
-        else:
-            dp = depth_files[f]
-            scale = args.depth_scale
-            if scale is None:
-                scale = _dataset_json(dp.parent).get("depth_scale")
-            depth = read_depth(dp, scale=scale)
-            kind = args.depth_kind or _depth_kind_of(dp) or "metric"
-            info["source"] = str(dp)
-        if depth.shape != rgb.shape[:2]:
-            raise InputError(f"{f}: depth {depth.shape} and image {rgb.shape[:2]} differ in size")
-        if f in sparse:
-            depth, fit = metric_from_sparse(depth, sparse[f])
-            kind = "metric"
-            info["sparse_fit"] = fit
-        if predictor is not None and args.depth_kind:
-            kind = args.depth_kind
-        info["kind"] = kind
-        return rgb, st.linearize(rgb, enc), depth, kind, enc, info
-
     if videos:
-        warned = _run_video(videos[0], out, args, predictor, gain_cap, not args.no_progress)
-        print(f"restored {videos[0]} into {out / (videos[0].stem + '_restored.mp4')}"
+        warned = _run_video(videos[0], out, args, predictor, gain_cap, show)
+        print(f"restored {videos[0]} into {Path(args.out) / (videos[0].stem + '_restored.mp4')}"
               + (f" ({warned} warning(s))" if warned else ""))
         return 0
-    show = not args.no_progress and len(images) > 1
-    coefficients = None
     if args.per_survey:
-        loaded = [load(f) for f in tqdm(images, desc="restore: read", unit="image", disable=not show)]
-        coefficients = st.fit([x[1] for x in loaded], [x[2] for x in loaded], depth_kind="metric",
-                              attenuation=args.attenuation, offset=args.offset)
-    warned = 0
-    for k, f in enumerate(tqdm(images, desc="restore", unit="image", disable=not show)):
-        rgb, lin, depth, kind, enc, info = loaded[k] if args.per_survey else load(f)
-        v = depth > 0
-        span = st.depth_span(depth, v) if v.mean() >= 0.05 else 0.0
-        if span == 0.0 and v.any() and np.ptp(depth[v]) == 0:
-            raise InputError(f"{f}: depth is constant: nothing separates attenuation from scene colour")
-        res = st.seathru(lin, depth, encoding="linear", depth_kind=kind, attenuation=args.attenuation,
-                         offset=args.offset, white_balance_method=args.white_balance, gain_cap=gain_cap,
-                         denoise=args.denoise, coefficients=coefficients)
-        res.stats["encoding"] = enc
-        med = float(np.median(depth[v]))
-        c = res.coefficients
-        meta = {"image": str(f), "depth": {**info, "median": round(med, 4), "span_p95_p5_over_median": round(span, 4)},
-                "method": "Sea-thru style (Akkaynak & Treibitz 2019) on the revised model; uwprior.seathru",
-                "input_encoding": enc, "output": f"{args.format}: " + ("float32 linear light" if args.format == "tiff32"
-                                                                       else "sRGB-encoded"),
-                "per_survey": bool(args.per_survey),
-                "coefficients": c.to_dict((float(np.percentile(depth[v], 5)), med, float(np.percentile(depth[v], 95)))),
-                "checks": {"jerlov": res.stats["jerlov"], "warnings": res.stats["warnings"]},
-                "clipping": {k2: res.stats[k2] for k2 in ("clipped_low", "gain_capped", "clipped_high",
-                                                          "gain_cap", "filled_fraction", "exposure_scale")},
-                "denoise": bool(args.denoise),
-                "white_balance": args.white_balance}
-        for w in res.stats["warnings"]:
-            print(f"uwdepth restore: warning: {f.name}: {w}", file=sys.stderr)
-            warned += 1
-        _write(out, f.stem, rgb, depth, res, meta, args)
-    print(f"restored {len(images)} image(s) into {out}" + (f" ({warned} warning(s))" if warned else ""))
-    return 0
+        # over every input, the frames already done included: a resumed survey gets the
+        # coefficients of the first run
+        job = dataclasses.replace(job, coefficients=_survey_fit(job, predictor, frames, show and len(frames) > 1))
+    summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
+                            workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
+                            progress=show, state=predictor)
+    warned = summary.warnings
+    skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
+    print(f"restored {summary.done} image(s) into {Path(args.out)}" + (f" ({warned} warning(s))" if warned else "")
+          + skipped + (f"; {batch.describe(summary, len(frames))}" if summary.failed else ""))
+    return 2 if summary.failed else 0
