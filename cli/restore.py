@@ -11,6 +11,14 @@ from the network, or from ``--depth DIR`` holding ``<index>.tif/.npy/.png`` per 
 six digits, as ``uwdepth predict --frames`` names them); with ``--per-survey`` (metric depth) one set
 of coefficients is fitted over up to :data:`SURVEY_FRAMES` frames spread over the video.
 See :mod:`uwprior.seathru` for the method and what scale and offset of the depth do.
+
+Images go through the archive layer (:mod:`uwdepth.cli.batch`, :class:`RestoreJob`): ``--workers
+N`` / ``--scheduler``, ``<out>/manifest.jsonl``, ``--skip-existing``, ``--fail-fast``,
+``--recursive`` (outputs, and the ``--depth`` / ``--sparse`` folders, mirror the tree: ``d3/0001``
+is restored with ``DEPTH/d3/0001.tif``, else ``DEPTH/0001.tif``) and list files. ``--per-survey``
+fits its coefficients here, once, over every input (also those ``--skip-existing`` will skip, so a
+resumed survey keeps the coefficients of its first run), and gives them to every worker. A video
+is restored in this process.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch
+from ._args import nonneg_int
 
 HELP = "colour restoration from depth (Sea-thru style): remove backscatter and attenuation"
 
@@ -63,6 +72,9 @@ def add_arguments(p) -> None:
     p.add_argument("--format", choices=tuple(FORMATS), default="png",
                    help="png (8-bit sRGB, default), png16 / tiff16 (16-bit sRGB), tiff32 (float32 linear)")
     p.add_argument("--no-figure", action="store_true", help="skip <stem>_restore_figure.png")
+    p.add_argument("--threads", type=nonneg_int, default=0,
+                   help="torch CPU threads per process for the network's depth (default 0: torch's "
+                        "default, one per core; with --workers N, cores / N)")
     batch.add_arguments(p)
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--skip-existing", action="store_true",
@@ -559,7 +571,8 @@ def run(args) -> int:
         check_writable(video_outputs, overwrite=args.overwrite or args.skip_existing)
     job = RestoreJob(str(out), network=not args.depth,
                      model=str(Path(args.model).absolute()) if args.model else None,  # the same file on every worker
-                     threads=max(1, (os.cpu_count() or 1) // args.workers) if args.workers > 1 else 0,
+                     threads=args.threads or (max(1, (os.cpu_count() or 1) // args.workers)
+                                              if args.workers > 1 else 0),
                      fmt=args.format, figure=not args.no_figure, encoding=args.encoding,
                      white_balance=args.white_balance, attenuation=args.attenuation, offset=args.offset,
                      gain_cap=gain_cap, denoise=args.denoise, depth_kind=args.depth_kind,
@@ -572,8 +585,10 @@ def run(args) -> int:
         check_writable([p for fr in frames for p in job.outputs(fr)], overwrite=False)
     predictor = None
     if job.network:
+        from ._runtime import set_torch_threads
         from uwdepth.refine.infer import Predictor
 
+        set_torch_threads(args.threads)
         predictor = Predictor(args.model)
     if videos:
         warned = _run_video(videos[0], out, args, predictor, gain_cap, show)
