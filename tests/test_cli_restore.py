@@ -129,6 +129,11 @@ def test_restore_video_per_survey(tmp_path):
     assert n == 4
     meta = json.loads((out / "dive_restore.json").read_text())
     assert meta["frames"] == 4 and meta["per_survey"] and meta["coefficients"]["coefficient_unit"] == "1/m"
+    # a rerun with --skip-existing leaves the finished video alone
+    mtime = (out / "dive_restored.mp4").stat().st_mtime_ns
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--per-survey", "--encoding", "linear",
+                 "--out", str(out), "--no-progress", "--skip-existing"]) == 0
+    assert (out / "dive_restored.mp4").stat().st_mtime_ns == mtime
     # a missing frame depth is bad input: exit 2 and no video left behind
     (depth_dir / "000003.tif").unlink()
     assert main(["restore", str(vid), "--depth", str(depth_dir), "--out", str(tmp_path / "w"),

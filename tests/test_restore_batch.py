@@ -94,7 +94,7 @@ def test_same_files_in_process_pool_and_dask(survey, tmp_path, capsys, cluster, 
     assert len(recs) == 4 and all(r["status"] == "done" for r in recs.values())
 
 
-@pytest.mark.parametrize("where", ["here", "dask"])
+@pytest.mark.parametrize("where", ["here", "dask", "per-survey"])
 def test_corrupt_frame_in_the_middle_is_reported_and_the_others_written(survey, tmp_path, capsys,
                                                                          cluster, where):
     bad = tmp_path / "bad"
@@ -105,9 +105,11 @@ def test_corrupt_frame_in_the_middle_is_reported_and_the_others_written(survey, 
             q.write_bytes(p.read_bytes())
     (bad / "rgb" / "d0" / "f1.png").write_bytes(b"\x89PNG\r\n\x1a\ntruncated")
     out = tmp_path / "o"
-    opts = ["--scheduler", cluster] if where == "dask" else []
+    opts = {"here": [], "dask": ["--scheduler", cluster], "per-survey": ["--per-survey"]}[where]
     assert _restore(bad, out, *opts) == 2
     cap = capsys.readouterr()
+    if where == "per-survey":  # left out of the fit, then failed in the job like the others
+        assert "left out of the --per-survey fit" in cap.err
     errors = [ln for ln in cap.err.splitlines() if ": error: " in ln]
     assert len(errors) == 1 and "f1.png" in errors[0] and "Traceback" not in cap.err
     assert "3 done, 0 skipped (outputs exist), 1 failed" in cap.out
