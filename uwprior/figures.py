@@ -39,10 +39,12 @@ MAX_WIDTH_PX = 2400
 #: Most panels in one row of the evaluation grid (groups wrap beyond it).
 MAX_COLUMNS = 9
 #: Method groups of the figures, in this order, by the method's ``source``; labels as shown.
-GROUPS = (("prior", "priors"), ("baseline", "baselines"), ("network", "networks"), ("fusion", "fusion"))
+GROUPS = (("prior", "priors"), ("baseline", "baselines"), ("network", "networks"), ("fusion", "fusion"),
+          ("completion", "sparse completion"))
 _DPI = 100
 _PANEL_IN = 2.45    # panel width in inches at _DPI: MAX_COLUMNS panels + colour bar < MAX_WIDTH_PX
-_GROUP_COLOURS = {"prior": "tab:blue", "baseline": "tab:gray", "network": "tab:green", "fusion": "tab:red"}
+_GROUP_COLOURS = {"prior": "tab:blue", "baseline": "tab:gray", "network": "tab:green", "fusion": "tab:red",
+                  "completion": "tab:purple"}
 
 
 def method_groups(methods: dict) -> list:
@@ -59,7 +61,7 @@ def _layout(groups: list, ncol: int) -> list:
     ground truth; groups follow, the small ones first (networks, fusion, baselines, then priors);
     each group goes on the current row if it fits there, else starts a new one; a group longer
     than ``ncol`` wraps."""
-    order = {"networks": 0, "fusion": 1, "baselines": 2, "priors": 3}
+    order = {"networks": 0, "fusion": 1, "sparse completion": 2, "baselines": 3, "priors": 4}
     rows = [[("input", "RGB"), ("input", "ground truth")]]
     for label, names in sorted(groups, key=lambda g: order.get(g[0], 4)):
         items = [(label, n) for n in names]
@@ -174,8 +176,9 @@ def summary_figure(report, path, *, overwrite: bool = False) -> Path:
     axes[0].set_yticks(y, [f"{m} (baseline)" if summary[m].get("source") == "baseline" else m for m in names],
                        fontsize=10)
     axes[0].invert_yaxis()
-    handles = [plt.Rectangle((0, 0), 1, 1, color=_GROUP_COLOURS[s], alpha=0.55) for s, _ in GROUPS]
-    fig.legend(handles, [lab for _, lab in GROUPS], loc="outside upper right", ncol=4, fontsize=9)
+    shown = [(s, lab) for s, lab in GROUPS if any(r.get("source") == s for r in report.methods.values())]
+    handles = [plt.Rectangle((0, 0), 1, 1, color=_GROUP_COLOURS[s], alpha=0.55) for s, _ in shown]
+    fig.legend(handles, [lab for _, lab in shown], loc="outside upper right", ncol=len(shown), fontsize=9)
     fig.suptitle(f"{report.dataset}, {report.n_images} images: bar = mean over images, dots = each image, "
                  "dashed = best baseline", fontsize=11, x=0.02, ha="left")
     return _save(fig, path, plt, dpi=_DPI, overwrite=overwrite)
