@@ -327,6 +327,7 @@ def _pool(job, tasks, n: int):
     while todo:
         pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
         pending: dict = {}
+        lost: list = []
         broken = False
         try:
             while todo or pending:
@@ -346,13 +347,31 @@ def _pool(job, tasks, n: int):
                         recs = fut.result()
                     except BrokenProcessPool:
                         broken = True
-                        recs = [_died(job, frame, ow, "a worker process died while this frame was in "
-                                                      "flight (killed or out of memory)") for frame, ow in chunk]
+                        lost += chunk
+                        continue
                     yield from recs
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-        # a pool whose worker died is unusable: the frames in flight were reported (as failed,
-        # or done where their outputs were complete); the rest go to a new pool
+        # A pool whose worker died is unusable, and the executor also stops its other workers,
+        # possibly in the middle of a frame. Only now that every worker is gone are the frames that
+        # were in flight judged (done where their whole set of outputs is there, else failed) and
+        # their temporary files removed; the rest go to a new pool.
+        for frame, ow in lost:
+            _remove_temporaries(job, frame)
+            yield _died(job, frame, ow, "a worker process died while this frame was in flight "
+                                        "(killed or out of memory)")
+
+
+def _remove_temporaries(job, frame: Frame) -> None:
+    """Delete the temporary files (``.<stem>.<random>.tmp<suffix>``, :func:`uwprior.io.atomic_write_set`)
+    a killed worker left for ``frame``'s outputs."""
+    for p in job.outputs(frame):
+        p = Path(p)
+        for tmp in p.parent.glob(f".{p.stem}.*.tmp{p.suffix}"):
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
 
 
 def _take(it, k: int) -> list:
