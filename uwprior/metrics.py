@@ -524,3 +524,212 @@ def evaluate_depth(pred, gt, *, align: str = "lstsq", valid=None, max_depth: flo
     if return_aligned:
         return out, al.depth
     return out
+
+
+# ------------------------------------------------------------------------ temporal consistency
+#: Occlusion test of the pose correspondence: a pixel of frame k counts only where frame k+1's
+#: ground truth at the landing point agrees with the depth the point should have there within
+#: this relative tolerance (rejects occluded points, depth edges mixed by bilinear sampling, and
+#: moving objects, whose true depth does not follow the camera motion).
+FLICKER_OCCLUSION = 0.03
+#: Forward-backward consistency of optical flow (pixels): ``|f(p) + b(p + f(p))| <= this +
+#: 5 % of |f|`` (the usual form of the check; occluded and moving pixels fail it).
+FLOW_FB_PIXELS = 1.0
+
+
+def _remap(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    """Bilinear sample of an HxW map at (column, row) = (map_x, map_y), border clamped (SciPy)."""
+    from scipy.ndimage import map_coordinates
+
+    img = np.asarray(image, dtype=np.float64)
+    h, w = img.shape
+    return map_coordinates(img, [np.clip(map_y, 0, h - 1), np.clip(map_x, 0, w - 1)], order=1, mode="nearest")
+
+
+def pose_correspondence(gt_k, gt_next, K, pose_k, pose_next, *, occlusion: float = FLICKER_OCCLUSION):
+    """Where each pixel of frame k lands in frame k+1, from frame k's ground-truth depth and the poses.
+
+    A pixel p = (u, v) (u = column, v = row) with ground-truth z-depth z_k is back-projected,
+    ``P_k = z_k K^-1 (u, v, 1)``, moved into frame k+1's camera, ``P' = T_{k+1}^-1 T_k P_k``
+    (poses camera-to-world, OpenCV camera axes, as in ``poses.txt``), and projected, ``p' = K P' /
+    z'``. Valid: z_k > 0 and finite, z' > 0, p' inside the image, and frame k+1's ground truth at p'
+    (bilinear) within ``occlusion`` (relative) of z'.
+
+    Parameters
+    ----------
+    gt_k, gt_next : ndarray
+        HxW ground-truth z-depth (m) of frames k and k+1; 0 / NaN / inf = unknown.
+    K : ndarray
+        3x3 pinhole intrinsics (pixels, pixel centres at integers).
+    pose_k, pose_next : ndarray
+        4x4 camera-to-world poses.
+
+    Returns
+    -------
+    map_x, map_y : ndarray
+        float64 HxW landing column / row in frame k+1.
+    ratio : ndarray
+        float64 HxW ``z_k / z'``: how the true depth of the point changes from frame k to k+1
+        (the camera moved); multiplying frame k+1's depth at p' by it gives frame k's depth.
+    valid : ndarray of bool
+    """
+    g = np.asarray(gt_k, dtype=np.float64)
+    g1 = np.asarray(gt_next, dtype=np.float64)
+    if g.ndim != 2 or g.shape != g1.shape:
+        raise InputError(f"ground-truth depths must be two HxW maps of one shape, got {g.shape} and {g1.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    h, w = g.shape
+    ok = np.isfinite(g) & (g > 0)
+    z = np.where(ok, g, 0.0)
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    pts = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1)
+    T = np.linalg.inv(np.asarray(pose_next, dtype=np.float64)) @ np.asarray(pose_k, dtype=np.float64)
+    q = pts @ T[:3, :3].T + T[:3, 3]
+    zq = q[..., 2]
+    front = zq > MIN_DEPTH
+    zs = np.where(front, zq, 1.0)
+    map_x = K[0, 0] * q[..., 0] / zs + K[0, 2]
+    map_y = K[1, 1] * q[..., 1] / zs + K[1, 2]
+    inside = (map_x >= 0) & (map_x <= w - 1) & (map_y >= 0) & (map_y <= h - 1)
+    g1s = _remap(np.where(np.isfinite(g1) & (g1 > 0), g1, 0.0), map_x, map_y)
+    valid = ok & front & inside & (np.abs(g1s - zs) <= occlusion * zs)
+    ratio = np.where(valid, z / zs, 1.0)
+    return map_x, map_y, ratio, valid
+
+
+def _gray8(rgb) -> np.ndarray:
+    a = np.asarray(rgb)
+    if a.ndim == 3:
+        a = a[..., :3].mean(-1) if a.dtype != np.uint8 else a[..., :3].astype(np.float32).mean(-1)
+    a = a.astype(np.float32)
+    if a.max() <= 1.0 + 1e-6:
+        a = a * 255.0
+    return np.clip(a + 0.5, 0, 255).astype(np.uint8)
+
+
+def dis_flow(rgb_a, rgb_b) -> np.ndarray:
+    """OpenCV DIS optical flow (medium preset) from image a to image b: float32 HxWx2 (dx, dy) in
+    pixels, so pixel (u, v) of a is at (u + dx, v + dy) in b. Images: HxWx3 RGB or HxW, float in
+    [0, 1] or uint8."""
+    import cv2
+
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    return dis.calc(_gray8(rgb_a), _gray8(rgb_b), None)
+
+
+def flow_correspondence(rgb_k, rgb_next, *, fb_pixels: float = FLOW_FB_PIXELS, flows=None):
+    """Where each pixel of frame k lands in frame k+1, from optical flow (no poses).
+
+    Forward flow f (k -> k+1) and backward flow b (k+1 -> k) by :func:`dis_flow` (or given as
+    ``flows=(f, b)``); a pixel is valid when it lands inside the image and is forward-backward
+    consistent, ``|f(p) + b(p + f(p))| <= fb_pixels + 0.05 |f(p)|`` -- the "static" pixels: an
+    occluded or independently moving pixel usually fails the check. Returns (map_x, map_y, valid).
+    """
+    f, b = flows if flows is not None else (dis_flow(rgb_k, rgb_next), dis_flow(rgb_next, rgb_k))
+    f = np.asarray(f, dtype=np.float64)
+    h, w = f.shape[:2]
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    map_x, map_y = u + f[..., 0], v + f[..., 1]
+    bx = _remap(np.asarray(b[..., 0]), map_x, map_y)
+    by = _remap(np.asarray(b[..., 1]), map_x, map_y)
+    err = np.hypot(f[..., 0] + bx, f[..., 1] + by)
+    inside = (map_x >= 0) & (map_x <= w - 1) & (map_y >= 0) & (map_y <= h - 1)
+    valid = inside & (err <= fb_pixels + 0.05 * np.hypot(f[..., 0], f[..., 1]))
+    return map_x, map_y, valid
+
+
+def pair_flicker(depth_k, depth_next, map_x, map_y, valid, *, ratio=None) -> float:
+    """Relative difference between frame k's depth and frame k+1's depth warped into frame k.
+
+    ``flicker = mean_p |D~_{k+1}(p) - D_k(p)| / D_k(p)`` over valid pixels with D_k > 0, where
+    ``D~_{k+1}(p) = D_{k+1}(map(p)) * ratio(p)``: frame k+1's depth sampled bilinearly where p
+    lands (:func:`pose_correspondence` or :func:`flow_correspondence`), times the true depth change
+    ``ratio = z_k / z_{k+1}`` when known (poses), so that a depth map that follows the camera
+    motion exactly scores 0. A per-frame scale error s_k gives exactly ``|s_{k+1}/s_k - 1|``.
+    Depths in any consistent unit (metres after alignment). NaN when no pixel is valid.
+    """
+    d = np.asarray(depth_k, dtype=np.float64)
+    wn = _remap(depth_next, map_x, map_y)
+    if ratio is not None:
+        wn = wn * ratio
+    m = np.asarray(valid, bool) & np.isfinite(d) & (d > 0) & np.isfinite(wn)
+    if not m.any():
+        return float("nan")
+    return float(np.mean(np.abs(wn[m] - d[m]) / d[m]))
+
+
+def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: str = "relative",
+                     max_depth: float | None = None, min_depth: float = MIN_DEPTH) -> dict:
+    """Flicker of a depth sequence: :func:`pair_flicker` of every consecutive pair, and its mean.
+
+    Parameters
+    ----------
+    depths : sequence of ndarray
+        HxW depth per frame, in frame order (relative: larger = farther, any scale; or metres).
+    gts : sequence of ndarray, optional
+        Ground-truth z-depth (m) per frame. With ground truth, a **relative** sequence is first
+        brought to metres by **one** least-squares scale and shift for the whole sequence (fitted on
+        the pooled valid pixels of all frames, gt <= ``max_depth``), clipped to ``[min_depth,
+        max_depth]``; a per-frame fit would hide the very scale flicker measured, and a constant map
+        then scores the true depth change between frames, not 0. Metric sequences are used as they
+        are. Without ground truth the depths are used as they are (flicker is scale-invariant, not
+        shift-invariant).
+    poses, K : optional
+        (N, 4, 4) camera-to-world poses and 3x3 intrinsics: correspondence from the ground truth and
+        poses (:func:`pose_correspondence`, needs ``gts``), including the true depth change.
+        Otherwise ``rgbs`` (N frames) give the correspondence by optical flow on forward-backward
+        consistent pixels (:func:`flow_correspondence`); the true depth change between frames is then
+        unknown and counts as flicker.
+    kind : {"relative", "metric"}
+
+    Returns
+    -------
+    dict
+        ``flicker`` (mean over pairs, NaN pairs skipped), ``per_pair`` (list, N - 1), ``n_pairs``,
+        ``correspondence`` ("pose" or "flow"), ``scale``/``shift`` of the sequence alignment.
+    """
+    ds = [np.asarray(d, dtype=np.float64) for d in depths]
+    if len(ds) < 2:
+        raise InputError(f"flicker needs at least 2 frames, got {len(ds)}")
+    if kind not in ("relative", "metric"):
+        raise ValueError(f"kind must be 'relative' or 'metric', got {kind!r}")
+    scale, shift = 1.0, 0.0
+    if gts is not None:
+        gs = [np.asarray(g, dtype=np.float64) for g in gts]
+        if len(gs) != len(ds) or any(g.shape != d.shape for g, d in zip(gs, ds)):
+            raise InputError("flicker: one ground-truth map of the prediction's shape per frame is needed")
+        if kind == "relative":
+            ms = [_valid(g, None, max_depth) for g in gs]
+            x = np.concatenate([d[m] for d, m in zip(ds, ms)])
+            y = np.concatenate([g[m] for g, m in zip(gs, ms)])
+            if x.size < 2:
+                raise InputError("flicker: no valid ground-truth pixel to align the sequence to")
+            scale, shift = lstsq_fit(x, y)
+            hi = max_depth if max_depth is not None else np.inf
+            ds = [np.clip(scale * d + shift, min_depth, hi) for d in ds]
+    if poses is not None:
+        if gts is None or K is None:
+            raise InputError("flicker with poses needs the ground-truth depth and the intrinsics K")
+        if len(poses) != len(ds):
+            raise InputError(f"flicker: {len(poses)} poses for {len(ds)} frames")
+        mode = "pose"
+    elif rgbs is not None:
+        if len(rgbs) != len(ds):
+            raise InputError(f"flicker: {len(rgbs)} images for {len(ds)} frames")
+        mode = "flow"
+    else:
+        raise InputError("flicker needs poses (with ground truth and K) or the frames' images (optical flow)")
+    per = []
+    for k in range(len(ds) - 1):
+        if mode == "pose":
+            mx, my, ratio, valid = pose_correspondence(gs[k], gs[k + 1], K, poses[k], poses[k + 1])
+            if max_depth is not None:
+                valid &= gs[k] <= max_depth
+        else:
+            mx, my, valid = flow_correspondence(rgbs[k], rgbs[k + 1])
+            ratio = None
+        per.append(pair_flicker(ds[k], ds[k + 1], mx, my, valid, ratio=ratio))
+    arr = np.array(per, dtype=np.float64)
+    mean = float(np.nanmean(arr)) if np.isfinite(arr).any() else float("nan")
+    return {"flicker": mean, "per_pair": [float(v) for v in arr], "n_pairs": int(np.isfinite(arr).sum()),
+            "correspondence": mode, "scale": float(scale), "shift": float(shift)}
