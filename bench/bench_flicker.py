@@ -1,0 +1,90 @@
+"""Flicker and accuracy of per-frame vs temporally consistent network depth on sequences (prints numbers).
+
+    uwdepth simulate --sequence 40 --sequences 3 --seed 500 --fish --out SEQS
+    python bench/bench_flicker.py SEQS/seq_0000 SEQS/seq_0001 SEQS/seq_0002 [--smooth 0.5] [--threads 2]
+
+For each sequence folder (``rgb/``, ``depth/``, ``poses.txt``, intrinsics in ``dataset.json``)
+the shipped network (``uwdepth predict``'s default model) predicts every frame; the variants are
+
+* ``per-frame``: the network's relative depth of each frame as it is (what ``predict`` wrote
+  before issue 13);
+* ``consistent``: :class:`uwprior.temporal.VideoDepth` (chained robust scale + shift through DIS
+  flow, one scale for the video: ``predict VIDEO``'s default);
+* ``consistent+smooth``: the same with ``smooth`` (``predict --temporal-smooth``);
+* ``truth`` and ``constant``: ground truth and a constant map, the floor and a sanity row.
+
+Scores: ``flicker`` = :func:`uwprior.metrics.sequence_flicker` with the pose correspondence (one
+least-squares scale + shift per sequence fitted to ground truth <= 20 m, then mean over
+consecutive pairs of |D~_{k+1} - D_k| / D_k); ``flow flicker`` = the same through DIS flow (no
+poses, no ground-truth alignment, true depth change included); ``rho`` = mean over frames of
+Pearson's r of the prediction *before* alignment with ground truth <= 20 m.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+MAX_DEPTH = 20.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sequences", nargs="+")
+    ap.add_argument("--smooth", type=float, default=0.5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--model", default=None)
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from uwdepth.refine.infer import Predictor
+    from uwprior.io import open_dataset
+    from uwprior.metrics import evaluate_depth, sequence_flicker
+    from uwprior.synth.camera import read_poses
+    from uwprior.temporal import VideoDepth
+
+    predictor = Predictor(args.model)
+    names = ("per-frame", "consistent", "consistent+smooth", "truth", "constant")
+    rows = {n: [] for n in names}
+    for folder in args.sequences:
+        ds = open_dataset(folder)
+        poses = read_poses(ds.root / "poses.txt")
+        k = ds.intrinsics
+        K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+        samples = [ds.load(s) for s in ds.stems]
+        rgbs, gts = [s.rgb for s in samples], [s.depth for s in samples]
+        t0 = time.perf_counter()
+        raw = [predictor(rgb).depth for rgb in rgbs]
+        t_net = time.perf_counter() - t0
+        out = {"per-frame": raw, "truth": gts, "constant": [np.ones_like(g) for g in gts]}
+        for name, kw in (("consistent", {}), ("consistent+smooth", {"smooth": args.smooth})):
+            vd = VideoDepth(**kw)
+            t0 = time.perf_counter()
+            out[name] = [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
+            ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
+            print(f"{ds.root.name}: {name}: {ms:.0f} ms/frame on top of the network's "
+                  f"{1000 * t_net / len(rgbs):.0f} ms/frame")
+        for name in names:
+            fl = sequence_flicker(out[name], gts, poses=poses, K=K, max_depth=MAX_DEPTH)
+            ff = sequence_flicker(out[name], rgbs=rgbs)
+            rho = (float(np.mean([evaluate_depth(d, g, max_depth=MAX_DEPTH)["pearson"]
+                                  for d, g in zip(out[name], gts)])) if name != "constant" else 0.0)
+            rows[name].append((fl["flicker"], ff["flicker"], rho))
+            print(f"{ds.root.name}: {name:18s} flicker {fl['flicker']:.4f}  flow flicker {ff['flicker']:.4f}  "
+                  f"rho {rho:.3f}")
+    print(f"\n| variant | flicker (pose) | flow flicker | rho (<= {MAX_DEPTH:g} m) |\n|---|---|---|---|")
+    for name in names:
+        a = np.array(rows[name])
+        print(f"| {name} | {a[:, 0].mean():.4f} | {a[:, 1].mean():.4f} | {a[:, 2].mean():.3f} |")
+    base = np.array(rows["per-frame"]).mean(0)
+    for name in ("consistent", "consistent+smooth"):
+        a = np.array(rows[name]).mean(0)
+        print(f"{name}: flicker x{a[0] / base[0]:.2f} of per-frame, rho {a[2] - base[2]:+.3f}; "
+              f"target (flicker <= 0.5x, rho no worse) {'met' if a[0] <= 0.5 * base[0] and a[2] >= base[2] - 1e-3 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
