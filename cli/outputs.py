@@ -249,14 +249,64 @@ def make_folder(out: Path) -> list[Path]:
 # ------------------------------------------------------------------------------------ video
 def video_paths(out: Path, stem: str, *, frames_npy: bool) -> list[Path]:
     """The outputs of one video (the frame folder only with ``--frames``)."""
-    return ([out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"]
+    return ([out / f"{stem}_depth.mp4", out / f"{stem}_depth.json", out / f"{stem}_consistency.png"]
             + ([out / f"{stem}_depth"] if frames_npy else []))
+
+
+def video_stem(path: Path) -> str:
+    """Output name of a video file (its stem) or of a ``--sequence`` folder (its name)."""
+    return path.name if path.is_dir() else path.stem
+
+
+class FolderFrames:
+    """A folder of frames read like ``cv2.VideoCapture`` (``predict --sequence DIR``): the images of
+    ``DIR/rgb/`` if there is one (a dataset folder), else of ``DIR``, in name order; ``read()``
+    gives (ok, BGR uint8 frame) as OpenCV does. Frames of another size than the first are refused."""
+
+    def __init__(self, folder: Path):
+        from uwprior.io import list_images
+
+        folder = Path(folder)
+        src = folder / "rgb" if (folder / "rgb").is_dir() else folder
+        self.paths = sorted(list_images([src]), key=lambda q: q.name)
+        self._i, self._shape = 0, None
+
+    def isOpened(self) -> bool:  # noqa: N802 (the cv2.VideoCapture name)
+        return bool(self.paths)
+
+    def get(self, prop) -> float:
+        import cv2
+
+        return float(len(self.paths)) if prop == cv2.CAP_PROP_FRAME_COUNT else 0.0
+
+    def read(self):
+        from uwprior.io import read_rgb
+
+        if self._i >= len(self.paths):
+            return False, None
+        p = self.paths[self._i]
+        rgb = read_rgb(p, gray="replicate")
+        if self._shape is None:
+            self._shape = rgb.shape
+        elif rgb.shape != self._shape:
+            raise InputError(f"{p}: frame size {rgb.shape[1]}x{rgb.shape[0]} differs from the first frame's "
+                             f"{self._shape[1]}x{self._shape[0]} (a sequence is one video)")
+        self._i += 1
+        return True, np.ascontiguousarray((np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1])
+
+    def release(self) -> None:
+        self._i = len(self.paths)
 
 
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
-                progress: bool = True) -> dict:
-    """Depth video of a video file.
+                progress: bool = True, temporal_smooth: float = 0.0) -> dict:
+    """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`).
+
+    The depth is temporally consistent (:class:`uwprior.temporal.VideoDepth`): every frame in the
+    first frame's relative scale, chained through optical flow, and with ``temporal_smooth`` > 0
+    an EMA of the flow-warped previous depth; ``<stem>_consistency.png`` shows the per-frame
+    median depth and the flicker of the network's per-frame depth and of the written depth.
 
     Frames go to a temporary file. At the end of the input (also an early end: a truncated or
     partly undecodable file) it is renamed to ``<stem>_depth.mp4`` together with
@@ -270,16 +320,20 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     from uwprior.io import as_float_rgb, atomic_write_set, json_writer, npy_writer
     from uwprior.viz import depth_png
 
-    cap = cv2.VideoCapture(str(path))
+    from uwprior.temporal import VideoDepth, consistency_figure
+
+    cap = FolderFrames(path) if path.is_dir() else cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise InputError(f"{path}: cannot open video (corrupt, not a video, or unsupported codec)")
+        raise InputError(f"{path}: no frames in the folder" if path.is_dir() else
+                         f"{path}: cannot open video (corrupt, not a video, or unsupported codec)")
     ok, frame = cap.read()
     if not ok or frame is None:
         cap.release()
         raise InputError(f"{path}: video has no readable frames")
     expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or 10.0
-    stem = path.stem
+    stem = video_stem(path)
+    temporal = VideoDepth(smooth=temporal_smooth)
     final, meta_path = out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"
     frame_dir = out / f"{stem}_depth"
     made = make_folder(out)
@@ -294,7 +348,8 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
         while ok:
             rgb = as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
             pred = predictor(rgb)
-            vis = depth_png(pred.depth, vmin=lo, vmax=hi)
+            depth = temporal(rgb, pred.depth)
+            vis = depth_png(depth, vmin=lo, vmax=hi)
             if writer is None:
                 writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                          (vis.shape[1], vis.shape[0]))
@@ -303,7 +358,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
             writer.write(np.ascontiguousarray(vis[..., ::-1]))
             if frames_npy:
                 tmp_frames.mkdir(exist_ok=True)
-                npy_writer(pred.depth)(str(tmp_frames / f"{n:06d}.npy"))
+                npy_writer(depth)(str(tmp_frames / f"{n:06d}.npy"))
             n += 1
             bar.update(1)
             try:
@@ -315,8 +370,12 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
         early = (expected > 0 and n < expected) or error is not None
         meta = depth_meta("relative", lo, hi, {**pred.info, "frames": n,
                                                "expected_frames": expected, "fps": fps,
-                                               "ended_early": early})
-        items = [(final, lambda t: os.replace(tmp, t)), (meta_path, json_writer(meta))]
+                                               "ended_early": early, **temporal.summary(),
+                                               "temporal_note": "one scale and offset for the video: "
+                                               "every frame in the first frame's relative scale"})
+        items = [(final, lambda t: os.replace(tmp, t)), (meta_path, json_writer(meta)),
+                 (out / f"{stem}_consistency.png",
+                  lambda t: consistency_figure(temporal.records, t, title=path.name, overwrite=True))]
         atomic_write_set(items, overwrite=overwrite)
         if frames_npy:
             _replace_dir(tmp_frames, frame_dir)

@@ -21,12 +21,22 @@ from .outputs import METRIC_RANGE, RELATIVE_RANGE
 
 HELP = "network depth for images, folders or videos (shipped model, no flags needed)"
 
+#: ``--temporal-smooth`` without a value: the EMA weight of the flow-warped previous depth that
+#: lowered flicker most without costing rho in bench/bench_flicker.py (README, "Video").
+TEMPORAL_SMOOTH = 0.3
 #: what ``--sparse-missing`` may say to do with an image that has no ``<stem>.csv``
 SPARSE_MISSING = ("error", "relative")
 
 
 def add_arguments(p) -> None:
-    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR|VIDEO")
+    p.add_argument("inputs", nargs="*", metavar="IMAGE|DIR|VIDEO")
+    p.add_argument("--sequence", action="append", default=[], metavar="DIR",
+                   help="a folder of frames (or a dataset folder's rgb/) as one video, frames in name "
+                        "order: written like a video, <DIR name>_depth.mp4 (repeatable)")
+    p.add_argument("--temporal-smooth", type=float, nargs="?", const=TEMPORAL_SMOOTH, default=0.0,
+                   metavar="W", help="videos and --sequence: blend each frame's depth with the previous "
+                        "depth warped by optical flow (DIS, forward-backward checked), weight W in [0, 1) "
+                        f"(default off; the flag alone: {TEMPORAL_SMOOTH:g})")
     p.add_argument("--out", default="out/predict", help="output folder (default: out/predict)")
     p.add_argument("--model", default=None, metavar="PATH",
                    help="checkpoint (default: the shipped fused model inside the package)")
@@ -170,10 +180,23 @@ def run(args) -> int:
 
     out = Path(args.out).absolute()
     o.check_out_folder(out)
-    found = batch.collect_inputs(args.inputs, recursive=args.recursive, allow_video=True)
+    if not args.inputs and not args.sequence:
+        raise InputError("nothing to predict: name images, folders or videos, or --sequence DIR")
+    if not 0.0 <= args.temporal_smooth < 1.0:
+        raise InputError(f"--temporal-smooth {args.temporal_smooth:g}: the weight must be in [0, 1)")
+    seqs = []
+    for d in args.sequence:
+        if not Path(d).is_dir():
+            raise InputError(f"--sequence {d}: not a folder")
+        if not o.FolderFrames(Path(d)).isOpened():
+            raise InputError(f"--sequence {d}: the folder holds no images")
+        seqs.append(Path(d))
+    found = batch.collect_inputs(args.inputs, recursive=args.recursive, allow_video=True) if args.inputs else []
     names = {f: name for f, name in found}
     files = list(names)
-    videos = [f for f in files if f.suffix.lower() in VIDEO_EXTS]
+    videos = [f for f in files if f.suffix.lower() in VIDEO_EXTS] + seqs
+    if len({o.video_stem(v) for v in videos}) < len(videos):
+        raise InputError("two videos/--sequence folders share a name; their outputs would collide")
     images = [f for f in files if f not in videos]
     if args.ply and not args.intrinsics:
         raise InputError("--ply needs --intrinsics fx,fy,cx,cy")
@@ -187,7 +210,7 @@ def run(args) -> int:
     from uwdepth.refine.infer import parse_intrinsics
 
     intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
-    plan = o.plan_outputs({v: o.video_paths(out, v.stem, frames_npy=args.frames) for v in videos},
+    plan = o.plan_outputs({v: o.video_paths(out, o.video_stem(v), frames_npy=args.frames) for v in videos},
                           overwrite=args.overwrite, skip_existing=args.skip_existing)
     for f in plan.skipped:
         print(f"uwdepth predict: {f}: outputs exist, skipped (--skip-existing)", file=sys.stderr)
@@ -224,7 +247,8 @@ def run(args) -> int:
                             progress=not args.no_progress, state=predictor) if images else batch.Summary()
     for v in [v for v in videos if v in plan.todo]:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
-                            overwrite=plan.todo[v], progress=not args.no_progress)
+                            overwrite=plan.todo[v], progress=not args.no_progress,
+                            temporal_smooth=args.temporal_smooth)
         if res["ended_early"]:
             print(f"uwdepth predict: warning: {v} ended early after {res['frames']} of "
                   f"{res['expected'] or '?'} frames; the {res['frames']} frames are in {res['video']}",
