@@ -195,8 +195,9 @@ def run(args) -> int:
     for i, (report, name) in enumerate(zip(reports, names)):
         folder = out / name
         report.write(folder, overwrite=args.overwrite)
-        print(f"{name}: {report.n_images} images\n{report.mean_table()}\n"
-              f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
+        flicker = "".join(f"\n{m}: flicker {r['flicker']:.4f} (sequence)" for m, r in report.temporal.get("methods", {}).items())
+        print(f"{name}: {report.n_images} images\n{report.mean_table()}\n{flicker.lstrip()}"
+              + ("\n" if flicker else "") + f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
         if robust:
             import json
 

@@ -167,14 +167,19 @@ class Report:
     methods: dict
     command: str = ""
     figure_rows: list = field(default_factory=list, repr=False)
+    #: sequence folders (``poses.txt``): :func:`sequence_temporal`'s result, else empty
+    temporal: dict = field(default_factory=dict)
 
     def mean(self, method: str) -> dict:
         """Metric name -> mean over images for one method."""
         return dict(self.methods[method]["mean"])
 
     def to_dict(self) -> dict:
-        return {"dataset": self.dataset, "root": self.root, "n_images": self.n_images,
-                "command": self.command, "settings": self.settings, "methods": self.methods}
+        out = {"dataset": self.dataset, "root": self.root, "n_images": self.n_images,
+               "command": self.command, "settings": self.settings, "methods": self.methods}
+        if self.temporal:
+            out["temporal"] = self.temporal
+        return out
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1) + "\n"
@@ -210,6 +215,8 @@ class Report:
                 lines.append(f"| {row['image']} | {row['n_valid']} | {row['scale']:.4g} | {row['shift']:.4g} | "
                              + " | ".join(_fmt(row[k]) for k in METRIC_NAMES) + " |")
             lines.append("")
+        if self.temporal:
+            lines += _temporal_markdown(self.temporal)
         return "\n".join(lines) + "\n"
 
     def mean_table(self) -> str:
@@ -254,6 +261,47 @@ class Report:
             paths.append(self.figure(folder / "figure.png", overwrite=overwrite))
         paths.append(self.summary(folder / "summary.png", overwrite=overwrite))
         return paths
+
+
+def _temporal_markdown(t: dict) -> list:
+    lines = ["## Temporal consistency (sequence)", "",
+             f"- {t['note']}", f"- ground truth itself scores {_fmt(t['ground_truth'])} (interpolation floor)", "",
+             "| method | flicker ↓ | pairs | sequence scale | sequence shift |", "|---|---|---|---|---|"]
+    for m, r in t["methods"].items():
+        lines.append(f"| {m} | {_fmt(r['flicker'])} | {r['n_pairs']} | {r['scale']:.4g} | {r['shift']:.4g} |")
+    return lines + [""]
+
+
+def sequence_temporal(ds, per_image: list, methods: dict, *, max_depth, min_depth) -> dict:
+    """Flicker (:func:`uwprior.metrics.sequence_flicker`, pose correspondence) of every method on a
+    sequence folder (``poses.txt``, intrinsics in ``dataset.json``), from the per-image rows' kept
+    ``_depth`` maps; ``{}`` for a folder that is not a sequence."""
+    from .metrics import sequence_flicker
+    from .synth.camera import read_poses
+
+    intr = ds.intrinsics if hasattr(ds, "intrinsics") else None
+    if not (ds.root / "poses.txt").is_file() or not isinstance(intr, dict) or len(per_image) < 2:
+        return {}
+    poses = read_poses(ds.root / "poses.txt")
+    if len(poses) != len(ds.stems):
+        raise InputError(f"{ds.root}/poses.txt: {len(poses)} poses for {len(ds.stems)} frames")
+    K = np.array([[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1.0]])
+    index = {s: i for i, s in enumerate(ds.stems)}
+    P = poses[[index[r["stem"]] for r in per_image]]
+    gts = [ds.load(r["stem"]).depth for r in per_image]
+    out = {"methods": {}, "max_depth": max_depth,
+           "note": "flicker = mean over consecutive frames of |D~_{k+1} - D_k| / D_k, D~_{k+1} = frame k+1's "
+                   "depth at the point where frame k's pixel lands (from frame k's ground-truth depth and the "
+                   "poses; occluded and moving pixels dropped) times the true depth change z_k / z_{k+1}; "
+                   "relative predictions get ONE least-squares scale and shift for the whole sequence "
+                   "(so per-frame scale changes count; a constant map does not score 0)"}
+    out["ground_truth"] = sequence_flicker(gts, gts, poses=P, K=K, kind="metric", max_depth=max_depth)["flicker"]
+    for name in methods:
+        depths = [r["methods"][name]["_depth"] for r in per_image]
+        kind = "metric" if per_image[0]["methods"][name]["kind"] == "metric" else "relative"
+        r = sequence_flicker(depths, gts, poses=P, K=K, kind=kind, max_depth=max_depth, min_depth=min_depth)
+        out["methods"][name] = {k: r[k] for k in ("flicker", "n_pairs", "scale", "shift", "per_pair")}
+    return out
 
 
 def _fmt(v) -> str:
@@ -316,6 +364,10 @@ def _score_image(stem: str, keep_figure: bool) -> dict | None:
         except InputError as exc:
             raise InputError(f"{ds.root.name}/{stem}, method {name}: {exc}") from None
         metrics["kind"] = res.kind
+        if cfg.get("keep_depth"):  # a sequence: flicker needs every frame's prediction
+            from .metrics import resize_to
+
+            metrics["_depth"] = resize_to(np.asarray(res.depth, dtype=np.float32), gt.shape)
         out["methods"][name] = metrics
         if keep_figure:
             panels[name] = _panel(aligned, gt.shape)
@@ -397,18 +449,25 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     shown = set()
     if figure_rows > 0:
         shown = set(np.unique(np.linspace(0, len(stems) - 1, min(figure_rows, len(stems))).round().astype(int)))
+    config["keep_depth"] = (ds.root / "poses.txt").is_file()
     tasks = [(s, j in shown) for j, s in enumerate(stems)]
     results = _run(str(ds.root), methods, config, tasks, workers=workers, progress=progress)
     per_image = [results[s] for s in stems if results[s] is not None]
     if not per_image:
         raise InputError(f"{ds.root}: no image with valid depth to score")
+    temporal = (sequence_temporal(ds, per_image, methods, max_depth=max_depth, min_depth=min_depth)
+                if config["keep_depth"] else {})
+    for r in per_image:
+        for m in r["methods"].values():
+            m.pop("_depth", None)
     report_settings = {k: config[k] for k in ("align", "align_metric", "max_depth", "min_depth")}
     report_settings.update(settings or {})
     report_settings["sparse_fit"] = sparse_fit
     report_settings["aggregation"] = "mean over images of per-image metrics (valid ground-truth pixels only)"
     return Report(dataset=ds.root.resolve().name, root=str(ds.root), n_images=len(per_image),
                   settings=report_settings, methods=_summaries(per_image, methods, sources or {}),
-                  command=command, figure_rows=[r for r in per_image if r["figure"] is not None])
+                  command=command, figure_rows=[r for r in per_image if r["figure"] is not None],
+                  temporal=temporal)
 
 
 def _run(root: str, methods: dict, config: dict, tasks: list, *, workers: int, progress: bool) -> dict:
