@@ -33,7 +33,7 @@ MAX_DEPTH = 20.0
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sequences", nargs="+")
-    ap.add_argument("--smooth", type=float, default=0.5)
+    ap.add_argument("--smooth", type=float, default=0.3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--model", default=None)
     args = ap.parse_args()

@@ -1,0 +1,138 @@
+"""Tests for the flicker metric (uwprior.metrics) and temporally consistent depth (uwprior.temporal),
+on sequences rendered with exact depth and poses (uwprior.synth.sequence)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from uwprior.errors import InputError
+from uwprior.metrics import (dis_flow, flow_correspondence, pair_flicker, pose_correspondence,
+                             sequence_flicker)
+from uwprior.temporal import VideoDepth, robust_affine
+
+JITTER = np.array([1.0, 1.12, 0.93, 1.05, 0.97])
+
+
+@pytest.fixture(scope="module")
+def seq():
+    from uwprior.synth.sequence import render_sequence
+
+    fr = list(render_sequence(3, len(JITTER), (60, 80), water="IB", effects="none"))
+    return {"gt": [f["depth"] for f in fr], "rgb": [f["rgb"] for f in fr],
+            "poses": np.stack([f["pose"] for f in fr]), "K": fr[0]["camera"].K}
+
+
+def test_truth_has_no_flicker_and_jitter_gives_the_expected_value(seq):
+    g, P, K = seq["gt"], seq["poses"], seq["K"]
+    truth = sequence_flicker(g, g, poses=P, K=K, kind="metric")
+    assert truth["correspondence"] == "pose" and truth["n_pairs"] == len(g) - 1
+    assert truth["flicker"] < 0.005
+    # per-frame scale s_k: each pair scores |s_{k+1} / s_k - 1| (up to the interpolation floor)
+    jit = sequence_flicker([d * s for d, s in zip(g, JITTER)], g, poses=P, K=K, kind="metric")
+    np.testing.assert_allclose(jit["per_pair"], np.abs(JITTER[1:] / JITTER[:-1] - 1), atol=0.005)
+
+
+def test_relative_sequence_gets_one_scale_and_a_constant_map_is_not_perfect(seq):
+    g, P, K = seq["gt"], seq["poses"], seq["K"]
+    # one affine map for the whole sequence is undone exactly; per-frame scales are not
+    rel = sequence_flicker([0.1 * d + 0.3 for d in g], g, poses=P, K=K)
+    assert rel["flicker"] < 0.005 and rel["scale"] == pytest.approx(10.0, rel=1e-6)
+    const = sequence_flicker([np.ones_like(d) for d in g], g, poses=P, K=K)
+    assert const["flicker"] > 5 * rel["flicker"] and const["flicker"] > 0.005
+
+
+def test_pose_correspondence_matches_a_pixel_by_pixel_projection(seq):
+    g, P, K = seq["gt"], seq["poses"], seq["K"]
+    mx, my, ratio, valid = pose_correspondence(g[0], g[1], K, P[0], P[1])
+    assert valid.mean() > 0.5
+    for i, j in [(10, 20), (30, 40), (50, 70)]:
+        z = float(g[0][i, j])
+        p_cam = z * np.linalg.inv(K) @ np.array([j, i, 1.0])
+        p_world = P[0][:3, :3] @ p_cam + P[0][:3, 3]
+        q = P[1][:3, :3].T @ (p_world - P[1][:3, 3])
+        u, v = K[0, 0] * q[0] / q[2] + K[0, 2], K[1, 1] * q[1] / q[2] + K[1, 2]
+        assert mx[i, j] == pytest.approx(u, abs=1e-6) and my[i, j] == pytest.approx(v, abs=1e-6)
+        if valid[i, j]:
+            assert ratio[i, j] == pytest.approx(z / q[2], rel=1e-9)
+
+
+def test_flow_correspondence_on_a_shifted_texture():
+    rng = np.random.default_rng(0)
+    from scipy.ndimage import gaussian_filter
+
+    tex = gaussian_filter(rng.random((80, 110)), 1.5)
+    tex = (tex - tex.min()) / np.ptp(tex)
+    a, b = tex[:, 5:105], tex[:, 2:102]  # b = a moved 3 px to the right
+    mx, my, valid = flow_correspondence(a, b)
+    v, u = np.mgrid[0:80, 0:100]
+    inner = valid & (u > 10) & (u < 90) & (v > 10) & (v < 70)
+    assert inner.sum() > 0.5 * 60 * 80
+    assert np.median(mx[inner] - u[inner]) == pytest.approx(3.0, abs=0.3)
+    assert np.median(np.abs(my[inner] - v[inner])) < 0.3
+    assert dis_flow(a, b).shape == (80, 100, 2)
+    # flow flicker of a map that moves with the texture is ~0, of a rescaled one the scale change
+    d = 1.0 + tex
+    assert pair_flicker(d[:, 5:105], d[:, 2:102], mx, my, valid) < 0.02
+
+
+def test_flicker_needs_a_correspondence_and_two_frames(seq):
+    with pytest.raises(InputError):
+        sequence_flicker(seq["gt"][:1], seq["gt"][:1], poses=seq["poses"][:1], K=seq["K"])
+    with pytest.raises(InputError):
+        sequence_flicker(seq["gt"], seq["gt"])
+
+
+def test_robust_affine_is_exact_and_symmetric():
+    rng = np.random.default_rng(1)
+    x = rng.random(1000)
+    s, t = robust_affine(x, 2.5 * x - 0.4)
+    assert s == pytest.approx(2.5) and t == pytest.approx(-0.4)
+    s2, t2 = robust_affine(2.5 * x - 0.4, x)
+    assert s * s2 == pytest.approx(1.0)
+    assert robust_affine(np.ones(10), x[:10])[0] == 0.0
+
+
+def test_video_depth_removes_per_frame_scale_jitter(seq):
+    g, P, K, rgbs = seq["gt"], seq["poses"], seq["K"], seq["rgb"]
+    raw = [0.1 * d * s for d, s in zip(g, JITTER)]  # relative depth with a per-frame gain
+    vd = VideoDepth()
+    out = [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
+    np.testing.assert_allclose(out[0], raw[0], rtol=1e-6)  # frame 0 keeps its scale
+    before = sequence_flicker(raw, g, poses=P, K=K)["flicker"]
+    after = sequence_flicker(out, g, poses=P, K=K)["flicker"]
+    assert after < 0.6 * before
+    assert len(vd.records) == len(g) and np.isnan(vd.records[0]["flicker_raw"])
+    assert all(r["flicker_out"] < r["flicker_raw"] for r in vd.records[1:])
+    smooth = VideoDepth(smooth=0.3)
+    assert all(np.all(smooth(rgb, d) >= 1e-4) for rgb, d in zip(rgbs, raw))
+    s = smooth.summary()
+    assert s["temporal_smooth"] == 0.3 and s["flicker_out"] < s["flicker_raw"]
+    with pytest.raises(ValueError):
+        VideoDepth(smooth=1.0)
+
+
+def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
+    from uwdepth.cli.main import main
+
+    data = tmp_path / "seq"
+    assert main(["simulate", "--sequence", "3", "--size", "48x64", "--seed", "9", "--effects", "none",
+                 "--out", str(data)]) == 0
+    out = tmp_path / "pred"
+    assert main(["predict", "--sequence", str(data), "--temporal-smooth", "--frames", "--out", str(out),
+                 "--no-progress"]) == 0
+    meta = json.loads((out / "seq_depth.json").read_text())
+    assert meta["frames"] == 3 and meta["temporal_smooth"] == 0.3 and meta["flicker_out"] is not None
+    assert (out / "seq_consistency.png").stat().st_size > 0 and (out / "seq_depth.mp4").is_file()
+    assert len(list((out / "seq_depth").glob("*.npy"))) == 3
+    assert main(["predict", "--sequence", str(data), "--temporal-smooth", "1.5", "--out",
+                 str(tmp_path / "p2"), "--no-progress"]) == 2
+    assert "--temporal-smooth" in capsys.readouterr().err
+    assert main(["predict", "--out", str(tmp_path / "p3")]) == 2
+    ev = tmp_path / "ev"
+    assert main(["evaluate", "--data", str(data), "--methods", "row,constant", "--out", str(ev)]) == 0
+    res = json.loads((ev / "seq" / "results.json").read_text())
+    t = res["temporal"]
+    assert t["ground_truth"] < 0.01 and set(t["methods"]) == {"row", "constant"}
+    assert t["methods"]["constant"]["flicker"] > t["ground_truth"]
+    assert "Temporal consistency" in (ev / "seq" / "results.md").read_text()
