@@ -34,6 +34,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sequences", nargs="+")
     ap.add_argument("--smooth", type=float, default=0.3)
+    ap.add_argument("--leak", type=float, default=None, help="VideoDepth leak (default uwprior.temporal.LEAK)")
+    ap.add_argument("--leak-shift", type=float, default=None, help="VideoDepth leak_shift (default LEAK_SHIFT)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--model", default=None)
     args = ap.parse_args()
@@ -60,8 +62,9 @@ def main() -> None:
         raw = [predictor(rgb).depth for rgb in rgbs]
         t_net = time.perf_counter() - t0
         out = {"per-frame": raw, "truth": gts, "constant": [np.ones_like(g) for g in gts]}
+        leaks = {k: v for k, v in (("leak", args.leak), ("leak_shift", args.leak_shift)) if v is not None}
         for name, kw in (("consistent", {}), ("consistent+smooth", {"smooth": args.smooth})):
-            vd = VideoDepth(**kw)
+            vd = VideoDepth(**kw, **leaks)
             t0 = time.perf_counter()
             out[name] = [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
             ms = 1000 * (time.perf_counter() - t0) / len(rgbs)

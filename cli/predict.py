@@ -4,7 +4,9 @@ Writes, per image, ``<stem>_depth.npy`` (float32; **relative** depth, larger = f
 [1e-4, 1], unless ``--sparse`` fixes the metric scale, then **metres**), ``<stem>_depth.png``
 (colourised, fixed range), ``<stem>_depth_mm.png`` (16-bit millimetres, metric only),
 ``<stem>_depth.json`` (what the numbers mean) and, with ``--intrinsics``, ``<stem>.ply``; a video
-gives ``<stem>_depth.mp4`` and ``<stem>_depth.json``. The list of outputs, their ranges and the
+(or ``--sequence DIR``, a folder of frames) gives ``<stem>_depth.mp4``, ``<stem>_depth.json`` and
+``<stem>_consistency.png``, every frame in the first frame's relative scale
+(:class:`uwprior.temporal.VideoDepth`; ``--temporal-smooth`` adds flow-guided smoothing). The list of outputs, their ranges and the
 set writer are in :mod:`uwdepth.cli.outputs`; the network in :mod:`uwdepth.refine.infer`.
 """
 
