@@ -598,13 +598,13 @@ def pose_correspondence(gt_k, gt_next, K, pose_k, pose_next, *, occlusion: float
 
 
 def _gray8(rgb) -> np.ndarray:
+    """HxWx3 / HxW, uint8 (0-255) or float ([0, 1]) -> uint8 gray (mean of R, G, B) for DIS flow."""
     a = np.asarray(rgb)
-    if a.ndim == 3:
-        a = a[..., :3].mean(-1) if a.dtype != np.uint8 else a[..., :3].astype(np.float32).mean(-1)
+    scale = 1.0 if a.dtype == np.uint8 else 255.0
     a = a.astype(np.float32)
-    if a.max() <= 1.0 + 1e-6:
-        a = a * 255.0
-    return np.clip(a + 0.5, 0, 255).astype(np.uint8)
+    if a.ndim == 3:
+        a = a[..., :3].mean(-1)
+    return np.clip(a * scale + 0.5, 0, 255).astype(np.uint8)
 
 
 def dis_flow(rgb_a, rgb_b) -> np.ndarray:
