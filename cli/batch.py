@@ -72,9 +72,16 @@ def scheduler_address(text: str) -> str:
     return text
 
 
-def add_arguments(p) -> None:
-    """The options every archive command shares (``--overwrite``/``--skip-existing`` are the
-    command's own)."""
+def add_arguments(p, *, threads: str | None = None, progress: bool = True) -> None:
+    """The options every archive command shares: ``--threads`` (when ``threads``, the help's
+    subject, is given), the scheduling options, ``--overwrite``, ``--skip-existing`` and
+    (``progress``) ``--no-progress``."""
+    from ._args import nonneg_int
+
+    if threads is not None:
+        p.add_argument("--threads", type=nonneg_int, default=0,
+                       help=f"torch CPU threads per process{threads} (default 0: torch's default, one "
+                            "per core; with --workers N, cores / N)")
     p.add_argument("--workers", type=positive_int, default=1,
                    help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", type=scheduler_address, default=None, metavar="ADDR",
@@ -85,6 +92,11 @@ def add_arguments(p) -> None:
                    help="walk folders into subfolders; outputs mirror the folder tree under --out")
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first frame that fails (default: do the others, list failures)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument("--skip-existing", action="store_true",
+                   help="keep inputs whose outputs all exist, do the rest (resume an interrupted run)")
+    if progress:
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 # ---------------------------------------------------------------------------------- inputs

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch
-from ._args import finite_float, nonneg_int, positive_int
+from ._args import finite_float, positive_int
 from .outputs import METRIC_RANGE, RELATIVE_RANGE
 
 HELP = "network depth for images, folders or videos (shipped model, no flags needed)"
@@ -73,14 +73,7 @@ def add_arguments(p) -> None:
                    help="horizontal-flip test-time averaging: average the depth of the image and of "
                         "its mirror image (off by default; README, 'Learned depth', gives its measured "
                         "effect and cost)")
-    p.add_argument("--threads", type=nonneg_int, default=0,
-                   help="torch CPU threads per process (default 0: torch's default, one per core; "
-                        "with --workers N, cores / N)")
-    batch.add_arguments(p)
-    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    p.add_argument("--skip-existing", action="store_true",
-                   help="keep inputs whose outputs all exist, do the rest (resume an interrupted run)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    batch.add_arguments(p, threads="")
 
 
 def resolve_sparse(spec: str | None, images: list, *, missing: str = "error") -> dict:

@@ -29,10 +29,7 @@ def add_arguments(p) -> None:
                    help="patch size for patch-based priors (default: each method's)")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
-    batch.add_arguments(p)
-    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    p.add_argument("--skip-existing", action="store_true",
-                   help="keep images whose outputs all exist, do the rest (resume an interrupted run)")
+    batch.add_arguments(p, progress=False)
 
 
 #: methods whose depth map is another method's, bit for bit: ``ais`` is ULAD's AD channel

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch
-from ._args import nonneg_int
 
 HELP = "colour restoration from depth (Sea-thru style): remove backscatter and attenuation"
 
@@ -72,14 +71,7 @@ def add_arguments(p) -> None:
     p.add_argument("--format", choices=tuple(FORMATS), default="png",
                    help="png (8-bit sRGB, default), png16 / tiff16 (16-bit sRGB), tiff32 (float32 linear)")
     p.add_argument("--no-figure", action="store_true", help="skip <stem>_restore_figure.png")
-    p.add_argument("--threads", type=nonneg_int, default=0,
-                   help="torch CPU threads per process for the network's depth (default 0: torch's "
-                        "default, one per core; with --workers N, cores / N)")
-    batch.add_arguments(p)
-    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    p.add_argument("--skip-existing", action="store_true",
-                   help="keep images whose outputs all exist, do the rest (resume an interrupted run)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    batch.add_arguments(p, threads=" for the network's depth")
 
 
 # ------------------------------------------------------------------------------- inputs
