@@ -160,11 +160,13 @@ def run(args) -> int:
     methods, sources = resolve_methods(args.methods, patch=args.patch, smooth=args.smooth,
                                        fuse_prior=args.fuse_prior, fuse_cue=args.fuse_cue)
     align_metric = args.align if args.align_metric == "same" else args.align_metric
-    if "sparse" in (args.align, align_metric):
-        for ds in datasets:
+    completion = [m for m, fn in methods.items() if getattr(fn, "uses_sparse", False)]
+    if "sparse" in (args.align, align_metric) or completion:
+        why = "--align sparse" if not completion else f"method {completion[0]}"
+        for ds in datasets:   # refused before any work, not at the first image without a CSV
             missing = [s for s in ds.stems if s not in ds.sparse_paths]
             if missing:
-                raise InputError(f"{ds.root}: --align sparse needs sparse/<stem>.csv; missing for "
+                raise InputError(f"{ds.root}: {why} needs sparse/<stem>.csv; missing for "
                                  f"{len(missing)} image(s), e.g. '{missing[0]}'")
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -81,3 +81,10 @@ def test_evaluate_sparse_protocol_and_robustness(tmp_path):
     rob = json.loads((out / "underwater" / "robustness.json").read_text())
     assert {r["points"] for r in rob} == {300, 100, 30, 10, "all"}
     assert (out / "underwater" / "robustness.md").is_file()
+
+
+def test_evaluate_sparse_methods_need_sparse_csvs_before_any_work(tmp_path, capsys):
+    out = tmp_path / "e"
+    assert main(["evaluate", "--data", str(SAMPLES / "inair"), "--methods", "sparse-spline",
+                 "--out", str(out)]) == 2
+    assert "needs sparse/<stem>.csv" in capsys.readouterr().err and not out.exists()

@@ -5,7 +5,7 @@
 #
 #   bash refine/weights/train_default.sh            # data + all three runs, into runs/
 #   VARIANTS="fused" bash refine/weights/train_default.sh
-#   INAIR=/data/inair VAL=/data/flsea_dev bash refine/weights/train_default.sh   # other data folders
+#   INAIR=path/to/inair VAL=path/to/flsea_dev bash refine/weights/train_default.sh   # other data folders
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
