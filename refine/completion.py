@@ -44,7 +44,7 @@ from scipy import ndimage
 
 from uwprior.completion import complete, prepare_points
 from uwprior.errors import InputError
-from uwprior.io import as_float_rgb, atomic_write
+from uwprior.io import as_float_rgb
 
 from .blocks import Decoder, Encoder
 
@@ -327,27 +327,28 @@ def evaluate_completion(model: CompletionNet, loader) -> dict:
 def train_completion(train_roots, val_roots, out, *, steps: int = 2000, batch: int = 8,
                      lr: float = 1e-3, seed: int = 0, eval_every: int = 250, workers: int = 0,
                      config: CompletionConfig = CompletionConfig(), resume: bool = False,
-                     progress: bool = True) -> dict:
+                     overwrite: bool = False, progress: bool = True) -> dict:
     """Train the completion network; keeps the checkpoint with the best synthetic-validation
-    abs_rel (``best.pt``) and the last one (``last.pt``, resumable); logs to ``log.jsonl``.
+    abs_rel (``best.pt``) and the last one (``last.pt``, resumable: ``resume`` continues from it
+    when it exists); logs to ``log.jsonl`` (the run folder of :class:`uwdepth.refine.runs.RunFolder`).
 
     Validation folders must hold scene kinds and waters not in training: the checkpoint is chosen
     on them, never on real frames.
     """
     from tqdm import tqdm
 
-    from .runs import optimizer_step
+    from .runs import RunFolder, header, optimizer_step, read_checkpoint
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    run = RunFolder(out, resume=resume and (out / "last.pt").is_file(), overwrite=overwrite)
     torch.manual_seed(seed)
     model = CompletionNet(config)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / 100) * 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)))
     start, best = 0, float("inf")
-    if resume and (out / "last.pt").is_file():
-        ck = torch.load(str(out / "last.pt"), map_location="cpu", weights_only=True)
+    if run.resume:
+        ck = read_checkpoint(out / "last.pt", kinds=(CHECKPOINT_KIND,))
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optim"])
         sched.load_state_dict(ck["sched"])
@@ -374,14 +375,13 @@ def train_completion(train_roots, val_roots, out, *, steps: int = 2000, batch: i
                 ev = evaluate_completion(model, val)
                 rec = {"step": step, "loss": loss.item(), "lr": sched.get_last_lr()[0],
                        "seconds": time.time() - t0, **{f"val_{k}": v for k, v in ev.items()}}
-                with open(out / "log.jsonl", "a") as f:
-                    f.write(json.dumps(rec) + "\n")
+                run.log(rec)
                 if ev["abs_rel"] < best:
                     best = ev["abs_rel"]
-                    save_completion(out / "best.pt", model, extra={"trained": rec})
-                atomic_write(out / "last.pt", lambda tmp: torch.save(
-                    {"state_dict": model.state_dict(), "optim": opt.state_dict(),
-                     "sched": sched.state_dict(), "step": step, "best": best}, tmp), overwrite=True)
+                    save_completion(run.mkdir() / "best.pt", model, extra={"trained": rec})
+                run.save("last.pt", {**header(CHECKPOINT_KIND), "config": config.to_dict(),
+                                     "state_dict": model.state_dict(), "optim": opt.state_dict(),
+                                     "sched": sched.state_dict(), "step": step, "best": best})
             if step >= steps:
                 break
     bar.close()
