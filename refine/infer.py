@@ -2,8 +2,8 @@
 
 :class:`Predictor` returns a :class:`Prediction`: float32 HxW at the input's resolution,
 **relative depth** (larger = farther, in [1e-4, 1], per-image scale) by default, **metric depth
-in metres** when sparse ranges are given (least-squares scale and shift fitted to them,
-:func:`uwprior.metrics.align_sparse`). The files ``uwdepth predict`` writes from it (npy, PNG,
+in metres** when sparse ranges are given (completed by its ``sparse_method``:
+:func:`uwprior.completion.complete` or the learned :mod:`uwdepth.refine.completion`). The files ``uwdepth predict`` writes from it (npy, PNG,
 16-bit mm PNG, JSON, PLY, video) are listed once in :mod:`uwdepth.cli.outputs`.
 """
 
@@ -28,23 +28,6 @@ Prediction = DepthResult
 SPARSE_METHODS = ("spline", "learned", "local", "affine", "interp")
 #: the best measured method (README "Metric depth from sparse ranges", bench/bench_sparse.py)
 DEFAULT_SPARSE_METHOD = "spline"
-
-
-def to_metric(depth: np.ndarray, sparse: np.ndarray, *, shape: tuple | None = None) -> tuple[np.ndarray, dict]:
-    """Fix the metric scale of relative depth from sparse ranges.
-
-    ``sparse``: (N, 3) ``row, col, depth_m`` in the pixel frame of ``shape`` (default: the depth's).
-    Least-squares scale and shift, trimmed for outliers (:func:`uwprior.metrics.align_sparse`).
-    A fit with scale <= 0 (the ranges contradict the predicted order) is refused.
-    """
-    from uwprior.metrics import align_sparse
-
-    s, t, info = align_sparse(depth, sparse, shape=shape or depth.shape, shift=True)
-    if not s > 0:
-        raise InputError(f"sparse ranges give a non-positive scale ({s:.3g}): they contradict the "
-                         "predicted depth order; check the CSV's row/col order")
-    metric = np.clip(s * depth + t, 1e-3, None).astype(np.float32)
-    return metric, {"scale": float(s), "shift": float(t), **info}
 
 
 def point_cloud(depth: np.ndarray, rgb: np.ndarray, intrinsics, *, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:

@@ -4,21 +4,26 @@ import numpy as np
 import pytest
 
 from uwprior.errors import InputError
-from uwdepth.refine.infer import parse_intrinsics, point_cloud, save_ply, to_metric
+from uwdepth.refine.infer import parse_intrinsics, point_cloud, save_ply
 
 
-def test_to_metric_recovers_scale_and_shift():
+def test_predictor_affine_recovers_scale_and_shift():
+    """``--sparse-method affine`` (the old --sparse): one scale + shift of the relative map."""
+    from uwprior.completion import complete
+
     rel = np.linspace(0.1, 1.0, 40 * 50, dtype=np.float32).reshape(40, 50)
     true = 4.0 * rel + 0.5
     rows, cols = np.mgrid[0:40:5, 0:50:7]
     pts = np.stack([rows.ravel(), cols.ravel(), true[rows, cols].ravel()], 1).astype(np.float64)
-    metric, fit = to_metric(rel, pts)
+    res = complete(pts, relative=rel, method="affine")
+    fit = res.info["affine"]
     assert fit["scale"] == pytest.approx(4.0, rel=1e-3) and fit["shift"] == pytest.approx(0.5, abs=1e-2)
-    np.testing.assert_allclose(metric, true, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(res.depth, true, rtol=1e-3, atol=1e-3)
     inv = pts.copy()
-    inv[:, 2] = 10.0 - inv[:, 2]
-    with pytest.raises(InputError, match="non-positive scale"):
-        to_metric(rel, inv)
+    inv[:, 2] = 10.0 - inv[:, 2]   # points that contradict the map's order: a warning, median range
+    with pytest.warns(UserWarning, match="contradict"):
+        res = complete(inv, relative=rel, method="affine")
+    assert res.info["affine"]["unusable"] and np.ptp(res.depth) == 0
 
 
 def test_point_cloud_plane_and_ply(tmp_path):
