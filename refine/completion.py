@@ -42,7 +42,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from scipy import ndimage
 
-from uwprior.completion import complete, prepare_points
+from uwprior.completion import complete
 from uwprior.errors import InputError
 from uwprior.io import as_float_rgb
 
@@ -194,8 +194,7 @@ class CompletionNet(nn.Module):
         self.eval()
         rgb = as_float_rgb(rgb)
         H, W = rgb.shape[:2]
-        pts, info = prepare_points(points, (H, W), name=name)
-        base = complete(pts, (H, W), method="spline", name=name)
+        base = complete(points, (H, W), method="spline", name=name)   # validates the points
         pts = base.points          # without the outliers the spline rejected
         h, w = self.config.input_size
         ch, dist_full, near_full = sparse_channels(pts, base.depth, (h, w), (H, W), full=True)
@@ -208,7 +207,7 @@ class CompletionNet(nn.Module):
         depth = np.exp((1.0 - gate) * near_full + gate * (np.log(np.maximum(base.depth, 1e-3)) + r))
         self.train(was)
         return {"depth": depth.astype(np.float32), "kind": "metric",
-                "info": {**info, "spline_outliers": base.info.get("n_outliers", 0)}}
+                "info": {**base.info, "spline_outliers": base.info.get("n_outliers", 0)}}
 
 
 # -------------------------------------------------------------------------------- checkpoints

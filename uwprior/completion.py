@@ -305,28 +305,26 @@ def _interp(pts: np.ndarray, shape: tuple, values: np.ndarray | None = None) -> 
     v = pts[:, 2] if values is None else values
     rr, cc = np.mgrid[0:h, 0:w]
     try:
-        lin = griddata(pts[:, :2], v, (rr, cc), method="linear")
+        out = griddata(pts[:, :2], v, (rr, cc), method="linear")
     except Exception:  # collinear points (QhullError): no triangulation, nearest everywhere
-        lin = np.full(shape, np.nan)
-    near = griddata(pts[:, :2], v, (rr, cc), method="nearest")
-    return np.where(np.isfinite(lin), lin, near)
+        out = np.full(shape, np.nan)
+    outside = ~np.isfinite(out)
+    if outside.any():   # nearest point only where the triangulation does not reach
+        out[outside] = griddata(pts[:, :2], v, (rr[outside], cc[outside]), method="nearest")
+    return out
 
 
 def _affine(relative: np.ndarray, pts: np.ndarray, shape: tuple) -> tuple[np.ndarray, dict]:
     """Relative map -> metres by the trimmed scale + shift fit. A fit with scale <= 0 (the points
     contradict the map's depth order, or the map is constant) replaces the map by the median
     range (it then carries no information) and says so with ``"unusable": True``."""
-    from .metrics import align_sparse
+    from .metrics import align_sparse, resize_to
 
     s, t, fit = align_sparse(relative, pts, shape=shape, shift=True)
     if not s > 0:
         return (np.full(shape, float(np.median(pts[:, 2]))),
                 {"scale": float(s), "shift": float(t), **fit, "unusable": True})
-    rel = np.asarray(relative, dtype=np.float64)
-    if rel.shape != tuple(shape):
-        rel = cv2.resize(rel.astype(np.float32), (shape[1], shape[0]),
-                         interpolation=cv2.INTER_LINEAR).astype(np.float64)
-    aff = s * rel + t
+    aff = s * resize_to(relative, shape).astype(np.float64) + t
     # an affine fit can go <= 0 at the near end of a map that is not linear in depth: floor it at
     # a tenth of the nearest measured range (no point says anything closer is possible)
     floor = 0.1 * float(pts[:, 2].min())
