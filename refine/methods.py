@@ -21,6 +21,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from uwprior.evaluation import CompletionMethod
+
 from .model import WEIGHTS_DIR
 
 #: the physics prior the fusion methods combine with the network by default: the best one measured
@@ -95,42 +97,20 @@ def _predictor(sparse_method: str):
     return Predictor(sparse_method=sparse_method)
 
 
-class SparseNetworkMethod:
+class SparseNetworkMethod(CompletionMethod):
     """Sparse-to-metric completion that uses a network (``local``/``affine`` with the shipped
     ``fused`` relative depth, ``learned`` = the shipped completion network) as an evaluation method:
-    ``fn(rgb, sparse) -> DepthResult`` (metric). Picklable; ``variant`` as
+    ``fn(rgb, sparse) -> DepthResult`` (metric). Picklable; subsets, noise and ``variant`` as
     :class:`uwprior.evaluation.CompletionMethod`."""
 
-    source = "completion"
-    uses_sparse = True
-
-    def __init__(self, method: str, *, subset: int | None = None, noise: float = 0.0, seed: int = 0):
-        self.method, self.subset, self.noise, self.seed = method, subset, noise, seed
-
-    variant = None  # set below: the same copy-with-changes as CompletionMethod
-
     def __call__(self, rgb, sparse):
-        from uwprior.evaluation import perturb_points
-
-        pts = perturb_points(sparse, subset=self.subset, noise=self.noise, seed=self.seed)
-        return _predictor(self.method)(rgb, sparse=pts)
-
-
-def _set_variant():
-    from uwprior.evaluation import CompletionMethod
-
-    SparseNetworkMethod.variant = CompletionMethod.variant
-
-
-_set_variant()
+        return _predictor(self.method)(rgb, sparse=self.points(sparse))
 
 
 def sparse_methods() -> dict:
     """``{"sparse-<m>": fn(rgb, sparse) -> DepthResult}`` (metric depth from the image's sparse
     ranges) for every completion method of :data:`uwdepth.refine.infer.SPARSE_METHODS`;
     ``sparse-learned`` only when its checkpoint is shipped."""
-    from uwprior.evaluation import CompletionMethod
-
     from .completion import WEIGHTS
     from .infer import SPARSE_METHODS
 

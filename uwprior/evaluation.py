@@ -522,13 +522,14 @@ def sparse_robustness(dataset, methods: dict, *, counts=ROBUSTNESS_COUNTS, noise
     """
     rows = []
     cases = [(k, 0.0) for k in counts] + [(None, noise)]
-    for k, nz in cases:
-        variants = {f"{name}#{d}": fn.variant(subset=k, noise=nz, seed=d)
-                    for name, fn in methods.items() for d in range(draws)}
-        rep = evaluate(dataset, variants, align="none", align_metric="none", max_depth=max_depth,
-                       progress=progress)
+    # every case, method and draw in one pass over the images (each image is read once)
+    variants = {f"{name}#{ci}#{d}": fn.variant(subset=k, noise=nz, seed=d)
+                for ci, (k, nz) in enumerate(cases) for name, fn in methods.items() for d in range(draws)}
+    rep = evaluate(dataset, variants, align="none", align_metric="none", max_depth=max_depth,
+                   progress=progress)
+    for ci, (k, nz) in enumerate(cases):
         for name in methods:
-            means = [rep.methods[f"{name}#{d}"]["mean"] for d in range(draws)]
+            means = [rep.methods[f"{name}#{ci}#{d}"]["mean"] for d in range(draws)]
             rows.append({"method": name, "points": "all" if k is None else k, "noise": nz,
                          **{m: float(np.mean([x[m] for x in means])) for m in ("abs_rel", "rmse", "a1")},
                          "n_draws": draws})
