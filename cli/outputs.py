@@ -261,15 +261,16 @@ def video_stem(path: Path) -> str:
 class FolderFrames:
     """A folder of frames read like ``cv2.VideoCapture`` (``predict --sequence DIR``): the images of
     ``DIR/rgb/`` if there is one (a dataset folder), else of ``DIR``, in name order; ``read()``
-    gives (ok, BGR uint8 frame) as OpenCV does. Frames of another size than the first are refused."""
+    gives (ok, BGR uint8 frame) as OpenCV does. Frames of another size than the first are refused,
+    gray frames unless ``gray="replicate"`` (``--gray``, as for single images)."""
 
-    def __init__(self, folder: Path):
+    def __init__(self, folder: Path, *, gray: str = "error"):
         from uwprior.io import list_images
 
         folder = Path(folder)
         src = folder / "rgb" if (folder / "rgb").is_dir() else folder
         self.paths = sorted(list_images([src]), key=lambda q: q.name)
-        self._i, self._shape = 0, None
+        self._i, self._shape, self._gray = 0, None, gray
 
     def isOpened(self) -> bool:  # noqa: N802 (the cv2.VideoCapture name)
         return bool(self.paths)
@@ -285,7 +286,7 @@ class FolderFrames:
         if self._i >= len(self.paths):
             return False, None
         p = self.paths[self._i]
-        rgb = read_rgb(p, gray="replicate")
+        rgb = read_rgb(p, gray=self._gray)
         if self._shape is None:
             self._shape = rgb.shape
         elif rgb.shape != self._shape:
@@ -300,8 +301,9 @@ class FolderFrames:
 
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
-                progress: bool = True, temporal_smooth: float = 0.0) -> dict:
-    """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`).
+                progress: bool = True, temporal_smooth: float = 0.0, gray: str = "error") -> dict:
+    """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`, whose gray
+    frames follow ``gray``).
 
     The depth is temporally consistent (:class:`uwprior.temporal.VideoDepth`): every frame in the
     first frame's relative scale, chained through optical flow, and with ``temporal_smooth`` > 0
@@ -322,7 +324,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
 
     from uwprior.temporal import VideoDepth, consistency_figure
 
-    cap = FolderFrames(path) if path.is_dir() else cv2.VideoCapture(str(path))
+    cap = FolderFrames(path, gray=gray) if path.is_dir() else cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"{path}: no frames in the folder" if path.is_dir() else
                          f"{path}: cannot open video (corrupt, not a video, or unsupported codec)")

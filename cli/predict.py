@@ -243,7 +243,7 @@ def run(args) -> int:
     for v in [v for v in videos if v in plan.todo]:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
                             overwrite=plan.todo[v], progress=not args.no_progress,
-                            temporal_smooth=args.temporal_smooth)
+                            temporal_smooth=args.temporal_smooth, gray=args.gray)
         if res["ended_early"]:
             print(f"uwdepth predict: warning: {v} ended early after {res['frames']} of "
                   f"{res['expected'] or '?'} frames; the {res['frames']} frames are in {res['video']}",

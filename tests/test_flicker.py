@@ -136,3 +136,21 @@ def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
     assert t["ground_truth"] < 0.01 and set(t["methods"]) == {"row", "constant"}
     assert t["methods"]["constant"]["flicker"] > t["ground_truth"]
     assert "Temporal consistency" in (ev / "seq" / "results.md").read_text()
+
+
+def test_predict_sequence_refuses_gray_frames_unless_replicate(tmp_path, capsys):
+    import cv2
+
+    from uwdepth.cli.main import main
+
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    g = (np.random.default_rng(0).random((40, 56)) * 255).astype(np.uint8)
+    for i in range(2):
+        cv2.imwrite(str(seq / f"{i:03d}.png"), g)
+    out = tmp_path / "o"
+    assert main(["predict", "--sequence", str(seq), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "gray" in err and not list(out.glob("*_depth.mp4"))
+    assert main(["predict", "--sequence", str(seq), "--out", str(out), "--no-progress",
+                 "--gray", "replicate", "--overwrite"]) == 0
