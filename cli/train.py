@@ -55,6 +55,8 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--stop-after", type=nonneg_int, default=0, metavar="N",
                    help="run at most N epochs now, then stop as if killed (continue with --resume)")
+    p.add_argument("--keep-every", type=nonneg_int, default=0, metavar="N",
+                   help="also keep RUN/epoch_<e>.pt every N epochs (learning curves; default 0: only the last)")
     p.add_argument("--save-rank-weights", action="store_true",
                    help="each process also saves its final weights as RUN/rank<r>.pt (DDP checks)")
 
@@ -141,7 +143,7 @@ def run(args) -> int:
                         threads=args.threads, val_max=args.val_max, device=args.device,
                         resume=args.resume, overwrite=args.overwrite,
                         progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
-                        stop_after=args.stop_after)
+                        stop_after=args.stop_after, keep_every=args.keep_every)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

@@ -58,7 +58,9 @@ class TrainOptions:
     ``out``: the run folder. ``steps_per_epoch`` = 0 means one pass over the data per epoch.
     ``model`` holds :class:`ModelConfig` field overrides for ``variant``. ``stop_after`` > 0
     ends this invocation after that many epochs, exactly as a kill after the checkpoint would
-    (continue with ``resume``); the schedule still spans ``epochs``.
+    (continue with ``resume``); the schedule still spans ``epochs``. ``keep_every`` > 0 also
+    keeps ``RUN/epoch_<e>.pt`` (the ``model.pt`` of every ``keep_every``-th epoch) for
+    learning curves.
     """
 
     data: list
@@ -83,6 +85,7 @@ class TrainOptions:
     device: str = "auto"
     save_rank_weights: bool = False
     stop_after: int = 0
+    keep_every: int = 0
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -239,6 +242,9 @@ def _train(opts, rank, world, device, distributed) -> dict:
                 model.eval()
                 record.update({f"val_{k}": v for k, v in validate(model, opts.val, max_images=opts.val_max).items()})
             _save(out, model, opt, sched, opts, epoch, step)
+            if opts.keep_every > 0 and (epoch + 1) % opts.keep_every == 0:
+                import shutil
+                shutil.copyfile(out / "model.pt", out / f"epoch_{epoch + 1:03d}.pt")
             run.log(record)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in record.items()), flush=True)

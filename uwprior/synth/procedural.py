@@ -18,10 +18,17 @@ from .render import (Effects, artificial_light, camera_effects, daylight_colour,
 from .meshes import Mesh
 from .seabed import Scene, make_scene
 
-VIEW_MODES = ("forward", "down")
+VIEW_MODES = ("forward", "down", "survey")
 ALTITUDE_M = (0.5, 5.0)     # camera height above the seabed, as AUVs fly
 FORWARD_TILT_DEG = (0.0, 40.0)
 DOWN_TILT_DEG = (70.0, 90.0)
+# "survey": forward-looking survey cameras (issue 11): pitch 0-70 deg down at 0.5-4 m, so the
+# open-water band takes many heights (none at all when steep); some frames look up to 10 deg
+# above the horizon (open water above a receding seabed); a few look straight down.
+SURVEY_ALTITUDE_M = (0.5, 4.0)
+SURVEY_TILT_DEG = (0.0, 70.0)
+SURVEY_UP_TILT_DEG = (-10.0, 0.0)
+SURVEY_P_UP, SURVEY_P_DOWN = 0.08, 0.12
 FOV_DEG = (50.0, 80.0)      # horizontal field of view
 
 
@@ -36,16 +43,26 @@ def sample_view(rng: np.random.Generator, scene: Scene, size: tuple[int, int], *
                 centre=(0.0, 0.0), altitude_m: float | None = None) -> tuple[Camera, np.ndarray, dict]:
     """A random camera over ``scene``: altitude 0.5-5 m above whatever is below it, forward-
     looking (tilt 0-40 deg down) or down-looking (70-90 deg), FOV 50-80 deg, heading within
-    30 deg of ``heading_deg``. Returns (camera, camera-to-world pose, description)."""
+    30 deg of ``heading_deg``. ``mode="survey"`` draws the wider survey layout instead
+    (:data:`SURVEY_TILT_DEG`: 0-70 deg down at 0.5-4 m, 8 % looking up to 10 deg above the
+    horizon, 12 % down-looking); it is never drawn by ``mode=None``, so older datasets render
+    as before. Returns (camera, camera-to-world pose, description)."""
     mode = mode or ("forward" if rng.random() < 0.7 else "down")
     if mode not in VIEW_MODES:
         raise InputError(f"view mode must be one of {VIEW_MODES}, got {mode!r}")
     fov = float(fov_deg if fov_deg is not None else rng.uniform(*FOV_DEG))
     cam = Camera.from_fov(size, fov)
     xy = np.asarray(centre, float) + rng.uniform(-1.0, 1.0, 2)
-    alt = float(altitude_m if altitude_m is not None else np.exp(rng.uniform(*np.log(ALTITUDE_M))))
+    alt_range = SURVEY_ALTITUDE_M if mode == "survey" else ALTITUDE_M
+    alt = float(altitude_m if altitude_m is not None else np.exp(rng.uniform(*np.log(alt_range))))
     z = scene.ground(xy[0], xy[1]) + alt
-    tilt = float(rng.uniform(*(FORWARD_TILT_DEG if mode == "forward" else DOWN_TILT_DEG)))
+    if mode == "survey":
+        u = rng.random()
+        tilt_range = (SURVEY_UP_TILT_DEG if u < SURVEY_P_UP else
+                      DOWN_TILT_DEG if u < SURVEY_P_UP + SURVEY_P_DOWN else SURVEY_TILT_DEG)
+    else:
+        tilt_range = FORWARD_TILT_DEG if mode == "forward" else DOWN_TILT_DEG
+    tilt = float(rng.uniform(*tilt_range))
     yaw = float(heading_deg + rng.uniform(-30, 30))
     roll = float(rng.normal(0, 3))
     T = make_pose((xy[0], xy[1], z), yaw, tilt, roll)
@@ -140,7 +157,8 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     water : "random", a Jerlov name ("I" ... "9C"), a dict(beta=..., B_inf=...) or WaterType
     effects : "random", "none", "default", dict or :class:`Effects`
     kind : scene kind (see :data:`uwprior.synth.seabed.SCENE_KINDS`), None = random
-    mode : "forward", "down" or None = random
+    mode : "forward", "down", "survey" (the wider survey layout of :func:`sample_view`) or None
+        = random forward/down
     fov_deg : horizontal field of view, None = random in 50-80
     crops : in-air sRGB images to texture the "crop" material from
     visibility : bool
