@@ -31,9 +31,10 @@ def test_train_writes_run_and_resume_matches(data, tmp_path):
     # between processes), so the resume comparison runs without it
     no_att = ["--loss-weight", "attenuation=0"]
     assert main(["train", "--data", str(train), "--val", str(val), "--out", str(a), "--epochs", "2",
-                 *no_att, *TINY]) == 0
-    for name in ("options.json", "log.jsonl", "last.pt", "model.pt"):
+                 "--keep-every", "1", *no_att, *TINY]) == 0
+    for name in ("options.json", "log.jsonl", "last.pt", "model.pt", "epoch_001.pt", "epoch_002.pt"):
         assert (a / name).is_file()
+    assert load_model(a / "epoch_001.pt")[0] is not None  # a snapshot is a loadable model file
     log = [json.loads(line) for line in (a / "log.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in log] == [1, 2] and "val_abs_rel" in log[0] and "train_silog" in log[0]
     # stop after one epoch (as a kill after the checkpoint), then resume

@@ -50,6 +50,27 @@ def test_down_looking_altitude_matches_depth():
     assert 0.5 * alt < centre < 2.5 * alt
 
 
+def test_survey_mode_draws_its_layout():
+    # the survey layout (issue 11): pitch -10..90, 0.5-4 m up, some looking up and some down;
+    # the camera's forward axis really points as the drawn tilt says
+    from uwprior.synth.procedural import SURVEY_ALTITUDE_M, sample_view
+    from uwprior.synth.seabed import make_scene
+
+    rng = np.random.default_rng(0)
+    scene = make_scene(rng, kind="flat")
+    tilts = []
+    for _ in range(200):
+        _, T, view = sample_view(rng, scene, (24, 32), mode="survey")
+        assert SURVEY_ALTITUDE_M[0] <= view["altitude_m"] <= SURVEY_ALTITUDE_M[1]
+        forward = T[:3, 2]  # camera z axis in the world (z up)
+        np.testing.assert_allclose(-np.degrees(np.arcsin(forward[2])), view["tilt_deg"], atol=1e-6)
+        tilts.append(view["tilt_deg"])
+    tilts = np.array(tilts)
+    assert tilts.min() >= -10 and tilts.max() <= 90
+    assert 0.02 < (tilts < 0).mean() < 0.2 and 0.05 < (tilts >= 70).mean() < 0.25
+    assert (tilts > 40).any()  # beyond the classic forward range
+
+
 def test_depth_is_z_along_optical_axis():
     s = render_procedural(4, SIZE, effects="none", water="I")
     cam, T = s["camera"], s["pose"]

@@ -6,6 +6,10 @@
 #   bash refine/weights/train_default.sh            # data + all three runs, into runs/
 #   VARIANTS="fused" bash refine/weights/train_default.sh
 #   INAIR=path/to/inair VAL=path/to/flsea_dev bash refine/weights/train_default.sh   # other data folders
+#   EPOCHS=18 KEEP=3 SHIP=0 TAG=_x3 VARIANTS=fused bash refine/weights/train_default.sh
+#       # 3x the steps (the cosine schedule over all of them) into runs/fused_x3, a snapshot every
+#       # 3 epochs (learning curve), nothing copied into refine/weights
+#   SURVEY=1 ...   # also train on 6000 renders of the "survey" camera layout (issue 11)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -22,6 +26,12 @@ EPOCHS=${EPOCHS:-6}
 STEPS=${STEPS:-150}
 BATCH=${BATCH:-8}
 LR=${LR:-5e-4}
+SEED=${SEED:-0}
+TAG=${TAG:-}
+KEEP=${KEEP:-0}
+SHIP=${SHIP:-1}
+SURVEY=${SURVEY:-0}
+SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 
 python - <<PY
@@ -31,23 +41,29 @@ jobs = [("proc_lin", dict(kind="procedural", n=1200, seed=1, encoding="linear"))
         ("proc_srgb", dict(kind="procedural", n=1200, seed=2, encoding="srgb")),
         ("rgbd_nyu", dict(kind="rgbd", n=250, seed=3, encoding="srgb", rgbd_dir="$INAIR/nyu2_test50")),
         ("rgbd_slam", dict(kind="rgbd", n=50, seed=4, encoding="srgb", rgbd_dir="$INAIR/slambook_seq5"))]
+if $SURVEY_PY:
+    jobs += [("survey_lin", dict(kind="procedural", n=3000, seed=11, encoding="linear", mode="survey", views_per_scene=2)),
+             ("survey_srgb", dict(kind="procedural", n=3000, seed=12, encoding="srgb", mode="survey", views_per_scene=2))]
 for name, kw in jobs:
     if not (Path("$DATA") / name / "dataset.json").is_file():
         synth.write_dataset(f"$DATA/{name}", size=(240, 320), water="random", overwrite=True, **kw)
 PY
 
 TRAIN=$DATA/proc_lin,$DATA/proc_srgb,$DATA/rgbd_nyu,$DATA/rgbd_slam
+[ "$SURVEY" = 1 ] && TRAIN=$TRAIN,$DATA/survey_lin,$DATA/survey_srgb
 for v in $VARIANTS; do
+    RUN=$RUNS/$v$TAG
     RESUME=""
-    [ -f "$RUNS/$v/last.pt" ] && RESUME="--resume"
-    uwdepth train --data "$TRAIN" --val "$VAL" --out "$RUNS/$v" --variant "$v" \
+    [ -f "$RUN/last.pt" ] && RESUME="--resume"
+    uwdepth train --data "$TRAIN" --val "$VAL" --out "$RUN" --variant "$v" \
         --epochs "$EPOCHS" --steps-per-epoch "$STEPS" --batch "$BATCH" --lr "$LR" \
-        --seed 0 --threads 1 --no-progress $RESUME
+        --seed "$SEED" --threads 1 --keep-every "$KEEP" --no-progress $RESUME
+    [ "$SHIP" = 1 ] || continue
     python - <<PY
 # ship the weights as float16 (half the size; the loader converts back to float32)
 from uwdepth.refine.model import load_model, save_checkpoint, read_checkpoint
-m, _ = load_model("$RUNS/$v/model.pt")
-trained = read_checkpoint("$RUNS/$v/model.pt").get("trained", {})
+m, _ = load_model("$RUN/model.pt")
+trained = read_checkpoint("$RUN/model.pt").get("trained", {})
 save_checkpoint("refine/weights/$v.pt", m, half=True, extra={"trained": trained})
 PY
 done
