@@ -11,6 +11,8 @@ the shipped network (``uwdepth predict``'s default model) predicts every frame; 
 * ``consistent``: :class:`uwprior.temporal.VideoDepth` (chained robust scale + shift through DIS
   flow, one scale for the video: ``predict VIDEO``'s default);
 * ``consistent+smooth``: the same with ``smooth`` (``predict --temporal-smooth``);
+* ``consistent+window``: ``consistent`` followed by :class:`uwprior.temporal.TemporalWindow`
+  (radius ``--window``, the flow-guided mean of frames k-R..k+R: ``predict VIDEO``'s default);
 * ``truth`` and ``constant``: ground truth and a constant map, the floor and a sanity row.
 
 Scores: ``flicker`` = :func:`uwprior.metrics.sequence_flicker` with the pose correspondence (one
@@ -36,6 +38,8 @@ def main() -> None:
     ap.add_argument("--smooth", type=float, default=0.3)
     ap.add_argument("--leak", type=float, default=None, help="VideoDepth leak (default uwprior.temporal.LEAK)")
     ap.add_argument("--leak-shift", type=float, default=None, help="VideoDepth leak_shift (default LEAK_SHIFT)")
+    ap.add_argument("--window", type=int, default=None, help="TemporalWindow radius (default WINDOW_RADIUS)")
+    ap.add_argument("--agree", type=float, default=None, help="TemporalWindow agree (default WINDOW_AGREE)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--model", default=None)
     args = ap.parse_args()
@@ -46,10 +50,12 @@ def main() -> None:
     from uwprior.io import open_dataset
     from uwprior.metrics import evaluate_depth, sequence_flicker
     from uwprior.synth.camera import read_poses
-    from uwprior.temporal import VideoDepth
+    from uwprior.temporal import WINDOW_AGREE, WINDOW_RADIUS, TemporalWindow, VideoDepth
 
     predictor = Predictor(args.model)
-    names = ("per-frame", "consistent", "consistent+smooth", "truth", "constant")
+    names = ("per-frame", "consistent", "consistent+smooth", "consistent+window", "truth", "constant")
+    radius = WINDOW_RADIUS if args.window is None else args.window
+    agree = WINDOW_AGREE if args.agree is None else args.agree
     rows = {n: [] for n in names}
     for folder in args.sequences:
         ds = open_dataset(folder)
@@ -70,6 +76,15 @@ def main() -> None:
             ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
             print(f"{ds.root.name}: {name}: {ms:.0f} ms/frame on top of the network's "
                   f"{1000 * t_net / len(rgbs):.0f} ms/frame")
+        vd, win = VideoDepth(**leaks), TemporalWindow(radius, agree=agree)
+        t0 = time.perf_counter()
+        smoothed = []
+        for rgb, d in zip(rgbs, raw):
+            smoothed += [o for _, o in win.push(rgb, vd(rgb, d), vd.last_flows)]
+        out["consistent+window"] = smoothed + [o for _, o in win.flush()]
+        ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
+        print(f"{ds.root.name}: consistent+window (radius {radius}, agree {agree:g}): {ms:.0f} ms/frame "
+              "on top of the network")
         for name in names:
             fl = sequence_flicker(out[name], gts, poses=poses, K=K, max_depth=MAX_DEPTH)
             ff = sequence_flicker(out[name], rgbs=rgbs)
@@ -83,7 +98,7 @@ def main() -> None:
         a = np.array(rows[name])
         print(f"| {name} | {a[:, 0].mean():.4f} | {a[:, 1].mean():.4f} | {a[:, 2].mean():.3f} |")
     base = np.array(rows["per-frame"]).mean(0)
-    for name in ("consistent", "consistent+smooth"):
+    for name in ("consistent", "consistent+smooth", "consistent+window"):
         a = np.array(rows[name]).mean(0)
         print(f"{name}: flicker x{a[0] / base[0]:.2f} of per-frame, rho {a[2] - base[2]:+.3f}; "
               f"target (flicker <= 0.5x, rho no worse) {'met' if a[0] <= 0.5 * base[0] and a[2] >= base[2] - 1e-3 else 'NOT met'}")

@@ -301,14 +301,17 @@ class FolderFrames:
 
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
-                progress: bool = True, temporal_smooth: float = 0.0, gray: str = "error") -> dict:
+                progress: bool = True, temporal_smooth: float = 0.0, temporal_window: int = 1,
+                gray: str = "error") -> dict:
     """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`, whose gray
     frames follow ``gray``).
 
     The depth is temporally consistent (:class:`uwprior.temporal.VideoDepth`): every frame in the
-    first frame's relative scale, chained through optical flow, and with ``temporal_smooth`` > 0
-    an EMA of the flow-warped previous depth; ``<stem>_consistency.png`` shows the per-frame
-    median depth and the flicker of the network's per-frame depth and of the written depth.
+    first frame's relative scale, chained through optical flow, with ``temporal_smooth`` > 0
+    an EMA of the flow-warped previous depth, and with ``temporal_window`` = R > 0 the
+    flow-guided mean over frames k-R..k+R (:class:`uwprior.temporal.TemporalWindow`; each frame is
+    written R frames late); ``<stem>_consistency.png`` shows the per-frame median depth and the
+    flicker of the network's per-frame depth and of the written depth.
 
     Frames go to a temporary file. At the end of the input (also an early end: a truncated or
     partly undecodable file) it is renamed to ``<stem>_depth.mp4`` together with
@@ -322,7 +325,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     from uwprior.io import as_float_rgb, atomic_write_set, json_writer, npy_writer
     from uwprior.viz import depth_png
 
-    from uwprior.temporal import VideoDepth, consistency_figure
+    from uwprior.temporal import TemporalWindow, VideoDepth, consistency_figure
 
     cap = FolderFrames(path, gray=gray) if path.is_dir() else cv2.VideoCapture(str(path))
     if not cap.isOpened():
@@ -336,6 +339,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or 10.0
     stem = video_stem(path)
     temporal = VideoDepth(smooth=temporal_smooth)
+    window = TemporalWindow(temporal_window) if temporal_window > 0 else None
     final, meta_path = out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"
     frame_dir = out / f"{stem}_depth"
     made = make_folder(out)
@@ -343,36 +347,53 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     tmp_frames = out / f".{stem}_depth.tmp"
     lo, hi = colour_range("relative", vmin, vmax)
     writer = None
-    n = 0
+    n = 0  # frames read
+    written = 0
     error = None
     bar = tqdm(total=expected or None, desc=path.name, unit="frame", disable=not progress)
+
+    def emit(depth):
+        nonlocal writer, written
+        vis = depth_png(depth, vmin=lo, vmax=hi)
+        if writer is None:
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                     (vis.shape[1], vis.shape[0]))
+            if not writer.isOpened():
+                raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
+        writer.write(np.ascontiguousarray(vis[..., ::-1]))
+        if frames_npy:
+            tmp_frames.mkdir(exist_ok=True)
+            npy_writer(depth)(str(tmp_frames / f"{written:06d}.npy"))
+        written += 1
+
     try:
         while ok:
             rgb = as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
             pred = predictor(rgb)
             depth = temporal(rgb, pred.depth)
-            vis = depth_png(depth, vmin=lo, vmax=hi)
-            if writer is None:
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                                         (vis.shape[1], vis.shape[0]))
-                if not writer.isOpened():
-                    raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
-            writer.write(np.ascontiguousarray(vis[..., ::-1]))
-            if frames_npy:
-                tmp_frames.mkdir(exist_ok=True)
-                npy_writer(depth)(str(tmp_frames / f"{n:06d}.npy"))
+            if window is None:
+                emit(depth)
+            else:
+                for _, d in window.push(rgb, depth, temporal.last_flows):
+                    emit(d)
             n += 1
             bar.update(1)
             try:
                 ok, frame = cap.read()
             except cv2.error as exc:  # a decode failure mid-stream ends the video here
                 ok, error = False, str(exc)
+        if window is not None:
+            for _, d in window.flush():
+                emit(d)
+            for rec, wrec in zip(temporal.records, window.records):  # the written frames' numbers
+                rec.update(wrec)
         bar.close()
         writer.release()
         early = (expected > 0 and n < expected) or error is not None
         meta = depth_meta("relative", lo, hi, {**pred.info, "frames": n,
                                                "expected_frames": expected, "fps": fps,
                                                "ended_early": early, **temporal.summary(),
+                                               "temporal_window": temporal_window,
                                                "temporal_note": "one scale and offset for the video: "
                                                "every frame in the first frame's relative scale"})
         items = [(final, lambda t: os.replace(tmp, t)), (meta_path, json_writer(meta)),
@@ -389,9 +410,15 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     except BaseException as exc:
         bar.close()
         cap.release()
+        if window is not None and writer is not None:
+            try:  # the frames the window still holds back: finish them with the neighbours read so far
+                for _, d in window.flush():
+                    emit(d)
+            except Exception:
+                pass
         if writer is not None:
             writer.release()
-        _keep_partial(tmp, tmp_frames, out / f"{stem}_depth.partial", n, expected, final, exc)
+        _keep_partial(tmp, tmp_frames, out / f"{stem}_depth.partial", written, expected, final, exc)
         _remove_if_empty(made)
         raise
     cap.release()

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch
-from ._args import finite_float, positive_int
+from ._args import finite_float, nonneg_int, positive_int
 from .outputs import METRIC_RANGE, RELATIVE_RANGE
 
 HELP = "network depth for images, folders or videos (shipped model, no flags needed)"
@@ -26,6 +26,9 @@ HELP = "network depth for images, folders or videos (shipped model, no flags nee
 #: ``--temporal-smooth`` without a value: the EMA weight of the flow-warped previous depth that
 #: lowered flicker most without costing rho in bench/bench_flicker.py (README, "Video").
 TEMPORAL_SMOOTH = 0.3
+#: ``--temporal-window`` default: radius of :class:`uwprior.temporal.TemporalWindow` (its
+#: WINDOW_RADIUS; kept here as a literal so that ``--help`` does not import the library)
+WINDOW_RADIUS = 1
 #: what ``--sparse-missing`` may say to do with an image that has no ``<stem>.csv``
 SPARSE_MISSING = ("error", "relative")
 
@@ -39,6 +42,9 @@ def add_arguments(p) -> None:
                    metavar="W", help="videos and --sequence: blend each frame's depth with the previous "
                         "depth warped by optical flow (DIS, forward-backward checked), weight W in [0, 1) "
                         f"(default off; the flag alone: {TEMPORAL_SMOOTH:g})")
+    p.add_argument("--temporal-window", type=nonneg_int, default=WINDOW_RADIUS, metavar="R",
+                   help="videos and --sequence: each written frame is the flow-guided mean of frames "
+                        f"k-R..k+R (default {WINDOW_RADIUS}; 0 = off; see README, Video)")
     p.add_argument("--out", default="out/predict", help="output folder (default: out/predict)")
     p.add_argument("--model", default=None, metavar="PATH",
                    help="checkpoint (default: the shipped fused model inside the package)")
@@ -243,7 +249,8 @@ def run(args) -> int:
     for v in [v for v in videos if v in plan.todo]:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
                             overwrite=plan.todo[v], progress=not args.no_progress,
-                            temporal_smooth=args.temporal_smooth, gray=args.gray)
+                            temporal_smooth=args.temporal_smooth,
+                            temporal_window=args.temporal_window, gray=args.gray)
         if res["ended_early"]:
             print(f"uwdepth predict: warning: {v} ended early after {res['frames']} of "
                   f"{res['expected'] or '?'} frames; the {res['frames']} frames are in {res['video']}",

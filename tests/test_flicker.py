@@ -9,7 +9,7 @@ import pytest
 from uwprior.errors import InputError
 from uwprior.metrics import (dis_flow, flow_correspondence, pair_flicker, pose_correspondence,
                              sequence_flicker)
-from uwprior.temporal import VideoDepth, robust_affine
+from uwprior.temporal import TemporalWindow, VideoDepth, robust_affine
 
 JITTER = np.array([1.0, 1.12, 0.93, 1.05, 0.97])
 
@@ -112,6 +112,67 @@ def test_video_depth_removes_per_frame_scale_jitter(seq):
         VideoDepth(smooth=1.0)
 
 
+def test_temporal_window_is_the_mean_of_warped_neighbours():
+    # a static textured frame (flow 0): output k is exactly the mean of frames k-1, k, k+1 where they
+    # agree within WINDOW_AGREE, the ends average over the frames they have, and a pixel whose
+    # neighbour disagrees by more keeps its own value
+    import cv2
+
+    rng = np.random.default_rng(0)
+    rgb = cv2.GaussianBlur(rng.random((48, 64, 3)).astype(np.float32), (0, 0), 1.5)
+    rgb = (rgb - rgb.min()) / np.ptp(rgb)
+    depth = [np.full((48, 64), 1.0, np.float32) + 0.05 * rng.standard_normal((48, 64)).astype(np.float32)
+             for _ in range(5)]
+    depth[2][10, 10] = 5.0  # an outlier: neighbours disagree by far more than 50 %
+    win = TemporalWindow(1, agree=0.5)
+    got = []
+    for k, d in enumerate(depth):
+        ready = win.push(rgb, d)
+        assert [i for i, _ in ready] == ([k - 1] if k >= 1 else [])  # one frame late
+        got += ready
+    got += win.flush()
+    assert [i for i, _ in got] == list(range(5))
+    valid = flow_correspondence(rgb, rgb)[2]
+    assert valid.mean() > 0.9
+    out = [o for _, o in got]
+    m = valid.copy()
+    m[10, 10] = False
+    np.testing.assert_allclose(out[2][m], ((depth[1] + depth[2] + depth[3]) / 3)[m], atol=2e-3)
+    np.testing.assert_allclose(out[0][valid], ((depth[0] + depth[1]) / 2)[valid], atol=2e-3)
+    assert out[2][10, 10] == pytest.approx(5.0)
+    assert np.std(out[2][m] - 1) < 0.7 * np.std(depth[2][m] - 1)  # the noise falls as ~1/sqrt(3)
+    assert len(win.records) == 5 and np.isnan(win.records[0]["flicker_out"])
+    # radius 0 passes frames through unchanged
+    w0 = TemporalWindow(0)
+    np.testing.assert_array_equal(w0.push(rgb, depth[0])[0][1], np.maximum(depth[0], 1e-4))
+    with pytest.raises(ValueError):
+        TemporalWindow(-1)
+
+
+def test_temporal_window_lowers_flicker_of_a_noisy_sequence(seq):
+    # relative depth with per-pixel noise independent between frames: the window over moving-camera
+    # frames (real flow) lowers the pose-based flicker and keeps the depth
+    g, P, K, rgbs = seq["gt"], seq["poses"], seq["K"], seq["rgb"]
+    rng = np.random.default_rng(1)
+    raw = [np.where(d > 0, 0.1 * d * (1 + 0.05 * rng.standard_normal(d.shape)), 1e-4).astype(np.float32)
+           for d in g]
+    vd, win = VideoDepth(), TemporalWindow(1)
+    out = []
+    for rgb, d in zip(rgbs, raw):
+        out += [o for _, o in win.push(rgb, vd(rgb, d), vd.last_flows)]
+    out += [o for _, o in win.flush()]
+    before = sequence_flicker(raw, g, poses=P, K=K)["flicker"]
+    after = sequence_flicker(out, g, poses=P, K=K)["flicker"]
+    assert after < 0.85 * before
+
+
+def test_predict_default_window_matches_the_library():
+    from uwdepth.cli import predict
+    from uwprior import temporal
+
+    assert predict.WINDOW_RADIUS == temporal.WINDOW_RADIUS
+
+
 def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
     from uwdepth.cli.main import main
 
@@ -123,6 +184,7 @@ def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
                  "--no-progress"]) == 0
     meta = json.loads((out / "seq_depth.json").read_text())
     assert meta["frames"] == 3 and meta["temporal_smooth"] == 0.3 and meta["flicker_out"] is not None
+    assert meta["temporal_window"] == 1
     assert (out / "seq_consistency.png").stat().st_size > 0 and (out / "seq_depth.mp4").is_file()
     assert len(list((out / "seq_depth").glob("*.npy"))) == 3
     assert main(["predict", "--sequence", str(data), "--temporal-smooth", "1.5", "--out",

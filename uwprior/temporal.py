@@ -14,6 +14,11 @@ video of it flickers. :class:`VideoDepth` is fed the frames in order and returns
 3. Optionally (``smooth > 0``) an exponential moving average with the warped previous output on
    the consistent pixels whose two values agree within :data:`SMOOTH_AGREE` (so a moving object or
    a missed occlusion is not smeared): ``out = smooth * warped_prev + (1 - smooth) * aligned``.
+4. :class:`TemporalWindow` (``predict VIDEO``'s default, radius 1): each output frame is the mean
+   of its own depth and its neighbours' (k-1, k+1) warped into it through the same flow, on
+   forward-backward consistent pixels that agree within :data:`WINDOW_AGREE`. Symmetric in time,
+   so a steady approach of the camera (frame k-1 farther, k+1 nearer) cancels to first order,
+   which a causal EMA cannot do; it holds one frame back (the output lags the input by ``radius``).
 
 Without poses a true change of the whole scene's depth (the camera moving forward) cannot be told
 from a change of the network's scale; the chained alignment keeps the scale of frame 0 and
@@ -24,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import _remap, flow_correspondence, pair_flicker
+from .metrics import _remap, dis_flow, flow_correspondence, pair_flicker
 
 #: Fewest flow-consistent pixels (fraction of the frame) to refit the scale and shift; with
 #: fewer (a cut, a flash) the previous frame's fit is kept.
@@ -40,6 +45,12 @@ LEAK = 0.1
 #: The same pull for the shift, stronger: a camera moving forward changes every depth by about the
 #: same amount (a shift, not a scale), which a flow-only chain cannot tell from the network's offset.
 LEAK_SHIFT = 0.3
+#: :class:`TemporalWindow`: a neighbour's warped depth joins a pixel's mean only where it is within
+#: this relative difference of the pixel's own (a moving object or a missed occlusion). Chosen with
+#: the radius on sequences of seed 600 (``bench/bench_flicker.py``), not on the reported ones.
+WINDOW_AGREE = 0.5
+#: :class:`TemporalWindow` radius used by ``uwdepth predict`` for videos (frames on each side).
+WINDOW_RADIUS = 1
 #: Smallest output depth (the relative-depth floor of ``uwdepth predict``'s outputs).
 MIN_RELATIVE = 1e-4
 
@@ -86,6 +97,9 @@ class VideoDepth:
             raise ValueError(f"leak_shift must be in [0, 1], got {leak_shift}")
         self.align, self.smooth, self.leak, self.leak_shift = bool(align), float(smooth), float(leak), float(leak_shift)
         self.records: list = []
+        #: DIS flows (this frame -> previous, previous -> this) of the last call (None for frame 0),
+        #: for :class:`TemporalWindow` to reuse
+        self.last_flows = None
         self._prev = None  # (rgb, raw depth, output depth)
         self._fit = (1.0, 0.0)
 
@@ -101,7 +115,8 @@ class VideoDepth:
             out = d.copy()
         else:
             prgb, praw, pout = self._prev
-            mx, my, valid = flow_correspondence(rgb, prgb)
+            self.last_flows = (dis_flow(rgb, prgb), dis_flow(prgb, rgb))
+            mx, my, valid = flow_correspondence(rgb, prgb, flows=self.last_flows)
             rec["consistent"] = float(valid.mean())
             warped = _remap(pout, mx, my)
             if self.align and valid.mean() >= MIN_CONSISTENT:
@@ -135,6 +150,89 @@ class VideoDepth:
                                 "depth change between frames also counts)"}
 
 
+class TemporalWindow:
+    """Flow-guided mean over a window of frames, offline (each output waits for ``radius`` frames).
+
+    ``push(rgb, depth, flows_to_prev=None)`` takes the next frame (depth already in one scale for
+    the video, e.g. :class:`VideoDepth`'s output) and returns the frames now complete, in order, as
+    ``(index, depth)``; :meth:`flush` returns the rest at the end. Output frame k is, per pixel,
+    the mean of D_k and of every D_j (0 < |j - k| <= radius) warped into frame k through DIS flow,
+    over the pixels where the flow is forward-backward consistent and the warped D_j is within
+    ``agree`` x D_k of D_k. ``flows_to_prev`` = (flow k -> k-1, flow k-1 -> k) reuses flows already
+    computed (:attr:`VideoDepth.last_flows`), so radius 1 costs no extra optical flow.
+
+    ``records`` (per output frame): ``flicker_out`` (:func:`uwprior.metrics.pair_flicker` of the
+    output against the previous output through the flow, NaN for frame 0) and ``median_out``.
+    """
+
+    def __init__(self, radius: int = WINDOW_RADIUS, *, agree: float = WINDOW_AGREE):
+        if int(radius) < 0:
+            raise ValueError(f"radius must be >= 0, got {radius}")
+        if not agree > 0:
+            raise ValueError(f"agree must be > 0, got {agree}")
+        self.radius, self.agree = int(radius), float(agree)
+        self.records: list = []
+        self._rgb, self._depth, self._flows = {}, {}, {}
+        self._n = 0  # frames pushed
+        self._done = 0  # frames returned
+        self._last_out = None
+
+    def _flow(self, a: int, b: int):
+        if (a, b) not in self._flows:
+            self._flows[(a, b)] = dis_flow(self._rgb[a], self._rgb[b])
+        return self._flows[(a, b)]
+
+    def _finish(self, k: int) -> np.ndarray:
+        d = self._depth[k].astype(np.float64)
+        acc, cnt = d.copy(), np.ones_like(d)
+        maps = {}
+        for j in range(max(0, k - self.radius), min(self._n, k + self.radius + 1)):
+            if j == k:
+                continue
+            mx, my, valid = flow_correspondence(self._rgb[k], self._rgb[j], flows=(self._flow(k, j), self._flow(j, k)))
+            maps[j] = (mx, my, valid)
+            w = _remap(self._depth[j], mx, my)
+            ok = valid & (np.abs(w - d) <= self.agree * d)
+            acc[ok] += w[ok]
+            cnt[ok] += 1
+        out = np.maximum(acc / cnt, MIN_RELATIVE).astype(np.float32)
+        rec = {"median_out": float(np.median(out)), "flicker_out": float("nan")}
+        if self._last_out is not None:
+            mx, my, valid = maps.get(k - 1) or flow_correspondence(
+                self._rgb[k], self._rgb[k - 1], flows=(self._flow(k, k - 1), self._flow(k - 1, k)))
+            rec["flicker_out"] = pair_flicker(out, self._last_out, mx, my, valid)
+        self.records.append(rec)
+        self._last_out = out
+        # forget what no later frame needs
+        old = k - self.radius
+        self._rgb.pop(old, None), self._depth.pop(old, None)
+        for key in [key for key in self._flows if min(key) <= old]:
+            del self._flows[key]
+        return out
+
+    def push(self, rgb, depth, flows_to_prev=None) -> list:
+        """Add frame ``self._n``; returns the list of ``(index, depth)`` completed by it."""
+        k = self._n
+        self._rgb[k] = np.asarray(rgb)
+        self._depth[k] = np.asarray(depth, dtype=np.float32)
+        if flows_to_prev is not None and k > 0:
+            self._flows[(k, k - 1)], self._flows[(k - 1, k)] = flows_to_prev
+        self._n += 1
+        ready = []
+        while self._done < self._n - self.radius:
+            ready.append((self._done, self._finish(self._done)))
+            self._done += 1
+        return ready
+
+    def flush(self) -> list:
+        """The frames still held back, in order (call once at the end of the video)."""
+        ready = []
+        while self._done < self._n:
+            ready.append((self._done, self._finish(self._done)))
+            self._done += 1
+        return ready
+
+
 def consistency_figure(records: list, path, *, title: str = "", overwrite: bool = False):
     """Per-frame median depth and flicker of the raw and of the consistent depth, as PNG.
 
@@ -159,4 +257,4 @@ def consistency_figure(records: list, path, *, title: str = "", overwrite: bool 
     return _save(fig, path, plt, dpi=100, overwrite=overwrite)
 
 
-__all__ = ["VideoDepth", "consistency_figure"]
+__all__ = ["TemporalWindow", "VideoDepth", "consistency_figure"]
