@@ -40,7 +40,7 @@ from uwprior import estimate
 from uwprior import seathru as st
 from uwprior.formation import render_revised, restore
 from uwprior.synth.render import quantize8, sensor_noise
-from uwprior.synth.seabed import procedural_textures
+from uwprior.synth.textures import procedural_textures
 from uwprior.water import jerlov
 
 WATERS = ("I", "IA", "II", "III", "1C", "3C", "5C")
