@@ -47,8 +47,9 @@ WATERS = ("I", "IA", "II", "III", "1C", "3C", "5C")
 SEEDS = (1000, 2000)  # bench scenes; the tests use tests/conftest.py scenes
 
 
-def seabed_scene(seed: int, size=(240, 320), near_m: float = 1.0, far_m: float = 15.0):
-    """(J linear HxWx3, range HxW metres) of one bench scene (see the module docstring)."""
+def seabed_scene(seed: int, size=(240, 320), near_m: float = 1.0, far_m: float = 15.0, patch_px: float = 18.0):
+    """(J linear HxWx3, range HxW metres) of one bench scene (see the module docstring);
+    ``patch_px``: width (Gaussian sigma, px at 320 wide) of the noise that picks the material."""
     rng = np.random.default_rng(seed)
     h, w = size
     tex = procedural_textures(rng, 256)
@@ -59,10 +60,10 @@ def seabed_scene(seed: int, size=(240, 320), near_m: float = 1.0, far_m: float =
         d = d - rng.uniform(0.05, 0.2) * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * r * r))
     d = (d - d.min()) / (d.max() - d.min())
     z = (near_m + (far_m - near_m) * d).astype(np.float32)
-    blur = lambda s: cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), s)
-    n = [blur(18) for _ in range(4)]
-    label = np.argmax(np.stack(n + [0.5 * n[0] - 0.5 * n[1]]), axis=0)
     s = 320.0 / w  # same texture scale at any size
+    blur = lambda sig: cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), sig)
+    n = [blur(patch_px / s) for _ in range(4)]
+    label = np.argmax(np.stack(n + [0.5 * n[0] - 0.5 * n[1]]), axis=0)
     J = tex[label, (yy * 1.3 * s).astype(int) % 256, (xx * 1.3 * s).astype(int) % 256]
     sh = blur(2.0 / s)
     shadow = np.where(sh > np.quantile(sh, 0.97), 0.03, 1.0).astype(np.float32)

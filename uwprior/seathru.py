@@ -78,6 +78,8 @@ MIN_BIN_PIXELS = 50
 MIN_BINS = 3
 #: dark points given to the fit at most (evenly thinned in range order; keeps the fit fast)
 MAX_DARK_POINTS = 1000
+#: floor of the direct-signal level that weights the backscatter fit, as a fraction of its largest value
+LEVEL_FLOOR = 1e-3
 #: gain exp(beta^D z) allowed per pixel; 30x keeps 8-bit noise (1/255) below ~0.12 after restoring
 DEFAULT_GAIN_CAP = 30.0
 #: LSAC grid side (pixels) and its parameters in grid pixels / median-range units: p = 0.02 gives a
@@ -89,6 +91,13 @@ LSAC_P = 0.02
 LSAC_EPS = 0.1
 #: range bins for the medians of the LSAC that the attenuation is fitted to
 ATT_BINS = 16
+#: a bin's direct signal must exceed this many times the backscatter's uncertainty at its range
+#: (the rms of the dark points about the fitted curve in the nearest dark-point bin), and at least
+#: ATT_FLOOR_MIN; a single global rms would be set by the near bins and drop every far red bin
+ATT_FLOOR_RMS = 2.0
+ATT_FLOOR_MIN = 1e-6
+#: range bins of the backscatter's uncertainty profile
+UNCERTAINTY_BINS = 10
 #: below this relative range span ((p95 - p5) / median) the map is "near flat": warned, constant fit
 FLAT_SPAN = 0.15
 #: an offset |z0| larger than this fraction of the median range (and the fit clearly better with it)
@@ -126,7 +135,8 @@ class Backscatter:
 
     ``B(z) = B_inf (1 - exp(-beta_b (z + z0)))``; ``J_res exp(-beta_res z)`` is the residual direct
     signal of the dark pixels (fitted, not part of the backscatter). ``z0`` is 0 unless an offset
-    was fitted. ``rms`` is the residual of the fit over the dark points.
+    was fitted. ``rms`` is the residual of the fit over the dark points; ``rel_rms`` the residual
+    relative to the direct signal's level (the weighted one, see :func:`fit_backscatter`).
     """
 
     B_inf: np.ndarray
@@ -135,8 +145,19 @@ class Backscatter:
     beta_res: np.ndarray
     z0: float = 0.0
     rms: float = 0.0
+    rel_rms: float = 0.0
     n_points: int = 0
     n_bins: int = 0
+    #: rms of the dark points about the curve per range bin: centres (M,) and rms (M, 3)
+    rms_z: np.ndarray | None = None
+    rms_by_z: np.ndarray | None = None
+
+    def uncertainty(self, z) -> np.ndarray:
+        """The fit's rms residual (3,) in the dark-point range bin nearest to ``z`` (``rms`` if
+        no profile)."""
+        if self.rms_z is None or not len(self.rms_z):
+            return np.full(3, self.rms)
+        return self.rms_by_z[int(np.argmin(np.abs(self.rms_z - float(z))))]
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """Backscatter map, float32 ``z.shape + (3,)``."""
@@ -248,26 +269,30 @@ def depth_span(depth: np.ndarray, valid: np.ndarray) -> float:
 
 # ----------------------------------------------------------------------------- backscatter
 def dark_points(image: np.ndarray, z: np.ndarray, valid: np.ndarray, *, bins: int = DEFAULT_BINS,
-                percentile: float = DEFAULT_PERCENTILE, smooth: int = 1) -> tuple[np.ndarray, np.ndarray, int]:
+                percentile: float = DEFAULT_PERCENTILE, smooth: int = 1):
     """The darkest ``percentile`` % of the valid pixels of each of ``bins`` equal range bins.
 
     Darkness is R + G + B, of a ``smooth`` x ``smooth`` box-averaged image when ``smooth`` > 1
     (the averaged values are returned too: against sensor noise, so that the minimum does not
     select negative noise; but averaging mixes small shadows with their lit surround, so it is off
     by default). Bins with fewer than :data:`MIN_BIN_PIXELS` pixels are skipped.
-    Returns (z (N,), rgb (N, 3), number of bins used).
+
+    Returns (z (N,), rgb (N, 3), number of bins used, level (N, 3)): ``level`` is, for each dark
+    point, its bin's median image value minus the bin's median dark value per channel -- the size
+    of the direct signal at that range, which is what a backscatter error is relative to
+    (:func:`fit_backscatter` weights by it) -- or the spread (sd) of the bin's dark values if that
+    is larger (noise).
     """
     if smooth > 1:
         image = cv2.blur(image, (smooth, smooth), borderType=cv2.BORDER_REFLECT)
-    smooth = image
-    key = smooth.sum(axis=2)
+    key = image.sum(axis=2)
     zv = z[valid]
     kv = key[valid]
-    rv = smooth[valid]
+    rv = image[valid]
     lo, hi = float(zv.min()), float(zv.max())
     edges = np.linspace(lo, hi, bins + 1)
     which = np.clip(np.searchsorted(edges, zv, side="right") - 1, 0, bins - 1)
-    zs, rs, used = [], [], 0
+    zs, rs, ls, used = [], [], [], 0
     for b in range(bins):
         idx = np.flatnonzero(which == b)
         if idx.size < MIN_BIN_PIXELS:
@@ -276,83 +301,142 @@ def dark_points(image: np.ndarray, z: np.ndarray, valid: np.ndarray, *, bins: in
         pick = idx[np.argpartition(kv[idx], k - 1)[:k]]
         zs.append(zv[pick])
         rs.append(rv[pick])
+        # the direct signal's size at this range, but no smaller than the dark values' own spread
+        # (sensor noise: the darkest pixels of a noisy bin are partly its negative noise)
+        level = np.maximum(np.median(rv[idx], axis=0) - np.median(rv[pick], axis=0), rv[pick].std(axis=0))
+        ls.append(np.repeat(level[None], k, axis=0))
         used += 1
     if used < MIN_BINS:
         raise InputError(f"only {used} of {bins} range bins hold enough pixels for dark points "
                          f"(need {MIN_BINS}); the depth map covers too few distinct ranges")
-    return np.concatenate(zs), np.concatenate(rs).astype(np.float64), used
+    return (np.concatenate(zs), np.concatenate(rs).astype(np.float64), used,
+            np.concatenate(ls).astype(np.float64))
 
 
-def _bs_residual(p, z, y, with_offset):
-    B_inf, beta_b, J_res, beta_res = p[:4]
+def _bs_model(p, z, with_offset, decay=None):
+    B_inf, beta_b, J_res = p[:3]
     z0 = p[4] if with_offset else 0.0
-    return B_inf * (1 - np.exp(-beta_b * np.maximum(z + z0, 0))) + J_res * np.exp(-beta_res * z) - y
+    er = np.exp(-p[3] * z) if decay is None else decay
+    return B_inf * (1 - np.exp(-beta_b * np.maximum(z + z0, 0))) + J_res * er
 
 
-def _bs_jacobian(p, z, y, with_offset):
-    B_inf, beta_b, J_res, beta_res = p[:4]
+def _bs_residual(p, z, y, with_offset, wgt, decay=None):
+    if decay is not None:  # p = (B_inf, beta_b, J_res); the residual decays with the given beta^D
+        p = np.r_[p, 0.0]
+    return (_bs_model(p, z, with_offset, decay) - y) * wgt
+
+
+def _bs_jacobian(p, z, y, with_offset, wgt, decay=None):
+    B_inf, beta_b, J_res = p[:3]
     z0 = p[4] if with_offset else 0.0
     zz = np.maximum(z + z0, 0)
     eb = np.exp(-beta_b * zz)
-    er = np.exp(-beta_res * z)
+    if decay is not None:
+        return np.stack([1 - eb, B_inf * zz * eb, decay], axis=1) * wgt[:, None]
+    er = np.exp(-p[3] * z)
     cols = [1 - eb, B_inf * zz * eb, er, -J_res * z * er]
     if with_offset:
         cols.append(B_inf * beta_b * eb * (z + z0 > 0))
-    return np.stack(cols, axis=1)
+    return np.stack(cols, axis=1) * wgt[:, None]
 
 
-def _fit_channel(z, y, *, with_offset, z0_bounds, starts=(0.5, 3.0)):
+def _fit_channel(z, y, wgt, *, with_offset, z0_bounds, starts=(0.5, 3.0), decay=None):
     best = None
     lo = [0.0, 0.0, 0.0, 0.0]
     hi = [1.0, _BETA_MAX, 1.0, _BETA_MAX]
     if with_offset:
         lo.append(z0_bounds[0])
         hi.append(z0_bounds[1])
+    if decay is not None:
+        lo, hi = lo[:3], hi[:3]
     for bb in starts:
         x0 = [min(max(float(y.max()) * 1.2, 1e-3), 1.0), bb, min(max(float(y.min()), 1e-4), 1.0), 1.0]
         if with_offset:
             x0.append(0.0)
-        x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+        x0 = np.clip(x0[:len(lo)], np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         res = optimize.least_squares(_bs_residual, x0, jac=_bs_jacobian, bounds=(lo, hi),
-                                     args=(z, y, with_offset), method="trf", x_scale="jac", max_nfev=100)
+                                     args=(z, y, with_offset, wgt, decay), method="trf", x_scale="jac",
+                                     max_nfev=100)
         if best is None or res.cost < best.cost:
             best = res
     return best
 
 
-def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, fit_offset: bool = False,
-                    z0_bounds: tuple = (0.0, 0.0), refit: bool = True) -> Backscatter:
+def _weights(level, n):
+    """Per-point weights 1 / level (floored at LEVEL_FLOOR x the channel's largest level), mean 1."""
+    if level is None:
+        return np.ones((n, 3))
+    level = np.asarray(level, np.float64)
+    floor = np.maximum(LEVEL_FLOOR * level.max(axis=0), 1e-6)
+    w = 1.0 / np.maximum(level, floor)
+    return w / w.mean(axis=0)
+
+
+def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, level=None, attenuation=None,
+                    fit_offset: bool = False, z0_bounds: tuple = (0.0, 0.0), refit: bool = True) -> Backscatter:
     """Fit B_c(z) per channel to dark points (z (N,), rgb (N, 3)), Sea-thru Eq. 10.
 
     Bounds (z in median-range units): B_inf, J' in [0, 1]; beta_B, beta' in [0, 50]; with
     ``fit_offset`` the range offset z0 in ``z0_bounds``, shared by the three channels (the channel
     fits are done independently first, then, with ``refit``, again at the median of their z0; without
     it the per-channel fits are returned with that median, enough for a check).
+
+    ``level`` (N, 3; from :func:`dark_points`) is the size of the direct signal at each point's
+    range. Given, each residual is divided by it (floored at :data:`LEVEL_FLOOR` of the largest):
+    what the restoration needs is a backscatter error small *relative to the direct signal*
+    D = I - B, since J = D exp(beta^D z); unweighted, the near bins (dark residual ~1e-3) set the
+    curve and leave far-range errors of ~1e-4 where D itself is ~1e-4 (Sea-thru fits unweighted;
+    this changes the loss, not the model). ``rms`` is the unweighted residual either way.
+
+    ``attenuation`` (an :class:`Attenuation`, z in the same units): the dark pixels' residual
+    direct signal is then ``J' exp(-beta^D_c(z) z)`` with that fitted beta^D instead of a free
+    beta' (the residual *is* direct signal, attenuated by the same water). With beta' free, a
+    slowly decaying J' term can stand in for part of the backscatter itself at far range (the
+    two are nearly degenerate), which is where the direct signal is smallest; :func:`fit` refits
+    this way once beta^D is known. Not with ``fit_offset``.
     """
+    if attenuation is not None and fit_offset:
+        raise ValueError("attenuation-tied residual and a fitted offset cannot be combined")
     z = np.asarray(z, np.float64)
     if z.size > MAX_DARK_POINTS:  # every k-th point in range order: all bins stay represented
         keep = np.argsort(z, kind="stable")[:: int(np.ceil(z.size / MAX_DARK_POINTS))]
         z, rgb = z[keep], rgb[keep]
+        level = None if level is None else np.asarray(level)[keep]
+    wgt = _weights(level, z.size)
+    decay = None
+    if attenuation is not None:
+        decay = np.exp(-np.minimum(attenuation.beta(z).astype(np.float64) * z[:, None], 80.0))
     out = np.zeros((3, 5))
-    cost = 0.0
     for c in range(3):
-        r = _fit_channel(z, rgb[:, c], with_offset=fit_offset, z0_bounds=z0_bounds,
-                         starts=(1.0,) if fit_offset else (0.5, 3.0))
+        r = _fit_channel(z, rgb[:, c], wgt[:, c], with_offset=fit_offset, z0_bounds=z0_bounds,
+                         starts=(1.0,) if fit_offset else (0.5, 3.0),
+                         decay=None if decay is None else decay[:, c])
         out[c, :r.x.size] = r.x
-        cost += 2 * r.cost
     z0 = 0.0
+    zf = z
     if fit_offset:
         # one offset for the whole map: the median of the channels', then refit the rest with it
         z0 = float(np.median(out[:, 4]))
     if fit_offset and refit:
-        cost = 0.0
+        zf = z + z0
         for c in range(3):
-            r = _fit_channel(z + z0, rgb[:, c], with_offset=False, z0_bounds=z0_bounds)
+            r = _fit_channel(zf, rgb[:, c], wgt[:, c], with_offset=False, z0_bounds=z0_bounds)
             out[c, :4] = r.x  # every term now in z + z0
-            cost += 2 * r.cost
+            out[c, 4] = 0.0
+    res = np.stack([_bs_model(out[c], zf, fit_offset and not refit, None if decay is None else decay[:, c])
+                    - rgb[:, c] for c in range(3)], axis=1)
+    if decay is not None:  # report the residual's decay at the median range (z = 1)
+        out[:, 3] = attenuation.beta(np.float32(1.0)).astype(np.float64)
+    edges = np.linspace(zf.min(), zf.max(), UNCERTAINTY_BINS + 1)
+    which = np.clip(np.searchsorted(edges, zf, side="right") - 1, 0, UNCERTAINTY_BINS - 1)
+    has = [b for b in range(UNCERTAINTY_BINS) if (which == b).any()]
+    rms_z = np.array([np.median(zf[which == b]) for b in has])
+    rms_by_z = np.array([np.sqrt(np.mean(res[which == b] ** 2, axis=0)) for b in has]).reshape(-1, 3)
     return Backscatter(B_inf=out[:, 0].astype(np.float32), beta_b=out[:, 1].astype(np.float32),
                        J_res=np.clip(out[:, 2], 0, 1).astype(np.float32), beta_res=out[:, 3].astype(np.float32),
-                       z0=z0, rms=float(np.sqrt(cost / (3 * z.size))), n_points=int(z.size))
+                       z0=z0, rms=float(np.sqrt(np.mean(res ** 2))),
+                       rel_rms=float(np.sqrt(np.mean((res * wgt) ** 2))), n_points=int(z.size),
+                       rms_z=rms_z, rms_by_z=rms_by_z)
 
 
 # -------------------------------------------------------------------- local space average
@@ -449,9 +533,11 @@ def _samples(a, z, valid, max_samples, rng_seed=0):
 
 def binned_log_average(zs: np.ndarray, a: np.ndarray, floor, *, bins: int = ATT_BINS):
     """Median of log a_c in equal range bins, per channel, over bins where at least half the
-    pixels have a_c above ``floor[c]`` (below it the direct signal is lost in the backscatter's
-    uncertainty, and dropping single pixels would bias the median upwards). A channel left with
-    fewer than 2 such bins keeps every bin with a positive median instead (noted in the result).
+    pixels have a_c above the floor (below it the direct signal is lost in the backscatter's
+    uncertainty, and dropping single pixels would bias the median upwards). ``floor`` is (3,), one
+    value per channel, or a function of the bin's range giving (3,) (the backscatter's uncertainty
+    at that range, :meth:`Backscatter.uncertainty`). A channel left with fewer than 2 such bins
+    keeps every bin with a positive median instead (noted in the result).
 
     Returns (z centres (K,), log a (K, 3) with NaN for dropped bins, counts (K,), notes).
     """
@@ -468,8 +554,9 @@ def binned_log_average(zs: np.ndarray, a: np.ndarray, floor, *, bins: int = ATT_
     med = np.array(med, np.float64).reshape(-1, 3)
     la = np.full_like(med, np.nan)
     notes = []
+    fl = np.array([floor(z) for z in zc]).reshape(-1, 3) if callable(floor) else np.broadcast_to(floor, med.shape)
     for c in range(3):
-        ok = med[:, c] > floor[c]
+        ok = med[:, c] > fl[:, c]
         if ok.sum() < 2:
             ok = med[:, c] > 0
             notes.append(f"channel {'RGB'[c]}: direct signal near the backscatter's uncertainty at every range")
@@ -547,18 +634,36 @@ def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, mo
 
 
 # ------------------------------------------------------------------------------ fitting
-def _offset_check(zd, rd, bs, z_min):
-    """Refit with a free offset; returns z0 (median-range units) and whether it is clear."""
+def _fit_illuminant(prepped, zn, bs, attenuation, *, grid, p, eps, max_samples):
+    """LSAC of the direct signal I - B per image, pooled samples binned by range, beta^D fitted."""
+    zs_all, a_all = [], []
+    per = max(200, max_samples // len(prepped))
+    for k, ((im, _, v), z) in enumerate(zip(prepped, zn)):
+        direct = np.maximum(im - bs(z), 0)
+        dg, zg, vg = _grid(direct, z, v, grid)
+        a = local_space_average(dg, zg, vg, p=p, eps=eps)
+        zs, aa = _samples(a, zg, vg, per, rng_seed=k)
+        zs_all.append(zs)
+        a_all.append(aa)
+    floor = lambda z: np.maximum(ATT_FLOOR_RMS * bs.uncertainty(z), ATT_FLOOR_MIN)
+    zc, la, counts, notes = binned_log_average(np.concatenate(zs_all), np.concatenate(a_all), floor)
+    return fit_attenuation(zc, la, counts, model=attenuation), notes
+
+
+def _offset_check(zd, rd, ld, bs, z_min):
+    """Refit with a free offset; returns z0 (median-range units) and whether it is clear (the
+    residual relative to the direct signal, the fitted loss, clearly smaller with it)."""
     step = max(1, zd.size // 300)  # a check: 300 points are plenty
     order = np.argsort(zd, kind="stable")[::step]
-    alt = fit_backscatter(zd[order], rd[order], fit_offset=True, z0_bounds=(-z_min, 2.0), refit=False)
-    clear = abs(alt.z0) > OFFSET_WARN and alt.rms < 0.8 * bs.rms
+    alt = fit_backscatter(zd[order], rd[order], level=None if ld is None else ld[order], fit_offset=True,
+                          z0_bounds=(-z_min, 2.0), refit=False)
+    clear = abs(alt.z0) > OFFSET_WARN and alt.rel_rms < 0.8 * bs.rel_rms
     return alt, clear
 
 
 def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation: str = "refined",
         bins: int = DEFAULT_BINS, percentile: float = DEFAULT_PERCENTILE, dark_smooth: int = 1,
-        offset: str = "auto",
+        offset: str = "auto", weighted: bool = True, tie_residual: bool = True,
         grid: int = LSAC_GRID, p: float = LSAC_P, eps: float = LSAC_EPS,
         max_samples: int = 20000) -> Coefficients:
     """Fit one set of coefficients to one image or to several (a survey: samples pooled).
@@ -571,6 +676,11 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
         the range offset is fitted from the backscatter and removed).
     attenuation : "refined" (Sea-thru's two-term beta^D(z)) or "constant" (the fallback).
     offset : "auto" (check for metric, fit for relative), "check", "fit" or "none".
+    weighted : weight the backscatter fit by the direct signal's level (:func:`fit_backscatter`);
+        False = Sea-thru's unweighted least squares.
+    tie_residual : refit the backscatter with the dark pixels' residual decaying by the fitted
+        beta^D (``fit_backscatter(attenuation=...)``), then beta^D again; False = one pass with
+        Sea-thru's free beta'.
 
     Returns
     -------
@@ -604,37 +714,35 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
     pts = [dark_points(im, z, v, bins=bins, percentile=percentile, smooth=dark_smooth) for (im, _, v), z in zip(prepped, zn)]
     zd = np.concatenate([q[0] for q in pts]).astype(np.float64)
     rd = np.concatenate([q[1] for q in pts])
-    bs = fit_backscatter(zd, rd)
+    ld = np.concatenate([q[3] for q in pts]) if weighted else None
+    bs = fit_backscatter(zd, rd, level=ld)
     bs.n_bins = int(sum(q[2] for q in pts))
     shift = 0.0
     if offset in ("check", "fit"):
         z_min = float(min(z[v].min() for z, (_, _, v) in zip(zn, prepped)))
         if offset == "fit":
-            alt = fit_backscatter(zd, rd, fit_offset=True, z0_bounds=(-z_min, 2.0))
+            alt = fit_backscatter(zd, rd, level=ld, fit_offset=True, z0_bounds=(-z_min, 2.0))
             shift = alt.z0
             # the depth is shifted below, so the curve is used without its own offset
-            bs = Backscatter(alt.B_inf, alt.beta_b, alt.J_res, alt.beta_res, 0.0, alt.rms, alt.n_points, bs.n_bins)
+            bs = Backscatter(alt.B_inf, alt.beta_b, alt.J_res, alt.beta_res, z0=0.0, rms=alt.rms,
+                            rel_rms=alt.rel_rms, n_points=alt.n_points, n_bins=bs.n_bins,
+                            rms_z=alt.rms_z, rms_by_z=alt.rms_by_z)
         else:
-            alt, clear = _offset_check(zd, rd, bs, z_min)
+            alt, clear = _offset_check(zd, rd, ld, bs, z_min)
             if clear:
                 warnings.append(f"depth looks offset: the backscatter fits best with range = depth "
                                 f"{alt.z0 * scale:+.3g} (it should vanish at range 0); restoring with the "
                                 "depth as given (pass offset='fit' / --offset fit to remove it)")
     if shift != 0.0:
         zn = [np.maximum(z + np.float32(shift), 0).astype(np.float32) for z in zn]
-    # illuminant (LSAC) samples, pooled, then binned by range
-    zs_all, a_all = [], []
-    per = max(200, max_samples // len(prepped))
-    for k, ((im, _, v), z) in enumerate(zip(prepped, zn)):
-        direct = np.maximum(im - bs(z), 0)
-        dg, zg, vg = _grid(direct, z, v, grid)
-        a = local_space_average(dg, zg, vg, p=p, eps=eps)
-        zs, aa = _samples(a, zg, vg, per, rng_seed=k)
-        zs_all.append(zs)
-        a_all.append(aa)
-    floor = np.maximum(2.0 * bs.rms, 1e-4) * np.ones(3)
-    zc, la, counts, notes = binned_log_average(np.concatenate(zs_all), np.concatenate(a_all), floor)
-    att = fit_attenuation(zc, la, counts, model=attenuation)
+    zd = zd + shift
+    att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps, max_samples=max_samples)
+    if tie_residual:
+        # second pass: the dark pixels' residual decays with the beta^D just fitted, then beta^D again
+        bs = fit_backscatter(zd, rd, level=ld, attenuation=att)
+        bs.n_bins = int(sum(q[2] for q in pts))
+        att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps,
+                                     max_samples=max_samples)
     for note in notes + ([att.note] if att.note else []):
         warnings.append(f"attenuation: {note}")
     if (att.params[:, 0] == 0).any() and att.model == "constant":
