@@ -17,8 +17,10 @@ N`` / ``--scheduler``, ``<out>/manifest.jsonl``, ``--skip-existing``, ``--fail-f
 ``--recursive`` (outputs, and the ``--depth`` / ``--sparse`` folders, mirror the tree: ``d3/0001``
 is restored with ``DEPTH/d3/0001.tif``, else ``DEPTH/0001.tif``) and list files. ``--per-survey``
 fits its coefficients here, once, over every input (also those ``--skip-existing`` will skip, so a
-resumed survey keeps the coefficients of its first run), and gives them to every worker. A video
-is restored in this process.
+resumed survey keeps the coefficients of its first run), and gives them to every worker; a depth
+that fit had to compute (network, ``--sparse``) is kept on disk in a temporary folder under
+``--out`` (removed at the end) and read back by the job instead of being computed twice. A video
+is restored in this process (the <= :data:`SURVEY_FRAMES` frames of its fit keep their depth).
 """
 
 from __future__ import annotations
@@ -266,18 +268,27 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
     fps = float(probe.get(cv2.CAP_PROP_FPS) or 0) or 10.0
     probe.release()
     coefficients = None
+    known = {}  # depth of the frames the survey fit used (at most SURVEY_FRAMES), not read again
     if args.per_survey:
         stride = max(1, total // SURVEY_FRAMES) if total > 0 else 1
-        picked = [(st.linearize(rgb, enc), depth_of(i, rgb)) for i, rgb in _frames(path) if i % stride == 0]
-        coefficients = st.fit([x[0] for x in picked[:SURVEY_FRAMES]], [x[1] for x in picked[:SURVEY_FRAMES]],
-                              depth_kind="metric", attenuation=args.attenuation, offset=args.offset)
+        lins = []
+        for i, rgb in _frames(path):
+            if i % stride == 0:
+                known[i] = depth_of(i, rgb)
+                lins.append(st.linearize(rgb, enc))
+                if len(lins) == SURVEY_FRAMES:
+                    break
+        coefficients = st.fit(lins, list(known.values()), depth_kind="metric", attenuation=args.attenuation,
+                              offset=args.offset)
+        del lins
     out.mkdir(parents=True, exist_ok=True)
     final = out / f"{path.stem}_restored.mp4"
     tmp = out / f".{path.stem}_restored.tmp.mp4"
     writer, n, warned, first = None, 0, 0, None
     try:
         for i, rgb in tqdm(_frames(path), desc=path.name, unit="frame", disable=not show):
-            res = st.seathru(st.linearize(rgb, enc), depth_of(i, rgb), encoding="linear", depth_kind=kind,
+            d = known.pop(i) if i in known else depth_of(i, rgb)
+            res = st.seathru(st.linearize(rgb, enc), d, encoding="linear", depth_kind=kind,
                              attenuation=args.attenuation, offset=args.offset,
                              white_balance_method=args.white_balance, gain_cap=gain_cap,
                              denoise=args.denoise, coefficients=coefficients)
@@ -366,6 +377,8 @@ class RestoreJob(batch.FrameJob):
     ``--depth`` map (``None``: depth from the network, loaded once per worker by :meth:`load`)
     and its ``--sparse`` ranges. ``coefficients``: the ``--per-survey`` fit
     (:func:`pack_coefficients`), the same for every frame, or ``None`` (each frame fitted alone).
+    ``depth_cache``: a folder where the ``--per-survey`` fit left the depth it computed per frame
+    (network and/or ``--sparse``; :meth:`cache_depth`), read instead of computing it again.
     """
 
     out: str
@@ -383,6 +396,7 @@ class RestoreJob(batch.FrameJob):
     depth_kind: str | None = None
     depth_scale: float | None = None
     coefficients: str | None = None
+    depth_cache: str | None = None
     command = "restore"
 
     def outputs(self, frame) -> list[Path]:
@@ -397,8 +411,37 @@ class RestoreJob(batch.FrameJob):
         set_torch_threads(self.threads)
         return Predictor(self.model)
 
+    def _cached(self, frame) -> Path | None:
+        if self.depth_cache is None:
+            return None
+        import hashlib
+
+        return Path(self.depth_cache) / hashlib.sha1(frame.path.encode()).hexdigest()[:20]
+
+    def computed_depth(self, frame) -> bool:
+        """Whether this frame's depth is computed (network or ``--sparse``), not just read."""
+        return frame.data[1] is None or frame.data[2] is not None
+
+    def cache_depth(self, frame, depth, kind: str, info: dict) -> None:
+        """Keep a computed depth (.npy as it is, + its kind and info) for the job's pass."""
+        import os
+
+        import numpy as np
+
+        key = self._cached(frame)
+        if key is None or not self.computed_depth(frame):
+            return
+        for suffix, write in ((".npy", lambda f: np.save(f, np.asarray(depth))),
+                              (".json", lambda f: f.write(json.dumps({"kind": kind, "info": info}).encode()))):
+            tmp = key.with_name(key.name + ".tmp" + suffix)
+            with open(tmp, "wb") as fh:
+                write(fh)
+            os.replace(tmp, key.with_suffix(suffix))
+
     def read(self, predictor, frame):
         """``(rgb, linear rgb, depth, depth kind, encoding, depth info)`` of one frame."""
+        import numpy as np
+
         from uwprior import seathru as st
         from uwprior.errors import InputError
         from uwprior.io import read_depth, read_rgb
@@ -409,6 +452,13 @@ class RestoreJob(batch.FrameJob):
         if enc == "auto":
             enc = "linear" if _dataset_json(f.parent).get("rgb_encoding") == "linear" else "srgb"
         rgb = read_rgb(f)
+        key = self._cached(frame)
+        if key is not None and key.with_suffix(".json").is_file():
+            meta = json.loads(key.with_suffix(".json").read_text())
+            depth = np.load(key.with_suffix(".npy"))
+            if depth.shape != rgb.shape[:2]:
+                raise InputError(f"{shown}: depth {depth.shape} and image {rgb.shape[:2]} differ in size")
+            return rgb, st.linearize(rgb, enc), depth, meta["kind"], enc, meta["info"]
         info = {}
         if dp is None:
             depth = predictor(rgb).depth
@@ -497,7 +547,9 @@ class RestoreJob(batch.FrameJob):
 # ---------------------------------------------------------------------------------- run
 def _survey_fit(job: RestoreJob, predictor, frames: list, show: bool) -> str:
     """The ``--per-survey`` coefficients over every frame (packed), fitted here once. A frame
-    that cannot be read is left out with a warning; it fails again (and is listed) in the job."""
+    that cannot be read is left out with a warning; it fails again (and is listed) in the job.
+    A depth that had to be computed (network, ``--sparse``) is kept in ``job.depth_cache`` (on
+    disk, not in memory) so that the job does not compute it a second time."""
     from tqdm import tqdm
 
     from uwprior import seathru as st
@@ -506,11 +558,12 @@ def _survey_fit(job: RestoreJob, predictor, frames: list, show: bool) -> str:
     lins, depths = [], []
     for frame in tqdm(frames, desc="restore: read", unit="image", disable=not show):
         try:
-            _, lin, depth, *_ = job.read(predictor, frame)
+            _, lin, depth, kind, _, info = job.read(predictor, frame)
         except InputError as exc:
             print(f"uwdepth restore: warning: {batch.one_line(exc, frame.data[0])}; left out of the "
                   "--per-survey fit", file=sys.stderr)
             continue
+        job.cache_depth(frame, depth, kind, info)  # computed once: the job reads it back
         lins.append(lin)
         depths.append(depth)
     if not lins:
@@ -522,6 +575,8 @@ def _survey_fit(job: RestoreJob, predictor, frames: list, show: bool) -> str:
 def run(args) -> int:
     import dataclasses
     import os
+    import shutil
+    import tempfile
 
     from uwprior import seathru as st
     from uwprior.errors import InputError
@@ -587,13 +642,22 @@ def run(args) -> int:
         print(f"restored {videos[0]} into {Path(args.out) / (videos[0].stem + '_restored.mp4')}"
               + (f" ({warned} warning(s))" if warned else ""))
         return 0
-    if args.per_survey:
-        # over every input, the frames already done included: a resumed survey gets the
-        # coefficients of the first run
-        job = dataclasses.replace(job, coefficients=_survey_fit(job, predictor, frames, show and len(frames) > 1))
-    summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
-                            workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
-                            progress=show, state=predictor)
+    cache = None
+    try:
+        if args.per_survey:
+            # over every input, the frames already done included: a resumed survey gets the
+            # coefficients of the first run
+            if any(job.computed_depth(fr) for fr in frames):
+                out.mkdir(parents=True, exist_ok=True)
+                cache = tempfile.mkdtemp(prefix=".restore_depth_cache_", dir=out)
+                job = dataclasses.replace(job, depth_cache=cache)
+            job = dataclasses.replace(job, coefficients=_survey_fit(job, predictor, frames, show and len(frames) > 1))
+        summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
+                                workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
+                                progress=show, state=predictor)
+    finally:
+        if cache is not None:
+            shutil.rmtree(cache, ignore_errors=True)
     warned = summary.warnings
     skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
     print(f"restored {summary.done} image(s) into {Path(args.out)}" + (f" ({warned} warning(s))" if warned else "")

@@ -139,3 +139,72 @@ def test_rerun_with_skip_existing_redoes_nothing(survey, tmp_path, capsys, per_s
     assert _restore(survey, out, "--skip-existing", *extra) == 0
     assert "restored 1 image(s)" in capsys.readouterr().out
     assert _files(out) == first
+
+
+def _sparse_dir(survey, root, n=40):
+    """``root/dN/fI.csv``: n true ranges of each frame (row, col, depth_m)."""
+    from uwprior.io import read_depth
+
+    rng = np.random.default_rng(0)
+    for p in sorted((survey / "depth").rglob("*.tif")):
+        d = read_depth(p)
+        r, c = rng.integers(0, d.shape[0], n), rng.integers(0, d.shape[1], n)
+        q = root / p.relative_to(survey / "depth").with_suffix(".csv")
+        q.parent.mkdir(parents=True, exist_ok=True)
+        q.write_text("row,col,depth_m\n" + "".join(f"{a},{b},{d[a, b]:.5f}\n" for a, b in zip(r, c)))
+    return root
+
+
+def test_per_survey_computes_each_depth_once(survey, tmp_path, monkeypatch):
+    """--per-survey with --sparse: the completed depth of each frame is computed in the fit pass
+    and read back by the job (not completed twice); the files are the same as when the job computes
+    it again, and the cache folder is gone afterwards."""
+    from uwdepth.cli import restore as cli_restore
+
+    sparse = _sparse_dir(survey, tmp_path / "sparse")
+    calls = []
+    real = cli_restore.metric_from_sparse
+
+    def counting(depth, points, **kw):
+        calls.append(1)
+        return real(depth, points, **kw)
+
+    monkeypatch.setattr(cli_restore, "metric_from_sparse", counting)
+    extra = ["--per-survey", "--sparse", str(sparse)]
+    assert _restore(survey, tmp_path / "cached", *extra) == 0
+    assert len(calls) == 4
+    assert not list((tmp_path / "cached").glob(".restore_depth_cache_*"))
+    # the same files when the job computes each depth again
+    monkeypatch.setattr(cli_restore.RestoreJob, "computed_depth", lambda self, frame: False)
+    calls.clear()
+    assert _restore(survey, tmp_path / "twice", *extra) == 0
+    assert len(calls) == 8
+    assert _files(tmp_path / "cached") == _files(tmp_path / "twice")
+    meta = json.loads(_files(tmp_path / "cached")["d0/f0_restore.json"])
+    assert meta["per_survey"] and meta["depth"]["kind"] == "metric" and "sparse_fit" in meta["depth"]
+
+
+def test_video_per_survey_reads_each_depth_once(tmp_path, monkeypatch):
+    """A --per-survey video: the frames of the fit keep their depth for the restoring pass."""
+    import cv2
+
+    from uwdepth.cli import restore as cli_restore
+    from uwprior.io import save_tiff
+
+    w3 = jerlov("1C")
+    h, w = 40, 56
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    depth_dir.mkdir()
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (w, h))
+    for i in range(3):
+        d = smooth_depth(h, w, near=1.0, far=9.0, seed=i)
+        I = render_revised(textured_radiance(h, w, seed=i, dark_every=6), d, w3.beta, w3.beta_b, w3.B_inf)
+        vw.write(np.round(I[..., ::-1] * 255).astype(np.uint8))
+        save_tiff(depth_dir / f"{i:06d}.tif", d)
+    vw.release()
+    read = []
+    real = cli_restore._frame_depth
+    monkeypatch.setattr(cli_restore, "_frame_depth", lambda d, i, s: read.append(i) or real(d, i, s))
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--per-survey", "--encoding", "linear",
+                 "--out", str(tmp_path / "v"), "--no-progress"]) == 0
+    assert sorted(read) == [0, 1, 2]

@@ -454,8 +454,20 @@ def _neighbours(z: np.ndarray, valid: np.ndarray, eps: float):
     return i, j
 
 
+def _lsac_system(z: np.ndarray, valid: np.ndarray, p: float, eps: float):
+    """The sparse system of :func:`local_space_average` for one range map (reusable)."""
+    n = z.size
+    i, j = _neighbours(z, valid, eps)
+    A = sparse.csr_matrix((np.ones(i.size), (i, j)), shape=(n, n))
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    alone = deg == 0
+    diag = np.where(alone, 1.0, deg)
+    M = (sparse.diags(diag) - (1.0 - p) * A).tocsr()
+    return M, sparse.diags(1.0 / diag), alone, deg, p
+
+
 def local_space_average(direct: np.ndarray, z: np.ndarray, valid: np.ndarray, *, p: float = LSAC_P,
-                        eps: float = LSAC_EPS) -> np.ndarray:
+                        eps: float = LSAC_EPS, system=None, x0=None) -> np.ndarray:
     """Local space average colour of ``direct`` over 4-neighbours within ``eps`` in range.
 
     The fixed point of Sea-thru's iteration ``a = p D + (1 - p) mean_{N_eps}(a)`` solved directly:
@@ -467,23 +479,20 @@ def local_space_average(direct: np.ndarray, z: np.ndarray, valid: np.ndarray, *,
     ----------
     direct : float HxWx3, the direct signal I - B (linear).
     z : float HxW range; valid : bool HxW; p in (0, 1); eps in the units of ``z``.
+    system : the matrix of an earlier call with the same z, valid, p, eps (``_lsac_system``), reused.
+    x0 : HxWx3 start of the solver (e.g. the average of a similar direct signal); default ``direct``.
     """
     h, w = z.shape
     n = h * w
-    i, j = _neighbours(z, valid, eps)
-    A = sparse.csr_matrix((np.ones(i.size), (i, j)), shape=(n, n))
-    deg = np.asarray(A.sum(axis=1)).ravel()
-    alone = deg == 0
-    diag = np.where(alone, 1.0, deg)
-    M = (sparse.diags(diag) - (1.0 - p) * A).tocsr()
+    M, pre, alone, deg, _ = system if system is not None else _lsac_system(z, valid, p, eps)
     D = direct.reshape(n, 3).astype(np.float64)
     rhs = np.where(alone[:, None], D, p * deg[:, None] * D)
+    start = D if x0 is None else np.asarray(x0, np.float64).reshape(n, 3)
     # M is symmetric, strictly diagonally dominant: Jacobi-preconditioned CG converges in a few
     # dozen steps for p >= 0.01 (a direct factorisation costs ~10x more here)
-    pre = sparse.diags(1.0 / diag)
     sol = np.empty_like(D)
     for c in range(3):
-        sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=D[:, c], rtol=1e-6, atol=0.0, M=pre, maxiter=2000)
+        sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=start[:, c], rtol=1e-6, atol=0.0, M=pre, maxiter=2000)
     return sol.reshape(h, w, 3).astype(np.float32)
 
 
@@ -634,14 +643,20 @@ def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, mo
 
 
 # ------------------------------------------------------------------------------ fitting
-def _fit_illuminant(prepped, zn, bs, attenuation, *, grid, p, eps, max_samples):
-    """LSAC of the direct signal I - B per image, pooled samples binned by range, beta^D fitted."""
+def _fit_illuminant(prepped, zn, bs, attenuation, *, grid, p, eps, max_samples, cache=None):
+    """LSAC of the direct signal I - B per image, pooled samples binned by range, beta^D fitted.
+    ``cache`` (a dict, filled on the first call) keeps each image's LSAC system and last average
+    for a second pass with a slightly different backscatter."""
     zs_all, a_all = [], []
     per = max(200, max_samples // len(prepped))
+    cache = {} if cache is None else cache
     for k, ((im, _, v), z) in enumerate(zip(prepped, zn)):
         direct = np.maximum(im - bs(z), 0)
         dg, zg, vg = _grid(direct, z, v, grid)
-        a = local_space_average(dg, zg, vg, p=p, eps=eps)
+        if k not in cache:
+            cache[k] = [_lsac_system(zg, vg, p, eps), None]
+        a = local_space_average(dg, zg, vg, p=p, eps=eps, system=cache[k][0], x0=cache[k][1])
+        cache[k][1] = a
         zs, aa = _samples(a, zg, vg, per, rng_seed=k)
         zs_all.append(zs)
         a_all.append(aa)
@@ -736,13 +751,15 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
     if shift != 0.0:
         zn = [np.maximum(z + np.float32(shift), 0).astype(np.float32) for z in zn]
     zd = zd + shift
-    att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps, max_samples=max_samples)
+    cache: dict = {}
+    att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps, max_samples=max_samples,
+                                 cache=cache)
     if tie_residual:
         # second pass: the dark pixels' residual decays with the beta^D just fitted, then beta^D again
         bs = fit_backscatter(zd, rd, level=ld, attenuation=att)
         bs.n_bins = int(sum(q[2] for q in pts))
         att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps,
-                                     max_samples=max_samples)
+                                     max_samples=max_samples, cache=cache)
     for note in notes + ([att.note] if att.note else []):
         warnings.append(f"attenuation: {note}")
     if (att.params[:, 0] == 0).any() and att.model == "constant":
