@@ -477,23 +477,24 @@ def local_space_average(direct: np.ndarray, z: np.ndarray, valid: np.ndarray, *,
 
     Parameters
     ----------
-    direct : float HxWx3, the direct signal I - B (linear).
+    direct : float HxWxC (C = 3: the direct signal I - B, linear; any C works, e.g. the range
+        itself, which gives the range each average was taken over).
     z : float HxW range; valid : bool HxW; p in (0, 1); eps in the units of ``z``.
     system : the matrix of an earlier call with the same z, valid, p, eps (``_lsac_system``), reused.
-    x0 : HxWx3 start of the solver (e.g. the average of a similar direct signal); default ``direct``.
+    x0 : HxWxC start of the solver (e.g. the average of a similar direct signal); default ``direct``.
     """
     h, w = z.shape
     n = h * w
     M, pre, alone, deg, _ = system if system is not None else _lsac_system(z, valid, p, eps)
-    D = direct.reshape(n, 3).astype(np.float64)
+    D = direct.reshape(n, -1).astype(np.float64)
     rhs = np.where(alone[:, None], D, p * deg[:, None] * D)
-    start = D if x0 is None else np.asarray(x0, np.float64).reshape(n, 3)
+    start = D if x0 is None else np.asarray(x0, np.float64).reshape(n, -1)
     # M is symmetric, strictly diagonally dominant: Jacobi-preconditioned CG converges in a few
     # dozen steps for p >= 0.01 (a direct factorisation costs ~10x more here)
     sol = np.empty_like(D)
-    for c in range(3):
+    for c in range(D.shape[1]):
         sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=start[:, c], rtol=1e-6, atol=0.0, M=pre, maxiter=2000)
-    return sol.reshape(h, w, 3).astype(np.float32)
+    return sol.reshape(direct.shape).astype(np.float32)
 
 
 def local_space_average_reference(direct, z, valid, *, p: float = LSAC_P, eps: float = LSAC_EPS,
@@ -654,10 +655,15 @@ def _fit_illuminant(prepped, zn, bs, attenuation, *, grid, p, eps, max_samples, 
         direct = np.maximum(im - bs(z), 0)
         dg, zg, vg = _grid(direct, z, v, grid)
         if k not in cache:
-            cache[k] = [_lsac_system(zg, vg, p, eps), None]
+            system = _lsac_system(zg, vg, p, eps)
+            # the range each average was taken over (the same weights applied to z): near the
+            # image's edges and where neighbours lie on one side, it differs from the pixel's own
+            # range, and pairing the average with the pixel's range flattens beta^D (~2 %)
+            zbar = local_space_average(zg[..., None], zg, vg, p=p, eps=eps, system=system)[..., 0]
+            cache[k] = [system, None, zbar]
         a = local_space_average(dg, zg, vg, p=p, eps=eps, system=cache[k][0], x0=cache[k][1])
         cache[k][1] = a
-        zs, aa = _samples(a, zg, vg, per, rng_seed=k)
+        zs, aa = _samples(a, cache[k][2], vg, per, rng_seed=k)
         zs_all.append(zs)
         a_all.append(aa)
     floor = lambda z: np.maximum(ATT_FLOOR_RMS * bs.uncertainty(z), ATT_FLOOR_MIN)
