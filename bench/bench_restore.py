@@ -188,21 +188,30 @@ def run_beta_spread(water: str = "3C", seeds=range(300, 306)):
 
 
 def run_timing(repeat: int):
+    """Per-image fit (and fit + restore) of a 480x640 frame, one thread: wall time and this
+    process's CPU time (``time.process_time``; on a shared, loaded machine the wall time includes
+    waiting for a core, the CPU time does not), with the 1-minute load average."""
+    import os
+
     J, z = seabed_scene(99, size=(480, 640))
     w = jerlov("II")
-    I = render_revised(J, z, w.beta, w.beta_b, w.B_inf)
+    I = np.clip(render_revised(J, z, w.beta, w.beta_b, w.B_inf), 0, 1)
     st.seathru(I, z, encoding="linear")  # warm-up
-    fit_t, all_t = [], []
+    fit_t, all_t, fit_c, all_c = [], [], [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         c = st.fit(I, z)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         st.restore(I, z, c)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         fit_t.append(t1 - t0)
         all_t.append(t2 - t0)
-    print(f"\n480x640, one thread: fit {1e3 * np.median(fit_t):.0f} ms, fit + restore "
-          f"{1e3 * np.median(all_t):.0f} ms (median of {repeat}; best {1e3 * min(all_t):.0f} ms)")
+        fit_c.append(c1 - c0)
+        all_c.append(c2 - c0)
+    ms = lambda v: f"{1e3 * np.median(v):.0f}"
+    print(f"\n480x640, one thread, median of {repeat} (load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores): fit {ms(fit_t)} ms wall / {ms(fit_c)} ms CPU; fit + restore "
+          f"{ms(all_t)} ms wall / {ms(all_c)} ms CPU (best wall {1e3 * min(all_t):.0f} ms)")
 
 
 def main():

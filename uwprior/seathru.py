@@ -292,18 +292,22 @@ def dark_points(image: np.ndarray, z: np.ndarray, valid: np.ndarray, *, bins: in
     lo, hi = float(zv.min()), float(zv.max())
     edges = np.linspace(lo, hi, bins + 1)
     which = np.clip(np.searchsorted(edges, zv, side="right") - 1, 0, bins - 1)
+    order = np.argsort(which.astype(np.int16), kind="stable")  # pixels grouped by bin, once (radix sort)
+    starts = np.searchsorted(which[order], np.arange(bins + 1))
     zs, rs, ls, used = [], [], [], 0
     for b in range(bins):
-        idx = np.flatnonzero(which == b)
+        idx = order[starts[b]:starts[b + 1]]
         if idx.size < MIN_BIN_PIXELS:
             continue
         k = max(1, int(round(idx.size * percentile / 100.0)))
         pick = idx[np.argpartition(kv[idx], k - 1)[:k]]
         zs.append(zv[pick])
         rs.append(rv[pick])
-        # the direct signal's size at this range, but no smaller than the dark values' own spread
-        # (sensor noise: the darkest pixels of a noisy bin are partly its negative noise)
-        level = np.maximum(np.median(rv[idx], axis=0) - np.median(rv[pick], axis=0), rv[pick].std(axis=0))
+        # the direct signal's size at this range (the bin's median, from <= 4000 of its pixels),
+        # but no smaller than the dark values' own spread (sensor noise: the darkest pixels of a
+        # noisy bin are partly its negative noise)
+        sub = rv[idx[:: max(1, idx.size // 4000)]]
+        level = np.maximum(np.median(sub, axis=0) - np.median(rv[pick], axis=0), rv[pick].std(axis=0))
         ls.append(np.repeat(level[None], k, axis=0))
         used += 1
     if used < MIN_BINS:
@@ -340,7 +344,9 @@ def _bs_jacobian(p, z, y, with_offset, wgt, decay=None):
     return np.stack(cols, axis=1) * wgt[:, None]
 
 
-def _fit_channel(z, y, wgt, *, with_offset, z0_bounds, starts=(0.5, 3.0), decay=None):
+def _fit_channel(z, y, wgt, *, with_offset, z0_bounds, starts=(0.5, 3.0), decay=None, init=None):
+    """Bounded least squares of one channel from each beta_B start (or from ``init``, a full
+    parameter vector); the best."""
     best = None
     lo = [0.0, 0.0, 0.0, 0.0]
     hi = [1.0, _BETA_MAX, 1.0, _BETA_MAX]
@@ -349,10 +355,13 @@ def _fit_channel(z, y, wgt, *, with_offset, z0_bounds, starts=(0.5, 3.0), decay=
         hi.append(z0_bounds[1])
     if decay is not None:
         lo, hi = lo[:3], hi[:3]
-    for bb in starts:
-        x0 = [min(max(float(y.max()) * 1.2, 1e-3), 1.0), bb, min(max(float(y.min()), 1e-4), 1.0), 1.0]
-        if with_offset:
-            x0.append(0.0)
+    for bb in (starts if init is None else (None,)):
+        if init is None:
+            x0 = [min(max(float(y.max()) * 1.2, 1e-3), 1.0), bb, min(max(float(y.min()), 1e-4), 1.0), 1.0]
+            if with_offset:
+                x0.append(0.0)
+        else:
+            x0 = list(init)
         x0 = np.clip(x0[:len(lo)], np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         res = optimize.least_squares(_bs_residual, x0, jac=_bs_jacobian, bounds=(lo, hi),
                                      args=(z, y, with_offset, wgt, decay), method="trf", x_scale="jac",
@@ -373,7 +382,8 @@ def _weights(level, n):
 
 
 def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, level=None, attenuation=None,
-                    fit_offset: bool = False, z0_bounds: tuple = (0.0, 0.0), refit: bool = True) -> Backscatter:
+                    fit_offset: bool = False, z0_bounds: tuple = (0.0, 0.0), refit: bool = True,
+                    init: Backscatter | None = None) -> Backscatter:
     """Fit B_c(z) per channel to dark points (z (N,), rgb (N, 3)), Sea-thru Eq. 10.
 
     Bounds (z in median-range units): B_inf, J' in [0, 1]; beta_B, beta' in [0, 50]; with
@@ -393,7 +403,8 @@ def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, level=None, attenuation=N
     beta' (the residual *is* direct signal, attenuated by the same water). With beta' free, a
     slowly decaying J' term can stand in for part of the backscatter itself at far range (the
     two are nearly degenerate), which is where the direct signal is smallest; :func:`fit` refits
-    this way once beta^D is known. Not with ``fit_offset``.
+    this way once beta^D is known. Not with ``fit_offset``. ``init``: an earlier fit to start
+    from (one start instead of two beta_B starts).
     """
     if attenuation is not None and fit_offset:
         raise ValueError("attenuation-tied residual and a fitted offset cannot be combined")
@@ -408,9 +419,10 @@ def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, level=None, attenuation=N
         decay = np.exp(-np.minimum(attenuation.beta(z).astype(np.float64) * z[:, None], 80.0))
     out = np.zeros((3, 5))
     for c in range(3):
+        start = None if init is None else [init.B_inf[c], init.beta_b[c], init.J_res[c], init.beta_res[c]]
         r = _fit_channel(z, rgb[:, c], wgt[:, c], with_offset=fit_offset, z0_bounds=z0_bounds,
                          starts=(1.0,) if fit_offset else (0.5, 3.0),
-                         decay=None if decay is None else decay[:, c])
+                         decay=None if decay is None else decay[:, c], init=start)
         out[c, :r.x.size] = r.x
     z0 = 0.0
     zf = z
@@ -762,7 +774,7 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
                                  cache=cache)
     if tie_residual:
         # second pass: the dark pixels' residual decays with the beta^D just fitted, then beta^D again
-        bs = fit_backscatter(zd, rd, level=ld, attenuation=att)
+        bs = fit_backscatter(zd, rd, level=ld, attenuation=att, init=bs)
         bs.n_bins = int(sum(q[2] for q in pts))
         att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps,
                                      max_samples=max_samples, cache=cache)
