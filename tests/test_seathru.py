@@ -180,3 +180,82 @@ def test_denoise_helps_noisy_render(scene):
     damped = st.restore(noisy, depth, c, white_balance_method="none", denoise=True)
     assert damped.stats["denoise"] and not plain.stats["denoise"]
     assert _psnr(np.clip(damped.J, 0, 1), J) > _psnr(np.clip(plain.J, 0, 1), J) + 0.5
+
+
+def _shadow_scene(water, seed, far=12.0):
+    """Like :func:`_scene`, but the dark pixels are shadows that keep 3 % of their light (a dark
+    residual that Sea-thru's J' term must model, not J = 0)."""
+    w = jerlov(water)
+    depth = smooth_depth(H, W, near=1.0, far=far, seed=seed)
+    J = textured_radiance(H, W, seed=seed, dark_every=6)
+    base = textured_radiance(H, W, seed=seed + 100, dark_every=1000)
+    J[::6, ::6] = 0.03 * base[::6, ::6]
+    return J, depth, render_revised(J, depth, w.beta, w.beta_b, w.B_inf), w
+
+
+@pytest.mark.parametrize("water", ["1C", "5C"])
+def test_backscatter_accurate_relative_to_direct_signal_at_every_range(water):
+    """With shadows that are not black, the backscatter must still be right to a few % of the
+    direct signal at every range, far range included (where D ~ 1e-4 and an error of 1e-4 doubles
+    J): the level-weighted fit with the residual tied to beta_D. The unweighted fit with a free
+    beta' was off by 11-22 % of D at the far end of these scenes."""
+    J, depth, I, w = _shadow_scene(water, seed=5)
+    c = st.fit(I, depth, attenuation="constant")
+    zz = np.linspace(1.5, 11.5, 11)
+    true_b = w.B_inf * (1 - np.exp(-np.outer(zz, w.beta_b)))
+    direct = np.array([np.median((J * np.exp(-w.beta * depth[..., None]))[np.abs(depth - q) < 0.5], axis=0)
+                       for q in zz])
+    err = np.abs(c.backscatter(c.normalise(zz)) - true_b) / direct
+    assert err.max() < 0.03, err.max(axis=0)
+    d = c.to_dict()
+    np.testing.assert_allclose(d["B_inf"], w.B_inf, rtol=0.03)
+    np.testing.assert_allclose(d["beta_B"], w.beta_b, rtol=0.1)
+    beta = c.attenuation.beta(np.float32(1.0)) / c.scale
+    np.testing.assert_allclose(beta, w.beta, rtol=0.03)
+    res = st.restore(I, depth, c, white_balance_method="none", gain_cap=1e6)
+    assert _psnr(np.clip(res.J, 0, 1), J) > 45  # was 29-30 dB
+
+
+@pytest.mark.parametrize("water", ["II", "3C"])
+def test_beta_d_unbiased_when_the_scene_average_is_range_free(water):
+    """Black dark pixels (the backscatter is exact) and a scene whose average does not change with
+    range: beta_D within 1 %. Pairing each local average with the range it was averaged over (the
+    same LSAC applied to z) matters: with the pixel's own range, beta_D came out ~2 % low."""
+    J, depth, I, w = _scene(water=water, seed=4)
+    c = st.fit(I, depth, attenuation="constant")
+    beta = c.attenuation.beta(np.float32(1.0)) / c.scale
+    np.testing.assert_allclose(beta, w.beta, rtol=0.01)
+
+
+def test_lsac_of_several_channels_and_of_the_range():
+    """local_space_average takes any number of channels (the range itself, for the range each
+    average is taken over) and agrees with the iteration; at the far edge of a ramp the average's
+    range is nearer than the pixel's (one-sided neighbours)."""
+    rng = np.random.default_rng(1)
+    z = np.repeat(np.linspace(3, 1, 12)[:, None], 10, axis=1).astype(np.float32)  # far at the top
+    valid = np.ones_like(z, bool)
+    D = rng.uniform(0.05, 0.5, size=(12, 10, 1)).astype(np.float32)
+    np.testing.assert_allclose(st.local_space_average(D, z, valid, p=0.05, eps=0.5),
+                               st.local_space_average_reference(np.repeat(D, 3, 2), z, valid, p=0.05,
+                                                                eps=0.5)[..., :1], atol=1e-5)
+    zbar = st.local_space_average(z[..., None], z, valid, p=0.05, eps=0.5)[..., 0]
+    assert (zbar[0] < z[0] - 0.02).all() and (zbar[-1] > z[-1] + 0.02).all()
+    np.testing.assert_allclose(zbar[5:7], z[5:7], atol=0.02)  # symmetric in the middle
+
+
+def test_tied_dark_residual_recovers_the_backscatter():
+    """Dark points = B_inf (1 - exp(-beta_B z)) + J' exp(-beta_D z) exactly: with the residual
+    tied to that beta_D, fit_backscatter recovers B_inf, beta_B and J'; the uncertainty profile
+    follows where the points scatter."""
+    z = np.repeat(np.linspace(0.2, 2.0, 10), 40)
+    beta_d, beta_b = np.array([2.0, 0.8, 1.2]), np.array([1.5, 0.9, 1.0])
+    B_inf, Jr = np.array([0.1, 0.4, 0.3]), np.array([0.02, 0.03, 0.01])
+    pts = B_inf * (1 - np.exp(-np.outer(z, beta_b))) + Jr * np.exp(-np.outer(z, beta_d))
+    att = st.Attenuation(np.stack([beta_d, np.zeros(3), np.zeros(3), np.zeros(3)], 1), np.zeros(3), "constant")
+    bs = st.fit_backscatter(z, pts, attenuation=att)
+    np.testing.assert_allclose(bs.B_inf, B_inf, rtol=1e-3)
+    np.testing.assert_allclose(bs.beta_b, beta_b, rtol=1e-3)
+    np.testing.assert_allclose(bs.J_res, Jr, rtol=1e-2)
+    noisy = pts + np.where(z > 1.5, 1.0, 0.0)[:, None] * np.random.default_rng(0).normal(0, 0.01, pts.shape)
+    bs = st.fit_backscatter(z, noisy, attenuation=att)
+    assert (bs.uncertainty(1.9) > 5 * bs.uncertainty(0.3)).all()
