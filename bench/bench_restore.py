@@ -44,7 +44,9 @@ from uwprior.synth.textures import procedural_textures
 from uwprior.water import jerlov
 
 WATERS = ("I", "IA", "II", "III", "1C", "3C", "5C")
-SEEDS = (1000, 2000)  # bench scenes; the tests use tests/conftest.py scenes
+#: bench scenes (seed + index of the water); the tests use tests/conftest.py scenes. 1000 and 2000
+#: were the diagnosis scenes of the issue-12 follow-up; 3000 and 4000 were first rendered for this table
+SEEDS = (3000, 4000)
 
 
 def seabed_scene(seed: int, size=(240, 320), near_m: float = 1.0, far_m: float = 15.0, patch_px: float = 18.0):
@@ -80,7 +82,9 @@ def sparse_points(z, rng, n=50):
     return np.stack([r, c, z[r, c]], axis=1).astype(np.float64)
 
 
-NOISE = {"clean": None, "low noise": (5e-4, 2e-3), "mid noise": (2e-3, 5e-3)}
+#: conditions: (name, sensor noise (shot, read) or None, material patch width patch_px)
+CONDITIONS = (("clean", None, 18.0), ("clean, fine patches", None, 6.0),
+              ("low noise", (5e-4, 2e-3), 18.0), ("mid noise", (2e-3, 5e-3), 18.0))
 
 
 def oracle(I, z, w, cap):
@@ -94,6 +98,20 @@ def oracle(I, z, w, cap):
     return st.restore(I, z, Coefficients(bs, at, s, 0.0, "metric"), white_balance_method="none", gain_cap=cap).J
 
 
+def true_backscatter_best_illuminant(I, z, w):
+    """The TRUE backscatter and beta_D from ``uwprior.seathru``'s illuminant step (LSAC, binned,
+    constant fit) on the direct signal that leaves: the best Sea-thru's assumption (the scene's
+    average colour does not change with range) allows on this scene."""
+    from uwprior.seathru import Backscatter, Coefficients
+
+    s = float(np.median(z))
+    zero = np.zeros(3, np.float32)
+    bs = Backscatter(w.B_inf.copy(), (w.beta_b * s).astype(np.float32), zero, zero)
+    att, _ = st._fit_illuminant([(I, z, z > 0)], [z / np.float32(s)], bs, "constant", grid=st.LSAC_GRID,
+                                p=st.LSAC_P, eps=st.LSAC_EPS, max_samples=20000)
+    return Coefficients(bs, att, s, 0.0, "metric")
+
+
 def run_table(network: bool):
     predictor = None
     if network:
@@ -104,8 +122,8 @@ def run_table(network: bool):
 
     rows = {}
     caught: dict = {}
-    params = {"B_inf": [], "beta_B": []}
-    for cond, noise in NOISE.items():
+    params: dict = {}
+    for cond, noise, patch in CONDITIONS:
         rng = np.random.default_rng(7)
         # clean: gain uncapped (the truth is recoverable); noisy: the default cap against noise
         cap = 1e6 if noise is None else st.DEFAULT_GAIN_CAP
@@ -113,8 +131,9 @@ def run_table(network: bool):
         for wname in WATERS:
             w = jerlov(wname)
             for seed in SEEDS:
-                J, z = seabed_scene(seed + WATERS.index(wname))
-                I = render_revised(J, z, w.beta, w.beta_b, w.B_inf)
+                J, z = seabed_scene(seed + WATERS.index(wname), patch_px=patch)
+                # clipped like a camera (a bright patch in clear water can exceed 1 in green)
+                I = np.clip(render_revised(J, z, w.beta, w.beta_b, w.B_inf), 0, 1)
                 if noise is not None:
                     I = quantize8(sensor_noise(I, rng, shot=noise[0], read=noise[1]))
                 res = {"no correction": I, "grey world": st.white_balance(I, "grey-world")}
@@ -136,6 +155,8 @@ def run_table(network: bool):
                 for name, r in (("true depth", true), ("true depth + 3 m", off)):
                     caught.setdefault(cond, {}).setdefault(name, []).append(
                         any("offset" in m for m in r.coefficients.warnings))
+                res["true backscatter, beta_D from its direct signal (assumption's best)"] = st.restore(
+                    I, z, true_backscatter_best_illuminant(I, z, w), white_balance_method="none", gain_cap=cap).J
                 res["true coefficients (ceiling)"] = oracle(I, z, w, cap)
                 # pixels whose true gain exp(beta_D z) is at most the cap in every channel: the
                 # ones a capped restoration can recover at all
@@ -145,12 +166,14 @@ def run_table(network: bool):
                     if noise is not None:
                         rows[k].setdefault(cond + ", gain <= 30 px", {}).setdefault(wname, []).append(
                             psnr(v[ok], J[ok]))
-                if noise is None:
-                    c = true.coefficients.to_dict()
-                    params["B_inf"].append(np.asarray(c["B_inf"]) / w.B_inf - 1)
-                    params["beta_B"].append(np.asarray(c["beta_B"]) / w.beta_b - 1)
+                c = true.coefficients.to_dict([z.min(), float(np.median(z)), z.max()])
+                pc = params.setdefault(cond, {"B_inf": [], "beta_B": [], "beta_D at median range": []})
+                pc["B_inf"].append(np.asarray(c["B_inf"]) / w.B_inf - 1)
+                pc["beta_B"].append(np.asarray(c["beta_B"]) / w.beta_b - 1)
+                pc["beta_D at median range"].append(
+                    np.asarray(c["beta_D_at_depth"][f"{float(np.median(z)):.3g}"]) / w.beta - 1)
     print(f"PSNR (dB) of the result against the true J; per water: clean, mean of {len(SEEDS)} scenes; "
-          "then the mean over waters and scenes for each noise level\n")
+          "then the mean over waters and scenes for each condition\n")
     conds = list(next(iter(rows.values())))
     print("| method | " + " | ".join(WATERS) + " | " + " | ".join(f"mean {c}" for c in conds) + " |")
     print("|" + "---|" * (len(WATERS) + 1 + len(conds)))
@@ -160,31 +183,30 @@ def run_table(network: bool):
         print(f"| {k} | " + " | ".join(cells) + " | " + " | ".join(means) + " |")
     for cond, by in caught.items():
         print(f"\noffset warning ({cond}): " + ", ".join(f"{k} {sum(v)} of {len(v)}" for k, v in by.items()))
-    for k, errs in params.items():
-        e = np.abs(np.array(errs))
-        print(f"\n{k} relative error, true depth, clean ({e.size} channel values): median {np.median(e):.3f}, "
-              f"within 10 %: {np.mean(e <= 0.10):.2f}, max {e.max():.3f}; per channel R,G,B median "
-              f"{np.round(np.median(e, axis=0), 3).tolist()}")
+    print()
+    for cond, by in params.items():
+        for k, errs in by.items():
+            e = np.abs(np.array(errs))
+            print(f"{k} relative error, true depth, {cond} ({e.size} channel values): median {np.median(e):.3f}, "
+                  f"within 10 %: {np.mean(e <= 0.10):.2f}, max {e.max():.3f}; per channel R,G,B median "
+                  f"{np.round(np.median(e, axis=0), 3).tolist()}")
 
 
 def run_beta_spread(water: str = "3C", seeds=range(300, 306)):
     """beta_D from the LSAC of the TRUE direct signal (true backscatter removed), constant fit:
-    how far the illuminant step alone is off, scene to scene."""
+    how far the illuminant step alone is off, scene to scene (material patches of 18 and 6 px)."""
     w = jerlov(water)
-    betas = []
-    for seed in seeds:
-        J, z = seabed_scene(seed)
-        s = float(np.median(z))
-        zn, valid = z / s, z > 0
-        dg, zg, vg = st._grid(J * np.exp(-w.beta * z[..., None]), zn, valid, st.LSAC_GRID)
-        a = st.local_space_average(dg, zg, vg)
-        zs, aa = st._samples(a, zg, vg, 10 ** 6)
-        zc, la, n, _ = st.binned_log_average(zs, aa, [1e-6] * 3)
-        betas.append(st._constant_fit(zc, la, n)[0][:, 0] / s)
-    b = np.array(betas)
-    print(f"\nbeta_D (1/m) from the true direct signal, Jerlov {water}, {len(b)} scenes (seeds "
-          f"{seeds[0]}-{seeds[-1]}): mean {np.round(b.mean(0), 3).tolist()}, sd {np.round(b.std(0), 3).tolist()}, "
-          f"true {np.round(w.beta, 3).tolist()}")
+    for patch in (18.0, 6.0):
+        betas = []
+        for seed in seeds:
+            J, z = seabed_scene(seed, patch_px=patch)
+            I = render_revised(J, z, w.beta, w.beta_b, w.B_inf)
+            c = true_backscatter_best_illuminant(np.clip(I, 0, 1), z, w)
+            betas.append(c.attenuation.params[:, 0] / c.scale)
+        b = np.array(betas)
+        print(f"\nbeta_D (1/m) from the true direct signal, Jerlov {water}, patches {patch:g} px, {len(b)} scenes "
+              f"(seeds {seeds[0]}-{seeds[-1]}): mean {np.round(b.mean(0), 3).tolist()}, sd "
+              f"{np.round(b.std(0), 3).tolist()}, true {np.round(w.beta, 3).tolist()}")
 
 
 def run_timing(repeat: int):

@@ -15,13 +15,25 @@ Steps (Sea-thru Sec. 4):
    ``percentile`` % of pixels (by R + G + B; optionally of a box-averaged image against noise,
    ``dark_smooth``) are taken as J ~ 0 and ``B_c(z) = B^inf_c (1 - exp(-beta^B_c z)) + J'_c exp(-beta'_c z)``
    is fitted to them per channel by bounded non-linear least squares (``scipy.optimize.least_squares``;
-   the second term is Sea-thru's residual direct signal of the "dark" pixels, Eq. 10).
+   the second term is Sea-thru's residual direct signal of the "dark" pixels, Eq. 10). Two changes
+   to Sea-thru's fit, both to the loss and the coupling, not the model: (a) each residual is divided
+   by the size of the direct signal at its range (the bin's median minus its dark value), because
+   J = D exp(beta^D z) needs B accurate *relative to D*, and D at far range is ~1e-4 where an
+   unweighted fit, set by the near bins, errs by ~1e-4; (b) once beta^D is known (step 3) the fit is
+   repeated with the residual tied to it, ``J'_c exp(-beta^D_c(z) z)`` (the residual *is* direct
+   signal; a free, slowly decaying J' term can stand in for part of B at far range), and steps 2-3
+   are repeated once with that backscatter.
 2. Illuminant (Sec. 4.3): the direct signal ``D = I - B`` is averaged locally over pixels of similar
    range (the local space average colour, LSAC, of Ebner as Sea-thru uses it: a = p D + (1 - p)
    mean of the neighbours within ``eps`` in range), computed at <= ``grid`` pixels per side by one
-   sparse linear solve of that fixed point (conjugate gradients). Its medians in
-   :data:`ATT_BINS` range bins are what the attenuation is fitted to; bins where the direct signal is
-   below twice the backscatter fit's residual are left out.
+   sparse linear solve of that fixed point (conjugate gradients). Each average is paired with the
+   range it was taken over -- the same average applied to the range map -- rather than the pixel's
+   own range (they differ near the image's edges and wherever the neighbours lie on one side;
+   pairing with the pixel's range flattened beta^D by ~2 %). The medians in :data:`ATT_BINS` range
+   bins are what the attenuation is fitted to; a bin is left out where its direct signal is below
+   twice the backscatter's uncertainty at that range (the dark points' rms about the fit in the
+   nearest dark-point bin, :meth:`Backscatter.uncertainty`; one global rms, set by the near bins,
+   would drop every far bin of the red channel).
 3. Attenuation (Sec. 4.4): the illuminant ``E_c = k_c exp(-beta^D_c(z) z)``. The **fallback**
    (``attenuation="constant"``, and used automatically when the refined fit fails or the range span
    is too small for it) is one constant ``beta^D_c`` per channel and the level ``log k_c`` from the
