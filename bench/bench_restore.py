@@ -10,16 +10,22 @@ range, and dark pixels at every range). The water is the revised model
 (:mod:`uwprior.water`). "low noise" and "mid noise" add the renderer's sensor noise, variance
 a I + b^2 with (a, b) = (5e-4, 2e-3) and (2e-3, 5e-3) (inside the renderer's random range
 a in [1e-4, 4e-3], b in [1e-3, 1e-2]), and 8-bit rounding (:func:`uwprior.synth.render.sensor_noise`,
-:func:`~uwprior.synth.render.quantize8`). The method was developed on scenes of seeds 100-150 of the
-same generator; the table uses seeds 1000-1006 and 2000-2006.
+:func:`~uwprior.synth.render.quantize8`). "clean, fine patches" is a control: the same scenes with
+the material chosen by noise 3x finer (6 px instead of 18 px), so that every range bin averages many
+patches and Sea-thru's assumption holds better. The method was developed on scenes of seeds 100-150
+of the same generator and its issue-12 follow-up was diagnosed on seeds 1000-1006 and 2000-2006; the
+table uses seeds 3000-3006 and 4000-4006, first rendered for it. Renders are clipped to [0, 1].
 All images are linear light; PSNR of each result against the true J, over the whole frame.
 
 Rows: no correction (I itself); grey world on I; DCP and UDCP dehazing with their own transmission
 and background light (:func:`uwprior.formation.restore`); ``seathru`` with the shipped network's
 relative depth (offset fitted), with that depth made metric by 50 sparse true ranges (global scale +
 shift), with the true depth (refined beta_D(z), and the constant fallback), with the true depth + 3 m,
-with the true depth and ``denoise=True``, and with the true coefficients (what noise and the gain cap
-leave at best). For the noisy renders PSNR is also given over the pixels whose true gain is at most
+with the true depth and ``denoise=True``; the true backscatter with beta_D from ``uwprior.seathru``'s
+illuminant step on the direct signal that leaves (the best Sea-thru's assumption -- the scene's
+average colour does not change with range -- allows on the scene); and the true coefficients (what
+noise and the gain cap leave at best). Then the relative errors of B_inf, beta_B and beta_D (at the
+median range) with the true depth, per condition. For the noisy renders PSNR is also given over the pixels whose true gain is at most
 the cap (30) in every channel, i.e. where a capped restoration can recover J at all. Restorations are
 compared before white balance (``white_balance_method="none"``), because the truth is J itself, with
 the gain uncapped on clean renders and the default cap (30) on noisy ones.
