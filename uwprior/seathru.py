@@ -221,7 +221,8 @@ class Coefficients:
                "depth_offset_added": round(float(self.offset), 6),
                "B_inf": _r(bs.B_inf), "beta_B": _r(bs.beta_b / s),
                "dark_residual_J": _r(bs.J_res), "dark_residual_beta": _r(bs.beta_res / s),
-               "backscatter_rms": round(float(bs.rms), 6), "backscatter_points": bs.n_points,
+               "backscatter_rms": round(float(bs.rms), 6),
+               "backscatter_rms_relative_to_direct": round(float(bs.rel_rms), 6), "backscatter_points": bs.n_points,
                "backscatter_bins": bs.n_bins, "attenuation_model": at.model,
                "beta_D_params_abcd": [_r([p[0] / s, p[1] / s, p[2] / s, p[3] / s]) for p in at.params],
                "beta_D_params_note": "beta_D(z) = a exp(b z) + c exp(d z), z in the given depth units "
