@@ -15,13 +15,25 @@ Steps (Sea-thru Sec. 4):
    ``percentile`` % of pixels (by R + G + B; optionally of a box-averaged image against noise,
    ``dark_smooth``) are taken as J ~ 0 and ``B_c(z) = B^inf_c (1 - exp(-beta^B_c z)) + J'_c exp(-beta'_c z)``
    is fitted to them per channel by bounded non-linear least squares (``scipy.optimize.least_squares``;
-   the second term is Sea-thru's residual direct signal of the "dark" pixels, Eq. 10).
+   the second term is Sea-thru's residual direct signal of the "dark" pixels, Eq. 10). Two changes
+   to Sea-thru's fit, both to the loss and the coupling, not the model: (a) each residual is divided
+   by the size of the direct signal at its range (the bin's median minus its dark value), because
+   J = D exp(beta^D z) needs B accurate *relative to D*, and D at far range is ~1e-4 where an
+   unweighted fit, set by the near bins, errs by ~1e-4; (b) once beta^D is known (step 3) the fit is
+   repeated with the residual tied to it, ``J'_c exp(-beta^D_c(z) z)`` (the residual *is* direct
+   signal; a free, slowly decaying J' term can stand in for part of B at far range), and steps 2-3
+   are repeated once with that backscatter.
 2. Illuminant (Sec. 4.3): the direct signal ``D = I - B`` is averaged locally over pixels of similar
    range (the local space average colour, LSAC, of Ebner as Sea-thru uses it: a = p D + (1 - p)
    mean of the neighbours within ``eps`` in range), computed at <= ``grid`` pixels per side by one
-   sparse linear solve of that fixed point (conjugate gradients). Its medians in
-   :data:`ATT_BINS` range bins are what the attenuation is fitted to; bins where the direct signal is
-   below twice the backscatter fit's residual are left out.
+   sparse linear solve of that fixed point (conjugate gradients). Each average is paired with the
+   range it was taken over -- the same average applied to the range map -- rather than the pixel's
+   own range (they differ near the image's edges and wherever the neighbours lie on one side;
+   pairing with the pixel's range flattened beta^D by ~2 %). The medians in :data:`ATT_BINS` range
+   bins are what the attenuation is fitted to; a bin is left out where its direct signal is below
+   twice the backscatter's uncertainty at that range (the dark points' rms about the fit in the
+   nearest dark-point bin, :meth:`Backscatter.uncertainty`; one global rms, set by the near bins,
+   would drop every far bin of the red channel).
 3. Attenuation (Sec. 4.4): the illuminant ``E_c = k_c exp(-beta^D_c(z) z)``. The **fallback**
    (``attenuation="constant"``, and used automatically when the refined fit fails or the range span
    is too small for it) is one constant ``beta^D_c`` per channel and the level ``log k_c`` from the
@@ -78,6 +90,8 @@ MIN_BIN_PIXELS = 50
 MIN_BINS = 3
 #: dark points given to the fit at most (evenly thinned in range order; keeps the fit fast)
 MAX_DARK_POINTS = 1000
+#: floor of the direct-signal level that weights the backscatter fit, as a fraction of its largest value
+LEVEL_FLOOR = 1e-3
 #: gain exp(beta^D z) allowed per pixel; 30x keeps 8-bit noise (1/255) below ~0.12 after restoring
 DEFAULT_GAIN_CAP = 30.0
 #: LSAC grid side (pixels) and its parameters in grid pixels / median-range units: p = 0.02 gives a
@@ -89,6 +103,13 @@ LSAC_P = 0.02
 LSAC_EPS = 0.1
 #: range bins for the medians of the LSAC that the attenuation is fitted to
 ATT_BINS = 16
+#: a bin's direct signal must exceed this many times the backscatter's uncertainty at its range
+#: (the rms of the dark points about the fitted curve in the nearest dark-point bin), and at least
+#: ATT_FLOOR_MIN; a single global rms would be set by the near bins and drop every far red bin
+ATT_FLOOR_RMS = 2.0
+ATT_FLOOR_MIN = 1e-6
+#: range bins of the backscatter's uncertainty profile
+UNCERTAINTY_BINS = 10
 #: below this relative range span ((p95 - p5) / median) the map is "near flat": warned, constant fit
 FLAT_SPAN = 0.15
 #: an offset |z0| larger than this fraction of the median range (and the fit clearly better with it)
@@ -126,7 +147,8 @@ class Backscatter:
 
     ``B(z) = B_inf (1 - exp(-beta_b (z + z0)))``; ``J_res exp(-beta_res z)`` is the residual direct
     signal of the dark pixels (fitted, not part of the backscatter). ``z0`` is 0 unless an offset
-    was fitted. ``rms`` is the residual of the fit over the dark points.
+    was fitted. ``rms`` is the residual of the fit over the dark points; ``rel_rms`` the residual
+    relative to the direct signal's level (the weighted one, see :func:`fit_backscatter`).
     """
 
     B_inf: np.ndarray
@@ -135,8 +157,19 @@ class Backscatter:
     beta_res: np.ndarray
     z0: float = 0.0
     rms: float = 0.0
+    rel_rms: float = 0.0
     n_points: int = 0
     n_bins: int = 0
+    #: rms of the dark points about the curve per range bin: centres (M,) and rms (M, 3)
+    rms_z: np.ndarray | None = None
+    rms_by_z: np.ndarray | None = None
+
+    def uncertainty(self, z) -> np.ndarray:
+        """The fit's rms residual (3,) in the dark-point range bin nearest to ``z`` (``rms`` if
+        no profile)."""
+        if self.rms_z is None or not len(self.rms_z):
+            return np.full(3, self.rms)
+        return self.rms_by_z[int(np.argmin(np.abs(self.rms_z - float(z))))]
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """Backscatter map, float32 ``z.shape + (3,)``."""
@@ -188,7 +221,8 @@ class Coefficients:
                "depth_offset_added": round(float(self.offset), 6),
                "B_inf": _r(bs.B_inf), "beta_B": _r(bs.beta_b / s),
                "dark_residual_J": _r(bs.J_res), "dark_residual_beta": _r(bs.beta_res / s),
-               "backscatter_rms": round(float(bs.rms), 6), "backscatter_points": bs.n_points,
+               "backscatter_rms": round(float(bs.rms), 6),
+               "backscatter_rms_relative_to_direct": round(float(bs.rel_rms), 6), "backscatter_points": bs.n_points,
                "backscatter_bins": bs.n_bins, "attenuation_model": at.model,
                "beta_D_params_abcd": [_r([p[0] / s, p[1] / s, p[2] / s, p[3] / s]) for p in at.params],
                "beta_D_params_note": "beta_D(z) = a exp(b z) + c exp(d z), z in the given depth units "
@@ -248,111 +282,186 @@ def depth_span(depth: np.ndarray, valid: np.ndarray) -> float:
 
 # ----------------------------------------------------------------------------- backscatter
 def dark_points(image: np.ndarray, z: np.ndarray, valid: np.ndarray, *, bins: int = DEFAULT_BINS,
-                percentile: float = DEFAULT_PERCENTILE, smooth: int = 1) -> tuple[np.ndarray, np.ndarray, int]:
+                percentile: float = DEFAULT_PERCENTILE, smooth: int = 1):
     """The darkest ``percentile`` % of the valid pixels of each of ``bins`` equal range bins.
 
     Darkness is R + G + B, of a ``smooth`` x ``smooth`` box-averaged image when ``smooth`` > 1
     (the averaged values are returned too: against sensor noise, so that the minimum does not
     select negative noise; but averaging mixes small shadows with their lit surround, so it is off
     by default). Bins with fewer than :data:`MIN_BIN_PIXELS` pixels are skipped.
-    Returns (z (N,), rgb (N, 3), number of bins used).
+
+    Returns (z (N,), rgb (N, 3), number of bins used, level (N, 3)): ``level`` is, for each dark
+    point, its bin's median image value minus the bin's median dark value per channel -- the size
+    of the direct signal at that range, which is what a backscatter error is relative to
+    (:func:`fit_backscatter` weights by it) -- or the spread (sd) of the bin's dark values if that
+    is larger (noise).
     """
     if smooth > 1:
         image = cv2.blur(image, (smooth, smooth), borderType=cv2.BORDER_REFLECT)
-    smooth = image
-    key = smooth.sum(axis=2)
+    key = image.sum(axis=2)
     zv = z[valid]
     kv = key[valid]
-    rv = smooth[valid]
+    rv = image[valid]
     lo, hi = float(zv.min()), float(zv.max())
     edges = np.linspace(lo, hi, bins + 1)
     which = np.clip(np.searchsorted(edges, zv, side="right") - 1, 0, bins - 1)
-    zs, rs, used = [], [], 0
+    order = np.argsort(which.astype(np.int16), kind="stable")  # pixels grouped by bin, once (radix sort)
+    starts = np.searchsorted(which[order], np.arange(bins + 1))
+    zs, rs, ls, used = [], [], [], 0
     for b in range(bins):
-        idx = np.flatnonzero(which == b)
+        idx = order[starts[b]:starts[b + 1]]
         if idx.size < MIN_BIN_PIXELS:
             continue
         k = max(1, int(round(idx.size * percentile / 100.0)))
         pick = idx[np.argpartition(kv[idx], k - 1)[:k]]
         zs.append(zv[pick])
         rs.append(rv[pick])
+        # the direct signal's size at this range (the bin's median, from <= 4000 of its pixels),
+        # but no smaller than the dark values' own spread (sensor noise: the darkest pixels of a
+        # noisy bin are partly its negative noise)
+        sub = rv[idx[:: max(1, idx.size // 4000)]]
+        level = np.maximum(np.median(sub, axis=0) - np.median(rv[pick], axis=0), rv[pick].std(axis=0))
+        ls.append(np.repeat(level[None], k, axis=0))
         used += 1
     if used < MIN_BINS:
         raise InputError(f"only {used} of {bins} range bins hold enough pixels for dark points "
                          f"(need {MIN_BINS}); the depth map covers too few distinct ranges")
-    return np.concatenate(zs), np.concatenate(rs).astype(np.float64), used
+    return (np.concatenate(zs), np.concatenate(rs).astype(np.float64), used,
+            np.concatenate(ls).astype(np.float64))
 
 
-def _bs_residual(p, z, y, with_offset):
-    B_inf, beta_b, J_res, beta_res = p[:4]
+def _bs_model(p, z, with_offset, decay=None):
+    B_inf, beta_b, J_res = p[:3]
     z0 = p[4] if with_offset else 0.0
-    return B_inf * (1 - np.exp(-beta_b * np.maximum(z + z0, 0))) + J_res * np.exp(-beta_res * z) - y
+    er = np.exp(-p[3] * z) if decay is None else decay
+    return B_inf * (1 - np.exp(-beta_b * np.maximum(z + z0, 0))) + J_res * er
 
 
-def _bs_jacobian(p, z, y, with_offset):
-    B_inf, beta_b, J_res, beta_res = p[:4]
+def _bs_residual(p, z, y, with_offset, wgt, decay=None):
+    if decay is not None:  # p = (B_inf, beta_b, J_res); the residual decays with the given beta^D
+        p = np.r_[p, 0.0]
+    return (_bs_model(p, z, with_offset, decay) - y) * wgt
+
+
+def _bs_jacobian(p, z, y, with_offset, wgt, decay=None):
+    B_inf, beta_b, J_res = p[:3]
     z0 = p[4] if with_offset else 0.0
     zz = np.maximum(z + z0, 0)
     eb = np.exp(-beta_b * zz)
-    er = np.exp(-beta_res * z)
+    if decay is not None:
+        return np.stack([1 - eb, B_inf * zz * eb, decay], axis=1) * wgt[:, None]
+    er = np.exp(-p[3] * z)
     cols = [1 - eb, B_inf * zz * eb, er, -J_res * z * er]
     if with_offset:
         cols.append(B_inf * beta_b * eb * (z + z0 > 0))
-    return np.stack(cols, axis=1)
+    return np.stack(cols, axis=1) * wgt[:, None]
 
 
-def _fit_channel(z, y, *, with_offset, z0_bounds, starts=(0.5, 3.0)):
+def _fit_channel(z, y, wgt, *, with_offset, z0_bounds, starts=(0.5, 3.0), decay=None, init=None):
+    """Bounded least squares of one channel from each beta_B start (or from ``init``, a full
+    parameter vector); the best."""
     best = None
     lo = [0.0, 0.0, 0.0, 0.0]
     hi = [1.0, _BETA_MAX, 1.0, _BETA_MAX]
     if with_offset:
         lo.append(z0_bounds[0])
         hi.append(z0_bounds[1])
-    for bb in starts:
-        x0 = [min(max(float(y.max()) * 1.2, 1e-3), 1.0), bb, min(max(float(y.min()), 1e-4), 1.0), 1.0]
-        if with_offset:
-            x0.append(0.0)
-        x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+    if decay is not None:
+        lo, hi = lo[:3], hi[:3]
+    for bb in (starts if init is None else (None,)):
+        if init is None:
+            x0 = [min(max(float(y.max()) * 1.2, 1e-3), 1.0), bb, min(max(float(y.min()), 1e-4), 1.0), 1.0]
+            if with_offset:
+                x0.append(0.0)
+        else:
+            x0 = list(init)
+        x0 = np.clip(x0[:len(lo)], np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         res = optimize.least_squares(_bs_residual, x0, jac=_bs_jacobian, bounds=(lo, hi),
-                                     args=(z, y, with_offset), method="trf", x_scale="jac", max_nfev=100)
+                                     args=(z, y, with_offset, wgt, decay), method="trf", x_scale="jac",
+                                     max_nfev=100)
         if best is None or res.cost < best.cost:
             best = res
     return best
 
 
-def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, fit_offset: bool = False,
-                    z0_bounds: tuple = (0.0, 0.0), refit: bool = True) -> Backscatter:
+def _weights(level, n):
+    """Per-point weights 1 / level (floored at LEVEL_FLOOR x the channel's largest level), mean 1."""
+    if level is None:
+        return np.ones((n, 3))
+    level = np.asarray(level, np.float64)
+    floor = np.maximum(LEVEL_FLOOR * level.max(axis=0), 1e-6)
+    w = 1.0 / np.maximum(level, floor)
+    return w / w.mean(axis=0)
+
+
+def fit_backscatter(z: np.ndarray, rgb: np.ndarray, *, level=None, attenuation=None,
+                    fit_offset: bool = False, z0_bounds: tuple = (0.0, 0.0), refit: bool = True,
+                    init: Backscatter | None = None) -> Backscatter:
     """Fit B_c(z) per channel to dark points (z (N,), rgb (N, 3)), Sea-thru Eq. 10.
 
     Bounds (z in median-range units): B_inf, J' in [0, 1]; beta_B, beta' in [0, 50]; with
     ``fit_offset`` the range offset z0 in ``z0_bounds``, shared by the three channels (the channel
     fits are done independently first, then, with ``refit``, again at the median of their z0; without
     it the per-channel fits are returned with that median, enough for a check).
+
+    ``level`` (N, 3; from :func:`dark_points`) is the size of the direct signal at each point's
+    range. Given, each residual is divided by it (floored at :data:`LEVEL_FLOOR` of the largest):
+    what the restoration needs is a backscatter error small *relative to the direct signal*
+    D = I - B, since J = D exp(beta^D z); unweighted, the near bins (dark residual ~1e-3) set the
+    curve and leave far-range errors of ~1e-4 where D itself is ~1e-4 (Sea-thru fits unweighted;
+    this changes the loss, not the model). ``rms`` is the unweighted residual either way.
+
+    ``attenuation`` (an :class:`Attenuation`, z in the same units): the dark pixels' residual
+    direct signal is then ``J' exp(-beta^D_c(z) z)`` with that fitted beta^D instead of a free
+    beta' (the residual *is* direct signal, attenuated by the same water). With beta' free, a
+    slowly decaying J' term can stand in for part of the backscatter itself at far range (the
+    two are nearly degenerate), which is where the direct signal is smallest; :func:`fit` refits
+    this way once beta^D is known. Not with ``fit_offset``. ``init``: an earlier fit to start
+    from (one start instead of two beta_B starts).
     """
+    if attenuation is not None and fit_offset:
+        raise ValueError("attenuation-tied residual and a fitted offset cannot be combined")
     z = np.asarray(z, np.float64)
     if z.size > MAX_DARK_POINTS:  # every k-th point in range order: all bins stay represented
         keep = np.argsort(z, kind="stable")[:: int(np.ceil(z.size / MAX_DARK_POINTS))]
         z, rgb = z[keep], rgb[keep]
+        level = None if level is None else np.asarray(level)[keep]
+    wgt = _weights(level, z.size)
+    decay = None
+    if attenuation is not None:
+        decay = np.exp(-np.minimum(attenuation.beta(z).astype(np.float64) * z[:, None], 80.0))
     out = np.zeros((3, 5))
-    cost = 0.0
     for c in range(3):
-        r = _fit_channel(z, rgb[:, c], with_offset=fit_offset, z0_bounds=z0_bounds,
-                         starts=(1.0,) if fit_offset else (0.5, 3.0))
+        start = None if init is None else [init.B_inf[c], init.beta_b[c], init.J_res[c], init.beta_res[c]]
+        r = _fit_channel(z, rgb[:, c], wgt[:, c], with_offset=fit_offset, z0_bounds=z0_bounds,
+                         starts=(1.0,) if fit_offset else (0.5, 3.0),
+                         decay=None if decay is None else decay[:, c], init=start)
         out[c, :r.x.size] = r.x
-        cost += 2 * r.cost
     z0 = 0.0
+    zf = z
     if fit_offset:
         # one offset for the whole map: the median of the channels', then refit the rest with it
         z0 = float(np.median(out[:, 4]))
     if fit_offset and refit:
-        cost = 0.0
+        zf = z + z0
         for c in range(3):
-            r = _fit_channel(z + z0, rgb[:, c], with_offset=False, z0_bounds=z0_bounds)
+            r = _fit_channel(zf, rgb[:, c], wgt[:, c], with_offset=False, z0_bounds=z0_bounds)
             out[c, :4] = r.x  # every term now in z + z0
-            cost += 2 * r.cost
+            out[c, 4] = 0.0
+    res = np.stack([_bs_model(out[c], zf, fit_offset and not refit, None if decay is None else decay[:, c])
+                    - rgb[:, c] for c in range(3)], axis=1)
+    if decay is not None:  # report the residual's decay at the median range (z = 1)
+        out[:, 3] = attenuation.beta(np.float32(1.0)).astype(np.float64)
+    edges = np.linspace(zf.min(), zf.max(), UNCERTAINTY_BINS + 1)
+    which = np.clip(np.searchsorted(edges, zf, side="right") - 1, 0, UNCERTAINTY_BINS - 1)
+    has = [b for b in range(UNCERTAINTY_BINS) if (which == b).any()]
+    rms_z = np.array([np.median(zf[which == b]) for b in has])
+    rms_by_z = np.array([np.sqrt(np.mean(res[which == b] ** 2, axis=0)) for b in has]).reshape(-1, 3)
     return Backscatter(B_inf=out[:, 0].astype(np.float32), beta_b=out[:, 1].astype(np.float32),
                        J_res=np.clip(out[:, 2], 0, 1).astype(np.float32), beta_res=out[:, 3].astype(np.float32),
-                       z0=z0, rms=float(np.sqrt(cost / (3 * z.size))), n_points=int(z.size))
+                       z0=z0, rms=float(np.sqrt(np.mean(res ** 2))),
+                       rel_rms=float(np.sqrt(np.mean((res * wgt) ** 2))), n_points=int(z.size),
+                       rms_z=rms_z, rms_by_z=rms_by_z)
 
 
 # -------------------------------------------------------------------- local space average
@@ -370,8 +479,20 @@ def _neighbours(z: np.ndarray, valid: np.ndarray, eps: float):
     return i, j
 
 
+def _lsac_system(z: np.ndarray, valid: np.ndarray, p: float, eps: float):
+    """The sparse system of :func:`local_space_average` for one range map (reusable)."""
+    n = z.size
+    i, j = _neighbours(z, valid, eps)
+    A = sparse.csr_matrix((np.ones(i.size), (i, j)), shape=(n, n))
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    alone = deg == 0
+    diag = np.where(alone, 1.0, deg)
+    M = (sparse.diags(diag) - (1.0 - p) * A).tocsr()
+    return M, sparse.diags(1.0 / diag), alone, deg, p
+
+
 def local_space_average(direct: np.ndarray, z: np.ndarray, valid: np.ndarray, *, p: float = LSAC_P,
-                        eps: float = LSAC_EPS) -> np.ndarray:
+                        eps: float = LSAC_EPS, system=None, x0=None) -> np.ndarray:
     """Local space average colour of ``direct`` over 4-neighbours within ``eps`` in range.
 
     The fixed point of Sea-thru's iteration ``a = p D + (1 - p) mean_{N_eps}(a)`` solved directly:
@@ -381,26 +502,24 @@ def local_space_average(direct: np.ndarray, z: np.ndarray, valid: np.ndarray, *,
 
     Parameters
     ----------
-    direct : float HxWx3, the direct signal I - B (linear).
+    direct : float HxWxC (C = 3: the direct signal I - B, linear; any C works, e.g. the range
+        itself, which gives the range each average was taken over).
     z : float HxW range; valid : bool HxW; p in (0, 1); eps in the units of ``z``.
+    system : the matrix of an earlier call with the same z, valid, p, eps (``_lsac_system``), reused.
+    x0 : HxWxC start of the solver (e.g. the average of a similar direct signal); default ``direct``.
     """
     h, w = z.shape
     n = h * w
-    i, j = _neighbours(z, valid, eps)
-    A = sparse.csr_matrix((np.ones(i.size), (i, j)), shape=(n, n))
-    deg = np.asarray(A.sum(axis=1)).ravel()
-    alone = deg == 0
-    diag = np.where(alone, 1.0, deg)
-    M = (sparse.diags(diag) - (1.0 - p) * A).tocsr()
-    D = direct.reshape(n, 3).astype(np.float64)
+    M, pre, alone, deg, _ = system if system is not None else _lsac_system(z, valid, p, eps)
+    D = direct.reshape(n, -1).astype(np.float64)
     rhs = np.where(alone[:, None], D, p * deg[:, None] * D)
+    start = D if x0 is None else np.asarray(x0, np.float64).reshape(n, -1)
     # M is symmetric, strictly diagonally dominant: Jacobi-preconditioned CG converges in a few
     # dozen steps for p >= 0.01 (a direct factorisation costs ~10x more here)
-    pre = sparse.diags(1.0 / diag)
     sol = np.empty_like(D)
-    for c in range(3):
-        sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=D[:, c], rtol=1e-6, atol=0.0, M=pre, maxiter=2000)
-    return sol.reshape(h, w, 3).astype(np.float32)
+    for c in range(D.shape[1]):
+        sol[:, c], _ = sparse_linalg.cg(M, rhs[:, c], x0=start[:, c], rtol=1e-6, atol=0.0, M=pre, maxiter=2000)
+    return sol.reshape(direct.shape).astype(np.float32)
 
 
 def local_space_average_reference(direct, z, valid, *, p: float = LSAC_P, eps: float = LSAC_EPS,
@@ -449,9 +568,11 @@ def _samples(a, z, valid, max_samples, rng_seed=0):
 
 def binned_log_average(zs: np.ndarray, a: np.ndarray, floor, *, bins: int = ATT_BINS):
     """Median of log a_c in equal range bins, per channel, over bins where at least half the
-    pixels have a_c above ``floor[c]`` (below it the direct signal is lost in the backscatter's
-    uncertainty, and dropping single pixels would bias the median upwards). A channel left with
-    fewer than 2 such bins keeps every bin with a positive median instead (noted in the result).
+    pixels have a_c above the floor (below it the direct signal is lost in the backscatter's
+    uncertainty, and dropping single pixels would bias the median upwards). ``floor`` is (3,), one
+    value per channel, or a function of the bin's range giving (3,) (the backscatter's uncertainty
+    at that range, :meth:`Backscatter.uncertainty`). A channel left with fewer than 2 such bins
+    keeps every bin with a positive median instead (noted in the result).
 
     Returns (z centres (K,), log a (K, 3) with NaN for dropped bins, counts (K,), notes).
     """
@@ -468,8 +589,9 @@ def binned_log_average(zs: np.ndarray, a: np.ndarray, floor, *, bins: int = ATT_
     med = np.array(med, np.float64).reshape(-1, 3)
     la = np.full_like(med, np.nan)
     notes = []
+    fl = np.array([floor(z) for z in zc]).reshape(-1, 3) if callable(floor) else np.broadcast_to(floor, med.shape)
     for c in range(3):
-        ok = med[:, c] > floor[c]
+        ok = med[:, c] > fl[:, c]
         if ok.sum() < 2:
             ok = med[:, c] > 0
             notes.append(f"channel {'RGB'[c]}: direct signal near the backscatter's uncertainty at every range")
@@ -547,18 +669,47 @@ def fit_attenuation(zc: np.ndarray, log_a: np.ndarray, counts: np.ndarray, *, mo
 
 
 # ------------------------------------------------------------------------------ fitting
-def _offset_check(zd, rd, bs, z_min):
-    """Refit with a free offset; returns z0 (median-range units) and whether it is clear."""
+def _fit_illuminant(prepped, zn, bs, attenuation, *, grid, p, eps, max_samples, cache=None):
+    """LSAC of the direct signal I - B per image, pooled samples binned by range, beta^D fitted.
+    ``cache`` (a dict, filled on the first call) keeps each image's LSAC system and last average
+    for a second pass with a slightly different backscatter."""
+    zs_all, a_all = [], []
+    per = max(200, max_samples // len(prepped))
+    cache = {} if cache is None else cache
+    for k, ((im, _, v), z) in enumerate(zip(prepped, zn)):
+        direct = np.maximum(im - bs(z), 0)
+        dg, zg, vg = _grid(direct, z, v, grid)
+        if k not in cache:
+            system = _lsac_system(zg, vg, p, eps)
+            # the range each average was taken over (the same weights applied to z): near the
+            # image's edges and where neighbours lie on one side, it differs from the pixel's own
+            # range, and pairing the average with the pixel's range flattens beta^D (~2 %)
+            zbar = local_space_average(zg[..., None], zg, vg, p=p, eps=eps, system=system)[..., 0]
+            cache[k] = [system, None, zbar]
+        a = local_space_average(dg, zg, vg, p=p, eps=eps, system=cache[k][0], x0=cache[k][1])
+        cache[k][1] = a
+        zs, aa = _samples(a, cache[k][2], vg, per, rng_seed=k)
+        zs_all.append(zs)
+        a_all.append(aa)
+    floor = lambda z: np.maximum(ATT_FLOOR_RMS * bs.uncertainty(z), ATT_FLOOR_MIN)
+    zc, la, counts, notes = binned_log_average(np.concatenate(zs_all), np.concatenate(a_all), floor)
+    return fit_attenuation(zc, la, counts, model=attenuation), notes
+
+
+def _offset_check(zd, rd, ld, bs, z_min):
+    """Refit with a free offset; returns z0 (median-range units) and whether it is clear (the
+    residual relative to the direct signal, the fitted loss, clearly smaller with it)."""
     step = max(1, zd.size // 300)  # a check: 300 points are plenty
     order = np.argsort(zd, kind="stable")[::step]
-    alt = fit_backscatter(zd[order], rd[order], fit_offset=True, z0_bounds=(-z_min, 2.0), refit=False)
-    clear = abs(alt.z0) > OFFSET_WARN and alt.rms < 0.8 * bs.rms
+    alt = fit_backscatter(zd[order], rd[order], level=None if ld is None else ld[order], fit_offset=True,
+                          z0_bounds=(-z_min, 2.0), refit=False)
+    clear = abs(alt.z0) > OFFSET_WARN and alt.rel_rms < 0.8 * bs.rel_rms
     return alt, clear
 
 
 def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation: str = "refined",
         bins: int = DEFAULT_BINS, percentile: float = DEFAULT_PERCENTILE, dark_smooth: int = 1,
-        offset: str = "auto",
+        offset: str = "auto", weighted: bool = True, tie_residual: bool = True,
         grid: int = LSAC_GRID, p: float = LSAC_P, eps: float = LSAC_EPS,
         max_samples: int = 20000) -> Coefficients:
     """Fit one set of coefficients to one image or to several (a survey: samples pooled).
@@ -571,6 +722,11 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
         the range offset is fitted from the backscatter and removed).
     attenuation : "refined" (Sea-thru's two-term beta^D(z)) or "constant" (the fallback).
     offset : "auto" (check for metric, fit for relative), "check", "fit" or "none".
+    weighted : weight the backscatter fit by the direct signal's level (:func:`fit_backscatter`);
+        False = Sea-thru's unweighted least squares.
+    tie_residual : refit the backscatter with the dark pixels' residual decaying by the fitted
+        beta^D (``fit_backscatter(attenuation=...)``), then beta^D again; False = one pass with
+        Sea-thru's free beta'.
 
     Returns
     -------
@@ -604,37 +760,37 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
     pts = [dark_points(im, z, v, bins=bins, percentile=percentile, smooth=dark_smooth) for (im, _, v), z in zip(prepped, zn)]
     zd = np.concatenate([q[0] for q in pts]).astype(np.float64)
     rd = np.concatenate([q[1] for q in pts])
-    bs = fit_backscatter(zd, rd)
+    ld = np.concatenate([q[3] for q in pts]) if weighted else None
+    bs = fit_backscatter(zd, rd, level=ld)
     bs.n_bins = int(sum(q[2] for q in pts))
     shift = 0.0
     if offset in ("check", "fit"):
         z_min = float(min(z[v].min() for z, (_, _, v) in zip(zn, prepped)))
         if offset == "fit":
-            alt = fit_backscatter(zd, rd, fit_offset=True, z0_bounds=(-z_min, 2.0))
+            alt = fit_backscatter(zd, rd, level=ld, fit_offset=True, z0_bounds=(-z_min, 2.0))
             shift = alt.z0
             # the depth is shifted below, so the curve is used without its own offset
-            bs = Backscatter(alt.B_inf, alt.beta_b, alt.J_res, alt.beta_res, 0.0, alt.rms, alt.n_points, bs.n_bins)
+            bs = Backscatter(alt.B_inf, alt.beta_b, alt.J_res, alt.beta_res, z0=0.0, rms=alt.rms,
+                            rel_rms=alt.rel_rms, n_points=alt.n_points, n_bins=bs.n_bins,
+                            rms_z=alt.rms_z, rms_by_z=alt.rms_by_z)
         else:
-            alt, clear = _offset_check(zd, rd, bs, z_min)
+            alt, clear = _offset_check(zd, rd, ld, bs, z_min)
             if clear:
                 warnings.append(f"depth looks offset: the backscatter fits best with range = depth "
                                 f"{alt.z0 * scale:+.3g} (it should vanish at range 0); restoring with the "
                                 "depth as given (pass offset='fit' / --offset fit to remove it)")
     if shift != 0.0:
         zn = [np.maximum(z + np.float32(shift), 0).astype(np.float32) for z in zn]
-    # illuminant (LSAC) samples, pooled, then binned by range
-    zs_all, a_all = [], []
-    per = max(200, max_samples // len(prepped))
-    for k, ((im, _, v), z) in enumerate(zip(prepped, zn)):
-        direct = np.maximum(im - bs(z), 0)
-        dg, zg, vg = _grid(direct, z, v, grid)
-        a = local_space_average(dg, zg, vg, p=p, eps=eps)
-        zs, aa = _samples(a, zg, vg, per, rng_seed=k)
-        zs_all.append(zs)
-        a_all.append(aa)
-    floor = np.maximum(2.0 * bs.rms, 1e-4) * np.ones(3)
-    zc, la, counts, notes = binned_log_average(np.concatenate(zs_all), np.concatenate(a_all), floor)
-    att = fit_attenuation(zc, la, counts, model=attenuation)
+    zd = zd + shift
+    cache: dict = {}
+    att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps, max_samples=max_samples,
+                                 cache=cache)
+    if tie_residual:
+        # second pass: the dark pixels' residual decays with the beta^D just fitted, then beta^D again
+        bs = fit_backscatter(zd, rd, level=ld, attenuation=att, init=bs)
+        bs.n_bins = int(sum(q[2] for q in pts))
+        att, notes = _fit_illuminant(prepped, zn, bs, attenuation, grid=grid, p=p, eps=eps,
+                                     max_samples=max_samples, cache=cache)
     for note in notes + ([att.note] if att.note else []):
         warnings.append(f"attenuation: {note}")
     if (att.params[:, 0] == 0).any() and att.model == "constant":
