@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import bench, evaluate, inspect_cmd, predict, prior, restore, simulate, train, train_ssl
+from . import adapt, bench, evaluate, inspect_cmd, predict, prior, restore, simulate, train, train_ssl
 
 #: subcommand -> its module in this package
 SUBCOMMANDS = {
@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "train": train,
     "predict": predict,
     "train-ssl": train_ssl,
+    "adapt": adapt,
     "restore": restore,
 }
 

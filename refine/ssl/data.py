@@ -57,6 +57,14 @@ def intrinsics_from_meta(meta: dict) -> np.ndarray | None:
     raise InputError(f"dataset.json intrinsics not understood: {k!r} (want fx, fy, cx, cy or a 3x3 K)")
 
 
+def default_intrinsics(height: int, width: int, *, fov_deg: float) -> np.ndarray:
+    """Pinhole K (3x3, pixels) with horizontal field of view ``fov_deg``, square pixels and the
+    principal point at the image centre (``cx = (W - 1) / 2``): a stand-in when a video comes
+    without calibration."""
+    f = 0.5 * width / np.tan(np.radians(fov_deg) / 2.0)
+    return np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1]], np.float64)
+
+
 def enhance(rgb: np.ndarray) -> np.ndarray:
     """CLAHE on the L channel of Lab: float32 HxWx3 RGB [0, 1] -> same (Yang et al. 2022, Sec. 3.2, ref. [59])."""
     u8 = np.clip(np.round(rgb * 255.0), 0, 255).astype(np.uint8)
@@ -99,13 +107,16 @@ def read_video(path: str | Path, *, stride: int = 1, max_frames: int | None = No
 
 @dataclass
 class Sequence:
-    """One monocular sequence: frames (float32 HxWx3 RGB [0, 1], original size) and K (3x3, pixels)."""
+    """One monocular sequence: frames (float32 HxWx3 RGB [0, 1], original size) and K (3x3, pixels).
+
+    ``default_K``: K is :func:`default_intrinsics` (no calibration was given)."""
 
     name: str
     frames: list
     K: np.ndarray
     stems: list | None = None
     root: Path | None = None
+    default_K: bool = False
 
 
 def _image_files(folder: Path) -> list[Path]:
@@ -113,7 +124,7 @@ def _image_files(folder: Path) -> list[Path]:
 
 
 def _folder_sequence(folder: Path, K: np.ndarray | None, stride: int, max_frames: int | None,
-                     name: str) -> Sequence:
+                     name: str, fallback_fov: float | None = None) -> Sequence:
     meta = {}
     img_dir = folder
     if (folder / "rgb").is_dir():
@@ -130,15 +141,18 @@ def _folder_sequence(folder: Path, K: np.ndarray | None, stride: int, max_frames
         raise InputError(f"{img_dir}: folder holds no images ({', '.join(IMAGE_EXTS)})")
     if K is None:
         K = intrinsics_from_meta(meta)
-    if K is None:
+    if K is None and fallback_fov is None:
         parse_intrinsics(None)
-    return Sequence(name=name, frames=[read_rgb(p) for p in files], K=K,
-                    stems=[p.stem for p in files], root=folder)
+    frames = [read_rgb(p) for p in files]
+    default = K is None
+    if default:
+        K = default_intrinsics(*frames[0].shape[:2], fov_deg=fallback_fov)
+    return Sequence(name=name, frames=frames, K=K, stems=[p.stem for p in files], root=folder, default_K=default)
 
 
 def load_sequences(*, video: str | Path | None = None, frames: str | Path | None = None,
                    intrinsics: str | None = None, stride: int = 1,
-                   max_frames: int | None = None) -> list[Sequence]:
+                   max_frames: int | None = None, fallback_fov: float | None = None) -> list[Sequence]:
     """Read the training input given on the command line.
 
     Parameters
@@ -155,6 +169,9 @@ def load_sequences(*, video: str | Path | None = None, frames: str | Path | None
         Keep every ``stride``-th frame (frames are consecutive after subsampling).
     max_frames : int, optional
         Per sequence, after subsampling.
+    fallback_fov : float, optional
+        Horizontal field of view (degrees) of :func:`default_intrinsics`, used where neither
+        ``intrinsics`` nor a ``dataset.json`` gives K (None: such input is refused).
     """
     if (video is None) == (frames is None):
         raise InputError("give exactly one of --video FILE or --frames DIR")
@@ -162,17 +179,22 @@ def load_sequences(*, video: str | Path | None = None, frames: str | Path | None
         raise InputError(f"--stride must be >= 1, got {stride}")
     K = parse_intrinsics(intrinsics) if intrinsics is not None else None
     if video is not None:
-        K = parse_intrinsics(intrinsics)
-        seqs = [Sequence(name=Path(video).stem, frames=read_video(video, stride=stride, max_frames=max_frames), K=K)]
+        if K is None and fallback_fov is None:
+            parse_intrinsics(None)
+        video_frames = read_video(video, stride=stride, max_frames=max_frames)
+        default = K is None
+        if default:
+            K = default_intrinsics(*video_frames[0].shape[:2], fov_deg=fallback_fov)
+        seqs = [Sequence(name=Path(video).stem, frames=video_frames, K=K, default_K=default)]
     else:
         root = Path(frames)
         if not root.is_dir():
             raise InputError(f"{root}: no such folder")
         subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "rgb").is_dir())
         if (root / "rgb").is_dir() or not subs:
-            seqs = [_folder_sequence(root, K, stride, max_frames, root.name)]
+            seqs = [_folder_sequence(root, K, stride, max_frames, root.name, fallback_fov)]
         else:
-            seqs = [_folder_sequence(p, K, stride, max_frames, p.name) for p in subs]
+            seqs = [_folder_sequence(p, K, stride, max_frames, p.name, fallback_fov) for p in subs]
     for s in seqs:
         if len(s.frames) < 3:
             raise InputError(f"{s.name}: {len(s.frames)} frame(s) after --stride {stride}; need at least 3")

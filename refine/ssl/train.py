@@ -183,28 +183,63 @@ def augment_batch(batch: dict, cfg: TrainConfig, generator: torch.Generator) -> 
     return out
 
 
+def network_input(batch: dict, cfg) -> torch.Tensor:
+    """The frames the networks see, (B, 3, 3, H, W): ``batch["net"]`` when present
+    (:func:`augment_batch`), else the raw frames (or the CLAHE ones with ``cfg.enh_fp``)."""
+    if "net" in batch:
+        return batch["net"]
+    return batch["enh"] if getattr(cfg, "enh_fp", False) else batch["raw"]
+
+
 def compute_losses(depth_net: DepthNet, pose_net: PoseNet, batch: dict, cfg: TrainConfig) -> LossTerms:
     """Yang et al. 2022, Eq. 8 on one batch of triplets from :class:`uwdepth.refine.ssl.data.TripletSet`.
 
     ``batch["net"]``, when present (:func:`augment_batch`), is the network input; otherwise the raw
     frames (or the enhanced ones with ``enh_fp``).
     """
-    net_in = batch["net"] if "net" in batch else (batch["enh"] if cfg.enh_fp else batch["raw"])
+    net_in = network_input(batch, cfg)
+    h, w = net_in.shape[-2:]
+    disps = depth_net(net_in[:, 1])
+    poses = predict_poses(pose_net, net_in)
+    mc = cfg.model.depth
+    depths = [disp_to_depth(d if s == 0 else F.interpolate(d, size=(h, w), mode="bilinear", align_corners=False),
+                            min_depth=mc.min_depth, max_depth=mc.max_depth) for s, d in enumerate(disps)]
+    return view_synthesis_losses(depths, disps, poses, batch, cfg)
+
+
+def view_synthesis_losses(depths: list, disps: list, poses: list, batch: dict, cfg) -> LossTerms:
+    """The self-supervised objective (Yang et al. 2022, Eq. 8) for given depth maps and poses.
+
+    Shared by :func:`compute_losses` (the DepthNet of this package) and
+    :mod:`uwdepth.refine.ssl.adapt` (the supervised network fine-tuned on a video).
+
+    Parameters
+    ----------
+    depths : list of Tensor (B, 1, H, W)
+        The target frame's depth at the batch's size, one per scale (finest first): z-depth,
+        larger = farther, in the units of PoseNet's translation (any positive scale: every term
+        is invariant to a common scale of depth and translation).
+    disps : list of Tensor (B, 1, h_s, w_s)
+        The disparity (any positive scale) at each scale's own resolution, for the smoothness
+        term (Eq. 4, weighted 1 / 2^s).
+    poses : list of Tensor (B, 4, 4)
+        T_{t->prev}, T_{t->next} (:func:`predict_poses`).
+    batch : dict
+        From :meth:`uwdepth.refine.ssl.data.TripletSet.batch`.
+    cfg :
+        Any config with the loss fields of :class:`TrainConfig` (``enh_bp``, ``occlusion``,
+        ``auto_mask``, ``alpha``, ``gradient``, ``consistency``, ``camera_space``, ``lambda_s``,
+        ``lambda_c``, ``lambda_g``).
+    """
     img = batch["enh"] if cfg.enh_bp else batch["raw"]
     K = batch["K"]
     target = img[:, 1]
-    h, w = target.shape[-2:]
-    disps = depth_net(net_in[:, 1])
-    poses = predict_poses(pose_net, net_in)
     sources = [img[:, 0], img[:, 2]]
     occ = [batch["mask"][:, 0], batch["mask"][:, 1]] if cfg.occlusion else None
     identity = [photometric_error(s, target, alpha=cfg.alpha) for s in sources] if cfg.auto_mask else None
     g_target = sobel_gradient(target) if cfg.gradient else None
-    mc = cfg.model.depth
     lp = ls = lc = lg = target.new_zeros(())
-    for s, disp in enumerate(disps):
-        disp_full = disp if s == 0 else F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
-        depth = disp_to_depth(disp_full, min_depth=mc.min_depth, max_depth=mc.max_depth)
+    for s, (depth, disp) in enumerate(zip(depths, disps)):
         errs, gerrs, masks, corr = [], [], [], []
         for j, (src, T) in enumerate(zip(sources, poses)):
             uv, pts, valid = rigid_correspondence(depth, T, K)
@@ -219,14 +254,14 @@ def compute_losses(depth_net: DepthNet, pose_net: PoseNet, batch: dict, cfg: Tra
         if cfg.gradient:
             gbest = torch.cat(gerrs, 1).gather(1, index)
             lg = lg + masked_mean(gbest, keep)
-        img_s = target if s == 0 else F.interpolate(target, size=disp.shape[-2:], mode="area")
+        img_s = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(target, size=disp.shape[-2:], mode="area")
         ls = ls + smoothness(disp, img_s) / (2 ** s)
         if cfg.consistency:
             for j, (uv, pts) in enumerate(corr):
                 l_ci, l_cc = consistency(uv, pts, batch["flow"][:, j], K, masks[j],
                                          camera_space=cfg.camera_space)
                 lc = lc + 0.5 * (l_ci + l_cc)
-    n = len(disps)
+    n = len(depths)
     lp, ls, lc, lg = lp / n, ls / n, lc / n, lg / n
     total = lp + cfg.lambda_s * ls
     if cfg.consistency:

@@ -1,0 +1,124 @@
+"""``uwdepth adapt``: fine-tune the shipped network on the user's own video, without ground truth.
+
+The shipped ``fused`` network (both encoders, fusion, decoder) is trained further on the frames
+with the self-supervised objective of Yang et al. 2022 (PoseNet alongside) plus a keep-close term
+to its own original predictions (:mod:`uwdepth.refine.ssl.adapt`). Writes into ``--out RUN``:
+``model.pt`` (for ``uwdepth predict --model RUN/model.pt``; output relative depth in [1e-4, 1],
+larger = farther, like the shipped model), ``checkpoint.pt`` (+ PoseNet and optimiser, for
+``--resume``), ``config.json`` and ``log.jsonl`` (loss terms every 10 steps).
+"""
+
+from __future__ import annotations
+
+from ._args import nonneg_float, nonneg_int, positive_float, positive_int
+
+HELP = "fine-tune the shipped network on your own video, self-supervised (no ground truth)"
+
+#: default --keep-close (the same as uwdepth.refine.ssl.adapt.DEFAULT_KEEP_CLOSE, kept here so that
+#: building the parser does not import torch)
+DEFAULT_KEEP_CLOSE = 0.1
+#: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
+DEFAULT_FOV_DEG = 60.0
+
+
+def _size(text: str) -> tuple[int, int]:
+    import argparse
+
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: expected HxW, e.g. 240x320") from None
+    return h, w
+
+
+def add_arguments(p) -> None:
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--video", metavar="FILE", help="a video file (mp4, avi, ...)")
+    src.add_argument("--frames", metavar="DIR",
+                     help="a folder of frames, a dataset folder (rgb/ + dataset.json) or a folder of dataset folders")
+    p.add_argument("--intrinsics", metavar="fx,fy,cx,cy",
+                   help="pinhole intrinsics in pixels at the original frame size (default: dataset.json's, "
+                        f"else a {DEFAULT_FOV_DEG:g} degree horizontal field of view, centred)")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder")
+    p.add_argument("--base", default="shipped:fused", metavar="WEIGHTS",
+                   help="network to start from: shipped:fused (default), shipped:rgb, or a checkpoint path")
+    p.add_argument("--keep-close", type=nonneg_float, default=DEFAULT_KEEP_CLOSE, metavar="W",
+                   help="weight of the term tying the network to its starting predictions "
+                        f"(mean |log D - log D_ref| after a median scale; default {DEFAULT_KEEP_CLOSE:g})")
+    p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames (after --stride)")
+    p.add_argument("--size", type=_size, default=None,
+                   help="adaptation size HxW, multiples of 32 (default: the network's own input size, 240x320)")
+    p.add_argument("--steps", type=positive_int, default=1000, help="optimiser steps (default 1000)")
+    p.add_argument("--time-limit", type=positive_float, default=None, metavar="MIN",
+                   help="stop (after saving) once this many minutes have passed")
+    p.add_argument("--batch-size", type=positive_int, default=4, help="frame triplets per step (default 4)")
+    p.add_argument("--lr", type=positive_float, default=5e-5, help="Adam learning rate of the depth network (default 5e-5)")
+    p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
+    p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
+                   help="first N steps train PoseNet only, against the starting network's depth (default 50)")
+    p.add_argument("--lambda-s", type=nonneg_float, default=1e-3, help="edge-aware smoothness weight (default 1e-3)")
+    p.add_argument("--lambda-c", type=nonneg_float, default=0.05, help="depth/flow consistency weight (default 0.05)")
+    p.add_argument("--no-consistency", action="store_true", help="drop the depth/flow consistency term and mask M")
+    p.add_argument("--no-gradient", action="store_true", help="drop the Sobel gradient term")
+    p.add_argument("--flow", choices=("dis", "farneback"), default="dis", help="OpenCV optical flow (default dis)")
+    p.add_argument("--seed", type=int, default=0, help="seed of PoseNet's initialisation and the batches (default 0)")
+    p.add_argument("--save-every", type=positive_int, default=100, help="checkpoint every N steps (default 100)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt")
+    p.add_argument("--overwrite", action="store_true", help="start afresh in an existing RUN folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from uwprior.errors import InputError
+
+    out = Path(args.out)
+    if args.resume and args.overwrite:
+        raise InputError("--resume and --overwrite exclude each other")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    if not args.resume and not args.overwrite and out.is_dir() and any(out.iterdir()):
+        raise InputError(f"{out}: holds files already (pass --resume to continue or --overwrite to restart)")
+    if args.resume and not (out / "checkpoint.pt").is_file():
+        raise InputError(f"{out / 'checkpoint.pt'}: nothing to resume")
+
+    import torch
+    from tqdm import tqdm
+
+    from uwdepth.refine.ssl.adapt import AdaptConfig, AdaptData, adapt, load_base
+    from uwdepth.refine.ssl.data import TripletSet, load_sequences
+
+    torch.set_num_threads(args.threads)
+    h, w = args.size if args.size is not None else (None, None)
+    cfg = AdaptConfig(height=h, width=w, batch_size=args.batch_size, steps=args.steps, lr=args.lr,
+                      pose_lr=args.pose_lr, seed=args.seed, stride=args.stride, keep_close=args.keep_close,
+                      pose_warmup=args.pose_warmup, consistency=not args.no_consistency,
+                      gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
+                      flow_method=args.flow, save_every=args.save_every, base=args.base)
+    base = load_base(cfg.base)  # a bad --base fails before the frames are read
+    if cfg.height is None:
+        cfg.height, cfg.width = (int(v) for v in base.config.input_size)
+        if cfg.height % 32 or cfg.width % 32:
+            raise InputError(f"the base network's input size {cfg.height}x{cfg.width} is not a multiple "
+                             "of 32: pass --size")
+    seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
+                          stride=args.stride, max_frames=args.max_frames, fallback_fov=DEFAULT_FOV_DEG)
+    for s in seqs:
+        if s.default_K:
+            print(f"adapt: {s.name}: no intrinsics given; assuming a {DEFAULT_FOV_DEG:g} degree horizontal "
+                  f"field of view (fx = fy = {s.K[0, 0]:.1f} px, centred); pass --intrinsics for your camera")
+    bar = None if args.quiet else (lambda it, d: tqdm(it, desc=d, unit="seq" if d == "flow" else "frame"))
+    triplets = TripletSet(seqs, (cfg.height, cfg.width), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
+                          photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")))
+    data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")))
+    n_frames = sum(len(s.frames) for s in seqs)
+    print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "
+          f"{cfg.height}x{cfg.width}; start {cfg.base}, keep-close {cfg.keep_close:g}")
+    res = adapt(triplets, cfg, out, resume=args.resume, progress=not args.quiet, data=data,
+                time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit)
+    print(f"adapt: step {res['step']}, loss {res.get('loss', float('nan')):.4f}, "
+          f"keep {res.get('keep', float('nan')):.4f}, {res['seconds']:.0f} s -> {out / 'model.pt'}")
+    return 0

@@ -1,0 +1,357 @@
+"""Adapt the shipped supervised network to one user's video without ground truth (``uwdepth adapt``).
+
+The supervised two-encoder network of :mod:`uwdepth.refine.model` (RGB + AIS prior, FusionMamba
+fusion, decoder, adaptive bins; ULAD-Depth, Sec. III-B) is fine-tuned as a whole on the user's
+frames with the self-supervised objective of Yang et al. 2022 (Eq. 8:
+:func:`uwdepth.refine.ssl.train.view_synthesis_losses`, photometric on CLAHE-enhanced targets,
+depth/flow consistency with the occlusion mask, Sobel gradient term, edge-aware smoothness), with a
+PoseNet (:class:`uwdepth.refine.ssl.nets.PoseNet`) trained alongside, plus a keep-close term that
+ties it to the frozen starting network's own predictions, so that where the video says nothing
+(texture-less water, static frames) it stays what it was.
+
+Depth for the warp
+    The network outputs *relative* depth in [1e-4, 1] (larger = farther; trained against ground
+    truth divided by its per-image maximum), while view synthesis needs depth in the units of
+    PoseNet's translation. Each target frame's depth is divided by its own median before warping
+    (``D_w = D / median(D)``, not detached: the unit of translation is "the target frame's median
+    depth"). Every term of Eq. 8 is then invariant to the scale of ``D``, so PoseNet carries the
+    frame-to-frame scale (monocular video has no other) and the objective shapes the depth map
+    only; no learnable scale is needed. The overall scale is held by the keep-close term.
+
+Keep-close term
+    ``L_keep = mean |Delta - median(Delta)| + |median(Delta)|`` per image, with
+    ``Delta = log D - log D_ref`` and ``D_ref`` the frozen starting network's depth of the same
+    frame: the first part is the median-scaled shape difference (mean absolute log ratio after a
+    per-image median scale), the second the scale itself (which view synthesis cannot see). Its
+    weight ``keep_close`` multiplies it in the total loss.
+
+Other choices
+    The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
+    batches of a few frames of one video would overwrite them), gradients still reach every
+    weight. For the first ``pose_warmup`` steps only PoseNet trains, against the frozen network's
+    depth (so that a random PoseNet does not push the depth network around). No augmentation
+    (the AIS prior is computed once per frame).
+
+The result is a ``refine-depthnet`` checkpoint (:func:`uwdepth.refine.model.save_checkpoint`), so
+``uwdepth predict --model RUN/model.pt`` runs it like the shipped model.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uwprior.errors import InputError
+
+from ..runs import RunFolder, learning_rate
+from .losses import ALPHA
+from .nets import PoseNet, PoseNetConfig
+from .train import LossTerms, _batch_indices, network_input, predict_poses, view_synthesis_losses
+
+#: where the starting network comes from by default: the shipped fused model
+DEFAULT_BASE = "shipped:fused"
+#: default keep-close weight: the view-synthesis terms are ~0.1-0.3 per pixel, so 0.1 lets a change
+#: of log depth by 0.1 (10 %) stand where it lowers them by 0.01 or more (not tuned on data)
+DEFAULT_KEEP_CLOSE = 0.1
+
+
+@dataclass
+class AdaptConfig:
+    """Everything that defines an adaptation run (stored in its checkpoints).
+
+    Loss fields as in :class:`uwdepth.refine.ssl.train.TrainConfig` (defaults: train-ssl's, i.e.
+    lambda_s = 1e-3, lambda_c = 0.05, lambda_g = 1). ``height``/``width``: the size of the
+    adaptation (None: the base network's ``input_size``, which is what ``predict`` runs at).
+    ``lr`` is for the depth network (the shipped model was trained with peak 5e-4), ``pose_lr``
+    for PoseNet (Yang et al. 2022: 1e-4). ``base``: ``"shipped:NAME"`` or a refine checkpoint path.
+    """
+
+    height: int | None = None
+    width: int | None = None
+    batch_size: int = 4
+    steps: int = 1000
+    lr: float = 5e-5
+    pose_lr: float = 1e-4
+    lr_schedule: str = "constant"
+    seed: int = 0
+    stride: int = 1
+    keep_close: float = DEFAULT_KEEP_CLOSE
+    pose_warmup: int = 50
+    enh_bp: bool = True
+    consistency: bool = True
+    camera_space: bool = True
+    gradient: bool = True
+    occlusion: bool | None = None
+    auto_mask: bool = True
+    alpha: float = ALPHA
+    lambda_s: float = 1e-3
+    lambda_c: float = 0.05
+    lambda_g: float = 1.0
+    flow_method: str = "dis"
+    flow_th: float = 1.0
+    photo_th: float = 0.1
+    save_every: int = 100
+    base: str = DEFAULT_BASE
+
+    def __post_init__(self):
+        if self.occlusion is None:
+            self.occlusion = self.consistency
+        if (self.height is None) != (self.width is None):
+            raise InputError("give both height and width of the adaptation size, or neither")
+        if self.height is not None and (self.height % 32 or self.width % 32 or min(self.height, self.width) < 32):
+            raise InputError(f"--size must be positive multiples of 32, got {self.height}x{self.width}")
+        if self.batch_size < 1 or self.steps < 1 or self.lr <= 0 or self.pose_lr <= 0:
+            raise InputError("batch size, steps and learning rates must be positive")
+        if self.keep_close < 0 or self.pose_warmup < 0:
+            raise InputError("--keep-close and --pose-warmup must be >= 0")
+        if self.lr_schedule not in ("constant", "step", "cosine"):
+            raise InputError(f"lr schedule {self.lr_schedule!r}: choose from constant, step, cosine")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def base_path(source: str) -> Path:
+    """The checkpoint file of ``"shipped:NAME"`` (``refine/weights``) or a path."""
+    from ..model import WEIGHTS_DIR
+
+    return WEIGHTS_DIR / f"{source[8:]}.pt" if source.startswith("shipped:") else Path(source)
+
+
+def load_base(source: str = DEFAULT_BASE):
+    """The starting supervised network (eval mode) of ``source``; :class:`InputError` if unusable."""
+    from ..model import load_model
+
+    model, _ = load_model(base_path(source))
+    return model.eval()
+
+
+def network_depth(model, rgb: torch.Tensor, prior: torch.Tensor | None) -> torch.Tensor:
+    """The supervised network's relative depth (B, 1, H, W) in [min_depth, max_depth], larger = farther."""
+    c = model.config
+    return model(rgb if c.uses_rgb else None, prior if c.uses_prior else None)["depth"]
+
+
+def median_scaled(depth: torch.Tensor) -> torch.Tensor:
+    """``depth / median(depth)`` per image (B, 1, H, W): the depth the warp uses (see module notes)."""
+    med = depth.flatten(1).median(1).values.clamp(min=1e-12)
+    return depth / med.view(-1, 1, 1, 1)
+
+
+def keep_close_loss(depth: torch.Tensor, depth_ref: torch.Tensor) -> torch.Tensor:
+    """``mean |Delta - median Delta| + |median Delta|`` per image, averaged; ``Delta = log D - log D_ref``.
+
+    0 when ``depth`` equals ``depth_ref``; the first part ignores a per-image scale (median
+    scaling), the second measures that scale.
+    """
+    delta = (torch.log(depth.clamp(min=1e-6)) - torch.log(depth_ref.clamp(min=1e-6))).flatten(1)
+    med = delta.median(1, keepdim=True).values
+    return ((delta - med).abs().mean(1) + med.abs()[:, 0]).mean()
+
+
+class AdaptData:
+    """Training triplets plus what the adapted network needs per target frame.
+
+    Wraps a :class:`uwdepth.refine.ssl.data.TripletSet` (frames at the adaptation size, CLAHE,
+    flow, occlusion masks, K) and adds, for each triplet's target frame, the prior stack of the
+    base network (AIS of the raw frame, :func:`uwdepth.refine.model.prior_stack`) and the base
+    network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up).
+    """
+
+    def __init__(self, triplets, base_model, *, progress=None):
+        from ..model import prior_stack
+
+        self.triplets = triplets
+        c = base_model.config
+        targets = [triplets.raw[si][t] for si, t in triplets.index]
+        it = progress(targets) if progress is not None else targets
+        priors = []
+        for x in it:
+            if c.uses_prior:
+                rgb = x.numpy().transpose(1, 2, 0)
+                priors.append(torch.from_numpy(prior_stack(rgb, c.prior_maps, patch=c.prior_patch,
+                                                           ais_variant=c.ais_variant)))
+            else:
+                priors.append(torch.zeros(0, *x.shape[-2:]))
+        self.prior = torch.stack(priors)
+        refs = []
+        with torch.no_grad():
+            for i in range(0, len(targets), 8):
+                refs.append(network_depth(base_model, torch.stack(targets[i:i + 8]), self.prior[i:i + 8]))
+        self.ref = torch.cat(refs)
+
+    def __len__(self) -> int:
+        return len(self.triplets)
+
+    def batch(self, indices) -> dict:
+        """:meth:`TripletSet.batch` plus ``prior`` (B, C, H, W) and ``ref`` (B, 1, H, W)."""
+        idx = torch.as_tensor(np.asarray(indices, dtype=np.int64))
+        return {**self.triplets.batch(indices), "prior": self.prior[idx], "ref": self.ref[idx]}
+
+
+@dataclass
+class AdaptTerms:
+    """Per-step loss components: the view-synthesis terms and the keep-close term."""
+
+    total: torch.Tensor
+    ssl: LossTerms
+    keep: float
+
+
+def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, depth_frozen: bool = False
+                 ) -> AdaptTerms:
+    """The adaptation objective on one :meth:`AdaptData.batch`.
+
+    ``total = L_ssl(D / median D) + keep_close * L_keep(D, D_ref)``; with ``depth_frozen`` the
+    base network's stored depth ``batch["ref"]`` is used and the network is not run (pose warm-up).
+    """
+    net_in = network_input(batch, cfg)
+    depth = batch["ref"] if depth_frozen else network_depth(model, net_in[:, 1], batch["prior"])
+    poses = predict_poses(pose_net, net_in)
+    warp_depth = median_scaled(depth)
+    terms = view_synthesis_losses([warp_depth], [1.0 / warp_depth], poses, batch, cfg)
+    total = terms.total
+    keep = depth.new_zeros(())
+    if not depth_frozen:
+        keep = keep_close_loss(depth, batch["ref"])
+        if cfg.keep_close > 0:
+            total = total + cfg.keep_close * keep
+    return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()))
+
+
+def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full: bool) -> dict:
+    """Extra entries of the ``refine-depthnet`` checkpoint (``save_checkpoint(..., extra=)``)."""
+    d = {"adapt": {"config": cfg.to_dict(), "step": step},
+         "output": "relative depth in [min_depth, max_depth], larger = farther (the base network's "
+                   "convention), fine-tuned self-supervised on a video by uwdepth adapt"}
+    if full:
+        d["pose_config"] = pose_net.config.to_dict()
+        d["pose_state"] = pose_net.state_dict()
+        d["optim_state"] = optimizer.state_dict()
+        d["torch_rng"] = torch.get_rng_state()
+    return d
+
+
+def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = False, progress: bool = True,
+          time_limit_s: float | None = None, log=None, data: AdaptData | None = None) -> dict:
+    """Fine-tune the base network on ``triplets`` (see the module notes); write the run folder.
+
+    Parameters
+    ----------
+    triplets : TripletSet
+        At the adaptation size (``cfg.height`` x ``cfg.width``, or the base network's input size).
+    cfg : AdaptConfig
+    out_dir : path
+        Receives ``model.pt`` (the adapted network, a ``refine-depthnet`` checkpoint for
+        ``uwdepth predict --model``), ``checkpoint.pt`` (the same plus PoseNet and optimiser, for
+        ``resume``; also loadable by ``predict``), ``config.json`` and ``log.jsonl``. The caller
+        decides about overwriting (``RunFolder(..., overwrite=True)`` here).
+    resume : bool
+        Continue ``out_dir/checkpoint.pt`` (same configuration except ``steps``).
+    time_limit_s : float, optional
+        Stop early (after saving) once this much wall time has passed.
+    log : callable, optional
+        Called with the dict of loss terms after every step.
+    data : AdaptData, optional
+        Precomputed priors and reference depth for ``triplets`` (built here otherwise).
+
+    Returns
+    -------
+    dict
+        ``step`` reached, ``seconds``, last loss terms.
+    """
+    from ..model import save_checkpoint
+    from ..runs import read_checkpoint
+
+    run = RunFolder(out_dir, resume=resume, overwrite=True, resume_file="checkpoint.pt")
+    out_dir = run.mkdir()
+    base = load_base(cfg.base)
+    if data is None:
+        data = AdaptData(triplets, base)
+    model = copy.deepcopy(base).eval()  # eval throughout: BatchNorm statistics stay the shipped ones
+    for p in model.parameters():
+        p.requires_grad_(True)
+    torch.manual_seed(cfg.seed)
+    pose_net = PoseNet(PoseNetConfig())
+    optimizer = torch.optim.Adam([{"params": list(model.parameters()), "lr": cfg.lr},
+                                  {"params": list(pose_net.parameters()), "lr": cfg.pose_lr}])
+    step = 0
+    if resume:
+        ck = read_checkpoint(out_dir / "checkpoint.pt", kinds=("refine-depthnet",))
+        if "adapt" not in ck or "pose_state" not in ck:
+            raise InputError(f"{out_dir / 'checkpoint.pt'}: not an adapt checkpoint")
+        old, new = dict(ck["adapt"]["config"]), cfg.to_dict()
+        old.pop("steps"), new.pop("steps")
+        if old != new:
+            diff = sorted(k for k in new if old.get(k) != new[k])
+            raise InputError(f"{out_dir / 'checkpoint.pt'}: --resume with a different configuration ({', '.join(diff)})")
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state_dict"].items()})
+        pose_net.load_state_dict(ck["pose_state"])
+        optimizer.load_state_dict(ck["optim_state"])
+        torch.set_rng_state(ck["torch_rng"])
+        step = int(ck["adapt"]["step"])
+    run.save_json("config.json", cfg.to_dict())
+    pose_net.train()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, desc="adapt", unit="step", dynamic_ncols=True)
+    t0 = time.time()
+    last = {}
+    save = lambda name, full: save_checkpoint(  # noqa: E731
+        out_dir / name, model, extra=_checkpoint(model, pose_net, optimizer, cfg, step, full=full))
+    try:
+        while step < cfg.steps:
+            factor = learning_rate(cfg.lr_schedule, 1.0, step, cfg.steps)
+            optimizer.param_groups[0]["lr"] = cfg.lr * factor
+            optimizer.param_groups[1]["lr"] = cfg.pose_lr * factor
+            warm = step < cfg.pose_warmup
+            batch = data.batch(_batch_indices(len(data), step, cfg.batch_size, cfg.seed))
+            terms = adapt_losses(model, pose_net, batch, cfg, depth_frozen=warm)
+            if not torch.isfinite(terms.total):
+                raise RuntimeError(f"non-finite loss at step {step}")
+            optimizer.zero_grad(set_to_none=True)
+            terms.total.backward()
+            optimizer.step()
+            step += 1
+            s = terms.ssl
+            last = {"step": step, "loss": float(terms.total.detach()), "photometric": s.photometric,
+                    "smooth": s.smooth, "consistency": s.consistency, "gradient": s.gradient,
+                    "keep": terms.keep, "pose_warmup": warm, "seconds": round(time.time() - t0, 2)}
+            if step % 10 == 0 or step == cfg.steps:
+                run.log(last)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{last['loss']:.4f}", keep=f"{terms.keep:.4f}")
+            if log is not None:
+                log(last)
+            stop = time_limit_s is not None and time.time() - t0 > time_limit_s
+            if step % cfg.save_every == 0 or step == cfg.steps or stop:
+                save("checkpoint.pt", True)
+            if stop:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    save("model.pt", False)
+    return {"step": step, "seconds": time.time() - t0, **last}
+
+
+def mean_adapt_loss(data: AdaptData, cfg: AdaptConfig, model, pose_net: PoseNet, *, n: int = 8) -> float:
+    """Mean total loss over the first ``n`` triplets (eval mode, fixed noise seed): a yardstick."""
+    pose_net.eval()
+    with torch.no_grad():
+        torch.manual_seed(0)
+        val = float(adapt_losses(model, pose_net, data.batch(np.arange(min(n, len(data)))), cfg).total)
+    pose_net.train()
+    return val
+
+
+__all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "keep_close_loss", "median_scaled",
+           "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_KEEP_CLOSE"]
