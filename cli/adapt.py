@@ -48,7 +48,7 @@ def add_arguments(p) -> None:
     p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames (after --stride)")
     p.add_argument("--size", type=_size, default=None,
-                   help="adaptation size HxW, multiples of 32 (default: the network's own input size, 240x320)")
+                   help="adaptation size HxW, multiples of 8 (default: the network's own input size, 240x320)")
     p.add_argument("--steps", type=positive_int, default=1000, help="optimiser steps (default 1000)")
     p.add_argument("--time-limit", type=positive_float, default=None, metavar="MIN",
                    help="stop (after saving) once this many minutes have passed")
@@ -85,10 +85,12 @@ def run(args) -> int:
     if args.resume and not (out / "checkpoint.pt").is_file():
         raise InputError(f"{out / 'checkpoint.pt'}: nothing to resume")
 
+    from dataclasses import replace
+
     import torch
     from tqdm import tqdm
 
-    from uwdepth.refine.ssl.adapt import AdaptConfig, AdaptData, adapt, load_base
+    from uwdepth.refine.ssl.adapt import SIZE_MULTIPLE, AdaptConfig, AdaptData, adapt, load_base
     from uwdepth.refine.ssl.data import TripletSet, load_sequences
 
     torch.set_num_threads(args.threads)
@@ -100,10 +102,8 @@ def run(args) -> int:
                       flow_method=args.flow, save_every=args.save_every, base=args.base)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
-        cfg.height, cfg.width = (int(v) for v in base.config.input_size)
-        if cfg.height % 32 or cfg.width % 32:
-            raise InputError(f"the base network's input size {cfg.height}x{cfg.width} is not a multiple "
-                             "of 32: pass --size")
+        h, w = (int(v) for v in base.config.input_size)
+        cfg = replace(cfg, height=h, width=w)  # checked like --size
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames, fallback_fov=DEFAULT_FOV_DEG)
     for s in seqs:
@@ -112,7 +112,8 @@ def run(args) -> int:
                   f"field of view (fx = fy = {s.K[0, 0]:.1f} px, centred); pass --intrinsics for your camera")
     bar = None if args.quiet else (lambda it, d: tqdm(it, desc=d, unit="seq" if d == "flow" else "frame"))
     triplets = TripletSet(seqs, (cfg.height, cfg.width), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
-                          photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")))
+                          photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")),
+                          multiple=SIZE_MULTIPLE)
     data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")))
     n_frames = sum(len(s.frames) for s in seqs)
     print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "

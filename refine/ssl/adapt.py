@@ -55,6 +55,9 @@ from .train import LossTerms, _batch_indices, network_input, predict_poses, view
 
 #: where the starting network comes from by default: the shipped fused model
 DEFAULT_BASE = "shipped:fused"
+#: the adaptation size must be a multiple of this (the supervised network's decoder and bins head
+#: need 1/4 and 1/8 resolution maps of whole pixels; its own input size, 240x320, is one)
+SIZE_MULTIPLE = 8
 #: default keep-close weight: the view-synthesis terms are ~0.1-0.3 per pixel, so 0.1 lets a change
 #: of log depth by 0.1 (10 %) stand where it lowers them by 0.01 or more (not tuned on data)
 DEFAULT_KEEP_CLOSE = 0.1
@@ -103,8 +106,9 @@ class AdaptConfig:
             self.occlusion = self.consistency
         if (self.height is None) != (self.width is None):
             raise InputError("give both height and width of the adaptation size, or neither")
-        if self.height is not None and (self.height % 32 or self.width % 32 or min(self.height, self.width) < 32):
-            raise InputError(f"--size must be positive multiples of 32, got {self.height}x{self.width}")
+        if self.height is not None and (self.height % SIZE_MULTIPLE or self.width % SIZE_MULTIPLE
+                                        or min(self.height, self.width) < 32):
+            raise InputError(f"--size must be multiples of {SIZE_MULTIPLE} and >= 32, got {self.height}x{self.width}")
         if self.batch_size < 1 or self.steps < 1 or self.lr <= 0 or self.pose_lr <= 0:
             raise InputError("batch size, steps and learning rates must be positive")
         if self.keep_close < 0 or self.pose_warmup < 0:
@@ -120,6 +124,7 @@ def base_path(source: str) -> Path:
     """The checkpoint file of ``"shipped:NAME"`` (``refine/weights``) or a path."""
     from ..model import WEIGHTS_DIR
 
+    source = str(source)
     return WEIGHTS_DIR / f"{source[8:]}.pt" if source.startswith("shipped:") else Path(source)
 
 

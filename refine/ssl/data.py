@@ -215,7 +215,8 @@ class TripletSet:
     ----------
     sequences : list of Sequence
     size : (H, W)
-        Training size, multiples of 32.
+        Training size, multiples of ``multiple`` (32 for :class:`uwdepth.refine.ssl.nets.DepthNet`;
+        ``uwdepth adapt`` passes 8, what the supervised network needs), each >= 32.
     flow_method : {"dis", "farneback"}
     flow_th, photo_th : float
         Thresholds of the occlusion mask M, see :func:`uwdepth.refine.ssl.losses.occlusion_mask`.
@@ -231,10 +232,10 @@ class TripletSet:
     """
 
     def __init__(self, sequences: list[Sequence], size: tuple[int, int], *, flow_method: str = "dis",
-                 flow_th: float = 1.0, photo_th: float = 0.1, progress=None):
+                 flow_th: float = 1.0, photo_th: float = 0.1, progress=None, multiple: int = 32):
         h, w = size
-        if h % 32 or w % 32 or h < 32 or w < 32:
-            raise InputError(f"training size must be positive multiples of 32, got {h}x{w}")
+        if h % multiple or w % multiple or h < 32 or w < 32:
+            raise InputError(f"training size must be multiples of {multiple} and >= 32, got {h}x{w}")
         self.size = (h, w)
         self.raw, self.enh, self.K, self.index = [], [], [], []
         self.flow, self.mask = [], []

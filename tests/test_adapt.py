@@ -1,0 +1,182 @@
+"""``uwdepth adapt`` (refine/ssl/adapt.py, cli/adapt.py): the objective is wired to every part of the
+network, the keep-close term holds the adapted network to the shipped one, the run folder is what
+``predict --model`` and ``--resume`` need, and bad input is one line, exit 2.
+
+Everything runs on one tiny rendered sequence (6 frames, 64x96) and a few optimiser steps.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uwdepth.cli.main import main
+from uwdepth.refine.ssl.adapt import (AdaptConfig, AdaptData, adapt, adapt_losses, keep_close_loss, load_base,
+                                      mean_adapt_loss, median_scaled, network_depth)
+from uwdepth.refine.ssl.data import TripletSet, default_intrinsics, load_sequences
+from uwdepth.refine.ssl.nets import PoseNet
+
+SIZE = (64, 96)
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory):
+    from uwprior.synth import write_dataset
+
+    return write_dataset(tmp_path_factory.mktemp("adapt") / "seq", kind="sequence", n=6, seed=3, size=SIZE,
+                         effects="none")
+
+
+@pytest.fixture(scope="module")
+def data(seq):
+    triplets = TripletSet(load_sequences(frames=seq), SIZE)
+    return AdaptData(triplets, load_base())
+
+
+def _cfg(**kw):
+    return AdaptConfig(height=SIZE[0], width=SIZE[1], batch_size=2, save_every=1000, **kw)
+
+
+def _one_line_error(capsys, rc):
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_keep_close_loss_and_median_scale():
+    rng = np.random.default_rng(0)
+    ref = torch.from_numpy(rng.uniform(0.1, 1.0, (2, 1, 8, 12)).astype(np.float32))
+    assert float(keep_close_loss(ref, ref)) == pytest.approx(0.0, abs=1e-7)
+    # a pure scale costs |log s|; a change of shape on top of it costs more
+    assert float(keep_close_loss(0.5 * ref, ref)) == pytest.approx(np.log(2.0), rel=1e-5)
+    assert float(keep_close_loss(0.5 * ref ** 1.5, ref)) > np.log(2.0) + 0.05
+    # the warp depth ignores the network's scale (every view-synthesis term then does too)
+    torch.testing.assert_close(median_scaled(3.0 * ref), median_scaled(ref))
+    assert torch.allclose(median_scaled(ref).flatten(1).median(1).values, torch.ones(2))
+
+
+def test_default_intrinsics_centred_60_degrees():
+    K = default_intrinsics(64, 96, fov_deg=60.0)
+    assert K[0, 0] == pytest.approx(48 / np.tan(np.radians(30))) and K[0, 0] == K[1, 1]
+    assert (K[0, 2], K[1, 2]) == (47.5, 31.5)
+
+
+def test_reference_is_the_shipped_networks_depth(data):
+    base = load_base()
+    b = data.batch([0, 1])
+    with torch.no_grad():
+        d = network_depth(base, b["raw"][:, 1], b["prior"])
+    torch.testing.assert_close(d, b["ref"], atol=1e-5, rtol=1e-4)
+    assert float(b["ref"].min()) >= base.config.min_depth and float(b["ref"].max()) <= base.config.max_depth
+
+
+def test_objective_reaches_every_part_of_the_network(data):
+    """Without the keep-close term, the view-synthesis loss alone sends gradient into both
+    encoders, the fusion, the decoder, the bins head and PoseNet (the objective is no stub)."""
+    model = load_base()
+    torch.manual_seed(0)
+    pose = PoseNet()
+    terms = adapt_losses(model, pose, data.batch([0, 1]), _cfg(keep_close=0.0))
+    assert terms.keep == pytest.approx(0.0, abs=1e-5)
+    assert terms.ssl.photometric > 0 and terms.ssl.consistency > 0 and terms.ssl.gradient > 0
+    terms.total.backward()
+    for part in ("rgb_encoder", "prior_encoder", "fusion", "decoder", "head"):
+        grads = [p.grad for p in getattr(model, part).parameters()]
+        assert any(g is not None and float(g.abs().sum()) > 0 for g in grads), part
+    assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in pose.parameters())
+
+
+def test_pose_warmup_lowers_the_loss(data, tmp_path):
+    """PoseNet trained against the shipped depth (warm-up only) explains the frames better than a
+    fresh one: the objective's loss on fixed triplets goes down."""
+    cfg = _cfg(steps=12, pose_warmup=12, pose_lr=1e-3)
+    torch.manual_seed(cfg.seed)
+    before = mean_adapt_loss(data, cfg, load_base(), PoseNet())
+    adapt(data.triplets, cfg, tmp_path / "run", progress=False, data=data)
+    ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    pose = PoseNet()
+    pose.load_state_dict(ck["pose_state"])
+    after = mean_adapt_loss(data, cfg, load_base(tmp_path / "run" / "model.pt"), pose)
+    assert after < before - 0.01, (before, after)
+
+
+def _drift(data, path) -> float:
+    """Mean keep-close distance of a saved model to the shipped network over every triplet."""
+    model = load_base(str(path))
+    b = data.batch(np.arange(len(data)))
+    with torch.no_grad():
+        return float(keep_close_loss(network_depth(model, b["raw"][:, 1], b["prior"]), b["ref"]))
+
+
+def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
+    """The guarantee: with a large keep-close weight the adapted network stays at the shipped
+    network's predictions, where the same steps without it move them (a high lr makes it visible)."""
+    drift = {}
+    for w in (0.0, 100.0):
+        cfg = _cfg(steps=8, pose_warmup=0, lr=1e-3, keep_close=w)
+        adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
+        drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
+    assert drift[0.0] > 0.05, drift
+    assert drift[100.0] < 0.3 * drift[0.0], drift
+
+
+def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["adapt", "--frames", str(seq), "--out", str(out), "--size", "64x96", "--steps", "3",
+            "--batch-size", "2", "--pose-warmup", "1", "--quiet"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "assuming" not in printed  # intrinsics came from dataset.json
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["keep_close"] == 0.1 and cfg["base"] == "shipped:fused" and (cfg["height"], cfg["width"]) == SIZE
+    ck = torch.load(out / "model.pt", weights_only=True)
+    assert ck["kind"] == "refine-depthnet" and ck["adapt"]["step"] == 3 and "pose_state" not in ck
+    frame = sorted((seq / "rgb").iterdir())[0]
+    assert main(["predict", str(frame), "--model", str(out / "model.pt"), "--out", str(tmp_path / "pred")]) == 0
+    depth = np.load(tmp_path / "pred" / f"{frame.stem}_depth.npy")
+    assert depth.shape == SIZE and np.isfinite(depth).all() and 0 < depth.min() <= depth.max() <= 1
+    capsys.readouterr()
+    err = _one_line_error(capsys, main(args))
+    assert "--resume" in err and "--overwrite" in err
+    assert main(args[:args.index("--steps") + 1] + ["5"] + args[args.index("--steps") + 2:] + ["--resume"]) == 0
+    assert json.loads((out / "log.jsonl").read_text().splitlines()[-1])["step"] == 5
+    err = _one_line_error(capsys, main(args + ["--resume", "--keep-close", "1"]))
+    assert "different configuration" in err and "keep_close" in err
+
+
+def test_cli_default_intrinsics_are_stated(seq, tmp_path, capsys):
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    for f in sorted((seq / "rgb").iterdir())[:3]:
+        (plain / f.name).write_bytes(f.read_bytes())
+    assert main(["adapt", "--frames", str(plain), "--out", str(tmp_path / "r"), "--size", "64x96",
+                 "--steps", "1", "--batch-size", "1", "--pose-warmup", "1", "--quiet"]) == 0
+    assert "60 degree" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--size", "60x96"], "multiples of 8"),
+    (["--keep-close", "-1"], ">= 0"),
+    (["--base", "nowhere.pt"], "nowhere.pt"),
+    (["--resume"], "nothing to resume"),
+    (["--resume", "--overwrite"], "exclude each other"),
+    (["--intrinsics", "1,2"], "fx,fy,cx,cy"),
+])
+def test_bad_input_is_one_line(seq, tmp_path, capsys, extra, message):
+    err = _one_line_error(capsys, main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r"), *extra]))
+    assert message in err
+    assert not (tmp_path / "r" / "model.pt").exists()
+
+
+def test_missing_or_unreadable_input(tmp_path, capsys):
+    err = _one_line_error(capsys, main(["adapt", "--frames", str(tmp_path / "none"), "--out", str(tmp_path / "r")]))
+    assert "no such folder" in err
+    bad = tmp_path / "clip.mp4"
+    bad.write_bytes(b"\x00garbage" * 50)
+    err = _one_line_error(capsys, main(["adapt", "--video", str(bad), "--out", str(tmp_path / "r")]))
+    assert "clip.mp4" in err
+    assert not (tmp_path / "r" / "model.pt").exists()
