@@ -51,7 +51,8 @@ def add_arguments(p) -> None:
                    help="adaptation size HxW, multiples of 8 (default: the network's own input size, 240x320)")
     p.add_argument("--steps", type=positive_int, default=1000, help="optimiser steps (default 1000)")
     p.add_argument("--time-limit", type=positive_float, default=None, metavar="MIN",
-                   help="stop (after saving) once this many minutes have passed")
+                   help="stop (after saving) once this many minutes have passed since the command started "
+                        "(flow and priors included)")
     p.add_argument("--batch-size", type=positive_int, default=4, help="frame triplets per step (default 4)")
     p.add_argument("--lr", type=positive_float, default=5e-5, help="Adam learning rate of the depth network (default 5e-5)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
@@ -71,8 +72,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    import time
     from pathlib import Path
 
+    t_start = time.time()
     from uwprior.errors import InputError
 
     out = Path(args.out)
@@ -118,8 +121,10 @@ def run(args) -> int:
     n_frames = sum(len(s.frames) for s in seqs)
     print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "
           f"{cfg.height}x{cfg.width}; start {cfg.base}, keep-close {cfg.keep_close:g}")
-    res = adapt(triplets, cfg, out, resume=args.resume, progress=not args.quiet, data=data,
-                time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit)
+    limit = None  # the whole command counts: flow, priors and the optimisation
+    if args.time_limit is not None:
+        limit = max(0.0, 60.0 * args.time_limit - (time.time() - t_start))
+    res = adapt(triplets, cfg, out, resume=args.resume, progress=not args.quiet, data=data, time_limit_s=limit)
     print(f"adapt: step {res['step']}, loss {res.get('loss', float('nan')):.4f}, "
           f"keep {res.get('keep', float('nan')):.4f}, {res['seconds']:.0f} s -> {out / 'model.pt'}")
     return 0

@@ -11,6 +11,8 @@ forward-backward occlusion mask (OpenCV DIS/Farneback flow instead of FlowNet2).
 
 Modules: :mod:`.geometry` (Eq. 1), :mod:`.losses` (Eqs. 2-7), :mod:`.flow`, :mod:`.nets`,
 :mod:`.data`, :mod:`.train` (Eq. 8 and the loop); the CLI is ``uwdepth train-ssl``.
+:mod:`.adapt` fine-tunes the shipped supervised network on one video with the same objective
+(``uwdepth adapt``).
 """
 
 from __future__ import annotations
