@@ -54,7 +54,8 @@ def add_arguments(p) -> None:
                    help="stop (after saving) once this many minutes have passed since the command started "
                         "(flow and priors included)")
     p.add_argument("--batch-size", type=positive_int, default=4, help="frame triplets per step (default 4)")
-    p.add_argument("--lr", type=positive_float, default=5e-5, help="Adam learning rate of the depth network (default 5e-5)")
+    p.add_argument("--lr", type=positive_float, default=5e-5,
+                   help="Adam learning rate of the depth network (default 5e-5)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from uwdepth.cli.main import main
-from uwdepth.refine.ssl.adapt import (AdaptConfig, AdaptData, adapt, adapt_losses, keep_close_loss, load_base,
-                                      mean_adapt_loss, median_scaled, network_depth)
+from uwdepth.refine.ssl.adapt import (DEFAULT_KEEP_CLOSE, AdaptConfig, AdaptData, adapt, adapt_losses,
+                                      keep_close_loss, keep_close_terms, load_base, mean_adapt_loss,
+                                      median_scaled, network_depth)
 from uwdepth.refine.ssl.data import TripletSet, default_intrinsics, load_sequences
 from uwdepth.refine.ssl.nets import PoseNet
 
@@ -54,6 +55,8 @@ def test_keep_close_loss_and_median_scale():
     # a pure scale costs |log s|; a change of shape on top of it costs more
     assert float(keep_close_loss(0.5 * ref, ref)) == pytest.approx(np.log(2.0), rel=1e-5)
     assert float(keep_close_loss(0.5 * ref ** 1.5, ref)) > np.log(2.0) + 0.05
+    shape, scale = keep_close_terms(0.5 * ref, ref)
+    assert float(shape) == pytest.approx(0.0, abs=1e-6) and float(scale) == pytest.approx(np.log(2.0), rel=1e-5)
     # the warp depth ignores the network's scale (every view-synthesis term then does too)
     torch.testing.assert_close(median_scaled(3.0 * ref), median_scaled(ref))
     assert torch.allclose(median_scaled(ref).flatten(1).median(1).values, torch.ones(2))
@@ -131,8 +134,12 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "assuming" not in printed  # intrinsics came from dataset.json
+    from uwdepth.cli import adapt as cli_adapt
+
+    assert cli_adapt.DEFAULT_KEEP_CLOSE == DEFAULT_KEEP_CLOSE == AdaptConfig().keep_close
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["keep_close"] == 0.1 and cfg["base"] == "shipped:fused" and (cfg["height"], cfg["width"]) == SIZE
+    assert cfg["keep_close"] == DEFAULT_KEEP_CLOSE and cfg["base"] == "shipped:fused"
+    assert (cfg["height"], cfg["width"]) == SIZE
     ck = torch.load(out / "model.pt", weights_only=True)
     assert ck["kind"] == "refine-depthnet" and ck["adapt"]["step"] == 3 and "pose_state" not in ck
     frame = sorted((seq / "rgb").iterdir())[0]

@@ -19,11 +19,11 @@ Depth for the warp
     only; no learnable scale is needed. The overall scale is held by the keep-close term.
 
 Keep-close term
-    ``L_keep = mean |Delta - median(Delta)| + |median(Delta)|`` per image, with
+    ``keep_close * mean |Delta - median(Delta)| + KEEP_SCALE * |median(Delta)|`` per image, with
     ``Delta = log D - log D_ref`` and ``D_ref`` the frozen starting network's depth of the same
     frame: the first part is the median-scaled shape difference (mean absolute log ratio after a
-    per-image median scale), the second the scale itself (which view synthesis cannot see). Its
-    weight ``keep_close`` multiplies it in the total loss.
+    per-image median scale), weighted by the option ``keep_close``; the second holds the scale
+    itself (which view synthesis cannot see) with a fixed weight.
 
 Other choices
     The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
@@ -58,6 +58,12 @@ DEFAULT_BASE = "shipped:fused"
 #: the adaptation size must be a multiple of this (the supervised network's decoder and bins head
 #: need 1/4 and 1/8 resolution maps of whole pixels; its own input size, 240x320, is one)
 SIZE_MULTIPLE = 8
+#: weight of the scale part of the keep-close term, whatever ``keep_close`` is: view synthesis
+#: on median-scaled depth cannot see the scale, so holding it costs nothing, and without it the
+#: output's scale wanders in its bounded [1e-4, 1] range (measured with no keep-close term at all:
+#: median log ratio to the shipped depth -0.6 to -1.0 after 25 steps on a 240x320 canyon sequence,
+#: bench/bench_adapt.py smoke run)
+KEEP_SCALE = 1.0
 #: default keep-close weight: the view-synthesis terms are ~0.1-0.3 per pixel, so 0.1 lets a change
 #: of log depth by 0.1 (10 %) stand where it lowers them by 0.01 or more (not tuned on data)
 DEFAULT_KEEP_CLOSE = 0.1
@@ -148,15 +154,22 @@ def median_scaled(depth: torch.Tensor) -> torch.Tensor:
     return depth / med.view(-1, 1, 1, 1)
 
 
-def keep_close_loss(depth: torch.Tensor, depth_ref: torch.Tensor) -> torch.Tensor:
-    """``mean |Delta - median Delta| + |median Delta|`` per image, averaged; ``Delta = log D - log D_ref``.
+def keep_close_terms(depth: torch.Tensor, depth_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(shape, scale) distance of ``depth`` to ``depth_ref``, each averaged over the batch.
 
-    0 when ``depth`` equals ``depth_ref``; the first part ignores a per-image scale (median
-    scaling), the second measures that scale.
+    With ``Delta = log D - log D_ref`` per image: shape = ``mean |Delta - median Delta|`` (the mean
+    absolute log ratio after a per-image median scale), scale = ``|median Delta|``. Both are 0 when
+    ``depth`` equals ``depth_ref``.
     """
     delta = (torch.log(depth.clamp(min=1e-6)) - torch.log(depth_ref.clamp(min=1e-6))).flatten(1)
     med = delta.median(1, keepdim=True).values
-    return ((delta - med).abs().mean(1) + med.abs()[:, 0]).mean()
+    return (delta - med).abs().mean(1).mean(), med.abs().mean()
+
+
+def keep_close_loss(depth: torch.Tensor, depth_ref: torch.Tensor) -> torch.Tensor:
+    """Shape + scale distance of :func:`keep_close_terms` (about ``mean |log D - log D_ref|``)."""
+    shape, scale = keep_close_terms(depth, depth_ref)
+    return shape + scale
 
 
 class AdaptData:
@@ -201,18 +214,20 @@ class AdaptData:
 
 @dataclass
 class AdaptTerms:
-    """Per-step loss components: the view-synthesis terms and the keep-close term."""
+    """Per-step loss components: the view-synthesis terms and the keep-close shape and scale terms (unweighted)."""
 
     total: torch.Tensor
     ssl: LossTerms
     keep: float
+    scale: float
 
 
 def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, depth_frozen: bool = False
                  ) -> AdaptTerms:
     """The adaptation objective on one :meth:`AdaptData.batch`.
 
-    ``total = L_ssl(D / median D) + keep_close * L_keep(D, D_ref)``; with ``depth_frozen`` the
+    ``total = L_ssl(D / median D) + keep_close * shape(D, D_ref) + KEEP_SCALE * scale(D, D_ref)``
+    (:func:`keep_close_terms`); with ``depth_frozen`` the
     base network's stored depth ``batch["ref"]`` is used and the network is not run (pose warm-up).
     """
     net_in = network_input(batch, cfg)
@@ -221,12 +236,11 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
     warp_depth = median_scaled(depth)
     terms = view_synthesis_losses([warp_depth], [1.0 / warp_depth], poses, batch, cfg)
     total = terms.total
-    keep = depth.new_zeros(())
+    keep = scale = depth.new_zeros(())
     if not depth_frozen:
-        keep = keep_close_loss(depth, batch["ref"])
-        if cfg.keep_close > 0:
-            total = total + cfg.keep_close * keep
-    return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()))
+        keep, scale = keep_close_terms(depth, batch["ref"])
+        total = total + cfg.keep_close * keep + KEEP_SCALE * scale
+    return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()))
 
 
 def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full: bool) -> dict:
@@ -294,7 +308,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         old.pop("steps"), new.pop("steps")
         if old != new:
             diff = sorted(k for k in new if old.get(k) != new[k])
-            raise InputError(f"{out_dir / 'checkpoint.pt'}: --resume with a different configuration ({', '.join(diff)})")
+            raise InputError(f"{out_dir / 'checkpoint.pt'}: --resume with a different configuration "
+                             f"({', '.join(diff)})")
         model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state_dict"].items()})
         pose_net.load_state_dict(ck["pose_state"])
         optimizer.load_state_dict(ck["optim_state"])
@@ -328,7 +343,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             s = terms.ssl
             last = {"step": step, "loss": float(terms.total.detach()), "photometric": s.photometric,
                     "smooth": s.smooth, "consistency": s.consistency, "gradient": s.gradient,
-                    "keep": terms.keep, "pose_warmup": warm, "seconds": round(time.time() - t0, 2)}
+                    "keep": terms.keep, "keep_scale": terms.scale, "pose_warmup": warm,
+                    "seconds": round(time.time() - t0, 2)}
             if step % 10 == 0 or step == cfg.steps:
                 run.log(last)
             if bar is not None:
@@ -358,5 +374,6 @@ def mean_adapt_loss(data: AdaptData, cfg: AdaptConfig, model, pose_net: PoseNet,
     return val
 
 
-__all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "keep_close_loss", "median_scaled",
-           "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_KEEP_CLOSE"]
+__all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "keep_close_loss", "keep_close_terms", "median_scaled",
+           "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_KEEP_CLOSE",
+           "KEEP_SCALE"]

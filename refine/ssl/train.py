@@ -254,7 +254,8 @@ def view_synthesis_losses(depths: list, disps: list, poses: list, batch: dict, c
         if cfg.gradient:
             gbest = torch.cat(gerrs, 1).gather(1, index)
             lg = lg + masked_mean(gbest, keep)
-        img_s = target if disp.shape[-2:] == target.shape[-2:] else F.interpolate(target, size=disp.shape[-2:], mode="area")
+        img_s = (target if disp.shape[-2:] == target.shape[-2:]
+                 else F.interpolate(target, size=disp.shape[-2:], mode="area"))
         ls = ls + smoothness(disp, img_s) / (2 ** s)
         if cfg.consistency:
             for j, (uv, pts) in enumerate(corr):
