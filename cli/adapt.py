@@ -59,6 +59,8 @@ def add_arguments(p) -> None:
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
+    p.add_argument("--lr-warmup", type=nonneg_int, default=20, metavar="N",
+                   help="the depth network's lr rises linearly over its first N steps (default 20)")
     p.add_argument("--lambda-s", type=nonneg_float, default=1e-3, help="edge-aware smoothness weight (default 1e-3)")
     p.add_argument("--lambda-c", type=nonneg_float, default=0.05, help="depth/flow consistency weight (default 0.05)")
     p.add_argument("--no-consistency", action="store_true", help="drop the depth/flow consistency term and mask M")
@@ -101,8 +103,8 @@ def run(args) -> int:
     h, w = args.size if args.size is not None else (None, None)
     cfg = AdaptConfig(height=h, width=w, batch_size=args.batch_size, steps=args.steps, lr=args.lr,
                       pose_lr=args.pose_lr, seed=args.seed, stride=args.stride, keep_close=args.keep_close,
-                      pose_warmup=args.pose_warmup, consistency=not args.no_consistency,
-                      gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
+                      pose_warmup=args.pose_warmup, lr_warmup=args.lr_warmup,
+                      consistency=not args.no_consistency, gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
                       flow_method=args.flow, save_every=args.save_every, base=args.base)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:

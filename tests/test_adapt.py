@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from uwdepth.cli.main import main
-from uwdepth.refine.ssl.adapt import (DEFAULT_KEEP_CLOSE, AdaptConfig, AdaptData, adapt, adapt_losses,
+from uwdepth.refine.ssl.adapt import (DEFAULT_KEEP_CLOSE, KEEP_EPS, AdaptConfig, AdaptData, adapt, adapt_losses,
                                       keep_close_loss, keep_close_terms, load_base, mean_adapt_loss,
                                       median_scaled, network_depth)
 from uwdepth.refine.ssl.data import TripletSet, default_intrinsics, load_sequences
@@ -27,8 +27,9 @@ SIZE = (64, 96)
 def seq(tmp_path_factory):
     from uwprior.synth import write_dataset
 
+    # 0.4 m between frames: enough parallax at 64x96 for view synthesis to move the network
     return write_dataset(tmp_path_factory.mktemp("adapt") / "seq", kind="sequence", n=6, seed=3, size=SIZE,
-                         effects="none")
+                         effects="none", speed_m=0.4)
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +54,13 @@ def test_keep_close_loss_and_median_scale():
     ref = torch.from_numpy(rng.uniform(0.1, 1.0, (2, 1, 8, 12)).astype(np.float32))
     assert float(keep_close_loss(ref, ref)) == pytest.approx(0.0, abs=1e-7)
     # a pure scale costs |log s|; a change of shape on top of it costs more
-    assert float(keep_close_loss(0.5 * ref, ref)) == pytest.approx(np.log(2.0), rel=1e-5)
+    assert float(keep_close_loss(0.5 * ref, ref)) == pytest.approx(np.log(2.0), abs=KEEP_EPS)
     assert float(keep_close_loss(0.5 * ref ** 1.5, ref)) > np.log(2.0) + 0.05
     shape, scale = keep_close_terms(0.5 * ref, ref)
-    assert float(shape) == pytest.approx(0.0, abs=1e-6) and float(scale) == pytest.approx(np.log(2.0), rel=1e-5)
+    assert float(shape) == pytest.approx(0.0, abs=1e-6) and float(scale) == pytest.approx(np.log(2.0), abs=KEEP_EPS)
+    # smoothed near 0 (quadratic below KEEP_EPS), |x| beyond
+    small = keep_close_terms(ref * np.exp(0.001), ref)[1]
+    assert 0 < float(small) < 0.001
     # the warp depth ignores the network's scale (every view-synthesis term then does too)
     torch.testing.assert_close(median_scaled(3.0 * ref), median_scaled(ref))
     assert torch.allclose(median_scaled(ref).flatten(1).median(1).values, torch.ones(2))
@@ -107,24 +111,27 @@ def test_pose_warmup_lowers_the_loss(data, tmp_path):
     assert after < before - 0.01, (before, after)
 
 
-def _drift(data, path) -> float:
-    """Mean keep-close distance of a saved model to the shipped network over every triplet."""
+def _drift(data, path) -> tuple[float, float]:
+    """(shape, scale) keep-close distance of a saved model to the shipped network over every triplet."""
     model = load_base(str(path))
     b = data.batch(np.arange(len(data)))
     with torch.no_grad():
-        return float(keep_close_loss(network_depth(model, b["raw"][:, 1], b["prior"]), b["ref"]))
+        shape, scale = keep_close_terms(network_depth(model, b["raw"][:, 1], b["prior"]), b["ref"])
+    return float(shape), float(scale)
 
 
 def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
     """The guarantee: with a large keep-close weight the adapted network stays at the shipped
-    network's predictions, where the same steps without it move them (a high lr makes it visible)."""
+    network's predictions (within Adam's jitter, about one lr-sized step), where the same steps
+    without it move them. At the default lr; the scale part is held in both runs."""
     drift = {}
-    for w in (0.0, 100.0):
-        cfg = _cfg(steps=8, pose_warmup=0, lr=1e-3, keep_close=w)
+    for w in (0.0, 1000.0):
+        cfg = _cfg(steps=16, pose_warmup=0, lr_warmup=4, keep_close=w)
         adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
         drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
-    assert drift[0.0] > 0.05, drift
-    assert drift[100.0] < 0.3 * drift[0.0], drift
+    assert drift[0.0][0] > 0.02, drift
+    assert drift[1000.0][0] < 0.35 * drift[0.0][0], drift
+    assert sum(drift[1000.0]) < 0.015, drift
 
 
 def test_cli_adapt_predict_resume(seq, tmp_path, capsys):

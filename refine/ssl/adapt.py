@@ -23,7 +23,7 @@ Keep-close term
     ``Delta = log D - log D_ref`` and ``D_ref`` the frozen starting network's depth of the same
     frame: the first part is the median-scaled shape difference (mean absolute log ratio after a
     per-image median scale), weighted by the option ``keep_close``; the second holds the scale
-    itself (which view synthesis cannot see) with a fixed weight.
+    itself (which view synthesis cannot see) with weight ``max(KEEP_SCALE, keep_close)``.
 
 Other choices
     The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
@@ -58,12 +58,14 @@ DEFAULT_BASE = "shipped:fused"
 #: the adaptation size must be a multiple of this (the supervised network's decoder and bins head
 #: need 1/4 and 1/8 resolution maps of whole pixels; its own input size, 240x320, is one)
 SIZE_MULTIPLE = 8
-#: weight of the scale part of the keep-close term, whatever ``keep_close`` is: view synthesis
+#: least weight of the scale part of the keep-close term, whatever ``keep_close`` is: view synthesis
 #: on median-scaled depth cannot see the scale, so holding it costs nothing, and without it the
 #: output's scale wanders in its bounded [1e-4, 1] range (measured with no keep-close term at all:
 #: median log ratio to the shipped depth -0.6 to -1.0 after 25 steps on a 240x320 canyon sequence,
 #: bench/bench_adapt.py smoke run)
 KEEP_SCALE = 1.0
+#: below this |log ratio| (1 % in depth) the keep-close distance is quadratic (:func:`keep_close_terms`)
+KEEP_EPS = 0.01
 #: default keep-close weight: the view-synthesis terms are ~0.1-0.3 per pixel, so 0.1 lets a change
 #: of log depth by 0.1 (10 %) stand where it lowers them by 0.01 or more (not tuned on data)
 DEFAULT_KEEP_CLOSE = 0.1
@@ -77,7 +79,10 @@ class AdaptConfig:
     lambda_s = 1e-3, lambda_c = 0.05, lambda_g = 1). ``height``/``width``: the size of the
     adaptation (None: the base network's ``input_size``, which is what ``predict`` runs at).
     ``lr`` is for the depth network (the shipped model was trained with peak 5e-4), ``pose_lr``
-    for PoseNet (Yang et al. 2022: 1e-4). ``base``: ``"shipped:NAME"`` or a refine checkpoint path.
+    for PoseNet (Yang et al. 2022: 1e-4). The depth network's lr rises linearly over its first
+    ``lr_warmup`` steps (after the ``pose_warmup`` steps): Adam's first steps move every weight by
+    about the full lr whatever the gradient's size, and one such step of the shipped network at
+    lr 1e-4 moved its depth by 6 % in shape and 13 % in scale (64x96 test sequence). ``base``: ``"shipped:NAME"`` or a refine checkpoint path.
     """
 
     height: int | None = None
@@ -91,6 +96,7 @@ class AdaptConfig:
     stride: int = 1
     keep_close: float = DEFAULT_KEEP_CLOSE
     pose_warmup: int = 50
+    lr_warmup: int = 20
     enh_bp: bool = True
     consistency: bool = True
     camera_space: bool = True
@@ -117,8 +123,8 @@ class AdaptConfig:
             raise InputError(f"--size must be multiples of {SIZE_MULTIPLE} and >= 32, got {self.height}x{self.width}")
         if self.batch_size < 1 or self.steps < 1 or self.lr <= 0 or self.pose_lr <= 0:
             raise InputError("batch size, steps and learning rates must be positive")
-        if self.keep_close < 0 or self.pose_warmup < 0:
-            raise InputError("--keep-close and --pose-warmup must be >= 0")
+        if self.keep_close < 0 or self.pose_warmup < 0 or self.lr_warmup < 0:
+            raise InputError("--keep-close, --pose-warmup and --lr-warmup must be >= 0")
         if self.lr_schedule not in ("constant", "step", "cosine"):
             raise InputError(f"lr schedule {self.lr_schedule!r}: choose from constant, step, cosine")
 
@@ -159,11 +165,19 @@ def keep_close_terms(depth: torch.Tensor, depth_ref: torch.Tensor) -> tuple[torc
 
     With ``Delta = log D - log D_ref`` per image: shape = ``mean |Delta - median Delta|`` (the mean
     absolute log ratio after a per-image median scale), scale = ``|median Delta|``. Both are 0 when
-    ``depth`` equals ``depth_ref``.
+    ``depth`` equals ``depth_ref``. ``|.|`` is smoothed below :data:`KEEP_EPS` (1 % in depth): a
+    plain absolute value has a gradient of full size however close the network is, and Adam
+    (which normalises step sizes) then keeps the weights jittering around the reference by about
+    one learning rate per step instead of settling.
     """
     delta = (torch.log(depth.clamp(min=1e-6)) - torch.log(depth_ref.clamp(min=1e-6))).flatten(1)
     med = delta.median(1, keepdim=True).values
-    return (delta - med).abs().mean(1).mean(), med.abs().mean()
+    return _soft_abs(delta - med).mean(1).mean(), _soft_abs(med).mean()
+
+
+def _soft_abs(x: torch.Tensor) -> torch.Tensor:
+    """``|x|`` for ``|x| >> KEEP_EPS``, ``x^2 / (2 KEEP_EPS)`` near 0 (Charbonnier, shifted to 0 at 0)."""
+    return torch.sqrt(x * x + KEEP_EPS ** 2) - KEEP_EPS
 
 
 def keep_close_loss(depth: torch.Tensor, depth_ref: torch.Tensor) -> torch.Tensor:
@@ -226,7 +240,7 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
                  ) -> AdaptTerms:
     """The adaptation objective on one :meth:`AdaptData.batch`.
 
-    ``total = L_ssl(D / median D) + keep_close * shape(D, D_ref) + KEEP_SCALE * scale(D, D_ref)``
+    ``total = L_ssl(D / median D) + keep_close * shape(D, D_ref) + max(KEEP_SCALE, keep_close) * scale(D, D_ref)``
     (:func:`keep_close_terms`); with ``depth_frozen`` the
     base network's stored depth ``batch["ref"]`` is used and the network is not run (pose warm-up).
     """
@@ -239,7 +253,7 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
     keep = scale = depth.new_zeros(())
     if not depth_frozen:
         keep, scale = keep_close_terms(depth, batch["ref"])
-        total = total + cfg.keep_close * keep + KEEP_SCALE * scale
+        total = total + cfg.keep_close * keep + max(KEEP_SCALE, cfg.keep_close) * scale
     return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()))
 
 
@@ -329,7 +343,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     try:
         while step < cfg.steps:
             factor = learning_rate(cfg.lr_schedule, 1.0, step, cfg.steps)
-            optimizer.param_groups[0]["lr"] = cfg.lr * factor
+            ramp = min(1.0, (step - cfg.pose_warmup + 1) / max(1, cfg.lr_warmup))
+            optimizer.param_groups[0]["lr"] = cfg.lr * factor * max(0.0, ramp)
             optimizer.param_groups[1]["lr"] = cfg.pose_lr * factor
             warm = step < cfg.pose_warmup
             batch = data.batch(_batch_indices(len(data), step, cfg.batch_size, cfg.seed))
