@@ -82,7 +82,8 @@ class AdaptConfig:
     for PoseNet (Yang et al. 2022: 1e-4). The depth network's lr rises linearly over its first
     ``lr_warmup`` steps (after the ``pose_warmup`` steps): Adam's first steps move every weight by
     about the full lr whatever the gradient's size, and one such step of the shipped network at
-    lr 1e-4 moved its depth by 6 % in shape and 13 % in scale (64x96 test sequence). ``base``: ``"shipped:NAME"`` or a refine checkpoint path.
+    lr 1e-4 moved its depth by 6 % in shape and 13 % in scale (a 64x96 rendered sequence).
+    ``base``: ``"shipped:NAME"`` or a refine checkpoint path.
     """
 
     height: int | None = None
@@ -120,7 +121,8 @@ class AdaptConfig:
             raise InputError("give both height and width of the adaptation size, or neither")
         if self.height is not None and (self.height % SIZE_MULTIPLE or self.width % SIZE_MULTIPLE
                                         or min(self.height, self.width) < 32):
-            raise InputError(f"--size must be multiples of {SIZE_MULTIPLE} and >= 32, got {self.height}x{self.width}")
+            raise InputError(f"--size must be multiples of {SIZE_MULTIPLE} and >= 32, "
+                             f"got {self.height}x{self.width}")
         if self.batch_size < 1 or self.steps < 1 or self.lr <= 0 or self.pose_lr <= 0:
             raise InputError("batch size, steps and learning rates must be positive")
         if self.keep_close < 0 or self.pose_warmup < 0 or self.lr_warmup < 0:
@@ -320,6 +322,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             raise InputError(f"{out_dir / 'checkpoint.pt'}: not an adapt checkpoint")
         old, new = dict(ck["adapt"]["config"]), cfg.to_dict()
         old.pop("steps"), new.pop("steps")
+        for k in new:  # options added after that checkpoint was written
+            old.setdefault(k, new[k])
         if old != new:
             diff = sorted(k for k in new if old.get(k) != new[k])
             raise InputError(f"{out_dir / 'checkpoint.pt'}: --resume with a different configuration "
