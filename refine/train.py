@@ -200,7 +200,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
         if state is None:
             run.save_json("options.json", {"options": asdict(opts), "model": cfg.to_dict(),
                                            "world_size": world, "parameters": count_parameters(model),
-                                           "command": " ".join(sys.argv)})
+                                           "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])})
     weights = {**LOSS_WEIGHTS, **opts.loss_weights}
     record = {}
     from tqdm import tqdm
@@ -263,4 +263,4 @@ def _save(out: Path, model, opt, sched, opts, epoch: int, step: int) -> None:
                                                   "train": train_state})
     save_checkpoint(out / "model.pt", model, extra={"trained": {
         "epochs": epoch + 1, "steps": step, "data": [str(d) for d in opts.data],
-        "command": " ".join(sys.argv)}})
+        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}})
