@@ -41,7 +41,8 @@ from uwprior.errors import InputError
 
 #: colour range of relative-depth PNGs and videos. The shipped model's output spans about this:
 #: its 1st-99th percentiles over the 13 images in data_samples/ are 0.06-0.83 (issue 14: the
-#: earlier fixed [0, 1] left every frame green/teal). Values outside are clipped to the end colours.
+#: earlier fixed [0, 1] left every frame green/teal); for the fused model of issue 11, 0.04-0.84
+#: over data_samples/underwater and flsea_dev. Values outside are clipped to the end colours.
 RELATIVE_RANGE = (0.05, 0.85)
 #: default colour range of metric-depth PNGs in metres (covers typical robot ranges in water)
 METRIC_RANGE = (0.0, 10.0)

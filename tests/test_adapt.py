@@ -129,7 +129,9 @@ def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
         cfg = _cfg(steps=16, pose_warmup=0, lr_warmup=4, keep_close=w)
         adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
         drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
-    assert drift[0.0][0] > 0.02, drift
+    # without the term the shapes move (0.037 from the first shipped fused, 0.007 from the one
+    # trained 3x longer: a better start leaves the video less to change in 16 steps)
+    assert drift[0.0][0] > 0.004, drift
     assert drift[1000.0][0] < 0.35 * drift[0.0][0], drift
     assert sum(drift[1000.0]) < 0.015, drift
 
