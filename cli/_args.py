@@ -56,3 +56,16 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def size_hw(text: str) -> tuple[int, int]:
+    """argparse type: ``"HxW"`` -> ``(H, W)`` through the one size parser, :func:`uwprior.io.parse_size`."""
+    import argparse
+
+    from uwprior.errors import InputError
+    from uwprior.io import parse_size
+
+    try:
+        return parse_size(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

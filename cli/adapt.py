@@ -10,7 +10,7 @@ larger = farther, like the shipped model), ``checkpoint.pt`` (+ PoseNet and opti
 
 from __future__ import annotations
 
-from ._args import nonneg_float, nonneg_int, positive_float, positive_int
+from ._args import nonneg_float, nonneg_int, positive_float, positive_int, size_hw
 
 HELP = "fine-tune the shipped network on your own video, self-supervised (no ground truth)"
 
@@ -20,15 +20,6 @@ DEFAULT_KEEP_CLOSE = 0.1
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
-
-def _size(text: str) -> tuple[int, int]:
-    import argparse
-
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size {text!r}: expected HxW, e.g. 240x320") from None
-    return h, w
 
 
 def add_arguments(p) -> None:
@@ -47,7 +38,7 @@ def add_arguments(p) -> None:
                         f"(mean |log D - log D_ref| after a median scale; default {DEFAULT_KEEP_CLOSE:g})")
     p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames (after --stride)")
-    p.add_argument("--size", type=_size, default=None,
+    p.add_argument("--size", type=size_hw, default=None,
                    help="adaptation size HxW, multiples of 8 (default: the network's own input size, 240x320)")
     p.add_argument("--steps", type=positive_int, default=1000, help="optimiser steps (default 1000)")
     p.add_argument("--time-limit", type=positive_float, default=None, metavar="MIN",

@@ -8,19 +8,10 @@ scale), ``checkpoint.pt`` (both networks + optimiser, for ``--resume``), ``confi
 
 from __future__ import annotations
 
-from ._args import nonneg_float, nonneg_int, positive_float, positive_int
+from ._args import nonneg_float, nonneg_int, positive_float, positive_int, size_hw
 
 HELP = "self-supervised depth network from monocular video or frames (Yang et al. 2022)"
 
-
-def _size(text: str) -> tuple[int, int]:
-    import argparse
-
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size {text!r}: expected HxW, e.g. 128x160") from None
-    return h, w
 
 
 def add_arguments(p) -> None:
@@ -34,7 +25,7 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, metavar="RUN", help="run folder")
     p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames per sequence (after --stride)")
-    p.add_argument("--size", type=_size, default=(128, 160), help="training size HxW, multiples of 32 (default 128x160)")
+    p.add_argument("--size", type=size_hw, default=(128, 160), help="training size HxW, multiples of 32 (default 128x160)")
     p.add_argument("--steps", type=positive_int, default=2000, help="optimiser steps (default 2000)")
     p.add_argument("--batch-size", type=positive_int, default=4, help="frame triplets per step (default 4)")
     p.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
