@@ -126,12 +126,12 @@ def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
     without it move them. At the default lr; the scale part is held in both runs."""
     drift = {}
     for w in (0.0, 1000.0):
-        cfg = _cfg(steps=16, pose_warmup=0, lr_warmup=4, keep_close=w)
+        cfg = _cfg(steps=40, pose_warmup=0, lr_warmup=4, keep_close=w)
         adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
         drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
-    # without the term the shapes move (0.037 from the first shipped fused, 0.007 from the one
-    # trained 3x longer: a better start leaves the video less to change in 16 steps)
-    assert drift[0.0][0] > 0.004, drift
+    # without the term the shapes move (from the fused model of issue 11: ~0.005 after 16 steps,
+    # within 2x of the held run's jitter between processes; 0.009-0.021 after 40, the held run 0.001)
+    assert drift[0.0][0] > 0.005, drift
     assert drift[1000.0][0] < 0.35 * drift[0.0][0], drift
     assert sum(drift[1000.0]) < 0.015, drift
 
