@@ -42,7 +42,7 @@ def add_arguments(p) -> None:
     p.add_argument("--kind", default=None, help="procedural scene kind: rocks, boulders, canyon, wall, reef, "
                                                 "pilings, wreck, flat (default random)")
     p.add_argument("--mode", choices=("forward", "down", "survey"), default=None,
-                   help="camera looks forward or down (default: random of the two); survey: the wider survey layout (pitch -10..90)")
+                   help="camera looks forward or down (default: random of the two); survey: the wider survey layout (pitch -10..90; --procedural only)")
     p.add_argument("--sequences", type=positive_int, default=1,
                    help="--sequence: write this many sequences as seq_0000/, seq_0001/, ... (default 1)")
     p.add_argument("--fish", action="store_true", help="--sequence: add a moving fish and moving/ masks")
