@@ -69,3 +69,15 @@ def size_hw(text: str) -> tuple[int, int]:
         return parse_size(text)
     except InputError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_frames_source(p, *, intrinsics_help: str) -> None:
+    """The video-input options of the self-supervised commands (``train-ssl``, ``adapt``):
+    ``--video FILE`` or ``--frames DIR`` (one required), ``--intrinsics fx,fy,cx,cy``, ``--out RUN``."""
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--video", metavar="FILE", help="a video file (mp4, avi, ...)")
+    src.add_argument("--frames", metavar="DIR",
+                     help="a folder of frames, a dataset folder (rgb/ + dataset.json) or a folder of dataset folders")
+    p.add_argument("--intrinsics", metavar="fx,fy,cx,cy",
+                   help=f"pinhole intrinsics in pixels at the original frame size ({intrinsics_help})")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder")

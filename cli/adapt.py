@@ -10,7 +10,7 @@ larger = farther, like the shipped model), ``checkpoint.pt`` (+ PoseNet and opti
 
 from __future__ import annotations
 
-from ._args import nonneg_float, nonneg_int, positive_float, positive_int, size_hw
+from ._args import add_frames_source, nonneg_float, nonneg_int, positive_float, positive_int, size_hw
 
 HELP = "fine-tune the shipped network on your own video, self-supervised (no ground truth)"
 
@@ -23,14 +23,8 @@ DEFAULT_FOV_DEG = 60.0
 
 
 def add_arguments(p) -> None:
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--video", metavar="FILE", help="a video file (mp4, avi, ...)")
-    src.add_argument("--frames", metavar="DIR",
-                     help="a folder of frames, a dataset folder (rgb/ + dataset.json) or a folder of dataset folders")
-    p.add_argument("--intrinsics", metavar="fx,fy,cx,cy",
-                   help="pinhole intrinsics in pixels at the original frame size (default: dataset.json's, "
-                        f"else a {DEFAULT_FOV_DEG:g} degree horizontal field of view, centred)")
-    p.add_argument("--out", required=True, metavar="RUN", help="run folder")
+    add_frames_source(p, intrinsics_help="default: dataset.json's, else a "
+                                         f"{DEFAULT_FOV_DEG:g} degree horizontal field of view, centred")
     p.add_argument("--base", default="shipped:fused", metavar="WEIGHTS",
                    help="network to start from: shipped:fused (default), shipped:rgb, or a checkpoint path")
     p.add_argument("--keep-close", type=nonneg_float, default=DEFAULT_KEEP_CLOSE, metavar="W",

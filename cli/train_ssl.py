@@ -8,21 +8,14 @@ scale), ``checkpoint.pt`` (both networks + optimiser, for ``--resume``), ``confi
 
 from __future__ import annotations
 
-from ._args import nonneg_float, nonneg_int, positive_float, positive_int, size_hw
+from ._args import add_frames_source, nonneg_float, nonneg_int, positive_float, positive_int, size_hw
 
 HELP = "self-supervised depth network from monocular video or frames (Yang et al. 2022)"
 
 
 
 def add_arguments(p) -> None:
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--video", metavar="FILE", help="a video file (mp4, avi, ...)")
-    src.add_argument("--frames", metavar="DIR",
-                     help="a folder of frames, a dataset folder (rgb/ + dataset.json) or a folder of dataset folders")
-    p.add_argument("--intrinsics", metavar="fx,fy,cx,cy",
-                   help="pinhole intrinsics in pixels at the original frame size (required unless "
-                        "dataset.json provides them)")
-    p.add_argument("--out", required=True, metavar="RUN", help="run folder")
+    add_frames_source(p, intrinsics_help="required unless dataset.json provides them")
     p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames per sequence (after --stride)")
     p.add_argument("--size", type=size_hw, default=(128, 160), help="training size HxW, multiples of 32 (default 128x160)")
