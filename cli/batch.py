@@ -72,16 +72,17 @@ def scheduler_address(text: str) -> str:
     return text
 
 
-def add_arguments(p, *, threads: str | None = None, progress: bool = True) -> None:
+def add_arguments(p, *, threads: str | None = None, progress: bool = True,
+                  threads_help: str | None = None) -> None:
     """The options every archive command shares: ``--threads`` (when ``threads``, the help's
-    subject, is given), the scheduling options, ``--overwrite``, ``--skip-existing`` and
-    (``progress``) ``--no-progress``."""
+    subject, or ``threads_help``, the whole help, is given), the scheduling options,
+    ``--overwrite``, ``--skip-existing`` and (``progress``) ``--no-progress``."""
     from ._args import nonneg_int
 
-    if threads is not None:
+    if threads is not None or threads_help is not None:
         p.add_argument("--threads", type=nonneg_int, default=0,
-                       help=f"torch CPU threads per process{threads} (default 0: torch's default, one "
-                            "per core; with --workers N, cores / N)")
+                       help=threads_help or f"torch CPU threads per process{threads} (default 0: "
+                                            "torch's default, one per core; with --workers N, cores / N)")
     p.add_argument("--workers", type=positive_int, default=1,
                    help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", type=scheduler_address, default=None, metavar="ADDR",
@@ -301,9 +302,35 @@ class Manifest:
 
 
 # -------------------------------------------------------------------------------- schedulers
-def _in_process(job, tasks):
-    for frame, overwrite in tasks:
-        yield run_frame(job, frame, overwrite)
+def _in_process(job, tasks, threads: int = 1):
+    """:func:`run_frame` over ``tasks`` in this process, in order: one after another, or with
+    ``threads > 1`` that many frames at once in threads sharing the loaded state (for work that
+    releases the GIL: torch, OpenCV, ``nogil`` Numba kernels). The first frame runs alone, so
+    that lazy set-up (imports, compiled kernels, the network's inference copy) happens once."""
+    it = iter(tasks)
+    if threads <= 1:
+        for frame, overwrite in it:
+            yield run_frame(job, frame, overwrite)
+        return
+    first = next(it, None)
+    if first is None:
+        return
+    yield run_frame(job, *first)
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads, thread_name_prefix=f"uwdepth-{job.command}") as ex:
+        pending: deque = deque()
+        try:
+            for frame, overwrite in it:
+                pending.append(ex.submit(run_frame, job, frame, overwrite))
+                if len(pending) >= _window(threads):
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:  # Ctrl-C or a stop: frames not started are dropped, started ones finish their set
+            for fut in pending:
+                fut.cancel()
 
 
 def _window(n: int) -> int:
@@ -520,11 +547,12 @@ def plan(job: FrameJob, frames: list[Frame], *, overwrite: bool, skip_existing: 
 
 def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip_existing: bool = False,
             workers: int = 1, scheduler: str | None = None, fail_fast: bool = False,
-            progress: bool = True, state: Any = None) -> Summary:
+            progress: bool = True, state: Any = None, threads: int = 1) -> Summary:
     """Plan, map :func:`run_frame` over ``frames``, write the manifest, report failures.
 
     ``state``: the job's state already loaded here (used by the in-process scheduler instead of
-    loading it again). Failures are listed on stderr as ``uwdepth CMD: error: ...`` lines (the
+    loading it again). ``threads``: frames the in-process scheduler runs at once (threads sharing
+    ``state``; see :func:`_in_process`). Failures are listed on stderr as ``uwdepth CMD: error: ...`` lines (the
     first :data:`LIST_LIMIT`; all are in the manifest). Returns the :class:`Summary`; the command
     prints its own last line and exits 2 when ``summary.failed``.
     """
@@ -554,7 +582,7 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
     elif n > 1:
         results = _pool(job, tasks, n)
     else:
-        results = _in_process(job, tasks)
+        results = _in_process(job, tasks, max(1, min(threads, len(tasks))))
     try:
         with FolderProgress(job.command, len(tasks), disable=not progress or len(tasks) < 2) as bar:
             for rec in results:

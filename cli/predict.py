@@ -79,7 +79,11 @@ def add_arguments(p) -> None:
                    help="horizontal-flip test-time averaging: average the depth of the image and of "
                         "its mirror image (off by default; README, 'Learned depth', gives its measured "
                         "effect and cost)")
-    batch.add_arguments(p, threads="")
+    batch.add_arguments(p, threads_help=(
+        "CPU threads (default 0: one per core). A folder of images runs that many frames at once, "
+        "each with one torch thread (on 2 cores 2.7x faster than 2 torch threads on one frame: "
+        "README, 'Learned depth'); a video's frames, one after another, get that many torch "
+        "threads; with --workers N, cores / N per worker"))
 
 
 def resolve_sparse(spec: str | None, images: list, *, missing: str = "error") -> dict:
@@ -225,7 +229,7 @@ def run(args) -> int:
     from ._runtime import set_torch_threads
     from uwdepth.refine.infer import Predictor
 
-    set_torch_threads(args.threads)
+    torch_threads = set_torch_threads(args.threads)
     from uwdepth.refine.infer import DEFAULT_SPARSE_METHOD, SPARSE_METHODS
 
     method = args.sparse_method or DEFAULT_SPARSE_METHOD
@@ -235,6 +239,14 @@ def run(args) -> int:
         raise InputError("--sparse-method needs --sparse")
     predictor = Predictor(args.model, sparse_method=method, flip_tta=args.flip_tta)
     threads = args.threads or (max(1, (os.cpu_count() or 1) // args.workers) if args.workers > 1 else 0)
+    # in this process, a folder of images runs one frame per thread, each with one torch thread:
+    # with small convolutions, torch's threads wait on each other (and, with the passive wait
+    # policy of _runtime, sleep and wake between layers) more than they work
+    in_flight = 1
+    if args.workers == 1 and not args.scheduler and not args.fail_fast and len(images) > 1:
+        in_flight = args.threads or os.cpu_count() or 1
+        if in_flight > 1:
+            set_torch_threads(1)
     model = str(Path(args.model).absolute()) if args.model else None  # the same file on every worker
     job = PredictJob(str(out), model, method, threads, args.gray, args.vmin, args.vmax, intr,
                      args.ply_stride, flip_tta=args.flip_tta)
@@ -245,7 +257,9 @@ def run(args) -> int:
             print(f"uwdepth predict: warning: {f}: no sparse CSV; written as relative depth", file=sys.stderr)
     summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
                             workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
-                            progress=not args.no_progress, state=predictor) if images else batch.Summary()
+                            progress=not args.no_progress, state=predictor,
+                            threads=in_flight) if images else batch.Summary()
+    set_torch_threads(torch_threads)  # videos: one frame after another, all threads on each
     for v in [v for v in videos if v in plan.todo]:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
                             overwrite=plan.todo[v], progress=not args.no_progress,

@@ -33,3 +33,21 @@ class CountingPriorJob(PriorJob):
         with open(self.log, "a") as fh:
             fh.write(f"{os.getpid()}\n")
         return "loaded"
+
+
+@dataclass(frozen=True)
+class TimingPriorJob(PriorJob):
+    """``prior`` that appends ``name thread start end`` of each frame to ``log`` (the in-process
+    threads of :func:`uwdepth.cli.batch._in_process`)."""
+
+    log: str = ""
+
+    def write(self, state, frame, *, overwrite: bool) -> None:
+        import threading
+        import time
+
+        t0 = time.perf_counter()
+        super().write(state, frame, overwrite=overwrite)
+        time.sleep(0.05)  # long enough for the frames of two threads to overlap
+        with open(self.log, "a") as fh:
+            fh.write(f"{frame.name} {threading.current_thread().name} {t0} {time.perf_counter()}\n")

@@ -14,7 +14,7 @@ from uwdepth.cli import batch
 from uwdepth.cli.main import main
 from uwprior.errors import InputError
 
-from batch_jobs import CountingPriorJob, DyingPriorJob
+from batch_jobs import CountingPriorJob, DyingPriorJob, TimingPriorJob
 from conftest import SAMPLES
 
 distributed = pytest.importorskip("distributed")  # `make install` installs uwdepth[cluster]
@@ -128,6 +128,32 @@ def test_state_is_loaded_once_per_worker(tmp_path, cluster):
         assert len(pids) == len(set(pids)) <= 2, where  # one load per worker process, not per frame
         workers = {r["worker"] for r in batch.read_manifest(out).values()}
         assert {w.split(":")[1] for w in workers} <= set(pids)
+
+
+def test_threads_in_process_write_the_same_files_in_order(tmp_path):
+    """``run_job(threads=3)``: frames overlap in threads, the first one alone (lazy set-up), the
+    manifest keeps the input order, and the files equal the one-thread run's bit for bit."""
+    src = _frames(tmp_path / "in", 7)
+    frames = [batch.Frame(str(p), p.stem) for p in sorted(src.iterdir())]
+    files = {}
+    for n in (1, 3):
+        out, log = tmp_path / f"t{n}", tmp_path / f"t{n}.log"
+        s = batch.run_job(TimingPriorJob(str(out), ("mip",), log=str(log)), frames, progress=False, threads=n)
+        assert s.done == 7 and not s.failed
+        files[n] = _files(out)
+        rows = [ln.split() for ln in log.read_text().splitlines()]
+        spans = {name: (float(a), float(b)) for name, _, a, b in rows}
+        threads = {t for _, t, _, _ in rows}
+        if n == 3:
+            assert len(threads) > 1
+            assert all(spans["f00"][1] <= a for k, (a, _) in spans.items() if k != "f00")
+            assert any(a < spans[k2][1] and spans[k2][0] < b for k, (a, b) in spans.items()
+                       for k2 in spans if k2 != k)  # two frames did overlap
+        else:
+            assert len(threads) == 1
+        lines = (out / batch.MANIFEST).read_text().splitlines()
+        assert [json.loads(ln)["input"] for ln in lines] == [f.path for f in frames]
+    assert files[1] == files[3] and len(files[1]) == 14
 
 
 # ------------------------------------------------------------------------ failures

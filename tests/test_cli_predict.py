@@ -30,6 +30,20 @@ def test_predict_default_model_writes_relative_depth(tmp_path, capsys):
     assert main(["predict", str(IMAGE), "--out", str(out), "--overwrite", "--no-progress"]) == 0
 
 
+def test_predict_folder_frames_in_threads_equal_one_thread(tmp_path):
+    """``--threads 2`` over a folder runs two frames at once (one torch thread each): the same
+    depth as ``--threads 1``, to float rounding of the thread count inside torch."""
+    outs = {}
+    for t in (1, 2):
+        outs[t] = tmp_path / f"t{t}"
+        assert main(["predict", str(SAMPLES / "underwater" / "rgb"), "--out", str(outs[t]),
+                     "--threads", str(t), "--no-progress"]) == 0
+    names = sorted(p.name for p in outs[1].glob("*_depth.npy"))
+    assert len(names) >= 3 and names == sorted(p.name for p in outs[2].glob("*_depth.npy"))
+    for n in names:
+        np.testing.assert_allclose(np.load(outs[2] / n), np.load(outs[1] / n), atol=1e-5)
+
+
 def test_predict_sparse_metric_and_ply(tmp_path):
     out = tmp_path / "m"
     assert main(["predict", str(IMAGE), "--out", str(out), "--sparse", str(SPARSE),

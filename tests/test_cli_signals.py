@@ -46,6 +46,29 @@ def test_sigint_during_predict_video_keeps_a_partial_file(tmp_path):
     assert (out / "clip_depth.partial.mp4").is_file() and not tmp.exists()
 
 
+def test_sigint_during_threaded_folder_predict_leaves_whole_sets(tmp_path):
+    """Ctrl-C while two frames run at once (``--threads 2``): exit 130, one line, and every image
+    has all of its outputs or none of them; no temporary files are left."""
+    src = tmp_path / "in"
+    src.mkdir()
+    rgb = cv2.imread(str(SAMPLES / "underwater" / "rgb" / "0000.png"))
+    for i in range(200):
+        cv2.imwrite(str(src / f"f{i:03d}.png"), np.roll(rgb, 3 * i, axis=1))
+    out = tmp_path / "o"
+    proc = _cli("predict", src, "--out", out, "--no-progress", "--threads", "2")
+    t0 = time.time()
+    while len(list(out.glob("*_depth.json"))) < 3 and proc.poll() is None and time.time() - t0 < 120:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().endswith("interrupted")
+    done = {p.name[:-len("_depth.json")] for p in out.glob("*_depth.json")}
+    assert 3 <= len(done) < 200
+    assert {p.name for p in out.iterdir() if p.name != "manifest.jsonl"} == {
+        f"{s}_depth.{e}" for s in done for e in ("npy", "png", "json")}
+
+
 def test_not_a_video_gives_one_line_without_ffmpeg_noise(tmp_path):
     bad = tmp_path / "broken.mp4"
     bad.write_bytes(b"not a video" * 50)
