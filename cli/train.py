@@ -27,6 +27,8 @@ def add_arguments(p) -> None:
     p.add_argument("--prior-maps", default=None,
                    help="comma-separated prior maps for the prior encoder (default: ais)")
     p.add_argument("--fusion-16", action="store_true", help="also fuse at 1/16 resolution")
+    p.add_argument("--coords", action="store_true",
+                   help="give the network each pixel's row and column as two more input channels")
     p.add_argument("--input-size", default=None, metavar="HxW",
                    help="network input (and training crop) size (default 240x320)")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
@@ -127,6 +129,8 @@ def run(args) -> int:
         model["input_size"] = (h, w)
     if args.fusion_16:
         model["fusion"] = ((16, 1), (32, 1))
+    if args.coords:
+        model["coords"] = True
     weights = {}
     for item in args.loss_weight:
         name, _, val = item.partition("=")

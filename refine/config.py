@@ -80,6 +80,10 @@ class ModelConfig:
         queries, patch size, transformer layers and heads.
     min_depth, max_depth : float
         Range of the relative depth the head outputs (ULAD-Depth: [1e-4, 1]).
+    coords : bool
+        Two more input channels for the first encoder (RGB where present, else prior): the
+        pixel's row and column, each -1 at the top/left edge and +1 at the bottom/right (issue 11:
+        the image row alone is a strong depth baseline in water). Off in the presets.
     """
 
     variant: str = "fused"
@@ -106,6 +110,7 @@ class ModelConfig:
     bins_heads: int = 4
     min_depth: float = 1e-4
     max_depth: float = 1.0
+    coords: bool = False
 
     def __post_init__(self):
         if self.variant not in VARIANTS:

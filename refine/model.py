@@ -95,6 +95,19 @@ class Preprocess:
         return out
 
 
+def coord_channels(x: torch.Tensor) -> torch.Tensor:
+    """(B, 2, H, W) row and column of each pixel of ``x`` (B, C, H, W), pixel centres from -1
+    (top / left edge) to +1 (bottom / right), in ``x``'s dtype, device and memory format."""
+    b, _, h, w = x.shape
+    rows = (torch.arange(h, dtype=x.dtype, device=x.device) + 0.5) * (2.0 / h) - 1.0
+    cols = (torch.arange(w, dtype=x.dtype, device=x.device) + 0.5) * (2.0 / w) - 1.0
+    yx = torch.stack([rows[:, None].expand(h, w), cols[None, :].expand(h, w)])
+    out = yx[None].expand(b, 2, h, w)
+    if x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous():
+        return out.contiguous(memory_format=torch.channels_last)
+    return out.contiguous()
+
+
 # ------------------------------------------------------------------------------------ network
 class DepthNet(nn.Module):
     """Two-encoder fusion network; the branches present are ``config.rgb_branch`` / ``prior_branch``.
@@ -109,8 +122,10 @@ class DepthNet(nn.Module):
         super().__init__()
         self.config = c = config
         ssm = dict(d_state=c.d_state, expand=c.expand, d_conv=c.d_conv, chunk=c.scan_chunk)
-        self.rgb_encoder = Encoder(3, width=c.rgb_width) if c.uses_rgb else None
-        self.prior_encoder = Encoder(c.prior_channels, width=c.prior_width) if c.uses_prior else None
+        xy = 2 if c.coords else 0  # the row/column channels go to the first encoder present
+        self.rgb_encoder = Encoder(3 + xy, width=c.rgb_width) if c.uses_rgb else None
+        self.prior_encoder = (Encoder(c.prior_channels + (0 if c.uses_rgb else xy), width=c.prior_width)
+                              if c.uses_prior else None)
         rc = self.rgb_encoder.channels if c.uses_rgb else [0] * 5
         pc = self.prior_encoder.channels if c.uses_prior else [0] * 5
         fusion_at = dict(c.fusion)
@@ -136,8 +151,15 @@ class DepthNet(nn.Module):
 
     def _features(self, rgb, prior):
         c = self.config
-        fr = self.rgb_encoder((rgb - 0.5) / 0.25) if c.uses_rgb else None
-        fp = self.prior_encoder((prior - 0.5) / 0.25) if c.uses_prior else None
+        x_rgb = (rgb - 0.5) / 0.25 if c.uses_rgb else None
+        x_prior = (prior - 0.5) / 0.25 if c.uses_prior else None
+        if c.coords:
+            if c.uses_rgb:
+                x_rgb = torch.cat([x_rgb, coord_channels(x_rgb)], dim=1)
+            else:
+                x_prior = torch.cat([x_prior, coord_channels(x_prior)], dim=1)
+        fr = self.rgb_encoder(x_rgb) if c.uses_rgb else None
+        fp = self.prior_encoder(x_prior) if c.uses_prior else None
         feats = []
         for i, s in enumerate(_STRIDES):
             layers = self.fusion[str(s)] if str(s) in self.fusion else None

@@ -247,3 +247,43 @@ def test_channels_last_training_gradients_equal_in_float64():
         model(rgb, prior)["depth"].square().mean().backward()
         grads.append(torch.cat([p.grad.flatten() for p in model.parameters()]))
     assert float((grads[0] - grads[1]).norm() / grads[0].norm()) < 1e-7
+
+
+@pytest.mark.parametrize("variant", ["fused", "prior"])
+def test_coords_channels_reach_the_first_encoder_and_roundtrip(variant, tmp_path):
+    """``coords=True``: the first encoder present takes 2 more channels (row, column in [-1, 1]),
+    the output depends on where a pattern sits, and the checkpoint reloads to the same function."""
+    from uwdepth.refine.model import coord_channels
+
+    xy = coord_channels(torch.zeros(1, 3, 4, 6))
+    assert xy.shape == (1, 2, 4, 6)
+    np.testing.assert_allclose(xy[0, 0, :, 0].numpy(), [-0.75, -0.25, 0.25, 0.75])
+    np.testing.assert_allclose(xy[0, 1, 0, :].numpy(), (np.arange(6) + 0.5) / 3 - 1, atol=1e-6)
+    assert torch.all(xy[0, 0] == xy[0, 0, :, :1]) and torch.all(xy[0, 1] == xy[0, 1, :1])
+
+    cfg = config_for(variant, coords=True, **SMALL)
+    model, _ = create_model(cfg)
+    first = model.rgb_encoder if cfg.uses_rgb else model.prior_encoder
+    plain, _ = create_model(config_for(variant, **SMALL))
+    n_in = lambda enc: next(m for m in enc.modules() if isinstance(m, torch.nn.Conv2d)).in_channels
+    assert n_in(first) == n_in(plain.rgb_encoder if cfg.uses_rgb else plain.prior_encoder) + 2
+    # the first convolution sees the normalised image followed by the row and column channels
+    model.eval()
+    conv = next(m for m in first.modules() if isinstance(m, torch.nn.Conv2d))
+    seen = []
+    hook = conv.register_forward_hook(lambda m, inp, out: seen.append(inp[0]))
+    x = _inputs(cfg)
+    with torch.no_grad():
+        model(*x)
+    hook.remove()
+    data = x[0] if cfg.uses_rgb else x[1]
+    assert torch.allclose(seen[0][:, :-2], (data - 0.5) / 0.25)
+    assert torch.equal(seen[0][:, -2:], coord_channels(data))
+    p = save_checkpoint(tmp_path / "c.pt", model)
+    loaded, _ = load_model(p)
+    assert loaded.config.coords
+    x = _inputs(cfg)
+    with torch.no_grad():
+        assert torch.allclose(model(*x)["depth"], loaded(*x)["depth"], atol=1e-6)
+    img = np.random.default_rng(0).random((64, 96, 3)).astype(np.float32)
+    np.testing.assert_allclose(model.infer(img).depth, loaded.infer(img).depth, atol=1e-5)

@@ -10,6 +10,7 @@
 #       # 3x the steps (the cosine schedule over all of them) into runs/fused_x3, a snapshot every
 #       # 3 epochs (learning curve), nothing copied into refine/weights
 #   SURVEY=1 ...   # also train on 6000 renders of the "survey" camera layout (issue 11)
+#   COORDS=1 ...   # the network also gets each pixel's row and column (ModelConfig.coords)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -31,6 +32,8 @@ TAG=${TAG:-}
 KEEP=${KEEP:-0}
 SHIP=${SHIP:-1}
 SURVEY=${SURVEY:-0}
+COORDS=${COORDS:-0}
+EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 
@@ -57,7 +60,7 @@ for v in $VARIANTS; do
     [ -f "$RUN/last.pt" ] && RESUME="--resume"
     uwdepth train --data "$TRAIN" --val "$VAL" --out "$RUN" --variant "$v" \
         --epochs "$EPOCHS" --steps-per-epoch "$STEPS" --batch "$BATCH" --lr "$LR" \
-        --seed "$SEED" --threads 1 --keep-every "$KEEP" --no-progress $RESUME
+        --seed "$SEED" --threads 1 --keep-every "$KEEP" --no-progress $EXTRA $RESUME
     [ "$SHIP" = 1 ] || continue
     python - <<PY
 # ship the weights as float16 (half the size; the loader converts back to float32)
