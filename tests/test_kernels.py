@@ -34,6 +34,8 @@ def test_every_kernel_has_a_twin():
     assert kernels and not missing
 
 
+# a shift with noise: about half the pixels pass the forward-backward check, a border lands outside
+FLOW = (np.array([2.3, -1.7]) + RNG.normal(0.0, 0.3, (23, 31, 2))).astype(np.float32)
 CASES = {
     # the lead's kernels
     "channel_min_scaled": (IMG, F3(2.0, 1.5, 1.0), np.array([True, False, True])),
@@ -59,9 +61,14 @@ CASES = {
     "quadtree_region": (MAP, 3, True, False),
     "median_u8": ((MAP * 255).astype(np.uint8), 5),
     "quantize_u8": (np.concatenate([MAP.ravel(), F3(-0.1, 0.5 / 255, 1.5 / 255, 1.2)]),),
+    # flow warping (uwprior.metrics._remap): inside, on the last row/column, and outside (clamped)
+    "bilinear_clamped": (MAP.astype(np.float64),
+                         RNG.uniform(-3.0, 33.0, (23, 31)), RNG.uniform(-3.0, 25.0, (23, 31))),
+    "flow_consistency": (FLOW, (-FLOW + RNG.normal(0.0, 0.7, FLOW.shape)).astype(np.float32), 1.0),
 }
 # float reductions in a different order, or another log implementation, than NumPy's
-TOLERANT = {"mean_at": dict(rtol=1e-12), "ibla_depth": dict(atol=1e-6),
+TOLERANT = {"mean_at": dict(rtol=1e-12), "bilinear_clamped": dict(atol=1e-12),
+            "flow_consistency": dict(atol=1e-12), "ibla_depth": dict(atol=1e-6),
             "beta_ratio_maps": dict(rtol=1e-6, atol=1e-6)}  # Numba vs NumPy log: 1 ulp
 
 

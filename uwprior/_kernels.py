@@ -478,3 +478,54 @@ def min_abs_affine(img, ref, scale, offset):
         out[p] = min(abs(f[3 * p] - r0) * s0 + o0,
                      min(abs(f[3 * p + 1] - r1) * s1 + o1, abs(f[3 * p + 2] - r2) * s2 + o2))
     return out.reshape(h, w)
+
+
+@nb.njit(cache=True, nogil=True)
+def bilinear_clamped(img, map_x, map_y):
+    """Bilinear sample of HxW float64 ``img`` at (column, row) = (map_x, map_y), HxW float64,
+    coordinates clamped to the image (flow warping; SciPy's ``map_coordinates(order=1,
+    mode="nearest")`` of the clamped coordinates)."""
+    h, w = img.shape
+    out = np.empty(map_x.shape, np.float64)
+    for i in range(map_x.shape[0]):
+        for j in range(map_x.shape[1]):
+            x = min(max(map_x[i, j], 0.0), w - 1.0)
+            y = min(max(map_y[i, j], 0.0), h - 1.0)
+            x0 = min(int(x), w - 2) if w > 1 else 0
+            y0 = min(int(y), h - 2) if h > 1 else 0
+            fx, fy = x - x0, y - y0
+            x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+            top = img[y0, x0] * (1.0 - fx) + img[y0, x1] * fx
+            bot = img[y1, x0] * (1.0 - fx) + img[y1, x1] * fx
+            out[i, j] = top * (1.0 - fy) + bot * fy
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def flow_consistency(fwd, bwd, fb_pixels):
+    """Forward-backward check of HxWx2 flows ``fwd`` (a -> b) and ``bwd`` (b -> a), float32:
+    map_x, map_y (HxW float64, where each pixel of a lands in b) and valid (HxW bool: inside b
+    and ``|f(p) + b(p + f(p))| <= fb_pixels + 0.05 |f(p)|``, b sampled bilinearly, clamped)."""
+    h, w = fwd.shape[:2]
+    map_x = np.empty((h, w), np.float64)
+    map_y = np.empty((h, w), np.float64)
+    valid = np.empty((h, w), np.bool_)
+    for i in range(h):
+        for j in range(w):
+            fx, fy = np.float64(fwd[i, j, 0]), np.float64(fwd[i, j, 1])
+            mx, my = j + fx, i + fy
+            map_x[i, j], map_y[i, j] = mx, my
+            x = min(max(mx, 0.0), w - 1.0)
+            y = min(max(my, 0.0), h - 1.0)
+            x0 = min(int(x), w - 2) if w > 1 else 0
+            y0 = min(int(y), h - 2) if h > 1 else 0
+            ax, ay = x - x0, y - y0
+            x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+            bx = ((bwd[y0, x0, 0] * (1.0 - ax) + bwd[y0, x1, 0] * ax) * (1.0 - ay)
+                  + (bwd[y1, x0, 0] * (1.0 - ax) + bwd[y1, x1, 0] * ax) * ay)
+            by = ((bwd[y0, x0, 1] * (1.0 - ax) + bwd[y0, x1, 1] * ax) * (1.0 - ay)
+                  + (bwd[y1, x0, 1] * (1.0 - ax) + bwd[y1, x1, 1] * ax) * ay)
+            err = np.hypot(fx + bx, fy + by)
+            inside = mx >= 0.0 and mx <= w - 1.0 and my >= 0.0 and my <= h - 1.0
+            valid[i, j] = inside and err <= fb_pixels + 0.05 * np.hypot(fx, fy)
+    return map_x, map_y, valid

@@ -538,12 +538,17 @@ FLOW_FB_PIXELS = 1.0
 
 
 def _remap(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
-    """Bilinear sample of an HxW map at (column, row) = (map_x, map_y), border clamped (SciPy)."""
-    from scipy.ndimage import map_coordinates
+    """Bilinear sample of an HxW map at (column, row) = (map_x, map_y), border clamped, float64
+    (a Numba kernel; SciPy's ``map_coordinates`` of the clamped coordinates is its reference, and
+    was ~17 ms per 480x640 map, most of a video's temporal step)."""
+    from ._kernels import bilinear_clamped
 
-    img = np.asarray(image, dtype=np.float64)
-    h, w = img.shape
-    return map_coordinates(img, [np.clip(map_y, 0, h - 1), np.clip(map_x, 0, w - 1)], order=1, mode="nearest")
+    img = np.ascontiguousarray(image, dtype=np.float64)
+    mx = np.ascontiguousarray(map_x, dtype=np.float64)
+    my = np.ascontiguousarray(map_y, dtype=np.float64)
+    if mx.shape != my.shape:
+        raise ValueError(f"map_x {mx.shape} and map_y {my.shape} differ")
+    return bilinear_clamped(img, mx, my)
 
 
 def pose_correspondence(gt_k, gt_next, K, pose_k, pose_next, *, occlusion: float = FLICKER_OCCLUSION):
@@ -600,6 +605,8 @@ def pose_correspondence(gt_k, gt_next, K, pose_k, pose_next, *, occlusion: float
 def _gray8(rgb) -> np.ndarray:
     """HxWx3 / HxW, uint8 (0-255) or float ([0, 1]) -> uint8 gray (mean of R, G, B) for DIS flow."""
     a = np.asarray(rgb)
+    if a.dtype == np.uint8 and a.ndim == 2:
+        return a
     scale = 1.0 if a.dtype == np.uint8 else 255.0
     a = a.astype(np.float32)
     if a.ndim == 3:
@@ -625,17 +632,14 @@ def flow_correspondence(rgb_k, rgb_next, *, fb_pixels: float = FLOW_FB_PIXELS, f
     consistent, ``|f(p) + b(p + f(p))| <= fb_pixels + 0.05 |f(p)|`` -- the "static" pixels: an
     occluded or independently moving pixel usually fails the check. Returns (map_x, map_y, valid).
     """
+    from ._kernels import flow_consistency
+
     f, b = flows if flows is not None else (dis_flow(rgb_k, rgb_next), dis_flow(rgb_next, rgb_k))
-    f = np.asarray(f, dtype=np.float64)
-    h, w = f.shape[:2]
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    map_x, map_y = u + f[..., 0], v + f[..., 1]
-    bx = _remap(np.asarray(b[..., 0]), map_x, map_y)
-    by = _remap(np.asarray(b[..., 1]), map_x, map_y)
-    err = np.hypot(f[..., 0] + bx, f[..., 1] + by)
-    inside = (map_x >= 0) & (map_x <= w - 1) & (map_y >= 0) & (map_y <= h - 1)
-    valid = inside & (err <= fb_pixels + 0.05 * np.hypot(f[..., 0], f[..., 1]))
-    return map_x, map_y, valid
+    f = np.ascontiguousarray(f, dtype=np.float32)
+    b = np.ascontiguousarray(b, dtype=np.float32)
+    if f.ndim != 3 or f.shape[2] != 2 or b.shape != f.shape:
+        raise ValueError(f"flows must both be HxWx2, got {f.shape} and {b.shape}")
+    return flow_consistency(f, b, float(fb_pixels))
 
 
 def pair_flicker(depth_k, depth_next, map_x, map_y, valid, *, ratio=None) -> float:

@@ -403,3 +403,23 @@ def ais_prior(image, *, patch=15, variant="paper"):
 #: method name -> reference function, mirroring :data:`uwprior.METHODS`
 PRIORS = {"dcp": dcp, "udcp": udcp, "mip": mip, "ulap": ulap, "ibla": ibla, "gdcp": gdcp,
           "rmi": rmi, "ulad": ulad, "ais": ais_prior}
+
+
+def bilinear_clamped(img, map_x, map_y):
+    from scipy.ndimage import map_coordinates
+
+    h, w = img.shape
+    return map_coordinates(img, [np.clip(map_y, 0, h - 1), np.clip(map_x, 0, w - 1)], order=1, mode="nearest")
+
+
+def flow_consistency(fwd, bwd, fb_pixels):
+    f = np.asarray(fwd, dtype=np.float64)
+    h, w = f.shape[:2]
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    map_x, map_y = u + f[..., 0], v + f[..., 1]
+    b = np.asarray(bwd, dtype=np.float64)
+    bx = bilinear_clamped(np.ascontiguousarray(b[..., 0]), map_x, map_y)
+    by = bilinear_clamped(np.ascontiguousarray(b[..., 1]), map_x, map_y)
+    err = np.hypot(f[..., 0] + bx, f[..., 1] + by)
+    inside = (map_x >= 0) & (map_x <= w - 1) & (map_y >= 0) & (map_y <= h - 1)
+    return map_x, map_y, inside & (err <= fb_pixels + 0.05 * np.hypot(f[..., 0], f[..., 1]))

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import _remap, dis_flow, flow_correspondence, pair_flicker
+from .metrics import _gray8, _remap, dis_flow, flow_correspondence, pair_flicker
 
 #: Fewest flow-consistent pixels (fraction of the frame) to refit the scale and shift; with
 #: fewer (a cut, a flash) the previous frame's fit is kept.
@@ -115,8 +115,9 @@ class VideoDepth:
             out = d.copy()
         else:
             prgb, praw, pout = self._prev
-            self.last_flows = (dis_flow(rgb, prgb), dis_flow(prgb, rgb))
-            mx, my, valid = flow_correspondence(rgb, prgb, flows=self.last_flows)
+            gray = _gray8(rgb)  # once per frame (DIS flow needs 8-bit gray)
+            self.last_flows = (dis_flow(gray, prgb), dis_flow(prgb, gray))
+            mx, my, valid = flow_correspondence(gray, prgb, flows=self.last_flows)
             rec["consistent"] = float(valid.mean())
             warped = _remap(pout, mx, my)
             if self.align and valid.mean() >= MIN_CONSISTENT:
@@ -134,7 +135,7 @@ class VideoDepth:
         rec.update(median_out=float(np.median(out)), scale=self._fit[0] if self.align else 1.0,
                    shift=self._fit[1] if self.align else 0.0)
         self.records.append(rec)
-        self._prev = (rgb, d, out)
+        self._prev = (_gray8(rgb), d, out)
         return out.astype(np.float32)
 
     def summary(self) -> dict:
@@ -213,7 +214,7 @@ class TemporalWindow:
     def push(self, rgb, depth, flows_to_prev=None) -> list:
         """Add frame ``self._n``; returns the list of ``(index, depth)`` completed by it."""
         k = self._n
-        self._rgb[k] = np.asarray(rgb)
+        self._rgb[k] = _gray8(rgb)  # only DIS flow reads it
         self._depth[k] = np.asarray(depth, dtype=np.float32)
         if flows_to_prev is not None and k > 0:
             self._flows[(k, k - 1)], self._flows[(k - 1, k)] = flows_to_prev
