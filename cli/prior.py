@@ -8,6 +8,7 @@ all of them appear, or none does, so ``--skip-existing`` can finish an interrupt
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +30,9 @@ def add_arguments(p) -> None:
                    help="patch size for patch-based priors (default: each method's)")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
-    batch.add_arguments(p, progress=False)
+    batch.add_arguments(p, progress=False, threads_help=(
+        "frames computed at once in this process, one per thread (default 0: one per core); "
+        "the kernels release the GIL"))
 
 
 #: methods whose depth map is another method's, bit for bit: ``ais`` is ULAD's AD channel
@@ -114,8 +117,10 @@ def run(args) -> int:
     check_out_folder(out)
     job = PriorJob(str(out), tuple(methods), args.patch, args.gray)
     frames = [batch.Frame(str(p.absolute()), name) for p, name in found]
+    threads = 1 if args.workers > 1 or args.scheduler or args.fail_fast else (args.threads or os.cpu_count() or 1)
     summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
-                            workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast)
+                            workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
+                            threads=threads)
     skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
     print(f"wrote {len(methods) * summary.done * 2} files for {summary.done} image(s) x {len(methods)} "
           f"method(s) to {args.out}{skipped}"

@@ -47,6 +47,17 @@ def test_prior_folder_with_workers(tmp_path, capsys):
     assert len(list(tmp_path.glob("*_ulad.npy"))) == 3
 
 
+def test_prior_folder_frames_in_threads_write_the_same_bytes(tmp_path, capsys):
+    files = {}
+    for t in (1, 2):
+        out = tmp_path / f"t{t}"
+        rc, _, err = run_cli(capsys, "prior", UW / "rgb", "--method", "ulad,mip,ulap", "--out", out,
+                             "--threads", t)
+        assert rc == 0, err
+        files[t] = {f.name: f.read_bytes() for f in sorted(out.glob("*_*.*"))}
+    assert len(files[1]) == 3 * 3 * 2 and files[1] == files[2]
+
+
 def _img(path, arr):
     assert cv2.imwrite(str(path), arr)
     return path
