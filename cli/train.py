@@ -47,7 +47,9 @@ def add_arguments(p) -> None:
                    help="data-loader worker processes (default 0: load in the training process)")
     p.add_argument("--threads", type=nonneg_int, default=0,
                    help="torch CPU threads per process (default 0: torch's default, one per core; "
-                        "on a machine shared with other work, 1-2 is often faster)")
+                        "with the default passive OpenMP threads 1 was faster than 2 on a 2-core "
+                        "machine; on an idle machine of your own set OMP_WAIT_POLICY=ACTIVE: README, "
+                        "'Learned depth')")
     p.add_argument("--val-max", type=positive_int, default=50,
                    help="score at most this many validation images (default 50)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
