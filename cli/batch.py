@@ -302,6 +302,19 @@ class Manifest:
 
 
 # -------------------------------------------------------------------------------- schedulers
+#: frames the in-process scheduler runs at once at most: each holds its own full-resolution maps
+#: (~50-60 bytes per pixel in ``predict``, 2.6 GiB for a 6000x8000 image; README, "Large images")
+MAX_IN_FLIGHT = 4
+
+
+def in_flight(threads: int) -> tuple[int, int]:
+    """``(frames at once, threads per frame)`` for ``threads`` CPU threads (0: one per core):
+    one thread per frame, at most :data:`MAX_IN_FLIGHT` frames, the other threads shared out."""
+    n = threads or os.cpu_count() or 1
+    frames = max(1, min(n, MAX_IN_FLIGHT))
+    return frames, max(1, n // frames)
+
+
 def _in_process(job, tasks, threads: int = 1):
     """:func:`run_frame` over ``tasks`` in this process, in order: one after another, or with
     ``threads > 1`` that many frames at once in threads sharing the loaded state (for work that

@@ -80,10 +80,10 @@ def add_arguments(p) -> None:
                         "its mirror image (off by default; README, 'Learned depth', gives its measured "
                         "effect and cost)")
     batch.add_arguments(p, threads_help=(
-        "CPU threads (default 0: one per core). A folder of images runs that many frames at once, "
-        "each with one torch thread (on 2 cores 2.7x faster than 2 torch threads on one frame: "
-        "README, 'Learned depth'); a video's frames, one after another, get that many torch "
-        "threads; with --workers N, cores / N per worker"))
+        "CPU threads (default 0: one per core). A folder of images runs that many frames at once "
+        "(at most 4; the other threads are shared out), each with one torch thread (on 2 cores "
+        "2.2x faster than 2 torch threads on one frame: README, 'Learned depth'); a video's "
+        "frames, one after another, get all the torch threads; with --workers N, cores / N per worker"))
 
 
 def resolve_sparse(spec: str | None, images: list, *, missing: str = "error") -> dict:
@@ -244,9 +244,9 @@ def run(args) -> int:
     # policy of _runtime, sleep and wake between layers) more than they work
     in_flight = 1
     if args.workers == 1 and not args.scheduler and not args.fail_fast and len(images) > 1:
-        in_flight = args.threads or os.cpu_count() or 1
+        in_flight, per_frame = batch.in_flight(args.threads)
         if in_flight > 1:
-            set_torch_threads(1)
+            set_torch_threads(per_frame)
     model = str(Path(args.model).absolute()) if args.model else None  # the same file on every worker
     job = PredictJob(str(out), model, method, threads, args.gray, args.vmin, args.vmax, intr,
                      args.ply_stride, flip_tta=args.flip_tta)

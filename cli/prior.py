@@ -8,7 +8,6 @@ all of them appear, or none does, so ``--skip-existing`` can finish an interrupt
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,7 +116,7 @@ def run(args) -> int:
     check_out_folder(out)
     job = PriorJob(str(out), tuple(methods), args.patch, args.gray)
     frames = [batch.Frame(str(p.absolute()), name) for p, name in found]
-    threads = 1 if args.workers > 1 or args.scheduler or args.fail_fast else (args.threads or os.cpu_count() or 1)
+    threads = 1 if args.workers > 1 or args.scheduler or args.fail_fast else batch.in_flight(args.threads)[0]
     summary = batch.run_job(job, frames, overwrite=args.overwrite, skip_existing=args.skip_existing,
                             workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
                             threads=threads)

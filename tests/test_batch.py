@@ -130,6 +130,12 @@ def test_state_is_loaded_once_per_worker(tmp_path, cluster):
         assert {w.split(":")[1] for w in workers} <= set(pids)
 
 
+def test_in_flight_shares_threads_among_at_most_four_frames(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 16)
+    assert [batch.in_flight(t) for t in (1, 2, 3, 4, 8)] == [(1, 1), (2, 1), (3, 1), (4, 1), (4, 2)]
+    assert batch.in_flight(0) == (4, 4)  # one per core
+
+
 def test_threads_in_process_write_the_same_files_in_order(tmp_path):
     """``run_job(threads=3)``: frames overlap in threads, the first one alone (lazy set-up), the
     manifest keeps the input order, and the files equal the one-thread run's bit for bit."""
