@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-import numpy as np
-import pytest
+# The CLI's process default (uwdepth.cli._runtime.DEFAULTS), set before torch starts its OpenMP
+# threads: the tests call main() in this process, but an earlier test may import torch first.
+# With spinning threads the whole suite took 17 min instead of ~3 beside a training run.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
 
