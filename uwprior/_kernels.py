@@ -480,6 +480,17 @@ def min_abs_affine(img, ref, scale, offset):
     return out.reshape(h, w)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _bilinear_cell(x, y, h, w):
+    """The bilinear cell of (column, row) = (x, y) clamped to an h x w image: x0, x1, y0, y1 and
+    the fractions ax, ay (x = x0 + ax)."""
+    x = min(max(x, 0.0), w - 1.0)
+    y = min(max(y, 0.0), h - 1.0)
+    x0 = min(int(x), w - 2) if w > 1 else 0
+    y0 = min(int(y), h - 2) if h > 1 else 0
+    return x0, min(x0 + 1, w - 1), y0, min(y0 + 1, h - 1), x - x0, y - y0
+
+
 @nb.njit(cache=True, nogil=True)
 def bilinear_clamped(img, map_x, map_y):
     """Bilinear sample of HxW float64 ``img`` at (column, row) = (map_x, map_y), HxW float64,
@@ -489,15 +500,9 @@ def bilinear_clamped(img, map_x, map_y):
     out = np.empty(map_x.shape, np.float64)
     for i in range(map_x.shape[0]):
         for j in range(map_x.shape[1]):
-            x = min(max(map_x[i, j], 0.0), w - 1.0)
-            y = min(max(map_y[i, j], 0.0), h - 1.0)
-            x0 = min(int(x), w - 2) if w > 1 else 0
-            y0 = min(int(y), h - 2) if h > 1 else 0
-            fx, fy = x - x0, y - y0
-            x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
-            top = img[y0, x0] * (1.0 - fx) + img[y0, x1] * fx
-            bot = img[y1, x0] * (1.0 - fx) + img[y1, x1] * fx
-            out[i, j] = top * (1.0 - fy) + bot * fy
+            x0, x1, y0, y1, ax, ay = _bilinear_cell(map_x[i, j], map_y[i, j], h, w)
+            out[i, j] = ((img[y0, x0] * (1.0 - ax) + img[y0, x1] * ax) * (1.0 - ay)
+                         + (img[y1, x0] * (1.0 - ax) + img[y1, x1] * ax) * ay)
     return out
 
 
@@ -515,12 +520,7 @@ def flow_consistency(fwd, bwd, fb_pixels):
             fx, fy = np.float64(fwd[i, j, 0]), np.float64(fwd[i, j, 1])
             mx, my = j + fx, i + fy
             map_x[i, j], map_y[i, j] = mx, my
-            x = min(max(mx, 0.0), w - 1.0)
-            y = min(max(my, 0.0), h - 1.0)
-            x0 = min(int(x), w - 2) if w > 1 else 0
-            y0 = min(int(y), h - 2) if h > 1 else 0
-            ax, ay = x - x0, y - y0
-            x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+            x0, x1, y0, y1, ax, ay = _bilinear_cell(mx, my, h, w)
             bx = ((bwd[y0, x0, 0] * (1.0 - ax) + bwd[y0, x1, 0] * ax) * (1.0 - ay)
                   + (bwd[y1, x0, 0] * (1.0 - ax) + bwd[y1, x1, 0] * ax) * ay)
             by = ((bwd[y0, x0, 1] * (1.0 - ax) + bwd[y0, x1, 1] * ax) * (1.0 - ay)
