@@ -80,7 +80,8 @@ def main() -> None:
         t0 = time.perf_counter()
         smoothed = []
         for rgb, d in zip(rgbs, raw):
-            smoothed += [o for _, o in win.push(rgb, vd(rgb, d), vd.last_flows)]
+            depth = vd(rgb, d)
+            smoothed += [o for _, o in win.push(vd.last_gray, depth, vd.last_flows)]
         out["consistent+window"] = smoothed + [o for _, o in win.flush()]
         ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
         print(f"{ds.root.name}: consistent+window (radius {radius}, agree {agree:g}): {ms:.0f} ms/frame "

@@ -375,7 +375,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
             if window is None:
                 emit(depth)
             else:
-                for _, d in window.push(rgb, depth, temporal.last_flows):
+                for _, d in window.push(temporal.last_gray, depth, temporal.last_flows):
                     emit(d)
             n += 1
             bar.update(1)

@@ -100,6 +100,9 @@ class VideoDepth:
         #: DIS flows (this frame -> previous, previous -> this) of the last call (None for frame 0),
         #: for :class:`TemporalWindow` to reuse
         self.last_flows = None
+        #: the last frame as DIS flow's 8-bit gray (:func:`uwprior.metrics._gray8`), for
+        #: :meth:`TemporalWindow.push` to reuse
+        self.last_gray = None
         self._prev = None  # (rgb, raw depth, output depth)
         self._fit = (1.0, 0.0)
 
@@ -111,11 +114,11 @@ class VideoDepth:
             raise ValueError(f"depth must be HxW matching the image, got {d.shape} and {np.asarray(rgb).shape}")
         rec = {"median_raw": float(np.median(d)), "consistent": float("nan"),
                "flicker_raw": float("nan"), "flicker_out": float("nan")}
+        gray = self.last_gray = _gray8(rgb)  # once per frame (DIS flow needs 8-bit gray)
         if self._prev is None:
             out = d.copy()
         else:
             prgb, praw, pout = self._prev
-            gray = _gray8(rgb)  # once per frame (DIS flow needs 8-bit gray)
             self.last_flows = (dis_flow(gray, prgb), dis_flow(prgb, gray))
             mx, my, valid = flow_correspondence(gray, prgb, flows=self.last_flows)
             rec["consistent"] = float(valid.mean())
@@ -135,7 +138,7 @@ class VideoDepth:
         rec.update(median_out=float(np.median(out)), scale=self._fit[0] if self.align else 1.0,
                    shift=self._fit[1] if self.align else 0.0)
         self.records.append(rec)
-        self._prev = (_gray8(rgb), d, out)
+        self._prev = (gray, d, out)
         return out.astype(np.float32)
 
     def summary(self) -> dict:
@@ -212,7 +215,8 @@ class TemporalWindow:
         return out
 
     def push(self, rgb, depth, flows_to_prev=None) -> list:
-        """Add frame ``self._n``; returns the list of ``(index, depth)`` completed by it."""
+        """Add frame ``self._n``; returns the list of ``(index, depth)`` completed by it.
+        ``rgb``: the frame (HxWx3), or already its 8-bit gray (:attr:`VideoDepth.last_gray`)."""
         k = self._n
         self._rgb[k] = _gray8(rgb)  # only DIS flow reads it
         self._depth[k] = np.asarray(depth, dtype=np.float32)
