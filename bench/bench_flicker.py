@@ -39,9 +39,14 @@ def main() -> None:
     ap.add_argument("--leak", type=float, default=None, help="VideoDepth leak (default uwprior.temporal.LEAK)")
     ap.add_argument("--leak-shift", type=float, default=None, help="VideoDepth leak_shift (default LEAK_SHIFT)")
     ap.add_argument("--window", type=int, default=None, help="TemporalWindow radius (default WINDOW_RADIUS)")
+    ap.add_argument("--window-smooth", type=float, default=0.0,
+                    help="smooth of the VideoDepth before the window (predict --temporal-smooth with the window)")
     ap.add_argument("--agree", type=float, default=None, help="TemporalWindow agree (default WINDOW_AGREE)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--model", default=None)
+    ap.add_argument("--camera", choices=("none", "dataset", "default"), default="none",
+                    help="move warped depth by the camera motion (PnP on the flow, uwprior.temporal.warp_depth): "
+                         "intrinsics from dataset.json, or a 60 degree default; none = flow-only warp")
     args = ap.parse_args()
     import torch
 
@@ -63,6 +68,8 @@ def main() -> None:
         k = ds.intrinsics
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
         samples = [ds.load(s) for s in ds.stems]
+        from uwprior.temporal import default_camera
+        cam = {"none": None, "dataset": K, "default": default_camera(*samples[0].rgb.shape[:2])}[args.camera]
         rgbs, gts = [s.rgb for s in samples], [s.depth for s in samples]
         t0 = time.perf_counter()
         raw = [predictor(rgb).depth for rgb in rgbs]
@@ -70,13 +77,13 @@ def main() -> None:
         out = {"per-frame": raw, "truth": gts, "constant": [np.ones_like(g) for g in gts]}
         leaks = {k: v for k, v in (("leak", args.leak), ("leak_shift", args.leak_shift)) if v is not None}
         for name, kw in (("consistent", {}), ("consistent+smooth", {"smooth": args.smooth})):
-            vd = VideoDepth(**kw, **leaks)
+            vd = VideoDepth(**kw, **leaks, K=cam)
             t0 = time.perf_counter()
             out[name] = [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
             ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
             print(f"{ds.root.name}: {name}: {ms:.0f} ms/frame on top of the network's "
                   f"{1000 * t_net / len(rgbs):.0f} ms/frame")
-        vd, win = VideoDepth(**leaks), TemporalWindow(radius, agree=agree)
+        vd, win = VideoDepth(**leaks, K=cam, smooth=args.window_smooth), TemporalWindow(radius, agree=agree, K=cam)
         t0 = time.perf_counter()
         smoothed = []
         for rgb, d in zip(rgbs, raw):

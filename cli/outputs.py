@@ -42,8 +42,9 @@ from uwprior.errors import InputError
 #: colour range of relative-depth PNGs and videos. The shipped model's output spans about this:
 #: its 1st-99th percentiles over the 13 images in data_samples/ are 0.06-0.83 (issue 14: the
 #: earlier fixed [0, 1] left every frame green/teal); for the fused model of issue 11, 0.04-0.84
-#: over data_samples/underwater and flsea_dev. Values outside are clipped to the end colours.
-RELATIVE_RANGE = (0.05, 0.85)
+#: over data_samples/underwater and flsea_dev; for the one with coordinate inputs shipped since,
+#: 0.04-0.91 (medians 0.18-0.73) over the same 19 images. Values outside are clipped to the end colours.
+RELATIVE_RANGE = (0.05, 0.9)
 #: default colour range of metric-depth PNGs in metres (covers typical robot ranges in water)
 METRIC_RANGE = (0.0, 10.0)
 
@@ -300,10 +301,48 @@ class FolderFrames:
         self._i = len(self.paths)
 
 
+#: ``predict`` for videos: ``camera`` moves flow-warped depth by the camera motion found from
+#: the flow (:func:`uwprior.temporal.warp_depth`), ``flow`` warps it by the flow alone
+TEMPORAL_MOTIONS = ("camera", "flow")
+#: horizontal field of view assumed for a video's camera when neither ``--intrinsics`` nor the
+#: sequence's ``dataset.json`` gives one (the same default as ``uwdepth adapt``)
+DEFAULT_VIDEO_FOV_DEG = 60.0
+
+
+def video_camera(path: Path, height: int, width: int, intrinsics=None) -> tuple:
+    """The camera K (3x3, pixels of the frames) for a video's motion, and where it came from:
+    ``intrinsics`` (fx, fy, cx, cy: ``--intrinsics``), else ``dataset.json``'s ``intrinsics`` of a
+    ``--sequence`` dataset folder (scaled to the frame size when its width/height differ), else a
+    :data:`DEFAULT_VIDEO_FOV_DEG` horizontal field of view centred on the frame."""
+    import json
+
+    from uwprior.temporal import default_camera
+
+    if intrinsics is not None:
+        fx, fy, cx, cy = intrinsics
+        return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), "--intrinsics"
+    path = Path(path)
+    metas = ([] if not path.is_dir() else [path / "dataset.json"] if (path / "rgb").is_dir()
+             else [path.parent / "dataset.json"] if path.name == "rgb" else [])
+    for meta in metas:
+        if meta.is_file():
+            try:
+                k = json.loads(meta.read_text()).get("intrinsics") or {}  # a broken file: the default
+                sx = width / float(k.get("width", width))
+                sy = height / float(k.get("height", height))
+                K = np.array([[float(k["fx"]) * sx, 0, (float(k["cx"]) + 0.5) * sx - 0.5],  # pixel centres
+                              [0, float(k["fy"]) * sy, (float(k["cy"]) + 0.5) * sy - 0.5], [0, 0, 1.0]])
+            except (OSError, ValueError, KeyError, TypeError, AttributeError, ZeroDivisionError):
+                continue
+            if np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0:
+                return K, str(meta.name)
+    return default_camera(height, width, DEFAULT_VIDEO_FOV_DEG), f"default ({DEFAULT_VIDEO_FOV_DEG:g} deg horizontal)"
+
+
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
                 progress: bool = True, temporal_smooth: float = 0.0, temporal_window: int = 1,
-                gray: str = "error") -> dict:
+                gray: str = "error", motion: str = "camera", intrinsics=None) -> dict:
     """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`, whose gray
     frames follow ``gray``).
 
@@ -312,7 +351,9 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     an EMA of the flow-warped previous depth, and with ``temporal_window`` = R > 0 the
     flow-guided mean over frames k-R..k+R (:class:`uwprior.temporal.TemporalWindow`; each frame is
     written R frames late); ``<stem>_consistency.png`` shows the per-frame median depth and the
-    flicker of the network's per-frame depth and of the written depth.
+    flicker of the network's per-frame depth and of the written depth. With ``motion="camera"``
+    every flow-warped depth is also moved by the camera's motion between the two frames (PnP on
+    the flow and the depth, :func:`uwprior.temporal.warp_depth`; camera from :func:`video_camera`).
 
     Frames go to a temporary file. At the end of the input (also an early end: a truncated or
     partly undecodable file) it is renamed to ``<stem>_depth.mp4`` together with
@@ -339,8 +380,12 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or 10.0
     stem = video_stem(path)
-    temporal = VideoDepth(smooth=temporal_smooth)
-    window = TemporalWindow(temporal_window) if temporal_window > 0 else None
+    if motion not in TEMPORAL_MOTIONS:
+        raise InputError(f"--temporal-motion {motion!r}: choose from {', '.join(TEMPORAL_MOTIONS)}")
+    K, k_source = video_camera(path, frame.shape[0], frame.shape[1], intrinsics)
+    cam = K if motion == "camera" else None
+    temporal = VideoDepth(smooth=temporal_smooth, K=cam)
+    window = TemporalWindow(temporal_window, K=cam) if temporal_window > 0 else None
     final, meta_path = out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"
     frame_dir = out / f"{stem}_depth"
     made = make_folder(out)
@@ -395,6 +440,10 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                                                "expected_frames": expected, "fps": fps,
                                                "ended_early": early, **temporal.summary(),
                                                "temporal_window": temporal_window,
+                                               "temporal_motion": motion,
+                                               **({"camera": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2],
+                                                              "cy": K[1, 2], "from": k_source}}
+                                                  if cam is not None else {}),
                                                "temporal_note": "one scale and offset for the video: "
                                                "every frame in the first frame's relative scale"})
         items = [(final, lambda t: os.replace(tmp, t)), (meta_path, json_writer(meta)),

@@ -45,6 +45,11 @@ def add_arguments(p) -> None:
     p.add_argument("--temporal-window", type=nonneg_int, default=WINDOW_RADIUS, metavar="R",
                    help="videos and --sequence: each written frame is the flow-guided mean of frames "
                         f"k-R..k+R (default {WINDOW_RADIUS}; 0 = off; see README, Video)")
+    p.add_argument("--temporal-motion", choices=("camera", "flow"), default="camera",
+                   help="videos and --sequence: move each flow-warped depth by the camera's motion "
+                        "between the frames, found from the flow (PnP; camera from --intrinsics, the "
+                        "sequence's dataset.json, else a 60 degree horizontal field of view), or by the "
+                        "flow alone (default camera; README, Video)")
     p.add_argument("--out", default="out/predict", help="output folder (default: out/predict)")
     p.add_argument("--model", default=None, metavar="PATH",
                    help="checkpoint (default: the shipped fused model inside the package)")
@@ -62,7 +67,8 @@ def add_arguments(p) -> None:
                    help="--sparse DIR without <stem>.csv for some images: refuse (default), or write "
                         "those as relative depth with a warning per image")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
-                   help="pinhole intrinsics in pixels of the input image; writes <stem>.ply")
+                   help="pinhole intrinsics in pixels of the input image; writes <stem>.ply for "
+                        "images, and is the camera of --temporal-motion camera for videos")
     p.add_argument("--ply", action="store_true", help="write a point cloud (needs --intrinsics; images only)")
     p.add_argument("--ply-stride", type=positive_int, default=2,
                    help="keep every n-th pixel in the PLY (default 2)")
@@ -205,9 +211,8 @@ def run(args) -> int:
     images = [f for f in files if f not in videos]
     if args.ply and not args.intrinsics:
         raise InputError("--ply needs --intrinsics fx,fy,cx,cy")
-    if (args.ply or args.intrinsics) and not images:
-        raise InputError("--ply/--intrinsics: point clouds are written for images only, and every "
-                         "input is a video")
+    if args.ply and not images:
+        raise InputError("--ply: point clouds are written for images only, and every input is a video")
     csv = resolve_sparse(args.sparse, images, missing=args.sparse_missing)
     sparse = {img: read_sparse(c) for img, c in csv.items() if c is not None}
     colour_kinds = {"metric" if f in sparse else "relative" for f in images} | ({"relative"} if videos else set())
@@ -223,9 +228,9 @@ def run(args) -> int:
         print(f"uwdepth predict: warning: {f}: only part of its outputs exist; writing them again",
               file=sys.stderr)
     for v in videos:
-        if intr is not None:
-            print(f"uwdepth predict: warning: {v}: no point cloud for a video (--ply/--intrinsics "
-                  "apply to images)", file=sys.stderr)
+        if args.ply:
+            print(f"uwdepth predict: warning: {v}: no point cloud for a video (--ply applies to "
+                  "images; --intrinsics is the video's camera for --temporal-motion)", file=sys.stderr)
     from ._runtime import set_torch_threads
     from uwdepth.refine.infer import Predictor
 
@@ -264,7 +269,8 @@ def run(args) -> int:
         res = o.write_video(v, out, predictor, vmin=args.vmin, vmax=args.vmax, frames_npy=args.frames,
                             overwrite=plan.todo[v], progress=not args.no_progress,
                             temporal_smooth=args.temporal_smooth,
-                            temporal_window=args.temporal_window, gray=args.gray)
+                            temporal_window=args.temporal_window, gray=args.gray,
+                            motion=args.temporal_motion, intrinsics=intr)
         if res["ended_early"]:
             print(f"uwdepth predict: warning: {v} ended early after {res['frames']} of "
                   f"{res['expected'] or '?'} frames; the {res['frames']} frames are in {res['video']}",

@@ -9,7 +9,8 @@ import pytest
 from uwprior.errors import InputError
 from uwprior.metrics import (dis_flow, flow_correspondence, pair_flicker, pose_correspondence,
                              sequence_flicker)
-from uwprior.temporal import TemporalWindow, VideoDepth, robust_affine
+from uwprior.temporal import (TemporalWindow, VideoDepth, default_camera, relative_pose, robust_affine,
+                              transfer_depth, warp_depth)
 
 JITTER = np.array([1.0, 1.12, 0.93, 1.05, 0.97])
 
@@ -112,6 +113,63 @@ def test_video_depth_removes_per_frame_scale_jitter(seq):
         VideoDepth(smooth=1.0)
 
 
+def _true_motion(P, j, k):
+    """camera j -> camera k (X_k = R X_j + t) from camera-to-world poses"""
+    T = np.linalg.inv(P[k]) @ P[j]
+    return T[:3, :3], T[:3, 3]
+
+
+def test_relative_pose_and_transfer_recover_the_rendered_camera_motion(seq):
+    # exact correspondences (frame 1's pixels in frame 0, from the ground truth and the poses):
+    # PnP on frame 0's depth gives the rendered motion, and moving frame 0's depth by it gives
+    # frame 1's depth, which the flow-only warp does not
+    g, P, K = seq["gt"], seq["poses"], seq["K"]
+    mx, my, _, valid = pose_correspondence(g[1], g[0], K, P[1], P[0])
+    R_true, t_true = _true_motion(P, 0, 1)
+    assert np.linalg.norm(t_true) > 0.01  # the camera moves
+    for unit in (1.0, 0.1):  # metres, or a relative depth in another unit: t comes in that unit
+        R, t, inliers = relative_pose(unit * g[0], mx, my, valid, K)
+        assert inliers > 0.9
+        np.testing.assert_allclose(R, R_true, atol=2e-3)
+        np.testing.assert_allclose(t, unit * t_true, atol=unit * 2e-3 + 1e-9)
+        moved = transfer_depth(unit * g[0], mx, my, R, t, K)
+        rel = np.abs(moved - unit * g[1])[valid] / (unit * g[1][valid])
+        flow_only = np.abs(warp_depth(unit * g[0], mx, my, valid)[0] - unit * g[1])[valid] / (unit * g[1][valid])
+        assert np.median(rel) < 2e-3 and np.median(flow_only) > 5 * np.median(rel)
+        got, pose = warp_depth(unit * g[0], mx, my, valid, K)
+        assert pose is not None
+        np.testing.assert_allclose(got, moved)
+
+
+def test_relative_pose_needs_enough_points(seq):
+    g, P, K = seq["gt"], seq["poses"], seq["K"]
+    mx, my, _, valid = pose_correspondence(g[1], g[0], K, P[1], P[0])
+    few = np.zeros_like(valid)
+    few.flat[np.flatnonzero(valid)[:20]] = True
+    assert relative_pose(g[0], mx, my, few, K) is None
+    d, pose = warp_depth(g[0], mx, my, few, K)  # falls back to the flow-only warp
+    assert pose is None
+    np.testing.assert_allclose(d, warp_depth(g[0], mx, my, few)[0])
+    K60 = default_camera(240, 320)
+    assert K60[0, 0] == pytest.approx(160 / np.tan(np.radians(30))) and K60[0, 2] == 159.5
+
+
+def test_video_depth_with_the_camera_follows_the_motion(seq):
+    # per-frame gain jitter on the true depth, real DIS flow: with the camera the chained alignment
+    # compares each frame with the previous one moved by the camera, so it also keeps the true depth
+    # change, and flickers less than the flow-only chain
+    g, P, K, rgbs = seq["gt"], seq["poses"], seq["K"], seq["rgb"]
+    raw = [np.where(d > 0, 0.1 * d * s, 1e-4) for d, s in zip(g, JITTER)]
+    flicker = {}
+    for name, cam in (("flow", None), ("camera", K)):
+        vd = VideoDepth(K=cam, leak=0.0, leak_shift=0.0)
+        out = [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
+        flicker[name] = sequence_flicker(out, g, poses=P, K=K)["flicker"]
+        assert all(r["pose"] == (cam is not None) for r in vd.records[1:])
+    before = sequence_flicker(raw, g, poses=P, K=K)["flicker"]
+    assert flicker["camera"] < 0.3 * before and flicker["camera"] < 0.7 * flicker["flow"]
+
+
 def test_temporal_window_is_the_mean_of_warped_neighbours():
     # a static textured frame (flow 0): output k is exactly the mean of frames k-1, k, k+1 where they
     # agree within WINDOW_AGREE, the ends average over the frames they have, and a pixel whose
@@ -185,12 +243,25 @@ def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
     meta = json.loads((out / "seq_depth.json").read_text())
     assert meta["frames"] == 3 and meta["temporal_smooth"] == 0.3 and meta["flicker_out"] is not None
     assert meta["temporal_window"] == 1
+    # the camera of the motion model: the dataset folder's intrinsics (default --temporal-motion)
+    intr = json.loads((data / "dataset.json").read_text())["intrinsics"]
+    assert meta["temporal_motion"] == "camera" and meta["camera"]["from"] == "dataset.json"
+    assert meta["camera"]["fx"] == pytest.approx(intr["fx"]) and meta["camera"]["cy"] == pytest.approx(intr["cy"])
     assert (out / "seq_consistency.png").stat().st_size > 0 and (out / "seq_depth.mp4").is_file()
     assert len(list((out / "seq_depth").glob("*.npy"))) == 3
     assert main(["predict", "--sequence", str(data), "--temporal-smooth", "1.5", "--out",
                  str(tmp_path / "p2"), "--no-progress"]) == 2
     assert "--temporal-smooth" in capsys.readouterr().err
     assert main(["predict", "--out", str(tmp_path / "p3")]) == 2
+    # the rgb/ folder alone finds the same dataset.json; --intrinsics overrides it; flow = no camera
+    assert main(["predict", "--sequence", str(data / "rgb"), "--intrinsics", "50,51,30,20", "--out",
+                 str(tmp_path / "p4"), "--no-progress"]) == 0
+    cam = json.loads((tmp_path / "p4" / "rgb_depth.json").read_text())["camera"]
+    assert (cam["fx"], cam["fy"], cam["cx"], cam["cy"], cam["from"]) == (50, 51, 30, 20, "--intrinsics")
+    assert main(["predict", "--sequence", str(data / "rgb"), "--temporal-motion", "flow", "--out",
+                 str(tmp_path / "p5"), "--no-progress"]) == 0
+    meta5 = json.loads((tmp_path / "p5" / "rgb_depth.json").read_text())
+    assert meta5["temporal_motion"] == "flow" and "camera" not in meta5
     ev = tmp_path / "ev"
     assert main(["evaluate", "--data", str(data), "--methods", "row,constant", "--out", str(ev)]) == 0
     res = json.loads((ev / "seq" / "results.json").read_text())
@@ -198,6 +269,24 @@ def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
     assert t["ground_truth"] < 0.01 and set(t["methods"]) == {"row", "constant"}
     assert t["methods"]["constant"]["flicker"] > t["ground_truth"]
     assert "Temporal consistency" in (ev / "seq" / "results.md").read_text()
+
+
+def test_video_camera_sources(tmp_path):
+    from uwdepth.cli.outputs import video_camera
+
+    plain = tmp_path / "frames"
+    plain.mkdir()
+    K, src = video_camera(plain, 240, 320)
+    assert src.startswith("default") and K[0, 0] == pytest.approx(160 / np.tan(np.radians(30)))
+    ds = tmp_path / "ds"
+    (ds / "rgb").mkdir(parents=True)
+    (ds / "dataset.json").write_text(json.dumps({"intrinsics": {"fx": 100, "fy": 100, "cx": 79.5, "cy": 59.5,
+                                                                "width": 160, "height": 120}}))
+    K, src = video_camera(ds, 240, 320)  # frames twice the size of the intrinsics: scaled
+    assert src == "dataset.json" and K[0, 0] == 200 and K[0, 2] == pytest.approx(159.5)
+    assert video_camera(ds / "rgb", 240, 320)[1] == "dataset.json"
+    (ds / "dataset.json").write_text("{not json")
+    assert video_camera(ds, 240, 320)[1].startswith("default")  # a broken file: the default
 
 
 def test_predict_sequence_refuses_gray_frames_unless_replicate(tmp_path, capsys):

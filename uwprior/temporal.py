@@ -55,6 +55,97 @@ WINDOW_RADIUS = 1
 MIN_RELATIVE = 1e-4
 
 
+#: :func:`relative_pose`: at most this many flow-consistent pixels (evenly spaced) go into PnP
+POSE_POINTS = 2000
+#: :func:`relative_pose`: fewest of them (and fewest RANSAC inliers) for a pose; with fewer the
+#: depth is moved by the flow alone
+MIN_POSE_POINTS = 60
+#: :func:`relative_pose`: RANSAC reprojection threshold in pixels (DIS flow is good to ~1 px)
+POSE_REPROJ = 2.0
+
+
+def default_camera(height: int, width: int, fov_deg: float = 60.0) -> np.ndarray:
+    """Pinhole K (3x3, pixels) with a ``fov_deg`` horizontal field of view, principal point at the
+    image centre (pixel (row i, column j) centre at (u, v) = (j, i))."""
+    f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def _rays(map_x: np.ndarray, map_y: np.ndarray, K: np.ndarray):
+    return (map_x - K[0, 2]) / K[0, 0], (map_y - K[1, 2]) / K[1, 1]
+
+
+def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
+                  reproj: float = POSE_REPROJ, min_points: int = MIN_POSE_POINTS):
+    """Camera motion from frame j to frame k from frame j's depth and optical-flow correspondences.
+
+    Frame k's pixel p = (u, v) (column, row) was seen at q = (map_x(p), map_y(p)) in frame j
+    (:func:`uwprior.metrics.flow_correspondence` of k against j). Its 3-D point in camera j is
+    ``X_j = D_j(q) K^-1 (q, 1)`` (D_j: z-depth, any consistent unit -- relative depth too); the
+    rotation R and translation t with ``K (R X_j + t) ~ p`` are found by PnP (OpenCV EPnP inside
+    RANSAC, then Levenberg-Marquardt on the inliers), from at most ``points`` evenly spaced valid
+    pixels. t is in the unit of D_j. Deterministic (OpenCV's RNG is seeded per call).
+
+    Returns
+    -------
+    (R, t, inlier_fraction) with R 3x3 and t (3,), or None when fewer than ``min_points`` pixels
+    (or inliers) are usable or PnP fails.
+    """
+    import cv2
+
+    d = np.asarray(depth_j, dtype=np.float64)
+    mx, my, ok = (np.asarray(a) for a in (map_x, map_y, valid))
+    z = _remap(d, mx, my)
+    ok = ok & np.isfinite(z) & (z > MIN_RELATIVE)
+    idx = np.flatnonzero(ok)
+    if idx.size < min_points:
+        return None
+    if idx.size > points:
+        idx = idx[np.linspace(0, idx.size - 1, points).round().astype(np.int64)]
+    h, w = d.shape
+    v, u = np.divmod(idx, w)
+    zq = z.ravel()[idx]
+    rx, ry = _rays(mx.ravel()[idx], my.ravel()[idx], K)
+    obj = np.stack([rx * zq, ry * zq, zq], axis=1)
+    img = np.stack([u, v], axis=1).astype(np.float64)
+    cv2.setRNGSeed(0)
+    try:
+        found, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj, img, np.asarray(K, dtype=np.float64), None, reprojectionError=float(reproj),
+            iterationsCount=100, confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
+    except cv2.error:
+        return None
+    if not found or inliers is None or len(inliers) < min_points:
+        return None
+    inl = inliers.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], np.asarray(K, dtype=np.float64), None, rvec, tvec)
+    R, _ = cv2.Rodrigues(rvec)
+    return R, tvec.ravel(), float(len(inl) / len(idx))
+
+
+def transfer_depth(depth_j, map_x, map_y, R, t, K) -> np.ndarray:
+    """Frame j's depth moved into frame k: for each pixel p of frame k, the z-depth in camera k of
+    the 3-D point that frame j shows at (map_x(p), map_y(p)), ``z_k = (R X_j + t)_z`` with
+    ``X_j = D_j(q) K^-1 (q, 1)`` (:func:`relative_pose` gives R, t). A flow-only warp,
+    ``D_j(q)``, keeps the depth the point had in frame j: a camera moving forward makes it too far.
+    float64 HxW (>= the relative-depth floor)."""
+    mx, my = np.asarray(map_x, dtype=np.float64), np.asarray(map_y, dtype=np.float64)
+    z = _remap(np.asarray(depth_j, dtype=np.float64), mx, my)
+    rx, ry = _rays(mx, my, K)
+    zk = z * (R[2, 0] * rx + R[2, 1] * ry + R[2, 2]) + t[2]
+    return np.maximum(zk, MIN_RELATIVE)
+
+
+def warp_depth(depth_j, map_x, map_y, valid, K=None):
+    """Frame j's depth in frame k: :func:`transfer_depth` with :func:`relative_pose` when a camera
+    ``K`` is given and a pose is found, else the flow-only warp ``D_j(map(p))``.
+    Returns (HxW float64, pose or None)."""
+    pose = relative_pose(depth_j, map_x, map_y, valid, K) if K is not None else None
+    if pose is None:
+        return _remap(np.asarray(depth_j, dtype=np.float64), map_x, map_y), None
+    return transfer_depth(depth_j, map_x, map_y, pose[0], pose[1], K), pose
+
+
 def robust_affine(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Scale and shift with ``s x + t ~ y`` matching the medians and the interquartile ranges.
 
@@ -88,7 +179,7 @@ class VideoDepth:
     """
 
     def __init__(self, *, align: bool = True, smooth: float = 0.0, leak: float = LEAK,
-                 leak_shift: float = LEAK_SHIFT):
+                 leak_shift: float = LEAK_SHIFT, K=None):
         if not 0.0 <= smooth < 1.0:
             raise ValueError(f"smooth must be in [0, 1), got {smooth}")
         if not 0.0 <= leak <= 1.0:
@@ -96,6 +187,7 @@ class VideoDepth:
         if not 0.0 <= leak_shift <= 1.0:
             raise ValueError(f"leak_shift must be in [0, 1], got {leak_shift}")
         self.align, self.smooth, self.leak, self.leak_shift = bool(align), float(smooth), float(leak), float(leak_shift)
+        self.K = None if K is None else np.asarray(K, dtype=np.float64)
         self.records: list = []
         #: DIS flows (this frame -> previous, previous -> this) of the last call (None for frame 0),
         #: for :class:`TemporalWindow` to reuse
@@ -122,7 +214,8 @@ class VideoDepth:
             self.last_flows = (dis_flow(gray, prgb), dis_flow(prgb, gray))
             mx, my, valid = flow_correspondence(gray, prgb, flows=self.last_flows)
             rec["consistent"] = float(valid.mean())
-            warped = _remap(pout, mx, my)
+            warped, pose = warp_depth(pout, mx, my, valid, self.K)
+            rec["pose"] = pose is not None
             if self.align and valid.mean() >= MIN_CONSISTENT:
                 s, t = robust_affine(d[valid], warped[valid])
                 if s > 0:
@@ -169,12 +262,13 @@ class TemporalWindow:
     output against the previous output through the flow, NaN for frame 0) and ``median_out``.
     """
 
-    def __init__(self, radius: int = WINDOW_RADIUS, *, agree: float = WINDOW_AGREE):
+    def __init__(self, radius: int = WINDOW_RADIUS, *, agree: float = WINDOW_AGREE, K=None):
         if int(radius) < 0:
             raise ValueError(f"radius must be >= 0, got {radius}")
         if not agree > 0:
             raise ValueError(f"agree must be > 0, got {agree}")
         self.radius, self.agree = int(radius), float(agree)
+        self.K = None if K is None else np.asarray(K, dtype=np.float64)
         self.records: list = []
         self._rgb, self._depth, self._flows = {}, {}, {}
         self._n = 0  # frames pushed
@@ -195,7 +289,7 @@ class TemporalWindow:
                 continue
             mx, my, valid = flow_correspondence(self._rgb[k], self._rgb[j], flows=(self._flow(k, j), self._flow(j, k)))
             maps[j] = (mx, my, valid)
-            w = _remap(self._depth[j], mx, my)
+            w, _ = warp_depth(self._depth[j], mx, my, valid, self.K)
             ok = valid & (np.abs(w - d) <= self.agree * d)
             acc[ok] += w[ok]
             cnt[ok] += 1
