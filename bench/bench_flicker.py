@@ -46,7 +46,8 @@ def main() -> None:
     ap.add_argument("--model", default=None)
     ap.add_argument("--camera", choices=("none", "dataset", "default"), default="none",
                     help="move warped depth by the camera motion (PnP on the flow, uwprior.temporal.warp_depth): "
-                         "intrinsics from dataset.json, or a 60 degree default; none = flow-only warp")
+                         "intrinsics from dataset.json, or a default of --fov degrees; none = flow-only warp")
+    ap.add_argument("--fov", type=float, default=60.0, help="--camera default: horizontal field of view (deg)")
     args = ap.parse_args()
     import torch
 
@@ -69,7 +70,7 @@ def main() -> None:
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
         samples = [ds.load(s) for s in ds.stems]
         from uwprior.temporal import default_camera
-        cam = {"none": None, "dataset": K, "default": default_camera(*samples[0].rgb.shape[:2])}[args.camera]
+        cam = {"none": None, "dataset": K, "default": default_camera(*samples[0].rgb.shape[:2], args.fov)}[args.camera]
         rgbs, gts = [s.rgb for s in samples], [s.depth for s in samples]
         t0 = time.perf_counter()
         raw = [predictor(rgb).depth for rgb in rgbs]

@@ -214,14 +214,17 @@ def test_temporal_window_lowers_flicker_of_a_noisy_sequence(seq):
     rng = np.random.default_rng(1)
     raw = [np.where(d > 0, 0.1 * d * (1 + 0.05 * rng.standard_normal(d.shape)), 1e-4).astype(np.float32)
            for d in g]
-    vd, win = VideoDepth(), TemporalWindow(1)
-    out = []
-    for rgb, d in zip(rgbs, raw):
-        out += [o for _, o in win.push(rgb, vd(rgb, d), vd.last_flows)]
-    out += [o for _, o in win.flush()]
+    after = {}
+    for name, cam in (("flow", None), ("camera", K)):
+        vd, win = VideoDepth(K=cam), TemporalWindow(1, K=cam)
+        out = []
+        for rgb, d in zip(rgbs, raw):
+            out += [o for _, o in win.push(rgb, vd(rgb, d), vd.last_flows)]
+        out += [o for _, o in win.flush()]
+        after[name] = sequence_flicker(out, g, poses=P, K=K)["flicker"]
     before = sequence_flicker(raw, g, poses=P, K=K)["flicker"]
-    after = sequence_flicker(out, g, poses=P, K=K)["flicker"]
-    assert after < 0.85 * before
+    # the camera's motion makes the neighbours' warped depth agree with the frame's own
+    assert after["flow"] < 0.85 * before and after["camera"] < 0.7 * after["flow"]
 
 
 def test_predict_default_window_matches_the_library():

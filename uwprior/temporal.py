@@ -20,9 +20,15 @@ video of it flickers. :class:`VideoDepth` is fed the frames in order and returns
    so a steady approach of the camera (frame k-1 farther, k+1 nearer) cancels to first order,
    which a causal EMA cannot do; it holds one frame back (the output lags the input by ``radius``).
 
-Without poses a true change of the whole scene's depth (the camera moving forward) cannot be told
-from a change of the network's scale; the chained alignment keeps the scale of frame 0 and
-attributes such a change to the network. ``bench/bench_flicker.py`` measures what this does.
+With a camera ``K`` (``predict``'s default: ``--intrinsics``, the sequence's ``dataset.json``, or a
+60 degree field of view), every flow-warped depth -- the chain's alignment target, the EMA's and
+the window's neighbours -- is also moved by the camera's motion between the two frames, found by
+PnP from the flow and the warped frame's own depth (:func:`relative_pose`,
+:func:`transfer_depth`): frame k-1's depth moved to frame k's time, so that a camera moving
+forward is not taken for the network changing its scale. Without a camera (``K=None``,
+``--temporal-motion flow``) the flow alone warps the depth; a true change of the whole scene's
+depth then cannot be told from a change of the network's scale, and the chained alignment
+attributes such a change to the network. ``bench/bench_flicker.py`` measures what each does.
 """
 
 from __future__ import annotations
@@ -38,13 +44,19 @@ MIN_CONSISTENT = 0.05
 #: within this relative difference (larger: a moving object or an occlusion the check missed).
 SMOOTH_AGREE = 0.15
 #: Each frame's chained scale and shift are pulled this fraction of the way back to the network's
-#: own (1, 0). Without it the chain also cancels the true depth change between frames (the camera
-#: moving forward makes the scene nearer) and drifts; with it the video keeps the network's level
-#: over ~1 / LEAK frames while frame-to-frame jitter is removed (bench/bench_flicker.py).
+#: own (1, 0), so the chain cannot drift: the video keeps the network's level over ~1 / LEAK
+#: frames while frame-to-frame jitter is removed. Flow-only warps (no camera): without the pull
+#: the chain also cancels the true depth change between frames (the camera moving forward makes
+#: the scene nearer) and drifts (bench/bench_flicker.py).
 LEAK = 0.1
 #: The same pull for the shift, stronger: a camera moving forward changes every depth by about the
 #: same amount (a shift, not a scale), which a flow-only chain cannot tell from the network's offset.
 LEAK_SHIFT = 0.3
+#: :data:`LEAK` and :data:`LEAK_SHIFT` when the camera's motion is modelled (``K`` given): the warped
+#: depth then already holds the true depth change, so a weaker pull suffices; 0.03 / 0.1 flickered
+#: least on the seed-600 tuning sequences (0.1 / 0.3 more, 0.01 / 0.03 drifts).
+LEAK_CAMERA = 0.03
+LEAK_SHIFT_CAMERA = 0.1
 #: :class:`TemporalWindow`: a neighbour's warped depth joins a pixel's mean only where it is within
 #: this relative difference of the pixel's own (a moving object or a missed occlusion). Chosen with
 #: the radius on sequences of seed 600 (``bench/bench_flicker.py``), not on the reported ones.
@@ -108,17 +120,20 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
     rx, ry = _rays(mx.ravel()[idx], my.ravel()[idx], K)
     obj = np.stack([rx * zq, ry * zq, zq], axis=1)
     img = np.stack([u, v], axis=1).astype(np.float64)
+    K = np.asarray(K, dtype=np.float64)
     cv2.setRNGSeed(0)
     try:
         found, rvec, tvec, inliers = cv2.solvePnPRansac(
-            obj, img, np.asarray(K, dtype=np.float64), None, reprojectionError=float(reproj),
-            iterationsCount=100, confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
-    except cv2.error:
+            obj, img, K, None, reprojectionError=float(reproj), iterationsCount=100, confidence=0.99,
+            flags=cv2.SOLVEPNP_EPNP)
+        if not found or inliers is None or len(inliers) < min_points:
+            return None
+        inl = inliers.ravel()
+        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
+    except cv2.error:  # degenerate points (all on a line, ...)
         return None
-    if not found or inliers is None or len(inliers) < min_points:
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
         return None
-    inl = inliers.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], np.asarray(K, dtype=np.float64), None, rvec, tvec)
     R, _ = cv2.Rodrigues(rvec)
     return R, tvec.ravel(), float(len(inl) / len(idx))
 
@@ -168,18 +183,29 @@ class VideoDepth:
         Chain a robust scale + shift to the previous output (one scale for the whole video).
     smooth : float
         EMA weight of the warped previous output, in [0, 1) (0 = no smoothing).
+    leak, leak_shift : float, optional
+        Pull of the chained scale / shift back to the network's own, in [0, 1]; default
+        :data:`LEAK` / :data:`LEAK_SHIFT` without a camera, :data:`LEAK_CAMERA` /
+        :data:`LEAK_SHIFT_CAMERA` with one.
+    K : ndarray, optional
+        3x3 pinhole camera of the frames (pixels). Given, each warped depth is moved by the
+        camera's motion between the frames (:func:`warp_depth`); None: the flow alone.
 
     Attributes
     ----------
     records : list of dict
         Per frame: ``median_raw``, ``median_out`` (median depth of the raw and of the output map),
         ``scale``, ``shift`` (the chained fit applied to the raw depth), ``consistent`` (fraction
-        of flow-consistent pixels), ``flicker_raw``, ``flicker_out`` (:func:`uwprior.metrics.
+        of flow-consistent pixels), ``pose`` (whether the camera's motion was found; from frame 1), ``flicker_raw``, ``flicker_out`` (:func:`uwprior.metrics.
         pair_flicker` of this frame against the previous one through the flow, NaN for frame 0).
     """
 
-    def __init__(self, *, align: bool = True, smooth: float = 0.0, leak: float = LEAK,
-                 leak_shift: float = LEAK_SHIFT, K=None):
+    def __init__(self, *, align: bool = True, smooth: float = 0.0, leak: float | None = None,
+                 leak_shift: float | None = None, K=None):
+        if leak is None:
+            leak = LEAK if K is None else LEAK_CAMERA
+        if leak_shift is None:
+            leak_shift = LEAK_SHIFT if K is None else LEAK_SHIFT_CAMERA
         if not 0.0 <= smooth < 1.0:
             raise ValueError(f"smooth must be in [0, 1), got {smooth}")
         if not 0.0 <= leak <= 1.0:
@@ -356,4 +382,5 @@ def consistency_figure(records: list, path, *, title: str = "", overwrite: bool 
     return _save(fig, path, plt, dpi=100, overwrite=overwrite)
 
 
-__all__ = ["TemporalWindow", "VideoDepth", "consistency_figure"]
+__all__ = ["TemporalWindow", "VideoDepth", "consistency_figure", "default_camera", "relative_pose",
+           "transfer_depth", "warp_depth"]
