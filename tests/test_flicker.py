@@ -128,7 +128,7 @@ def test_relative_pose_and_transfer_recover_the_rendered_camera_motion(seq):
     R_true, t_true = _true_motion(P, 0, 1)
     assert np.linalg.norm(t_true) > 0.01  # the camera moves
     for unit in (1.0, 0.1):  # metres, or a relative depth in another unit: t comes in that unit
-        R, t, inliers = relative_pose(unit * g[0], mx, my, valid, K)
+        R, t, inliers = relative_pose(unit * g[0], mx, my, valid, K.tolist())  # any 3x3 array-like
         assert inliers > 0.9
         np.testing.assert_allclose(R, R_true, atol=2e-3)
         np.testing.assert_allclose(t, unit * t_true, atol=unit * 2e-3 + 1e-9)

@@ -106,6 +106,7 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
     import cv2
 
     d = np.asarray(depth_j, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
     mx, my, ok = (np.asarray(a) for a in (map_x, map_y, valid))
     z = _remap(d, mx, my)
     ok = ok & np.isfinite(z) & (z > MIN_RELATIVE)
@@ -114,13 +115,11 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
         return None
     if idx.size > points:
         idx = idx[np.linspace(0, idx.size - 1, points).round().astype(np.int64)]
-    h, w = d.shape
-    v, u = np.divmod(idx, w)
+    v, u = np.divmod(idx, d.shape[1])
     zq = z.ravel()[idx]
     rx, ry = _rays(mx.ravel()[idx], my.ravel()[idx], K)
     obj = np.stack([rx * zq, ry * zq, zq], axis=1)
     img = np.stack([u, v], axis=1).astype(np.float64)
-    K = np.asarray(K, dtype=np.float64)
     cv2.setRNGSeed(0)
     try:
         found, rvec, tvec, inliers = cv2.solvePnPRansac(
@@ -146,7 +145,7 @@ def transfer_depth(depth_j, map_x, map_y, R, t, K) -> np.ndarray:
     float64 HxW (>= the relative-depth floor)."""
     mx, my = np.asarray(map_x, dtype=np.float64), np.asarray(map_y, dtype=np.float64)
     z = _remap(np.asarray(depth_j, dtype=np.float64), mx, my)
-    rx, ry = _rays(mx, my, K)
+    rx, ry = _rays(mx, my, np.asarray(K, dtype=np.float64))
     zk = z * (R[2, 0] * rx + R[2, 1] * ry + R[2, 2]) + t[2]
     return np.maximum(zk, MIN_RELATIVE)
 
