@@ -50,7 +50,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=500, help="seed of the first sequence (+1 for each next)")
     ap.add_argument("--frames", type=int, default=40, help="frames per sequence (default 40)")
     ap.add_argument("--fish", action="store_true", help="add a moving fish (simulate --fish)")
-    ap.add_argument("--keep-close", default="0.1", help="comma-separated keep-close weights to try (default 0.1)")
+    ap.add_argument("--keep-close", default="1", help="comma-separated keep-close weights to try (default 1, adapt's)")
     ap.add_argument("--steps", type=int, default=100000, help="step cap (the time limit normally ends a run)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--work", default=None, help="folder for sequences and runs (default: a temporary one)")

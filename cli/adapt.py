@@ -16,7 +16,7 @@ HELP = "fine-tune the shipped network on your own video, self-supervised (no gro
 
 #: default --keep-close (the same as uwdepth.refine.ssl.adapt.DEFAULT_KEEP_CLOSE, kept here so that
 #: building the parser does not import torch)
-DEFAULT_KEEP_CLOSE = 0.1
+DEFAULT_KEEP_CLOSE = 1.0
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 

@@ -160,7 +160,7 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     assert "--resume" in err and "--overwrite" in err
     assert main(args[:args.index("--steps") + 1] + ["5"] + args[args.index("--steps") + 2:] + ["--resume"]) == 0
     assert json.loads((out / "log.jsonl").read_text().splitlines()[-1])["step"] == 5
-    err = _one_line_error(capsys, main(args + ["--resume", "--keep-close", "1"]))
+    err = _one_line_error(capsys, main(args + ["--resume", "--keep-close", "0.5"]))
     assert "different configuration" in err and "keep_close" in err
 
 

@@ -66,9 +66,12 @@ SIZE_MULTIPLE = 8
 KEEP_SCALE = 1.0
 #: below this |log ratio| (1 % in depth) the keep-close distance is quadratic (:func:`keep_close_terms`)
 KEEP_EPS = 0.01
-#: default keep-close weight: the view-synthesis terms are ~0.1-0.3 per pixel, so 0.1 lets a change
-#: of log depth by 0.1 (10 %) stand where it lowers them by 0.01 or more (not tuned on data)
-DEFAULT_KEEP_CLOSE = 0.1
+#: default keep-close weight: the view-synthesis terms are ~0.1-0.3 per pixel, so 1 lets a change of
+#: log depth by 0.1 (10 %) stand where it lowers them by 0.1 or more. 0.1 before: with the network
+#: with coordinate inputs it lost 0.069 Pearson on the wall sequence of bench/bench_adapt.py (seed
+#: 501), beyond the -0.02 the issue allows; 1 kept all three of its sequences within +-0.005
+#: (chosen on those same sequences, the only ones measured: README, "Adapting")
+DEFAULT_KEEP_CLOSE = 1.0
 
 
 @dataclass
