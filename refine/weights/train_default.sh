@@ -15,6 +15,9 @@
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
 # epoch for the log only; it is never trained on, and the last epoch is shipped (no selection).
+# Recipes and budgets are chosen on the synthetic validation folders of `python
+# bench/make_val_sets.py` (runs/data/val_tum2, runs/data/val_murky: scene kinds / water not
+# trained on), scored with bench/learning_curve.py (refine/weights/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 RUNS=${RUNS:-runs}
