@@ -341,7 +341,7 @@ def video_camera(path: Path, height: int, width: int, intrinsics=None) -> tuple:
 
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
-                progress: bool = True, temporal_smooth: float = 0.0, temporal_window: int = 1,
+                progress: bool = True, temporal_smooth: float = 0.0, temporal_window: int = 2,
                 gray: str = "error", motion: str = "camera", intrinsics=None) -> dict:
     """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`, whose gray
     frames follow ``gray``).

@@ -28,7 +28,7 @@ HELP = "network depth for images, folders or videos (shipped model, no flags nee
 TEMPORAL_SMOOTH = 0.3
 #: ``--temporal-window`` default: radius of :class:`uwprior.temporal.TemporalWindow` (its
 #: WINDOW_RADIUS; kept here as a literal so that ``--help`` does not import the library)
-WINDOW_RADIUS = 1
+WINDOW_RADIUS = 2
 #: what ``--sparse-missing`` may say to do with an image that has no ``<stem>.csv``
 SPARSE_MISSING = ("error", "relative")
 

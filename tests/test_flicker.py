@@ -245,7 +245,9 @@ def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):
                  "--no-progress"]) == 0
     meta = json.loads((out / "seq_depth.json").read_text())
     assert meta["frames"] == 3 and meta["temporal_smooth"] == 0.3 and meta["flicker_out"] is not None
-    assert meta["temporal_window"] == 1
+    from uwdepth.cli import predict
+
+    assert meta["temporal_window"] == predict.WINDOW_RADIUS == 2
     # the camera of the motion model: the dataset folder's intrinsics (default --temporal-motion)
     intr = json.loads((data / "dataset.json").read_text())["intrinsics"]
     assert meta["temporal_motion"] == "camera" and meta["camera"]["from"] == "dataset.json"

@@ -14,11 +14,11 @@ video of it flickers. :class:`VideoDepth` is fed the frames in order and returns
 3. Optionally (``smooth > 0``) an exponential moving average with the warped previous output on
    the consistent pixels whose two values agree within :data:`SMOOTH_AGREE` (so a moving object or
    a missed occlusion is not smeared): ``out = smooth * warped_prev + (1 - smooth) * aligned``.
-4. :class:`TemporalWindow` (``predict VIDEO``'s default, radius 1): each output frame is the mean
-   of its own depth and its neighbours' (k-1, k+1) warped into it through the same flow, on
+4. :class:`TemporalWindow` (``predict VIDEO``'s default, radius 2): each output frame is the mean
+   of its own depth and its neighbours' (k-2..k+2) warped into it through the same flow, on
    forward-backward consistent pixels that agree within :data:`WINDOW_AGREE`. Symmetric in time,
    so a steady approach of the camera (frame k-1 farther, k+1 nearer) cancels to first order,
-   which a causal EMA cannot do; it holds one frame back (the output lags the input by ``radius``).
+   which a causal EMA cannot do; it holds ``radius`` frames back (the output lags the input by ``radius``).
 
 With a camera ``K`` (``predict``'s default: ``--intrinsics``, the sequence's ``dataset.json``, or a
 60 degree field of view), every flow-warped depth -- the chain's alignment target, the EMA's and
@@ -62,7 +62,10 @@ LEAK_SHIFT_CAMERA = 0.1
 #: the radius on sequences of seed 600 (``bench/bench_flicker.py``), not on the reported ones.
 WINDOW_AGREE = 0.5
 #: :class:`TemporalWindow` radius used by ``uwdepth predict`` for videos (frames on each side).
-WINDOW_RADIUS = 1
+#: Chosen on the seed-600 tuning sequences with the shipped ``fused`` and the camera's motion
+#: (flicker 0.0334 / 0.0297 / 0.0289 for radius 1 / 2 / 3, README "Video"): 2, since 3 gains little
+#: for two more optical flows per frame.
+WINDOW_RADIUS = 2
 #: Smallest output depth (the relative-depth floor of ``uwdepth predict``'s outputs).
 MIN_RELATIVE = 1e-4
 
