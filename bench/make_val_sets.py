@@ -83,12 +83,18 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/data", help="parent folder (default runs/data)")
     ap.add_argument("--inair", default="../shared/data/inair", help="in-air RGB-D folders")
     a = ap.parse_args(argv)
+    from uwprior.errors import InputError
+
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    if not (out / "val_tum2").exists():
-        make_tum2(out / "val_tum2", Path(a.inair))
-    if not (out / "val_murky").exists():
-        make_murky(out / "val_murky")
+    try:
+        if not (out / "val_tum2").exists():
+            make_tum2(out / "val_tum2", Path(a.inair))
+        if not (out / "val_murky").exists():
+            make_murky(out / "val_murky")
+    except InputError as exc:
+        print(f"make_val_sets: {exc}", file=sys.stderr)
+        return 2
     for name in ("val_tum2", "val_murky"):
         print(out / name, len(list((out / name / "rgb").iterdir())), "frames")
     return 0
