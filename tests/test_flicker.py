@@ -232,6 +232,12 @@ def test_predict_default_window_matches_the_library():
     from uwprior import temporal
 
     assert predict.WINDOW_RADIUS == temporal.WINDOW_RADIUS
+    # write_video's own default (a literal there too, so that importing it stays light)
+    import inspect
+
+    from uwdepth.cli.outputs import write_video
+
+    assert inspect.signature(write_video).parameters["temporal_window"].default == temporal.WINDOW_RADIUS
 
 
 def test_predict_sequence_and_evaluate_report_flicker(tmp_path, capsys):

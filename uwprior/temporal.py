@@ -15,10 +15,11 @@ video of it flickers. :class:`VideoDepth` is fed the frames in order and returns
    the consistent pixels whose two values agree within :data:`SMOOTH_AGREE` (so a moving object or
    a missed occlusion is not smeared): ``out = smooth * warped_prev + (1 - smooth) * aligned``.
 4. :class:`TemporalWindow` (``predict VIDEO``'s default, radius 2): each output frame is the mean
-   of its own depth and its neighbours' (k-2..k+2) warped into it through the same flow, on
-   forward-backward consistent pixels that agree within :data:`WINDOW_AGREE`. Symmetric in time,
-   so a steady approach of the camera (frame k-1 farther, k+1 nearer) cancels to first order,
-   which a causal EMA cannot do; it holds ``radius`` frames back (the output lags the input by ``radius``).
+   of its own depth and its neighbours' (k-2..k+2) warped into it through DIS flow (the chain's
+   flows for k-1 and k+1), on forward-backward consistent pixels that agree within
+   :data:`WINDOW_AGREE`. Symmetric in time, so a steady approach of the camera (frame k-1 farther,
+   k+1 nearer) cancels to first order, which a causal EMA cannot do; the output lags the input by
+   ``radius`` frames.
 
 With a camera ``K`` (``predict``'s default: ``--intrinsics``, the sequence's ``dataset.json``, or a
 60 degree field of view), every flow-warped depth -- the chain's alignment target, the EMA's and
