@@ -1,0 +1,127 @@
+"""How much depth a video's own motion carries: two-view triangulation vs the shipped network (prints numbers).
+
+    python bench/bench_video_geometry.py                      # canyon, wall, rocks; seeds 500-502
+    python bench/bench_video_geometry.py --kinds wall --gap 4
+
+``uwdepth adapt`` (issue 13) teaches the network from the video alone, through view synthesis; it
+can only teach what the frames' geometry determines. This measures that ceiling on the sequences
+``bench/bench_adapt.py`` renders (same kinds, seeds and size). For frame pairs (k, k + gap),
+every third k, on the DIS-flow correspondences that are forward-backward consistent
+(:func:`uwprior.metrics.flow_correspondence`, at most 3 000 evenly spaced pixels per pair), the
+depth of frame k is triangulated (``cv2.triangulatePoints``, z-depth in frame k) from
+
+* ``estimated pose``: the essential matrix of the correspondences (``cv2.findEssentialMat``,
+  RANSAC 0.5 px, known intrinsics) and ``cv2.recoverPose`` -- what a monocular method sees;
+* ``true pose``: the rendered camera poses -- the best any view-synthesis objective could do
+  with these correspondences;
+
+and compared with the rendered z-depth <= 20 m at the same pixels (Pearson and Spearman ρ, mean
+over pairs), beside the shipped ``fused`` network's relative depth at the same pixels. Where the
+triangulation is worse than the network, the video cannot teach the network better depth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+MAX_DEPTH = 20.0
+POINTS = 3000
+
+
+def _triangulate(K, R, t, p1, p2) -> np.ndarray:
+    import cv2
+
+    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = K @ np.hstack([R, t.reshape(3, 1)])
+    X = cv2.triangulatePoints(P1, P2, p1.T, p2.T)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return X[2] / X[3]
+
+
+def _scores(z, gt, net) -> tuple:
+    from uwprior.metrics import pearson, spearman
+
+    ok = np.isfinite(z) & (z > 0) & (gt > 0) & (gt <= MAX_DEPTH)
+    if ok.sum() < 50:
+        return (np.nan,) * 4
+    return (pearson(z[ok], gt[ok]), spearman(z[ok], gt[ok]), pearson(net[ok], gt[ok]), spearman(net[ok], gt[ok]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kinds", default="canyon,wall,rocks", help="scene kinds, one sequence each")
+    ap.add_argument("--seed", type=int, default=500, help="seed of the first sequence (+1 for each next)")
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--gap", type=int, default=2, help="frames between the two views (default 2)")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--work", default=None, help="folder for the sequences (default: a temporary one)")
+    args = ap.parse_args()
+
+    import cv2
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from uwdepth.refine.infer import Predictor
+    from uwprior.io import open_dataset
+    from uwprior.metrics import flow_correspondence
+    from uwprior.synth import write_dataset
+    from uwprior.synth.camera import read_poses
+
+    work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_geometry_"))
+    net = Predictor(None)
+    table = []
+    for i, kind in enumerate(k.strip() for k in args.kinds.split(",")):
+        seed = args.seed + i
+        folder = work / f"{kind}_{seed}"
+        if not (folder / "dataset.json").is_file():
+            write_dataset(folder, kind="sequence", n=args.frames, seed=seed, size=(240, 320), scene_kind=kind,
+                          overwrite=True)
+        ds = open_dataset(folder)
+        k = ds.intrinsics
+        K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+        poses = read_poses(ds.root / "poses.txt")  # camera-to-world
+        samples = [ds.load(s) for s in ds.stems]
+        est, true, flow_px, base_m = [], [], [], []
+        for a in range(0, len(samples) - args.gap, 3):
+            b = a + args.gap
+            mx, my, valid = flow_correspondence(samples[a].rgb, samples[b].rgb)
+            ys, xs = np.nonzero(valid)
+            if len(ys) < 50:
+                continue
+            sel = np.linspace(0, len(ys) - 1, min(POINTS, len(ys))).astype(int)
+            ys, xs = ys[sel], xs[sel]
+            p1 = np.stack([xs, ys], 1).astype(np.float64)
+            p2 = np.stack([mx[ys, xs], my[ys, xs]], 1).astype(np.float64)
+            gt = samples[a].depth[ys, xs]
+            d = net.relative(samples[a].rgb)[ys, xs]
+            flow_px.append(float(np.median(np.hypot(*(p2 - p1).T))))
+            T = np.linalg.inv(poses[b]) @ poses[a]  # frame a's camera -> frame b's
+            base_m.append(float(np.linalg.norm(T[:3, 3])))
+            true.append(_scores(_triangulate(K, T[:3, :3], T[:3, 3], p1, p2), gt, d))
+            E, inl = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, 0.5)
+            if E is None or E.shape[0] < 3:
+                est.append((np.nan,) * 4)
+                continue
+            _, R, t, m = cv2.recoverPose(E[:3], p1, p2, K, mask=inl.copy())
+            m = m.ravel() > 0
+            z = np.full(len(p1), np.nan)
+            z[m] = _triangulate(K, R, t, p1[m], p2[m])
+            est.append(_scores(z, gt, d))
+        e, t = np.nanmean(np.array(est), 0), np.nanmean(np.array(true), 0)
+        name = folder.name
+        print(f"{name}: {len(true)} pairs, gap {args.gap}, median flow {np.median(flow_px):.1f} px, "
+              f"baseline {np.median(base_m):.2f} m", flush=True)
+        table.append((name, e, t))
+
+    print(f"\n| sequence | estimated pose: Pearson / Spearman | true pose | shipped `fused` (same pixels) |\n|---|---|---|---|")
+    for name, e, t in table:
+        print(f"| {name} | {e[0]:.3f} / {e[1]:.3f} | {t[0]:.3f} / {t[1]:.3f} | {t[2]:.3f} / {t[3]:.3f} |")
+    print(f"(z-depth <= {MAX_DEPTH:g} m, flow-consistent pixels of frame k, pairs k, k+{args.gap}; sequences in {work})")
+
+
+if __name__ == "__main__":
+    main()
