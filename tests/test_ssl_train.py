@@ -158,11 +158,18 @@ def test_init_encoder_from_shipped_refine_weights():
 
     if not (WEIGHTS_DIR / "rgb.pt").is_file():
         pytest.skip("no shipped rgb weights")
-    state = torch.load(WEIGHTS_DIR / "rgb.pt", weights_only=True)["state_dict"]
+    ck = torch.load(WEIGHTS_DIR / "rgb.pt", weights_only=True)
+    state = ck["state_dict"]
     cfg = _cfg(init_encoder="shipped:rgb", model=ModelConfig(depth=DepthNetConfig(width=0.75)))
     d, _ = build_models(cfg)
+    first = next(k for k, v in d.encoder.state_dict().items() if v.ndim == 4)
     for k, v in d.encoder.state_dict().items():
-        assert torch.equal(v, state["rgb_encoder." + k].float()), k
+        w = state["rgb_encoder." + k].float()
+        if k == first and ck["config"].get("coords"):
+            # the refine stem also reads the row/column channels after RGB; DepthNet keeps the RGB part
+            assert w.shape[1] == 5 and v.shape[1] == 3
+            w = w[:, :3]
+        assert torch.equal(v, w), k
     with pytest.raises(InputError, match="x0.75"):
         build_models(_cfg(init_encoder="shipped:rgb"))
     with pytest.raises(InputError, match="no such refine checkpoint"):

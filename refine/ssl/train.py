@@ -297,6 +297,13 @@ def _refine_checkpoint(source: str) -> tuple[Path, dict, float]:
     enc = {k[len("rgb_encoder."):]: v.float() for k, v in state.items() if k.startswith("rgb_encoder.")}
     if not enc:
         raise InputError(f"{path}: this refine variant has no RGB encoder")
+    if ck["config"].get("coords"):
+        # the encoder's first convolution also reads the row/column channels (ModelConfig.coords,
+        # appended after RGB); DepthNet feeds RGB only, so only the RGB input weights are kept
+        first = next(k for k, v in enc.items() if v.ndim == 4)  # the stem convolution
+        if enc[first].shape[1] != 5:
+            raise InputError(f"{path}: unexpected first-layer shape {tuple(enc[first].shape)} for coordinate inputs")
+        enc[first] = enc[first][:, :3].contiguous()
     return path, enc, width
 
 
