@@ -124,4 +124,11 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from uwprior.errors import InputError
+
+    try:
+        main()
+    except InputError as exc:  # a wrong --kinds or --work folder: one line, exit 1
+        sys.exit(f"bench_video_geometry: {exc}")
