@@ -11,6 +11,7 @@
 #       # 3 epochs (learning curve), nothing copied into refine/weights
 #   SURVEY=1 ...   # also train on 6000 renders of the "survey" camera layout (issue 11)
 #   COORDS=1 ...   # the network also gets each pixel's row and column (ModelConfig.coords)
+#   LOSS="l2=0 silog=0.8" ...   # override Eq. 11 weights (each NAME=W becomes --loss-weight NAME=W)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -36,7 +37,9 @@ KEEP=${KEEP:-0}
 SHIP=${SHIP:-1}
 SURVEY=${SURVEY:-0}
 COORDS=${COORDS:-0}
+LOSS=${LOSS:-}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
+for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 
