@@ -48,6 +48,8 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=15.0, help="adaptation time per sequence and weight (default 15)")
     ap.add_argument("--kinds", default="canyon,wall,rocks", help="scene kinds, one sequence each")
     ap.add_argument("--seed", type=int, default=500, help="seed of the first sequence (+1 for each next)")
+    ap.add_argument("--mode", default="forward", choices=("forward", "down", "lateral"),
+                    help="camera view of the sequences (simulate --sequence --mode; default forward)")
     ap.add_argument("--frames", type=int, default=40, help="frames per sequence (default 40)")
     ap.add_argument("--fish", action="store_true", help="add a moving fish (simulate --fish)")
     ap.add_argument("--keep-close", default="1", help="comma-separated keep-close weights to try (default 1, adapt's)")
@@ -72,10 +74,10 @@ def main() -> None:
     rows = []  # (sequence, variant, scores)
     for i, kind in enumerate(k.strip() for k in args.kinds.split(",")):
         seed = args.seed + i
-        folder = work / f"{kind}_{seed}"
+        folder = work / (f"{kind}_{seed}" + ("" if args.mode == "forward" else f"_{args.mode}"))
         if not (folder / "dataset.json").is_file():
             write_dataset(folder, kind="sequence", n=args.frames, seed=seed, size=(240, 320), scene_kind=kind,
-                          fish=args.fish, overwrite=True)
+                          mode=args.mode, fish=args.fish, overwrite=True)
         ds = open_dataset(folder)
         k = ds.intrinsics
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])

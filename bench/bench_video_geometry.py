@@ -55,6 +55,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kinds", default="canyon,wall,rocks", help="scene kinds, one sequence each")
     ap.add_argument("--seed", type=int, default=500, help="seed of the first sequence (+1 for each next)")
+    ap.add_argument("--mode", default="forward", choices=("forward", "down", "lateral"),
+                    help="camera view of the sequences (simulate --sequence --mode; default forward)")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--gap", type=int, default=2, help="frames between the two views (default 2)")
     ap.add_argument("--threads", type=int, default=1)
@@ -76,10 +78,10 @@ def main() -> None:
     table = []
     for i, kind in enumerate(k.strip() for k in args.kinds.split(",")):
         seed = args.seed + i
-        folder = work / f"{kind}_{seed}"
+        folder = work / (f"{kind}_{seed}" + ("" if args.mode == "forward" else f"_{args.mode}"))
         if not (folder / "dataset.json").is_file():
             write_dataset(folder, kind="sequence", n=args.frames, seed=seed, size=(240, 320), scene_kind=kind,
-                          overwrite=True)
+                          mode=args.mode, overwrite=True)
         ds = open_dataset(folder)
         k = ds.intrinsics
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])

@@ -44,6 +44,8 @@ def test_teach(tmp_path):
     (["--procedural", "1", "--kind", "volcano"], "--kind"),
     (["--procedural", "1", "--model", "revised"], "--model"),
     (["--rgbd", "/nonexistent/folder"], "no such dataset folder"),
+    (["--procedural", "1", "--mode", "lateral"], "--sequence only"),
+    (["--sequence", "3", "--mode", "survey"], "--procedural only"),
     (["--teach", "x.png"], "--depth"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, args, msg):

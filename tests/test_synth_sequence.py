@@ -85,6 +85,28 @@ def test_path_smooth_and_reproducible():
         assert angle < 5.0
 
 
+def test_lateral_mode_looks_across_the_track_and_warps():
+    # the camera's optical axis (third column of camera-to-world) is ~90 deg from the direction
+    # of travel, and its motion is mostly along its own x axis (sideways to the view): the most
+    # parallax per metre; poses and depth stay consistent (the warping test above, same bounds)
+    frames = list(render_sequence(3, 4, (72, 96), water="I", effects="none", kind="wall",
+                                  mode="lateral", speed_m=0.15))
+    for a, b in zip(frames[:-1], frames[1:]):
+        move = b["pose"][:3, 3] - a["pose"][:3, 3]
+        move /= np.linalg.norm(move)
+        axis = a["pose"][:3, 2]
+        assert abs(move @ axis) < 0.35, move @ axis      # forward mode: ~cos(tilt), > 0.5
+        assert abs(move @ a["pose"][:3, 0]) > 0.9
+        warped, vis = warp_into(a, b, "J")
+        assert vis.mean() > 0.4
+        assert np.abs(warped - a["J"])[vis].mean() < WARP_ABS_BOUND
+    assert frames[0]["meta"]["view_mode"] == "lateral"
+    fwd = next(render_sequence(3, 2, (24, 32), effects="none", kind="wall"))
+    b2 = list(render_sequence(3, 2, (24, 32), effects="none", kind="wall"))[1]
+    move = b2["pose"][:3, 3] - fwd["pose"][:3, 3]
+    assert move @ fwd["pose"][:3, 2] / np.linalg.norm(move) > 0.5
+
+
 def test_errors():
     with pytest.raises(InputError):
         next(render_sequence(0, 0))

@@ -23,7 +23,8 @@ Python API
   views of one scene (cheaper per frame; the views share the seabed).
 * :func:`render_sequence` ``(seed, n_frames=5, size, *, water, effects, kind, mode="forward",
   speed_m=0.15, fish=False)``: a generator of such frames along a smooth camera path, each with
-  ``pose`` and a ``moving`` mask (the fish).
+  ``pose`` and a ``moving`` mask (the fish); ``mode`` "forward", "down" or "lateral" (looking
+  to one side of the track: the camera moves sideways to its view).
 * :func:`render_rgbd` ``(rgb_srgb, depth_m, rng, *, camera, size=None, water, effects)``: an
   in-air RGB-D frame in water, its depth mapped by a random scale/offset into 0.5-20 m.
 * :func:`write_dataset` ``(out_dir, kind="procedural"|"rgbd"|"sequence", n, seed, size, water,

@@ -1,7 +1,9 @@
 """Camera sequences through procedural scenes: frames with depth, intrinsics and poses.
 
 The camera follows a smooth, meandering horizontal track at a smoothly varying altitude above
-the seabed, with slowly oscillating tilt, heading and roll, as an AUV's would. An optional
+the seabed, with slowly oscillating tilt, heading and roll, as an AUV's would; it looks along
+the track ("forward"), down, or to one side of it ("lateral": a survey along a wall or over
+relief, the camera moving sideways to its view, so consecutive frames have the most parallax). An optional
 "fish" (an ellipsoid) swims across the view with its own motion, so that the self-supervised
 trainer's occlusion / moving-object masks have something to find; its pixels are returned as
 ``moving`` masks. Water and effects stay fixed along a sequence (only the noise is redrawn); a
@@ -22,6 +24,10 @@ from .procedural import FOV_DEG, frame_meta, render_geometry, render_view, sampl
 from .render import get_effects
 from .meshes import MATERIALS, Mesh, icosphere
 from .seabed import make_scene
+
+
+#: camera view modes of :func:`render_sequence`
+SEQUENCE_MODES = ("forward", "down", "lateral")
 
 
 def fish_mesh(rng: np.random.Generator, length_m: float) -> Mesh:
@@ -52,7 +58,9 @@ def render_sequence(seed: int, n_frames: int = 5, size: tuple[int, int] = (240, 
     n_frames : int
     size : (H, W)
     water, effects, kind, crops : as in :func:`uwprior.synth.render_procedural`.
-    mode : "forward" (tilt 0-40 deg) or "down" (70-90 deg)
+    mode : "forward" (looking along the track, tilt 5-35 deg), "down" (75-88 deg) or "lateral"
+        (looking 90 deg to the left or right of the track, tilt 5-35 deg; the scene is laid out
+        around that view direction, so a wall runs along the track)
     speed_m : float
         Distance travelled between frames (m).
     fish : bool
@@ -69,13 +77,15 @@ def render_sequence(seed: int, n_frames: int = 5, size: tuple[int, int] = (240, 
     """
     if n_frames < 1:
         raise InputError(f"a sequence needs at least 1 frame, got {n_frames}")
-    if mode not in ("forward", "down"):
-        raise InputError(f"view mode must be 'forward' or 'down', got {mode!r}")
+    if mode not in SEQUENCE_MODES:
+        raise InputError(f"sequence view mode must be one of {', '.join(SEQUENCE_MODES)}, got {mode!r}")
     rng = np.random.default_rng(int(seed))
     heading = float(rng.uniform(0, 360))
     xy, head = smooth_path(rng, n_frames, start=(0.0, 0.0), heading_deg=heading, speed_m=speed_m)
     lo, hi = xy.min(0) - 1.5, xy.max(0) + 1.5
-    scene = make_scene(rng, kind=kind, focus=(lo, hi), heading_deg=heading, crops=crops)
+    # view direction relative to the track (drawn only for "lateral": forward/down stay as before)
+    view_off = float(rng.choice([-90.0, 90.0])) if mode == "lateral" else 0.0
+    scene = make_scene(rng, kind=kind, focus=(lo, hi), heading_deg=heading + view_off, crops=crops)
     fov = float(fov_deg if fov_deg is not None else rng.uniform(*FOV_DEG))
     cam = Camera.from_fov(size, fov)
     # altitude: follow the (smoothed) ground plus a slowly varying clearance
@@ -85,10 +95,10 @@ def render_sequence(seed: int, n_frames: int = 5, size: tuple[int, int] = (240, 
     alt0 = float(np.exp(rng.uniform(np.log(0.8), np.log(4.0))))
     s = np.arange(n_frames) * speed_m
     alt = alt0 * (1 + 0.15 * np.sin(2 * np.pi * s / rng.uniform(5, 12) + rng.uniform(0, 6.3)))
-    tilt0 = rng.uniform(5, 35) if mode == "forward" else rng.uniform(75, 88)
+    tilt0 = rng.uniform(75, 88) if mode == "down" else rng.uniform(5, 35)
     ph = rng.uniform(0, 2 * np.pi, 3)
     tilt = tilt0 + 3 * np.sin(2 * np.pi * s / 6 + ph[0])
-    yaw = head + 5 * np.sin(2 * np.pi * s / 8 + ph[1])
+    yaw = head + view_off + 5 * np.sin(2 * np.pi * s / 8 + ph[1])
     roll = 2 * np.sin(2 * np.pi * s / 5 + ph[2])
     poses = [make_pose((x, y, g + a), yw, tl, rl) for (x, y), g, a, yw, tl, rl in
              zip(xy, ground, alt, yaw, tilt, roll)]
@@ -120,7 +130,7 @@ def render_sequence(seed: int, n_frames: int = 5, size: tuple[int, int] = (240, 
         out.update(camera=cam, pose=poses[k], water=w, effects=fx, scene=scene, index=k)
         out["meta"] = frame_meta(seed=int(seed), kind="sequence", scene_kind=scene.kind, camera=cam,
                                  pose=poses[k], water=w, effects=fx, frame=k, light_dir=light,
-                                 speed_m=speed_m, fish=bool(fish),
+                                 speed_m=speed_m, fish=bool(fish), view_mode=mode,
                                  valid_fraction=float((out["depth"] > 0).mean()),
                                  B_image=out["B"], exposure_gain=out["exposure_gain"])
         yield out
