@@ -41,6 +41,9 @@ def add_arguments(p) -> None:
     p.add_argument("--batch-size", type=positive_int, default=4, help="frame triplets per step (default 4)")
     p.add_argument("--lr", type=positive_float, default=5e-5,
                    help="Adam learning rate of the depth network (default 5e-5)")
+    p.add_argument("--poses", choices=("posenet", "pnp"), default="posenet",
+                   help="camera motion between frames: posenet (trained alongside, Yang et al. 2022; default) or "
+                        "pnp (PnP of the current depth against the optical flow, every step)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
@@ -90,7 +93,7 @@ def run(args) -> int:
                       pose_lr=args.pose_lr, seed=args.seed, stride=args.stride, keep_close=args.keep_close,
                       pose_warmup=args.pose_warmup, lr_warmup=args.lr_warmup,
                       consistency=not args.no_consistency, gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
-                      flow_method=args.flow, save_every=args.save_every, base=args.base)
+                      flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)

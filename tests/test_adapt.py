@@ -16,7 +16,7 @@ import torch
 from uwdepth.cli.main import main
 from uwdepth.refine.ssl.adapt import (DEFAULT_KEEP_CLOSE, KEEP_EPS, AdaptConfig, AdaptData, adapt, adapt_losses,
                                       keep_close_loss, keep_close_terms, load_base, mean_adapt_loss,
-                                      median_scaled, network_depth)
+                                      median_scaled, network_depth, pnp_motion)
 from uwdepth.refine.ssl.data import TripletSet, default_intrinsics, load_sequences
 from uwdepth.refine.ssl.nets import PoseNet
 
@@ -109,6 +109,63 @@ def test_pose_warmup_lowers_the_loss(data, tmp_path):
     pose.load_state_dict(ck["pose_state"])
     after = mean_adapt_loss(data, cfg, load_base(tmp_path / "run" / "model.pt"), pose)
     assert after < before - 0.01, (before, after)
+
+
+def test_pnp_motion_recovers_the_rendered_motion(tmp_path):
+    """--poses pnp: PnP of the rendered depth (median-scaled, as the warp uses it) against the
+    DIS flow of the triplets gives the rendered camera motion, translation in the unit of the
+    target's median depth; a pair without enough consistent flow is reported, not guessed.
+    At 120x160 (DIS on 64x96 frames is too coarse for a tight bound), open water left out;
+    measured: rotation within 0.32-0.48 deg, translation within 4-9 % of its length."""
+    from uwprior.io import open_dataset
+    from uwprior.synth import write_dataset
+    from uwprior.synth.camera import read_poses
+    from uwprior.temporal import MIN_POSE_POINTS
+
+    seq = write_dataset(tmp_path / "seq", kind="sequence", n=4, seed=3, size=(120, 160), effects="none",
+                        speed_m=0.3, scene_kind="rocks", mode="lateral")
+    triplets = TripletSet(load_sequences(frames=seq), (120, 160), multiple=8)
+    ds = open_dataset(seq)
+    P = read_poses(seq / "poses.txt")
+    b = triplets.batch(np.arange(len(triplets)))
+    gt = np.stack([ds.load(ds.stems[t]).depth for _, t in triplets.index])
+    fill = np.where(gt > 0, gt, gt.max() * 2)[:, None].astype(np.float32)
+    wd = median_scaled(torch.from_numpy(fill))
+    # open water (no depth: its stand-in value is no geometry) is left out here
+    b["mask"] &= torch.from_numpy(gt > 0)[:, None, None]
+    motion, ok = pnp_motion(wd, b)
+    assert bool(ok.all())
+    for i, (_, t) in enumerate(triplets.index):
+        unit = float(np.median(fill[i]))
+        for s, j in enumerate((t - 1, t + 1)):
+            true = np.linalg.inv(P[j]) @ P[t]
+            got = motion[s][i].double().numpy()
+            angle = np.degrees(np.arccos(np.clip((np.trace(got[:3, :3].T @ true[:3, :3]) - 1) / 2, -1, 1)))
+            t_true = true[:3, 3] / unit
+            err = np.linalg.norm(got[:3, 3] - t_true) / np.linalg.norm(t_true)
+            assert angle < 1.0 and err < 0.15, (angle, err)
+    none = {**b, "mask": torch.zeros_like(b["mask"])}
+    assert (none["mask"].flatten(2).sum(2) < MIN_POSE_POINTS).all()
+    motion, ok = pnp_motion(wd, none)
+    assert not bool(ok.any()) and torch.equal(motion[0], torch.eye(4).expand(len(triplets), 4, 4))
+
+
+def test_pnp_poses_train_the_network_without_posenet(data, tmp_path):
+    """--poses pnp: the objective with PnP motion still reaches the network, the run moves it,
+    and PoseNet gets no gradient (it is not used)."""
+    model = load_base()
+    pose = PoseNet()
+    terms = adapt_losses(model, pose, data.batch([0, 1]), _cfg(keep_close=0.0, poses="pnp"))
+    assert terms.ssl.photometric > 0
+    terms.total.backward()
+    assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in model.decoder.parameters())
+    assert all(p.grad is None for p in pose.parameters())
+    cfg = _cfg(steps=16, lr_warmup=4, keep_close=0.0, poses="pnp")
+    res = adapt(data.triplets, cfg, tmp_path / "pnp", progress=False, data=data)
+    assert res["step"] == 16 and np.isfinite(res["loss"])
+    assert _drift(data, tmp_path / "pnp" / "model.pt")[0] > 0.002
+    with pytest.raises(Exception, match="--poses"):
+        _cfg(poses="colmap")
 
 
 def _drift(data, path) -> tuple[float, float]:

@@ -9,7 +9,7 @@ import pytest
 from uwprior.errors import InputError
 from uwprior.metrics import (dis_flow, flow_correspondence, pair_flicker, pose_correspondence,
                              sequence_flicker)
-from uwprior.temporal import (TemporalWindow, VideoDepth, default_camera, relative_pose, robust_affine,
+from uwprior.temporal import (TemporalWindow, VideoDepth, default_camera, forward_pose, relative_pose, robust_affine,
                               transfer_depth, warp_depth)
 
 JITTER = np.array([1.0, 1.12, 0.93, 1.05, 0.97])
@@ -139,6 +139,20 @@ def test_relative_pose_and_transfer_recover_the_rendered_camera_motion(seq):
         got, pose = warp_depth(unit * g[0], mx, my, valid, K)
         assert pose is not None
         np.testing.assert_allclose(got, moved)
+
+
+def test_forward_pose_recovers_the_rendered_camera_motion(seq):
+    # frame 0's pixels where they land in frame 1 (what frame 0 + forward flow gives): PnP on
+    # frame 0's own depth gives the motion 0 -> 1 in the depth's unit, the same as relative_pose
+    g, P, K = seq["gt"], seq["poses"], seq["K"]
+    px, py, _, valid = pose_correspondence(g[0], g[1], K, P[0], P[1])
+    R_true, t_true = _true_motion(P, 0, 1)
+    for unit in (1.0, 0.1):
+        R, t, inliers = forward_pose(unit * g[0], px, py, valid, K)
+        assert inliers > 0.9
+        np.testing.assert_allclose(R, R_true, atol=2e-3)
+        np.testing.assert_allclose(t, unit * t_true, atol=unit * 2e-3 + 1e-9)
+    assert forward_pose(g[0], px, py, np.zeros_like(valid), K) is None
 
 
 def test_relative_pose_needs_enough_points(seq):

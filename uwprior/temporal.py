@@ -107,8 +107,6 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
     (R, t, inlier_fraction) with R 3x3 and t (3,), or None when fewer than ``min_points`` pixels
     (or inliers) are usable or PnP fails.
     """
-    import cv2
-
     d = np.asarray(depth_j, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
     mx, my, ok = (np.asarray(a) for a in (map_x, map_y, valid))
@@ -124,6 +122,40 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
     rx, ry = _rays(mx.ravel()[idx], my.ravel()[idx], K)
     obj = np.stack([rx * zq, ry * zq, zq], axis=1)
     img = np.stack([u, v], axis=1).astype(np.float64)
+    return _pnp(obj, img, K, reproj=reproj, min_points=min_points)
+
+
+def forward_pose(depth_j, pos_x, pos_y, valid, K, *, points: int = POSE_POINTS,
+                 reproj: float = POSE_REPROJ, min_points: int = MIN_POSE_POINTS):
+    """Camera motion from frame j to frame k from frame j's depth and where its pixels land in k.
+
+    The forward twin of :func:`relative_pose`: frame j's pixel p = (u, v) is seen at
+    (pos_x(p), pos_y(p)) in frame k (p plus the optical flow j -> k); its 3-D point in camera j is
+    ``X_j = D_j(p) K^-1 (p, 1)`` and PnP finds R, t with ``K (R X_j + t) ~ pos(p)``. t is in the
+    unit of D_j (relative depth too). Same solver, sampling and return value as
+    :func:`relative_pose`: (R, t, inlier_fraction) or None.
+    """
+    d = np.asarray(depth_j, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    px, py, ok = (np.asarray(a) for a in (pos_x, pos_y, valid))
+    ok = ok & np.isfinite(d) & (d > MIN_RELATIVE) & np.isfinite(px) & np.isfinite(py)
+    idx = np.flatnonzero(ok)
+    if idx.size < min_points:
+        return None
+    if idx.size > points:
+        idx = idx[np.linspace(0, idx.size - 1, points).round().astype(np.int64)]
+    v, u = np.divmod(idx, d.shape[1])
+    zq = d.ravel()[idx]
+    rx, ry = _rays(u.astype(np.float64), v.astype(np.float64), K)
+    obj = np.stack([rx * zq, ry * zq, zq], axis=1)
+    img = np.stack([px.ravel()[idx], py.ravel()[idx]], axis=1).astype(np.float64)
+    return _pnp(obj, img, K, reproj=reproj, min_points=min_points)
+
+
+def _pnp(obj, img, K, *, reproj: float, min_points: int):
+    """EPnP in RANSAC, then Levenberg-Marquardt on the inliers: (R, t, inlier fraction) or None."""
+    import cv2
+
     cv2.setRNGSeed(0)
     try:
         found, rvec, tvec, inliers = cv2.solvePnPRansac(
@@ -138,7 +170,7 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
     if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
         return None
     R, _ = cv2.Rodrigues(rvec)
-    return R, tvec.ravel(), float(len(inl) / len(idx))
+    return R, tvec.ravel(), float(len(inl) / len(obj))
 
 
 def transfer_depth(depth_j, map_x, map_y, R, t, K) -> np.ndarray:
@@ -385,5 +417,5 @@ def consistency_figure(records: list, path, *, title: str = "", overwrite: bool 
     return _save(fig, path, plt, dpi=100, overwrite=overwrite)
 
 
-__all__ = ["TemporalWindow", "VideoDepth", "consistency_figure", "default_camera", "relative_pose",
+__all__ = ["TemporalWindow", "VideoDepth", "consistency_figure", "default_camera", "forward_pose", "relative_pose",
            "transfer_depth", "warp_depth"]

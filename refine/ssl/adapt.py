@@ -72,6 +72,10 @@ KEEP_EPS = 0.01
 #: 501), beyond the -0.02 the issue allows; 1 kept all three of its sequences within +-0.005
 #: (chosen on those same sequences, the only ones measured: README, "Adapting")
 DEFAULT_KEEP_CLOSE = 1.0
+#: where the camera motion of each triplet comes from: "posenet" (Yang et al. 2022, trained
+#: alongside) or "pnp" (:func:`pnp_motion`: PnP of the current depth against the optical flow,
+#: recomputed every step, no PoseNet)
+POSE_SOURCES = ("posenet", "pnp")
 
 
 @dataclass
@@ -116,6 +120,7 @@ class AdaptConfig:
     photo_th: float = 0.1
     save_every: int = 100
     base: str = DEFAULT_BASE
+    poses: str = "posenet"
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -130,6 +135,8 @@ class AdaptConfig:
             raise InputError("batch size, steps and learning rates must be positive")
         if self.keep_close < 0 or self.pose_warmup < 0 or self.lr_warmup < 0:
             raise InputError("--keep-close, --pose-warmup and --lr-warmup must be >= 0")
+        if self.poses not in POSE_SOURCES:
+            raise InputError(f"--poses {self.poses!r}: choose from {', '.join(POSE_SOURCES)}")
         if self.lr_schedule not in ("constant", "step", "cosine"):
             raise InputError(f"lr schedule {self.lr_schedule!r}: choose from constant, step, cosine")
 
@@ -163,6 +170,38 @@ def median_scaled(depth: torch.Tensor) -> torch.Tensor:
     """``depth / median(depth)`` per image (B, 1, H, W): the depth the warp uses (see module notes)."""
     med = depth.flatten(1).median(1).values.clamp(min=1e-12)
     return depth / med.view(-1, 1, 1, 1)
+
+
+def pnp_motion(warp_depth: torch.Tensor, batch: dict) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """T_{t->prev}, T_{t->next} (B, 4, 4) from the target's depth and the batch's optical flow, by PnP.
+
+    For each target frame, its pixels' 3-D points from ``warp_depth`` (B, 1, H, W; the
+    median-scaled depth the warp uses, so the translation comes in its unit) and where the
+    forward-backward consistent flow (``batch["flow"]``, ``batch["mask"]``) says they land in each
+    source frame give the camera motion (:func:`uwprior.temporal.forward_pose`: EPnP in RANSAC,
+    then Levenberg-Marquardt). No gradient. Also returns ``ok`` (B,) bool: False where either
+    pair had too few consistent pixels or inliers (its motions are then the identity).
+    """
+    from uwprior.temporal import forward_pose
+
+    d = warp_depth.detach().double().numpy()[:, 0]
+    flow = batch["flow"].numpy()
+    mask = batch["mask"].numpy()[:, :, 0]
+    K = batch["K"].double().numpy()
+    h, w = d.shape[1:]
+    jj, ii = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    out = [np.tile(np.eye(4), (len(d), 1, 1)) for _ in range(2)]
+    ok = np.ones(len(d), bool)
+    for b in range(len(d)):
+        for s in range(2):
+            res = forward_pose(d[b], jj + flow[b, s, 0], ii + flow[b, s, 1], mask[b, s], K[b])
+            if res is None:
+                ok[b] = False
+                continue
+            out[s][b, :3, :3], out[s][b, :3, 3] = res[0], res[1]
+    for m in out:
+        m[~ok] = np.eye(4)
+    return [torch.from_numpy(m).float() for m in out], torch.from_numpy(ok)
 
 
 def keep_close_terms(depth: torch.Tensor, depth_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -251,8 +290,18 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
     """
     net_in = network_input(batch, cfg)
     depth = batch["ref"] if depth_frozen else network_depth(model, net_in[:, 1], batch["prior"])
-    poses = predict_poses(pose_net, net_in)
     warp_depth = median_scaled(depth)
+    if getattr(cfg, "poses", "posenet") == "pnp":
+        poses, ok = pnp_motion(warp_depth, batch)
+        if not bool(ok.all()):  # view synthesis only on the triplets whose motion PnP found
+            if not bool(ok.any()):
+                zero = depth.sum() * 0.0
+                return AdaptTerms(total=zero, ssl=LossTerms(zero, 0.0, 0.0, 0.0, 0.0), keep=0.0, scale=0.0)
+            batch = {k: (v[ok] if torch.is_tensor(v) and v.shape[:1] == ok.shape else v) for k, v in batch.items()}
+            poses = [m[ok] for m in poses]
+            depth, warp_depth = depth[ok], warp_depth[ok]
+    else:
+        poses = predict_poses(pose_net, net_in)
     terms = view_synthesis_losses([warp_depth], [1.0 / warp_depth], poses, batch, cfg)
     total = terms.total
     keep = scale = depth.new_zeros(())
@@ -345,15 +394,16 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         bar = tqdm(total=cfg.steps, initial=step, desc="adapt", unit="step", dynamic_ncols=True)
     t0 = time.time()
     last = {}
+    pose_warmup = 0 if cfg.poses == "pnp" else cfg.pose_warmup  # PnP needs no PoseNet warm-up
     save = lambda name, full: save_checkpoint(  # noqa: E731
         out_dir / name, model, extra=_checkpoint(model, pose_net, optimizer, cfg, step, full=full))
     try:
         while step < cfg.steps:
             factor = learning_rate(cfg.lr_schedule, 1.0, step, cfg.steps)
-            ramp = min(1.0, (step - cfg.pose_warmup + 1) / max(1, cfg.lr_warmup))
+            ramp = min(1.0, (step - pose_warmup + 1) / max(1, cfg.lr_warmup))
             optimizer.param_groups[0]["lr"] = cfg.lr * factor * max(0.0, ramp)
             optimizer.param_groups[1]["lr"] = cfg.pose_lr * factor
-            warm = step < cfg.pose_warmup
+            warm = step < pose_warmup
             batch = data.batch(_batch_indices(len(data), step, cfg.batch_size, cfg.seed))
             terms = adapt_losses(model, pose_net, batch, cfg, depth_frozen=warm)
             if not torch.isfinite(terms.total):
@@ -397,5 +447,6 @@ def mean_adapt_loss(data: AdaptData, cfg: AdaptConfig, model, pose_net: PoseNet,
 
 
 __all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "keep_close_loss", "keep_close_terms", "median_scaled",
+           "pnp_motion",
            "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_KEEP_CLOSE",
            "KEEP_SCALE"]
