@@ -13,7 +13,7 @@ every triplet of the sequence, exactly as ``adapt`` builds them, for these depth
 * the rendered and the shipped depth each with the motion PnP finds from it and the flow
   (:func:`uwdepth.refine.ssl.adapt.pnp_motion`, what ``adapt --poses pnp`` uses),
 * and, for each ``--run`` (an ``adapt`` run folder), its adapted network with the true motion
-  and with its own PoseNet (what it minimised).
+  and with its own PoseNet, or PnP motion for a ``--poses pnp`` run (what it minimised).
 
 If the truth scores far below the shipped network under the true motion, the objective does
 prefer the true geometry and an adaptation that moves away from it (lower Pearson) is an
@@ -123,7 +123,10 @@ def main(argv=None) -> int:
             with torch.no_grad():
                 return network_depth(model, network_input(b, cfg)[:, 1], b["prior"])
         variants[f"{Path(r).name}, true motion"] = (adapted, None)
-        variants[f"{Path(r).name}, its PoseNet"] = (adapted, pose_net)
+        if ck.get("adapt", {}).get("config", {}).get("poses", "posenet") == "pnp":
+            variants[f"{Path(r).name}, PnP motion from it"] = (adapted, "pnp")
+        else:
+            variants[f"{Path(r).name}, its PoseNet"] = (adapted, pose_net)
 
     print(f"{folder}: {len(triplets)} triplets at {h}x{w}; view-synthesis terms of the adaptation objective "
           f"(mean over triplets)")
@@ -140,8 +143,8 @@ def main(argv=None) -> int:
                     unit = float(np.median(gt_depth(i).numpy()))
                     motion = true_motion(i, unit)
                 elif pose_net == "pnp":
-                    motion = pnp_motion(wd, b)
-                    if motion is None:
+                    motion, ok = pnp_motion(wd, b)
+                    if not bool(ok.all()):
                         continue
                 else:
                     motion = predict_poses(pose_net, network_input(b, cfg))
