@@ -112,11 +112,9 @@ def relative_pose(depth_j, map_x, map_y, valid, K, *, points: int = POSE_POINTS,
     mx, my, ok = (np.asarray(a) for a in (map_x, map_y, valid))
     z = _remap(d, mx, my)
     ok = ok & np.isfinite(z) & (z > MIN_RELATIVE)
-    idx = np.flatnonzero(ok)
+    idx = _spread(ok, points)
     if idx.size < min_points:
         return None
-    if idx.size > points:
-        idx = idx[np.linspace(0, idx.size - 1, points).round().astype(np.int64)]
     v, u = np.divmod(idx, d.shape[1])
     zq = z.ravel()[idx]
     rx, ry = _rays(mx.ravel()[idx], my.ravel()[idx], K)
@@ -139,17 +137,23 @@ def forward_pose(depth_j, pos_x, pos_y, valid, K, *, points: int = POSE_POINTS,
     K = np.asarray(K, dtype=np.float64)
     px, py, ok = (np.asarray(a) for a in (pos_x, pos_y, valid))
     ok = ok & np.isfinite(d) & (d > MIN_RELATIVE) & np.isfinite(px) & np.isfinite(py)
-    idx = np.flatnonzero(ok)
+    idx = _spread(ok, points)
     if idx.size < min_points:
         return None
-    if idx.size > points:
-        idx = idx[np.linspace(0, idx.size - 1, points).round().astype(np.int64)]
     v, u = np.divmod(idx, d.shape[1])
     zq = d.ravel()[idx]
     rx, ry = _rays(u.astype(np.float64), v.astype(np.float64), K)
     obj = np.stack([rx * zq, ry * zq, zq], axis=1)
     img = np.stack([px.ravel()[idx], py.ravel()[idx]], axis=1).astype(np.float64)
     return _pnp(obj, img, K, reproj=reproj, min_points=min_points)
+
+
+def _spread(ok: np.ndarray, points: int) -> np.ndarray:
+    """Flat indices of the ``ok`` pixels, at most ``points`` of them evenly spaced."""
+    idx = np.flatnonzero(ok)
+    if idx.size > points:
+        idx = idx[np.linspace(0, idx.size - 1, points).round().astype(np.int64)]
+    return idx
 
 
 def _pnp(obj, img, K, *, reproj: float, min_points: int):
