@@ -64,6 +64,10 @@ def main(argv=None) -> int:
     except (InputError, OSError) as e:
         print(f"adapt_diagnose: {e}", file=sys.stderr)
         return 1
+    for r in args.run:  # before the flow and priors, which take a minute
+        if not (Path(r) / "checkpoint.pt").is_file():
+            print(f"adapt_diagnose: --run {r}: no checkpoint.pt (not an adapt run folder)", file=sys.stderr)
+            return 1
     base = load_base("shipped:fused")
     h, w = (int(v) for v in base.config.input_size)
     cfg = AdaptConfig(height=h, width=w)
@@ -111,9 +115,13 @@ def main(argv=None) -> int:
     variants["shipped network, PnP motion from it"] = (lambda i: data.ref[i:i + 1], "pnp")
     for r in args.run:
         ck_path = Path(r) / "checkpoint.pt"
-        model, _ = load_model(ck_path)
+        try:
+            model, _ = load_model(ck_path)
+            ck = read_checkpoint(ck_path, kinds=("refine-depthnet",))
+        except (InputError, OSError) as e:
+            print(f"adapt_diagnose: --run {r}: {e}", file=sys.stderr)
+            return 1
         model.eval()
-        ck = read_checkpoint(ck_path, kinds=("refine-depthnet",))
         pose_net = PoseNet(PoseNetConfig(**ck["pose_config"])) if "pose_config" in ck else PoseNet(PoseNetConfig())
         pose_net.load_state_dict(ck["pose_state"])
         pose_net.eval()

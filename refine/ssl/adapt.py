@@ -291,7 +291,7 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
     net_in = network_input(batch, cfg)
     depth = batch["ref"] if depth_frozen else network_depth(model, net_in[:, 1], batch["prior"])
     warp_depth = median_scaled(depth)
-    if getattr(cfg, "poses", "posenet") == "pnp":
+    if cfg.poses == "pnp":
         poses, ok = pnp_motion(warp_depth, batch)
         if not bool(ok.all()):  # view synthesis only on the triplets whose motion PnP found
             if not bool(ok.any()):
