@@ -195,9 +195,9 @@ def pnp_motion(warp_depth: torch.Tensor, batch: dict) -> tuple[list[torch.Tensor
     for b in range(len(d)):
         for s in range(2):
             res = forward_pose(d[b], jj + flow[b, s, 0], ii + flow[b, s, 1], mask[b, s], K[b])
-            if res is None:
+            if res is None:  # this triplet is out: the other pair need not be solved
                 ok[b] = False
-                continue
+                break
             out[s][b, :3, :3], out[s][b, :3, 3] = res[0], res[1]
     for m in out:
         m[~ok] = np.eye(4)
