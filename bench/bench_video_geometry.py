@@ -18,6 +18,12 @@ depth of frame k is triangulated (``cv2.triangulatePoints``, z-depth in frame k)
 and compared with the rendered z-depth <= 20 m at the same pixels (Pearson and Spearman ρ, mean
 over pairs), beside the shipped ``fused`` network's relative depth at the same pixels. Where the
 triangulation is worse than the network, the video cannot teach the network better depth.
+
+A second table scores the targets of ``uwdepth adapt --geometry`` themselves
+(:func:`uwprior.temporal.triangulated_depth` of frame k against k - G and k + G, G =
+``--target-gap``, every pixel it determines; same frames k): the fraction of the frame they
+cover, their Pearson / Spearman ρ against the rendered depth there, and the network's on the
+same pixels.
 """
 
 from __future__ import annotations
@@ -59,6 +65,8 @@ def main() -> None:
                     help="camera view of the sequences (simulate --sequence --mode; default forward)")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--gap", type=int, default=2, help="frames between the two views (default 2)")
+    ap.add_argument("--target-gap", type=int, default=2,
+                    help="frame gap of the adapt --geometry targets in the second table (default 2, adapt's)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--work", default=None, help="folder for the sequences (default: a temporary one)")
     args = ap.parse_args()
@@ -72,6 +80,7 @@ def main() -> None:
     from uwprior.metrics import flow_correspondence
     from uwprior.synth import write_dataset
     from uwprior.synth.camera import read_poses
+    from uwprior.temporal import triangulated_depth
 
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_geometry_"))
     net = Predictor(None)
@@ -87,7 +96,7 @@ def main() -> None:
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
         poses = read_poses(ds.root / "poses.txt")  # camera-to-world
         samples = [ds.load(s) for s in ds.stems]
-        est, true, flow_px, base_m = [], [], [], []
+        est, true, flow_px, base_m, tgt = [], [], [], [], []
         for a in range(0, len(samples) - args.gap, 3):
             b = a + args.gap
             mx, my, valid = flow_correspondence(samples[a].rgb, samples[b].rgb)
@@ -99,7 +108,16 @@ def main() -> None:
             p1 = np.stack([xs, ys], 1).astype(np.float64)
             p2 = np.stack([mx[ys, xs], my[ys, xs]], 1).astype(np.float64)
             gt = samples[a].depth[ys, xs]
-            d = net.relative(samples[a].rgb)[ys, xs]
+            dn = net.relative(samples[a].rgb)
+            d = dn[ys, xs]
+            others = [samples[j].rgb for j in (a - args.target_gap, a + args.target_gap) if 0 <= j < len(samples)]
+            z = triangulated_depth(samples[a].rgb, others, K)
+            g = samples[a].depth
+            if z is None:
+                tgt.append((0.0,) + (np.nan,) * 4)
+            else:
+                cov = np.isfinite(z) & (g > 0) & (g <= MAX_DEPTH)
+                tgt.append((float(np.isfinite(z).mean()),) + _scores(z[cov], g[cov], dn[cov]))
             flow_px.append(float(np.median(np.hypot(*(p2 - p1).T))))
             T = np.linalg.inv(poses[b]) @ poses[a]  # frame a's camera -> frame b's
             base_m.append(float(np.linalg.norm(T[:3, 3])))
@@ -117,12 +135,17 @@ def main() -> None:
         name = folder.name
         print(f"{name}: {len(true)} pairs, gap {args.gap}, median flow {np.median(flow_px):.1f} px, "
               f"baseline {np.median(base_m):.2f} m", flush=True)
-        table.append((name, e, t))
+        table.append((name, e, t, np.nanmean(np.array(tgt), 0)))
 
     print(f"\n| sequence | estimated pose: Pearson / Spearman | true pose | shipped `fused` (same pixels) |\n|---|---|---|---|")
-    for name, e, t in table:
+    for name, e, t, _ in table:
         print(f"| {name} | {e[0]:.3f} / {e[1]:.3f} | {t[0]:.3f} / {t[1]:.3f} | {t[2]:.3f} / {t[3]:.3f} |")
     print(f"(z-depth <= {MAX_DEPTH:g} m, flow-consistent pixels of frame k, pairs k, k+{args.gap}; sequences in {work})")
+    print(f"\n| sequence | adapt --geometry targets: cover | Pearson / Spearman | shipped `fused` (same pixels) |"
+          f"\n|---|---|---|---|")
+    for name, _, _, g in table:
+        print(f"| {name} | {g[0]:.2f} | {g[1]:.3f} / {g[2]:.3f} | {g[3]:.3f} / {g[4]:.3f} |")
+    print(f"(triangulated_depth of frame k against k-{args.target_gap} and k+{args.target_gap})")
 
 
 if __name__ == "__main__":

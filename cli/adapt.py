@@ -44,6 +44,11 @@ def add_arguments(p) -> None:
     p.add_argument("--poses", choices=("posenet", "pnp"), default="posenet",
                    help="camera motion between frames: posenet (trained alongside, Yang et al. 2022; default) or "
                         "pnp (PnP of the current depth against the optical flow, every step)")
+    p.add_argument("--geometry", type=nonneg_float, default=0.0, metavar="W",
+                   help="weight of a term pulling the depth towards what the video's own two-view geometry "
+                        "triangulates (essential matrix from the optical flow; default 0: off)")
+    p.add_argument("--geometry-gap", type=positive_int, default=2, metavar="N",
+                   help="frames between a frame and the two it is triangulated against (default 2)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
@@ -93,7 +98,8 @@ def run(args) -> int:
                       pose_lr=args.pose_lr, seed=args.seed, stride=args.stride, keep_close=args.keep_close,
                       pose_warmup=args.pose_warmup, lr_warmup=args.lr_warmup,
                       consistency=not args.no_consistency, gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
-                      flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses)
+                      flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses,
+                      geometry=args.geometry, geometry_gap=args.geometry_gap)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)
@@ -108,7 +114,8 @@ def run(args) -> int:
     triplets = TripletSet(seqs, (cfg.height, cfg.width), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
                           photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")),
                           multiple=SIZE_MULTIPLE)
-    data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")))
+    data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")),
+                     geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None)
     n_frames = sum(len(s.frames) for s in seqs)
     print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "
           f"{cfg.height}x{cfg.width}; start {cfg.base}, keep-close {cfg.keep_close:g}")

@@ -34,6 +34,8 @@ attributes such a change to the network. ``bench/bench_flicker.py`` measures wha
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .metrics import _gray8, _remap, dis_flow, flow_correspondence, pair_flicker
@@ -198,6 +200,158 @@ def warp_depth(depth_j, map_x, map_y, valid, K=None):
     if pose is None:
         return _remap(np.asarray(depth_j, dtype=np.float64), map_x, map_y), None
     return transfer_depth(depth_j, map_x, map_y, pose[0], pose[1], K), pose
+
+
+#: :func:`two_view_depth`: at most this many flow-consistent pixels (evenly spaced) estimate the
+#: essential matrix; all of them are then triangulated
+GEOMETRY_POINTS = 3000
+#: :func:`two_view_depth`: RANSAC threshold of the essential matrix, pixels
+GEOMETRY_RANSAC = 0.5
+#: :func:`two_view_depth`: a pixel's depth is kept only where its two rays meet at this angle or
+#: more (degrees): with less parallax the triangulated depth is mostly flow noise
+MIN_PARALLAX_DEG = 0.5
+#: :func:`two_view_depth`: and only where the triangulated point reprojects within this many pixels
+#: into both frames
+MAX_REPROJ = 1.0
+
+
+def two_view_depth(pos_x, pos_y, valid, K, *, points: int = GEOMETRY_POINTS,
+                   ransac_px: float = GEOMETRY_RANSAC, min_parallax_deg: float = MIN_PARALLAX_DEG,
+                   max_reproj: float = MAX_REPROJ, min_points: int = MIN_POSE_POINTS):
+    """Frame j's depth from its optical flow to frame k alone: essential matrix, then triangulation.
+
+    Structure from motion of two calibrated views, which needs no depth at all: frame j's pixel
+    p = (u, v) is seen at q = (pos_x(p), pos_y(p)) in frame k; the essential matrix of the
+    ``valid`` correspondences (five-point algorithm in RANSAC, ``cv2.findEssentialMat``, from at
+    most ``points`` evenly spaced ones) gives the motion R, t with |t| = 1 (``cv2.recoverPose``,
+    cheirality); every valid pixel is then triangulated (``cv2.triangulatePoints``, linear) to its
+    z-depth in camera j. A pixel is kept where its point lies in front of both cameras, reprojects
+    within ``max_reproj`` pixels into both frames, and its two rays meet at ``min_parallax_deg``
+    or more; elsewhere the result is NaN.
+
+    Returns
+    -------
+    (depth, R, t) or None
+        ``depth``: HxW float64 z-depth of frame j in units of the (unknown) baseline -- relative
+        depth, larger = farther, one unknown scale per pair --, NaN where not determined. None
+        when fewer than ``min_points`` correspondences (or essential-matrix inliers) are usable,
+        or the motion is degenerate (no translation).
+
+    Notes
+    -----
+    The depth a monocular video determines by its own geometry: what ``uwdepth adapt --geometry``
+    teaches the network (``bench/bench_video_geometry.py`` measures it against rendered depth).
+    Pixels on independently moving objects that pass the flow check are triangulated wrongly; the
+    RANSAC inliers of the essential matrix are those of the static scene.
+    """
+    import cv2
+
+    K = np.asarray(K, dtype=np.float64)
+    px, py = np.asarray(pos_x, dtype=np.float64), np.asarray(pos_y, dtype=np.float64)
+    ok = np.asarray(valid, bool) & np.isfinite(px) & np.isfinite(py)
+    h, w = ok.shape
+    all_idx = np.flatnonzero(ok)
+    idx = _spread(ok, points)
+    if idx.size < min_points:
+        return None
+    v, u = np.divmod(idx, w)
+    p1 = np.stack([u, v], 1).astype(np.float64)
+    p2 = np.stack([px.ravel()[idx], py.ravel()[idx]], 1)
+    cv2.setRNGSeed(0)
+    try:
+        E, inl = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, float(ransac_px))
+        if E is None or E.shape[0] < 3 or inl is None or int(inl.sum()) < min_points:
+            return None
+        n_good, R, t, _ = cv2.recoverPose(E[:3], p1, p2, K, mask=inl.copy())
+    except cv2.error:
+        return None
+    if n_good < min_points or not np.all(np.isfinite(t)) or np.linalg.norm(t) < 1e-9:
+        return None
+    t = t.ravel() / np.linalg.norm(t)
+    v, u = np.divmod(all_idx, w)
+    q1 = np.stack([u, v], 0).astype(np.float64)
+    q2 = np.stack([px.ravel()[all_idx], py.ravel()[all_idx]], 0)
+    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = K @ np.hstack([R, t.reshape(3, 1)])
+    X = cv2.triangulatePoints(P1, P2, q1, q2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = X[:3] / X[3]
+        X2 = R @ X + t[:, None]
+        z1, z2 = X[2], X2[2]
+        r1 = K @ X
+        r2 = K @ X2
+        e1 = np.hypot(r1[0] / r1[2] - q1[0], r1[1] / r1[2] - q1[1])
+        e2 = np.hypot(r2[0] / r2[2] - q2[0], r2[1] / r2[2] - q2[1])
+        # parallax: the angle at the point between the rays to the two camera centres (0 and -R^T t)
+        c2 = -R.T @ t
+        a, b = -X, c2[:, None] - X
+        cos = (a * b).sum(0) / (np.linalg.norm(a, axis=0) * np.linalg.norm(b, axis=0))
+    keep = (np.isfinite(z1) & (z1 > 0) & (z2 > 0) & (e1 <= max_reproj) & (e2 <= max_reproj)
+            & (cos <= np.cos(np.radians(min_parallax_deg))))
+    depth = np.full(h * w, np.nan)
+    depth[all_idx[keep]] = z1[keep]
+    return depth.reshape(h, w), R, t
+
+
+#: :func:`triangulated_depth`: where two pairs both give a pixel's depth they must agree within
+#: this relative difference (after matching their scales), else the pixel is dropped
+GEOMETRY_AGREE = 0.15
+#: :func:`triangulated_depth`: the pairs' depths must rank the pixels they share alike (Spearman
+#: rho at least this), else the frame has no depth: two independent triangulations that disagree
+#: say that the flow or the motion is wrong (turbid water, little texture). 0.8 on 12 tuning
+#: sequences (seeds 610-621): kept 81 % of the frames, whose first pair ranks the rendered depth at
+#: 0.947, against 0.752 for the frames it drops (0.7: 92 % kept at 0.927; 0.9: 68 % at 0.965)
+GEOMETRY_MIN_RANK = 0.8
+
+
+def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_rank: float = GEOMETRY_MIN_RANK,
+                       min_pairs: int = 2, **kw) -> np.ndarray | None:
+    """A frame's relative depth from its motion against other frames of the same video.
+
+    For each frame in ``others`` the forward-backward consistent DIS flow of ``rgb`` to it
+    (:func:`uwprior.metrics.flow_correspondence`) gives a two-view depth
+    (:func:`two_view_depth`, keyword options ``kw`` passed on), each in its own unknown scale. The
+    pairs' depths are brought to the first usable pair's scale (median log ratio on the pixels
+    both determine) and must rank those pixels alike (Spearman rho >= ``min_rank``, else None);
+    where several pairs determine a pixel they must also agree within ``agree`` (else it is
+    dropped) and their geometric mean is taken; a pixel one pair determines keeps that pair's
+    depth. The result is divided by its median. Fewer than ``min_pairs`` usable pairs: None (one
+    pair cannot be checked against another).
+
+    Returns HxW float64 relative z-depth (median 1, larger = farther), NaN where not determined,
+    or None.
+    """
+    from .metrics import spearman
+
+    logs = []
+    for other in others:
+        mx, my, valid = flow_correspondence(rgb, other)
+        r = two_view_depth(mx, my, valid, K, **kw)
+        if r is None:
+            continue
+        lz = np.log(r[0])
+        if logs:
+            both = np.isfinite(lz) & np.isfinite(logs[0])
+            if both.sum() < MIN_POSE_POINTS:
+                continue
+            idx = _spread(both, 5000)
+            if spearman(lz.ravel()[idx], logs[0].ravel()[idx]) < min_rank:
+                return None
+            lz = lz - np.median(lz[both] - logs[0][both])
+        logs.append(lz)
+    if len(logs) < max(1, min_pairs):
+        return None
+    stack = np.stack(logs)
+    n = np.isfinite(stack).sum(0)
+    with warnings.catch_warnings():  # all-NaN pixels: NaN, no warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(stack, 0)
+        spread = np.nanmax(stack, 0) - np.nanmin(stack, 0)
+    out = np.where((n >= 1) & ~((n > 1) & (spread > np.log1p(agree))), mean, np.nan)
+    good = np.isfinite(out)
+    if not good.any():
+        return None
+    return np.exp(out - np.median(out[good]))
 
 
 def robust_affine(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -422,4 +576,5 @@ def consistency_figure(records: list, path, *, title: str = "", overwrite: bool 
 
 
 __all__ = ["TemporalWindow", "VideoDepth", "consistency_figure", "default_camera", "forward_pose", "relative_pose",
-           "transfer_depth", "warp_depth"]
+           "transfer_depth", "triangulated_depth", "two_view_depth",
+           "warp_depth"]

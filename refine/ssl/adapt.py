@@ -25,6 +25,18 @@ Keep-close term
     per-image median scale), weighted by the option ``keep_close``; the second holds the scale
     itself (which view synthesis cannot see) with weight ``max(KEEP_SCALE, keep_close)``.
 
+Geometry term (``geometry > 0``, ``uwdepth adapt --geometry W``)
+    Before the optimisation, each target frame t gets the depth the video's own two-view geometry
+    determines: the essential matrix of its forward-backward consistent DIS flow to frames
+    t - ``geometry_gap`` and t + ``geometry_gap``, then triangulation
+    (:func:`uwprior.temporal.triangulated_depth`; relative, NaN where the rays meet at too small an
+    angle, reproject badly or the two pairs disagree). The term ``geometry * mean |Delta -
+    median Delta|`` with ``Delta = log D - log Z`` on the determined pixels (:func:`geometry_loss`,
+    the keep-close shape distance towards the geometry) is added to the objective. Unlike view
+    synthesis it does not go through the camera motion of every step nor through the photometric
+    error of turbid water: it tells the network directly what the frames' parallax says. Where the
+    video says nothing (no parallax, open water) there is no target and the keep-close term holds.
+
 Other choices
     The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
     batches of a few frames of one video would overwrite them), gradients still reach every
@@ -76,6 +88,13 @@ DEFAULT_KEEP_CLOSE = 1.0
 #: alongside) or "pnp" (:func:`pnp_motion`: PnP of the current depth against the optical flow,
 #: recomputed every step, no PoseNet)
 POSE_SOURCES = ("posenet", "pnp")
+#: frames between a target and each of the two frames its triangulated depth comes from
+#: (:func:`uwprior.temporal.triangulated_depth` of frame t against t - gap and t + gap): 2 had more
+#: parallax than 1 on the seed-600 tuning sequences (bench/bench_video_geometry.py's measure)
+GEOMETRY_GAP = 2
+#: a target frame's triangulated depth joins the geometry term only where it covers at least this
+#: fraction of the frame
+GEOMETRY_MIN_COVER = 0.02
 
 
 @dataclass
@@ -90,7 +109,8 @@ class AdaptConfig:
     ``lr_warmup`` steps (after the ``pose_warmup`` steps): Adam's first steps move every weight by
     about the full lr whatever the gradient's size, and one such step of the shipped network at
     lr 1e-4 moved its depth by 6 % in shape and 13 % in scale (a 64x96 rendered sequence).
-    ``base``: ``"shipped:NAME"`` or a refine checkpoint path.
+    ``base``: ``"shipped:NAME"`` or a refine checkpoint path. ``geometry``: weight of the
+    geometry term (:func:`geometry_loss`; 0: off), ``geometry_gap``: its frame gap.
     """
 
     height: int | None = None
@@ -121,6 +141,8 @@ class AdaptConfig:
     save_every: int = 100
     base: str = DEFAULT_BASE
     poses: str = "posenet"
+    geometry: float = 0.0
+    geometry_gap: int = GEOMETRY_GAP
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -135,6 +157,8 @@ class AdaptConfig:
             raise InputError("batch size, steps and learning rates must be positive")
         if self.keep_close < 0 or self.pose_warmup < 0 or self.lr_warmup < 0:
             raise InputError("--keep-close, --pose-warmup and --lr-warmup must be >= 0")
+        if self.geometry < 0 or self.geometry_gap < 1:
+            raise InputError("--geometry must be >= 0 and --geometry-gap >= 1")
         if self.poses not in POSE_SOURCES:
             raise InputError(f"--poses {self.poses!r}: choose from {', '.join(POSE_SOURCES)}")
         if self.lr_schedule not in ("constant", "step", "cosine"):
@@ -230,16 +254,62 @@ def keep_close_loss(depth: torch.Tensor, depth_ref: torch.Tensor) -> torch.Tenso
     return shape + scale
 
 
+def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Shape distance of ``depth`` to the video's triangulated depth ``geo`` where ``mask`` holds.
+
+    Per image, on its masked pixels, ``mean |Delta - median Delta|`` with ``Delta = log D - log Z``
+    (Z: :func:`uwprior.temporal.triangulated_depth`, known up to scale): the keep-close term's
+    shape distance (:func:`keep_close_terms`), towards the geometry instead of the starting
+    network. Images with masked fraction below :data:`GEOMETRY_MIN_COVER` are left out; the mean
+    over the rest (0 when none).
+    """
+    total, n = depth.new_zeros(()), 0
+    for d, z, m in zip(depth, geo, mask):
+        m = m.bool()
+        if m.float().mean() < GEOMETRY_MIN_COVER:
+            continue
+        delta = torch.log(d[m].clamp(min=1e-6)) - torch.log(z[m].clamp(min=1e-6))
+        total = total + _soft_abs(delta - delta.median()).mean()
+        n += 1
+    return total / max(n, 1)
+
+
+def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, progress=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Triangulated depth of every triplet's target frame: (geo, mask), each (N, 1, H, W).
+
+    Target t of a sequence against its frames t - gap and t + gap (those that exist), by
+    :func:`uwprior.temporal.triangulated_depth` on the raw frames at the adaptation size with the
+    sequence's K: relative depth (median 1), mask False (and geo 1) where not determined.
+    """
+    from uwprior.temporal import triangulated_depth
+
+    geo, mask = [], []
+    it = progress(triplets.index) if progress is not None else triplets.index
+    for si, t in it:
+        frames = triplets.raw[si]
+        rgb = lambda k: frames[k].numpy().transpose(1, 2, 0)  # noqa: E731
+        others = [rgb(k) for k in (t - gap, t + gap) if 0 <= k < len(frames)]
+        z = triangulated_depth(rgb(t), others, triplets.K[si].double().numpy()) if others else None
+        if z is None:
+            z = np.full(frames.shape[-2:], np.nan)
+        ok = np.isfinite(z)
+        geo.append(torch.from_numpy(np.where(ok, z, 1.0)).float()[None])
+        mask.append(torch.from_numpy(ok)[None])
+    return torch.stack(geo), torch.stack(mask)
+
+
 class AdaptData:
     """Training triplets plus what the adapted network needs per target frame.
 
     Wraps a :class:`uwdepth.refine.ssl.data.TripletSet` (frames at the adaptation size, CLAHE,
     flow, occlusion masks, K) and adds, for each triplet's target frame, the prior stack of the
     base network (AIS of the raw frame, :func:`uwdepth.refine.model.prior_stack`) and the base
-    network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up).
+    network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up); with
+    ``geometry_gap`` also the triangulated depth ``geo`` and its ``geo_mask``
+    (:func:`geometry_targets`).
     """
 
-    def __init__(self, triplets, base_model, *, progress=None):
+    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None):
         from ..model import prior_stack
 
         self.triplets = triplets
@@ -260,14 +330,21 @@ class AdaptData:
             for i in range(0, len(targets), 8):
                 refs.append(network_depth(base_model, torch.stack(targets[i:i + 8]), self.prior[i:i + 8]))
         self.ref = torch.cat(refs)
+        self.geo = self.geo_mask = None
+        if geometry_gap is not None:
+            self.geo, self.geo_mask = geometry_targets(triplets, gap=geometry_gap, progress=progress)
 
     def __len__(self) -> int:
         return len(self.triplets)
 
     def batch(self, indices) -> dict:
-        """:meth:`TripletSet.batch` plus ``prior`` (B, C, H, W) and ``ref`` (B, 1, H, W)."""
+        """:meth:`TripletSet.batch` plus ``prior`` (B, C, H, W) and ``ref`` (B, 1, H, W), and
+        ``geo``, ``geo_mask`` (B, 1, H, W) when computed."""
         idx = torch.as_tensor(np.asarray(indices, dtype=np.int64))
-        return {**self.triplets.batch(indices), "prior": self.prior[idx], "ref": self.ref[idx]}
+        out = {**self.triplets.batch(indices), "prior": self.prior[idx], "ref": self.ref[idx]}
+        if self.geo is not None:
+            out.update(geo=self.geo[idx], geo_mask=self.geo_mask[idx])
+        return out
 
 
 @dataclass
@@ -278,6 +355,7 @@ class AdaptTerms:
     ssl: LossTerms
     keep: float
     scale: float
+    geometry: float = 0.0
 
 
 def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, depth_frozen: bool = False
@@ -285,7 +363,8 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
     """The adaptation objective on one :meth:`AdaptData.batch`.
 
     ``total = L_ssl(D / median D) + keep_close * shape(D, D_ref) + max(KEEP_SCALE, keep_close) * scale(D, D_ref)``
-    (:func:`keep_close_terms`); with ``depth_frozen`` the
+    (:func:`keep_close_terms`) ``+ geometry * geometry_loss(D, Z)`` when ``cfg.geometry > 0`` (the
+    batch must then hold ``geo``); with ``depth_frozen`` the
     base network's stored depth ``batch["ref"]`` is used and the network is not run (pose warm-up).
     """
     net_in = network_input(batch, cfg)
@@ -304,11 +383,17 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
         poses = predict_poses(pose_net, net_in)
     terms = view_synthesis_losses([warp_depth], [1.0 / warp_depth], poses, batch, cfg)
     total = terms.total
-    keep = scale = depth.new_zeros(())
+    keep = scale = geo = depth.new_zeros(())
     if not depth_frozen:
         keep, scale = keep_close_terms(depth, batch["ref"])
         total = total + cfg.keep_close * keep + max(KEEP_SCALE, cfg.keep_close) * scale
-    return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()))
+        if cfg.geometry > 0:
+            if "geo" not in batch:
+                raise ValueError("cfg.geometry > 0 needs AdaptData(..., geometry_gap=...)")
+            geo = geometry_loss(depth, batch["geo"], batch["geo_mask"])
+            total = total + cfg.geometry * geo
+    return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()),
+                      geometry=float(geo.detach()))
 
 
 def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full: bool) -> dict:
@@ -359,7 +444,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     out_dir = run.mkdir()
     base = load_base(cfg.base)
     if data is None:
-        data = AdaptData(triplets, base)
+        data = AdaptData(triplets, base, geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None)
     model = copy.deepcopy(base).eval()  # eval throughout: BatchNorm statistics stay the shipped ones
     for p in model.parameters():
         p.requires_grad_(True)
@@ -415,7 +500,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             s = terms.ssl
             last = {"step": step, "loss": float(terms.total.detach()), "photometric": s.photometric,
                     "smooth": s.smooth, "consistency": s.consistency, "gradient": s.gradient,
-                    "keep": terms.keep, "keep_scale": terms.scale, "pose_warmup": warm,
+                    "keep": terms.keep, "keep_scale": terms.scale, "geometry": terms.geometry,
+                    "pose_warmup": warm,
                     "seconds": round(time.time() - t0, 2)}
             if step % 10 == 0 or step == cfg.steps:
                 run.log(last)
@@ -446,7 +532,7 @@ def mean_adapt_loss(data: AdaptData, cfg: AdaptConfig, model, pose_net: PoseNet,
     return val
 
 
-__all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "keep_close_loss", "keep_close_terms", "median_scaled",
+__all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "geometry_loss", "geometry_targets", "keep_close_loss", "keep_close_terms", "median_scaled",
            "pnp_motion",
            "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_KEEP_CLOSE",
            "KEEP_SCALE"]

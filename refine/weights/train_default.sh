@@ -12,6 +12,7 @@
 #   SURVEY=1 ...   # also train on 6000 renders of the "survey" camera layout (issue 11)
 #   COORDS=1 ...   # the network also gets each pixel's row and column (ModelConfig.coords)
 #   LOSS="l2=0 silog=0.8" ...   # override Eq. 11 weights (each NAME=W becomes --loss-weight NAME=W)
+#   MORE=1 ...     # twice as many renders again, new seeds, same mix (with SURVEY=1: 26 100 in all)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -38,9 +39,11 @@ SHIP=${SHIP:-1}
 SURVEY=${SURVEY:-0}
 COORDS=${COORDS:-0}
 LOSS=${LOSS:-}
+MORE=${MORE:-0}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
 for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
+MORE_PY=$([ "$MORE" = 1 ] && echo True || echo False)
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 
 python - <<PY
@@ -53,6 +56,8 @@ jobs = [("proc_lin", dict(kind="procedural", n=1200, seed=1, encoding="linear"))
 if $SURVEY_PY:
     jobs += [("survey_lin", dict(kind="procedural", n=3000, seed=11, encoding="linear", mode="survey", views_per_scene=2)),
              ("survey_srgb", dict(kind="procedural", n=3000, seed=12, encoding="srgb", mode="survey", views_per_scene=2))]
+if $MORE_PY:  # the same kinds of render at twice the count, seeds no other render uses
+    jobs += [(n + "_b", dict(kw, n=2 * kw["n"], seed=kw["seed"] + 20)) for n, kw in list(jobs)]
 for name, kw in jobs:
     if not (Path("$DATA") / name / "dataset.json").is_file():
         synth.write_dataset(f"$DATA/{name}", size=(240, 320), water="random", overwrite=True, **kw)
@@ -60,6 +65,10 @@ PY
 
 TRAIN=$DATA/proc_lin,$DATA/proc_srgb,$DATA/rgbd_nyu,$DATA/rgbd_slam
 [ "$SURVEY" = 1 ] && TRAIN=$TRAIN,$DATA/survey_lin,$DATA/survey_srgb
+if [ "$MORE" = 1 ]; then
+    for d in proc_lin proc_srgb rgbd_nyu rgbd_slam; do TRAIN=$TRAIN,$DATA/${d}_b; done
+    [ "$SURVEY" = 1 ] && TRAIN=$TRAIN,$DATA/survey_lin_b,$DATA/survey_srgb_b
+fi
 for v in $VARIANTS; do
     RUN=$RUNS/$v$TAG
     RESUME=""

@@ -1,0 +1,137 @@
+"""Depth from a video's own two-view geometry (uwprior.temporal.two_view_depth, triangulated_depth)
+and the ``uwdepth adapt --geometry`` term built on it (refine/ssl/adapt.py), on rendered sequences
+with exact depth and poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from uwprior.metrics import pose_correspondence, spearman
+from uwprior.temporal import MIN_PARALLAX_DEG, triangulated_depth, two_view_depth
+
+
+@pytest.fixture(scope="module")
+def lateral():
+    """A camera moving sideways past rocks (much parallax), 120x160, no haze effects."""
+    from uwprior.synth.sequence import render_sequence
+
+    fr = list(render_sequence(3, 5, (120, 160), water="IB", effects="none", kind="rocks", mode="lateral",
+                              speed_m=0.3))
+    return {"gt": [f["depth"] for f in fr], "rgb": [f["rgb"] for f in fr],
+            "poses": np.stack([f["pose"] for f in fr]), "K": fr[0]["camera"].K}
+
+
+def _motion(P, a, b):
+    T = np.linalg.inv(P[b]) @ P[a]  # camera a -> camera b
+    return T[:3, :3], T[:3, 3]
+
+
+def test_exact_correspondences_give_the_rendered_depth_up_to_the_baseline(lateral):
+    # frame 0's pixels where the truth says they land in frame 2: the essential matrix gives the
+    # rendered motion (t of unit length) and triangulation the rendered depth / |t|
+    g, P, K = lateral["gt"], lateral["poses"], lateral["K"]
+    px, py, _, valid = pose_correspondence(g[0], g[2], K, P[0], P[2])
+    R_true, t_true = _motion(P, 0, 2)
+    z, R, t = two_view_depth(px, py, valid, K)
+    np.testing.assert_allclose(R, R_true, atol=2e-3)
+    np.testing.assert_allclose(t, t_true / np.linalg.norm(t_true), atol=5e-3)
+    ok = np.isfinite(z)
+    assert ok.sum() > 0.5 * valid.sum() and not (ok & ~valid).any()
+    rel = np.abs(z[ok] * np.linalg.norm(t_true) - g[0][ok]) / g[0][ok]
+    assert np.median(rel) < 5e-3 and np.percentile(rel, 95) < 0.03
+
+
+def test_small_parallax_is_dropped_and_no_correspondence_is_none(lateral):
+    g, P, K = lateral["gt"], lateral["poses"], lateral["K"]
+    px, py, _, valid = pose_correspondence(g[0], g[1], K, P[0], P[1])
+    n_default = np.isfinite(two_view_depth(px, py, valid, K)[0]).sum()
+    n_strict = np.isfinite(two_view_depth(px, py, valid, K, min_parallax_deg=8 * MIN_PARALLAX_DEG)[0]).sum()
+    assert n_strict < n_default  # the far pixels have less parallax
+    assert two_view_depth(px, py, np.zeros_like(valid), K) is None
+    # no motion at all: every pixel stays where it is, nothing to triangulate
+    jj, ii = np.meshgrid(np.arange(160.0), np.arange(120.0))
+    still = two_view_depth(jj, ii, np.ones((120, 160), bool), K)
+    assert still is None or not np.isfinite(still[0]).any()
+
+
+def test_triangulated_depth_from_real_flow_ranks_the_scene(lateral):
+    # DIS flow of frame 2 against frames 1 and 3: depth of median 1 that ranks the rendered depth
+    # (measured: Spearman 0.992 on 56 % of the frame, 72 % is scene); one pair alone ranks it too
+    g, rgb, K = lateral["gt"], lateral["rgb"], lateral["K"]
+    z = triangulated_depth(rgb[2], [rgb[1], rgb[3]], K)
+    ok = np.isfinite(z) & (g[2] > 0)
+    assert ok.mean() > 0.4
+    assert np.median(z[np.isfinite(z)]) == pytest.approx(1.0)
+    assert spearman(z[ok], g[2][ok]) > 0.97
+    assert triangulated_depth(rgb[2], [rgb[3]], K) is None  # one pair cannot be checked
+    one = triangulated_depth(rgb[2], [rgb[3]], K, min_pairs=1)
+    ok1 = np.isfinite(one) & (g[2] > 0)
+    assert ok1.mean() > 0.4 and spearman(one[ok1], g[2][ok1]) > 0.95
+    assert triangulated_depth(rgb[2], [rgb[2]], K, min_pairs=1) is None  # the same frame: no motion
+    # two pairs that rank the pixels differently (frame 3's view of frame 2 mirrored): no depth
+    assert triangulated_depth(rgb[2], [rgb[3], rgb[1][:, ::-1]], K, min_pairs=1) is None
+
+
+def test_geometry_loss_is_scale_free_and_skips_uncovered_frames():
+    from uwdepth.refine.ssl.adapt import geometry_loss
+
+    rng = np.random.default_rng(0)
+    d = torch.from_numpy(rng.uniform(0.1, 1.0, (2, 1, 8, 12)).astype(np.float32))
+    m = torch.ones_like(d, dtype=torch.bool)
+    assert float(geometry_loss(d, 3.0 * d, m)) == pytest.approx(0.0, abs=1e-6)
+    assert float(geometry_loss(d, d ** 2, m)) > 0.1
+    # frame 1's target is wrong but not covered: only frame 0 (exact) counts
+    z = torch.cat([5.0 * d[:1], d[1:] ** 3])
+    m[1] = False
+    assert float(geometry_loss(d, z, m)) == pytest.approx(0.0, abs=1e-6)
+    assert float(geometry_loss(d, z, torch.zeros_like(m))) == 0.0
+
+
+def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tmp_path):
+    """A few steps of --geometry lower the geometry term on the triplets the network trained on;
+    the term and its targets are in the run's log, and a config without targets is refused."""
+    from uwdepth.refine.ssl.adapt import AdaptConfig, AdaptData, adapt, adapt_losses, load_base
+    from uwdepth.refine.ssl.data import TripletSet, load_sequences
+    from uwdepth.refine.ssl.nets import PoseNet
+    from uwprior.synth import write_dataset
+
+    size = (96, 128)
+    seq = write_dataset(tmp_path / "seq", kind="sequence", n=7, seed=3, size=size, effects="none",
+                        speed_m=0.3, scene_kind="rocks", mode="lateral")
+    triplets = TripletSet(load_sequences(frames=seq), size, multiple=8)
+    data = AdaptData(triplets, load_base(), geometry_gap=2)
+    assert data.geo.shape == data.ref.shape and data.geo_mask.float().mean() > 0.3
+    cfg = AdaptConfig(height=size[0], width=size[1], batch_size=2, save_every=1000, steps=30, lr=2e-4,
+                      lr_warmup=2, poses="pnp", geometry=5.0, keep_close=0.1)
+    all_ = np.arange(len(data))
+    with torch.no_grad():
+        before = adapt_losses(load_base(), PoseNet(), data.batch(all_), cfg).geometry
+    adapt(triplets, cfg, tmp_path / "run", progress=False, data=data)
+    with torch.no_grad():
+        after = adapt_losses(load_base(str(tmp_path / "run" / "model.pt")), PoseNet(), data.batch(all_), cfg).geometry
+    assert after < before - 0.005, (before, after)
+    with pytest.raises(ValueError, match="geometry"):
+        adapt_losses(load_base(), PoseNet(), AdaptData(triplets, load_base()).batch([0]), cfg)
+
+
+def test_cli_adapt_geometry_logs_the_term(tmp_path, capsys):
+    import json
+
+    from uwdepth.cli.main import main
+    from uwprior.synth import write_dataset
+
+    seq = write_dataset(tmp_path / "seq", kind="sequence", n=6, seed=4, size=(96, 128), effects="none",
+                        speed_m=0.3, scene_kind="rocks", mode="lateral")
+    run = tmp_path / "run"
+    rc = main(["adapt", "--frames", str(seq), "--out", str(run), "--steps", "3", "--pose-warmup", "0",
+               "--size", "96x128", "--geometry", "2", "--quiet"])
+    assert rc == 0
+    assert json.loads((run / "config.json").read_text())["geometry"] == 2.0
+    last = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()][-1]
+    assert last["geometry"] > 0
+    capsys.readouterr()
+    rc = main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r2"), "--geometry", "-1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "--geometry" in err
