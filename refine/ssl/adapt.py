@@ -88,6 +88,10 @@ DEFAULT_KEEP_CLOSE = 1.0
 #: alongside) or "pnp" (:func:`pnp_motion`: PnP of the current depth against the optical flow,
 #: recomputed every step, no PoseNet)
 POSE_SOURCES = ("posenet", "pnp")
+#: default weight of the geometry term (:func:`geometry_loss`): on the seed-600 tuning sequences
+#: (bench/bench_adapt.py, 5 minutes, PoseNet) 3 / 10 / 30 gave lateral canyon 0.813 / 0.899 / 0.868
+#: (shipped 0.705), lateral wall 0.944 / 0.945 / - (0.933); README, "Adapting"
+DEFAULT_GEOMETRY = 10.0
 #: frames between a target and each of the two frames its triangulated depth comes from
 #: (:func:`uwprior.temporal.triangulated_depth` of frame t against t - gap and t + gap): 2 had more
 #: parallax than 1 on the seed-600 tuning sequences (bench/bench_video_geometry.py's measure)
@@ -110,7 +114,7 @@ class AdaptConfig:
     about the full lr whatever the gradient's size, and one such step of the shipped network at
     lr 1e-4 moved its depth by 6 % in shape and 13 % in scale (a 64x96 rendered sequence).
     ``base``: ``"shipped:NAME"`` or a refine checkpoint path. ``geometry``: weight of the
-    geometry term (:func:`geometry_loss`; 0: off), ``geometry_gap``: its frame gap.
+    geometry term (:func:`geometry_loss`; 0: off, the objective of the versions before), ``geometry_gap``: its frame gap.
     """
 
     height: int | None = None
@@ -141,7 +145,7 @@ class AdaptConfig:
     save_every: int = 100
     base: str = DEFAULT_BASE
     poses: str = "posenet"
-    geometry: float = 0.0
+    geometry: float = DEFAULT_GEOMETRY
     geometry_gap: int = GEOMETRY_GAP
 
     def __post_init__(self):
@@ -304,12 +308,12 @@ class AdaptData:
     Wraps a :class:`uwdepth.refine.ssl.data.TripletSet` (frames at the adaptation size, CLAHE,
     flow, occlusion masks, K) and adds, for each triplet's target frame, the prior stack of the
     base network (AIS of the raw frame, :func:`uwdepth.refine.model.prior_stack`) and the base
-    network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up); with
-    ``geometry_gap`` also the triangulated depth ``geo`` and its ``geo_mask``
-    (:func:`geometry_targets`).
+    network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up), and
+    unless ``geometry_gap`` is None the triangulated depth ``geo`` and its ``geo_mask``
+    (:func:`geometry_targets`, frames ``geometry_gap`` apart).
     """
 
-    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None):
+    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = GEOMETRY_GAP):
         from ..model import prior_stack
 
         self.triplets = triplets
@@ -355,7 +359,7 @@ class AdaptTerms:
     ssl: LossTerms
     keep: float
     scale: float
-    geometry: float = 0.0
+    geometry: float = DEFAULT_GEOMETRY
 
 
 def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, depth_frozen: bool = False
@@ -389,7 +393,8 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
         total = total + cfg.keep_close * keep + max(KEEP_SCALE, cfg.keep_close) * scale
         if cfg.geometry > 0:
             if "geo" not in batch:
-                raise ValueError("cfg.geometry > 0 needs AdaptData(..., geometry_gap=...)")
+                raise ValueError("cfg.geometry > 0 needs the geometry targets (AdaptData(..., geometry_gap=None) "
+                                 "left them out)")
             geo = geometry_loss(depth, batch["geo"], batch["geo_mask"])
             total = total + cfg.geometry * geo
     return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()),
@@ -459,7 +464,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             raise InputError(f"{out_dir / 'checkpoint.pt'}: not an adapt checkpoint")
         old, new = dict(ck["adapt"]["config"]), cfg.to_dict()
         old.pop("steps"), new.pop("steps")
-        for k in new:  # options added after that checkpoint was written
+        old.setdefault("geometry", 0.0)  # written before the geometry term: it ran without it
+        for k in new:  # other options added after that checkpoint was written: their defaults
             old.setdefault(k, new[k])
         if old != new:
             diff = sorted(k for k in new if old.get(k) != new[k])
@@ -534,5 +540,5 @@ def mean_adapt_loss(data: AdaptData, cfg: AdaptConfig, model, pose_net: PoseNet,
 
 __all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "geometry_loss", "geometry_targets", "keep_close_loss", "keep_close_terms", "median_scaled",
            "pnp_motion",
-           "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_KEEP_CLOSE",
+           "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_GEOMETRY", "DEFAULT_KEEP_CLOSE",
            "KEEP_SCALE"]
