@@ -211,8 +211,11 @@ GEOMETRY_RANSAC = 0.5
 #: more (degrees): with less parallax the triangulated depth is mostly flow noise
 MIN_PARALLAX_DEG = 0.5
 #: :func:`two_view_depth`: and only where the triangulated point reprojects within this many pixels
-#: into both frames
-MAX_REPROJ = 1.0
+#: into both frames. 0.5 on 18 tuning sequences (seeds 600-602, 610-621; triangulated_depth against
+#: frames t -+ 2, mean per sequence): Pearson / Spearman / log-Pearson against the rendered depth
+#: 0.874 / 0.939 / 0.919 on 62 % of the frame, against 0.856 / 0.923 / 0.902 on 64 % with 1 px
+#: (a parallax of at least 1 or 2 degrees instead of 0.5 instead: 0.868 / 0.929 / 0.904, 0.858 / 0.935 / 0.876)
+MAX_REPROJ = 0.5
 
 
 def two_view_depth(pos_x, pos_y, valid, K, *, points: int = GEOMETRY_POINTS,
