@@ -93,8 +93,10 @@ POSE_SOURCES = ("posenet", "pnp")
 #: (shipped 0.705), lateral wall 0.944 / 0.945 / - (0.933); README, "Adapting"
 DEFAULT_GEOMETRY = 10.0
 #: frames between a target and each of the two frames its triangulated depth comes from
-#: (:func:`uwprior.temporal.triangulated_depth` of frame t against t - gap and t + gap): 2 had more
-#: parallax than 1 on the seed-600 tuning sequences (bench/bench_video_geometry.py's measure)
+#: (:func:`uwprior.temporal.triangulated_depth` of frame t against t - gap and t + gap). 2 from a
+#: first look at one pair per frame on the lateral seed-501 sequences (the wall among them is also
+#: reported): Pearson against the rendered depth wall / canyon / rocks 0.985 / 0.919 / 0.912 with
+#: frames 1 apart, 0.982 / 0.968 / 0.962 with 2 (more parallax, fewer consistent pixels)
 GEOMETRY_GAP = 2
 #: a target frame's triangulated depth joins the geometry term only where it covers at least this
 #: fraction of the frame
