@@ -18,7 +18,7 @@ HELP = "fine-tune the shipped network on your own video, self-supervised (no gro
 #: building the parser does not import torch)
 DEFAULT_KEEP_CLOSE = 1.0
 #: default --geometry (uwdepth.refine.ssl.adapt.DEFAULT_GEOMETRY, likewise)
-DEFAULT_GEOMETRY = 10.0
+DEFAULT_GEOMETRY = 0.0
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -48,8 +48,8 @@ def add_arguments(p) -> None:
                         "pnp (PnP of the current depth against the optical flow, every step)")
     p.add_argument("--geometry", type=nonneg_float, default=DEFAULT_GEOMETRY, metavar="W",
                    help="weight of a term pulling the depth towards what the video's own two-view geometry "
-                        "triangulates (essential matrix from the optical flow; "
-                        f"default {DEFAULT_GEOMETRY:g}, 0: off)")
+                        "triangulates (essential matrix from the optical flow); default 0: off; 10 gains "
+                        "where the video has much parallax and the network is weak, see the README")
     p.add_argument("--geometry-gap", type=positive_int, default=2, metavar="N",
                    help="frames between a frame and the two it is triangulated against (default 2)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")

@@ -113,7 +113,7 @@ def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tm
         after = adapt_losses(load_base(str(tmp_path / "run" / "model.pt")), PoseNet(), data.batch(all_), cfg).geometry
     assert after < before - 0.005, (before, after)
     with pytest.raises(ValueError, match="geometry"):
-        adapt_losses(load_base(), PoseNet(), AdaptData(triplets, load_base(), geometry_gap=None).batch([0]), cfg)
+        adapt_losses(load_base(), PoseNet(), AdaptData(triplets, load_base()).batch([0]), cfg)
 
 
 def test_cli_adapt_geometry_logs_the_term(tmp_path, capsys):
@@ -131,15 +131,15 @@ def test_cli_adapt_geometry_logs_the_term(tmp_path, capsys):
     assert json.loads((run / "config.json").read_text())["geometry"] == 2.0
     last = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()][-1]
     assert last["geometry"] > 0
-    # a run written before the geometry term existed ran without it: resuming it needs --geometry 0
+    # a run written before the geometry term existed ran without it: it resumes as --geometry 0
     ck = torch.load(run / "checkpoint.pt", weights_only=False)
     del ck["adapt"]["config"]["geometry"]
     torch.save(ck, run / "checkpoint.pt")
     base = ["adapt", "--frames", str(seq), "--out", str(run), "--steps", "4", "--pose-warmup", "0",
             "--size", "96x128", "--quiet", "--resume"]
     capsys.readouterr()
-    assert main(base) == 2 and "geometry" in capsys.readouterr().err
-    assert main(base + ["--geometry", "0"]) == 0
+    assert main(base + ["--geometry", "2"]) == 2 and "geometry" in capsys.readouterr().err
+    assert main(base) == 0
     capsys.readouterr()
     rc = main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r2"), "--geometry", "-1"])
     err = capsys.readouterr().err.strip()

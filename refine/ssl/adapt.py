@@ -88,10 +88,12 @@ DEFAULT_KEEP_CLOSE = 1.0
 #: alongside) or "pnp" (:func:`pnp_motion`: PnP of the current depth against the optical flow,
 #: recomputed every step, no PoseNet)
 POSE_SOURCES = ("posenet", "pnp")
-#: default weight of the geometry term (:func:`geometry_loss`): on the seed-600 tuning sequences
-#: (bench/bench_adapt.py, 5 minutes, PoseNet) 3 / 10 / 30 gave lateral canyon 0.813 / 0.899 / 0.868
-#: (shipped 0.705), lateral wall 0.944 / 0.945 / - (0.933); README, "Adapting"
-DEFAULT_GEOMETRY = 10.0
+#: default weight of the geometry term (:func:`geometry_loss`): 0, off (opt-in). The weight it is
+#: best used with, 10, was chosen on the seed-600 tuning sequences (bench/bench_adapt.py, 5 minutes,
+#: PoseNet: 3 / 10 / 30 gave lateral canyon 0.813 / 0.899 / 0.868, shipped 0.705); on the reported
+#: sequences (seeds 500-502) it gained on the lateral wall (+0.047) but lost Pearson on both
+#: canyons (-0.024 forward, -0.048 lateral), beyond the -0.02 a default may cost: README, "Adapting"
+DEFAULT_GEOMETRY = 0.0
 #: frames between a target and each of the two frames its triangulated depth comes from
 #: (:func:`uwprior.temporal.triangulated_depth` of frame t against t - gap and t + gap). 2 from a
 #: first look at one pair per frame on the lateral seed-501 sequences (the wall among them is also
@@ -311,11 +313,11 @@ class AdaptData:
     flow, occlusion masks, K) and adds, for each triplet's target frame, the prior stack of the
     base network (AIS of the raw frame, :func:`uwdepth.refine.model.prior_stack`) and the base
     network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up), and
-    unless ``geometry_gap`` is None the triangulated depth ``geo`` and its ``geo_mask``
-    (:func:`geometry_targets`, frames ``geometry_gap`` apart).
+    with ``geometry_gap`` (the geometry term needs it) the triangulated depth ``geo`` and its
+    ``geo_mask`` (:func:`geometry_targets`, frames ``geometry_gap`` apart).
     """
 
-    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = GEOMETRY_GAP):
+    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None):
         from ..model import prior_stack
 
         self.triplets = triplets
@@ -395,8 +397,7 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
         total = total + cfg.keep_close * keep + max(KEEP_SCALE, cfg.keep_close) * scale
         if cfg.geometry > 0:
             if "geo" not in batch:
-                raise ValueError("cfg.geometry > 0 needs the geometry targets (AdaptData(..., geometry_gap=None) "
-                                 "left them out)")
+                raise ValueError("cfg.geometry > 0 needs the geometry targets (AdaptData(..., geometry_gap=N))")
             geo = geometry_loss(depth, batch["geo"], batch["geo_mask"])
             total = total + cfg.geometry * geo
     return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()),
