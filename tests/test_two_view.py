@@ -132,7 +132,7 @@ def test_cli_adapt_geometry_logs_the_term(tmp_path, capsys):
     last = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()][-1]
     assert last["geometry"] > 0
     # a run written before the geometry term existed ran without it: it resumes as --geometry 0
-    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    ck = torch.load(run / "checkpoint.pt", weights_only=True)
     del ck["adapt"]["config"]["geometry"]
     torch.save(ck, run / "checkpoint.pt")
     base = ["adapt", "--frames", str(seq), "--out", str(run), "--steps", "4", "--pose-warmup", "0",
