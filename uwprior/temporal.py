@@ -214,7 +214,8 @@ MIN_PARALLAX_DEG = 0.5
 #: into both frames. 0.5 on 18 tuning sequences (seeds 600-602, 610-621; triangulated_depth against
 #: frames t -+ 2, mean per sequence): Pearson / Spearman / log-Pearson against the rendered depth
 #: 0.874 / 0.939 / 0.919 on 62 % of the frame, against 0.856 / 0.923 / 0.902 on 64 % with 1 px
-#: (a parallax of at least 1 or 2 degrees instead of 0.5 instead: 0.868 / 0.929 / 0.904, 0.858 / 0.935 / 0.876)
+#: (with 1 px, a parallax of at least 1 or 2 degrees instead of 0.5: 0.868 / 0.929 / 0.904 and
+#: 0.858 / 0.935 / 0.876)
 MAX_REPROJ = 0.5
 
 
@@ -302,7 +303,7 @@ GEOMETRY_AGREE = 0.15
 #: :func:`triangulated_depth`: the pairs' depths must rank the pixels they share alike (Spearman
 #: rho at least this), else the frame has no depth: two independent triangulations that disagree
 #: say that the flow or the motion is wrong (turbid water, little texture). 0.8 on 12 tuning
-#: sequences (seeds 610-621): kept 81 % of the frames, whose first pair ranks the rendered depth at
+#: sequences (seeds 610-621, with the 1 px reprojection bound then in use): kept 81 % of the frames, whose first pair ranks the rendered depth at
 #: 0.947, against 0.752 for the frames it drops (0.7: 92 % kept at 0.927; 0.9: 68 % at 0.965)
 GEOMETRY_MIN_RANK = 0.8
 
