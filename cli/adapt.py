@@ -19,6 +19,8 @@ HELP = "fine-tune the shipped network on your own video, self-supervised (no gro
 DEFAULT_KEEP_CLOSE = 1.0
 #: default --geometry (uwdepth.refine.ssl.adapt.DEFAULT_GEOMETRY, likewise)
 DEFAULT_GEOMETRY = 0.0
+#: default --geometry-parallax (uwdepth.refine.ssl.adapt.GEOMETRY_PARALLAX, likewise)
+GEOMETRY_PARALLAX = 5.0
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -52,6 +54,9 @@ def add_arguments(p) -> None:
                         "where the video has much parallax and the network is weak, see the README")
     p.add_argument("--geometry-gap", type=positive_int, default=2, metavar="N",
                    help="frames between a frame and the two it is triangulated against (default 2)")
+    p.add_argument("--geometry-parallax", type=nonneg_float, default=GEOMETRY_PARALLAX, metavar="DEG",
+                   help=f"in the geometry term, pixels whose two rays meet at less than about this angle "
+                        f"weigh less (their depth is less certain); 0: all alike (default {GEOMETRY_PARALLAX:g})")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
@@ -102,7 +107,8 @@ def run(args) -> int:
                       pose_warmup=args.pose_warmup, lr_warmup=args.lr_warmup,
                       consistency=not args.no_consistency, gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
                       flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses,
-                      geometry=args.geometry, geometry_gap=args.geometry_gap)
+                      geometry=args.geometry, geometry_gap=args.geometry_gap,
+                      geometry_parallax=args.geometry_parallax)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)
@@ -118,7 +124,8 @@ def run(args) -> int:
                           photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")),
                           multiple=SIZE_MULTIPLE)
     data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")),
-                     geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None)
+                     geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
+                     geometry_parallax=cfg.geometry_parallax)
     n_frames = sum(len(s.frames) for s in seqs)
     print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "
           f"{cfg.height}x{cfg.width}; start {cfg.base}, keep-close {cfg.keep_close:g}")

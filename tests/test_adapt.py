@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from uwdepth.cli.main import main
-from uwdepth.refine.ssl.adapt import (DEFAULT_GEOMETRY, DEFAULT_KEEP_CLOSE, KEEP_EPS, AdaptConfig, AdaptData, adapt, adapt_losses,
+from uwdepth.refine.ssl.adapt import (DEFAULT_GEOMETRY, GEOMETRY_PARALLAX, DEFAULT_KEEP_CLOSE, KEEP_EPS, AdaptConfig, AdaptData, adapt, adapt_losses,
                                       keep_close_loss, keep_close_terms, load_base, mean_adapt_loss,
                                       median_scaled, network_depth, pnp_motion)
 from uwdepth.refine.ssl.data import TripletSet, default_intrinsics, load_sequences
@@ -204,6 +204,7 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
 
     assert cli_adapt.DEFAULT_KEEP_CLOSE == DEFAULT_KEEP_CLOSE == AdaptConfig().keep_close
     assert cli_adapt.DEFAULT_GEOMETRY == DEFAULT_GEOMETRY == AdaptConfig().geometry
+    assert cli_adapt.GEOMETRY_PARALLAX == GEOMETRY_PARALLAX == AdaptConfig().geometry_parallax
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["keep_close"] == DEFAULT_KEEP_CLOSE and cfg["base"] == "shipped:fused"
     assert (cfg["height"], cfg["width"]) == SIZE

@@ -34,13 +34,21 @@ def test_exact_correspondences_give_the_rendered_depth_up_to_the_baseline(latera
     g, P, K = lateral["gt"], lateral["poses"], lateral["K"]
     px, py, _, valid = pose_correspondence(g[0], g[2], K, P[0], P[2])
     R_true, t_true = _motion(P, 0, 2)
-    z, R, t = two_view_depth(px, py, valid, K)
+    z, R, t, par = two_view_depth(px, py, valid, K)
     np.testing.assert_allclose(R, R_true, atol=2e-3)
     np.testing.assert_allclose(t, t_true / np.linalg.norm(t_true), atol=5e-3)
     ok = np.isfinite(z)
     assert ok.sum() > 0.5 * valid.sum() and not (ok & ~valid).any()
     rel = np.abs(z[ok] * np.linalg.norm(t_true) - g[0][ok]) / g[0][ok]
     assert np.median(rel) < 5e-3 and np.percentile(rel, 95) < 0.03
+    # the parallax is the angle at the rendered point between the rays to the two true camera centres
+    assert np.array_equal(np.isfinite(par), ok)
+    v, u = np.nonzero(ok)
+    X = np.linalg.inv(K) @ np.stack([u, v, np.ones_like(u)]).astype(float) * g[0][ok]  # camera 0 frame
+    c = -R_true.T @ t_true
+    a, b = -X, c[:, None] - X
+    true_deg = np.degrees(np.arccos((a * b).sum(0) / np.linalg.norm(a, axis=0) / np.linalg.norm(b, axis=0)))
+    assert np.median(np.abs(par[ok] - true_deg) / true_deg) < 0.01
 
 
 def test_small_parallax_is_dropped_and_no_correspondence_is_none(lateral):
@@ -65,6 +73,12 @@ def test_triangulated_depth_from_real_flow_ranks_the_scene(lateral):
     assert ok.mean() > 0.4
     assert np.median(z[np.isfinite(z)]) == pytest.approx(1.0)
     assert spearman(z[ok], g[2][ok]) > 0.97
+    z2, par = triangulated_depth(rgb[2], [rgb[1], rgb[3]], K, return_parallax=True)
+    np.testing.assert_array_equal(z2, z)
+    assert np.array_equal(np.isfinite(par), np.isfinite(z)) and np.nanmin(par) >= MIN_PARALLAX_DEG
+    # farther pixels have less parallax (the relative error of their depth is larger)
+    near, far = ok & (g[2] < np.median(g[2][ok])), ok & (g[2] >= np.median(g[2][ok]))
+    assert np.median(par[near]) > 1.5 * np.median(par[far])
     assert triangulated_depth(rgb[2], [rgb[3]], K) is None  # one pair cannot be checked
     one = triangulated_depth(rgb[2], [rgb[3]], K, min_pairs=1)
     ok1 = np.isfinite(one) & (g[2] > 0)
@@ -89,6 +103,32 @@ def test_geometry_loss_is_scale_free_and_skips_uncovered_frames():
     assert float(geometry_loss(d, z, torch.zeros_like(m))) == 0.0
 
 
+def test_geometry_loss_weights_pixels_and_takes_the_weighted_median():
+    from uwdepth.refine.ssl.adapt import KEEP_EPS, _weighted_median, geometry_loss
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=101)
+    w = rng.uniform(0.1, 1.0, 101)
+    # reference: the smallest x whose cumulative weight reaches half the total
+    order = np.argsort(x)
+    ref = x[order][np.searchsorted(np.cumsum(w[order]), 0.5 * w.sum())]
+    assert float(_weighted_median(torch.from_numpy(x), torch.from_numpy(w))) == ref
+    assert float(_weighted_median(torch.from_numpy(x), torch.ones(101, dtype=torch.float64))) == np.median(x)
+    # a frame whose geometry is exact on a third of its pixels and 40 % off elsewhere: weights that
+    # favour the exact third lower the term in proportion to the weight left on the rest
+    d = torch.from_numpy(rng.uniform(0.1, 1.0, (1, 1, 9, 12)))
+    good = torch.zeros_like(d, dtype=torch.bool)
+    good[..., :4] = True
+    z = torch.where(good, 2.0 * d, 2.8 * d)
+    plain = float(geometry_loss(d, z, torch.ones_like(d)))
+    weighted = float(geometry_loss(d, z, torch.where(good, 1.0, 0.1).to(d.dtype)))
+    share_bad = 0.1 * 72 / (36 + 0.1 * 72)  # the bad pixels' share of the weight
+    off = np.hypot(np.log(1.4), KEEP_EPS) - KEEP_EPS  # the term's soft |log 1.4|
+    assert plain == pytest.approx(off * 36 / 108, rel=1e-3)  # plain median: the bad log ratio
+    assert weighted == pytest.approx(off * share_bad, rel=1e-3)  # weighted median: the good one
+    assert weighted < 0.6 * plain
+
+
 def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tmp_path):
     """A few steps of --geometry lower the geometry term on the triplets the network trained on;
     the term and its targets are in the run's log, and a config without targets is refused."""
@@ -102,7 +142,11 @@ def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tm
                         speed_m=0.3, scene_kind="rocks", mode="lateral")
     triplets = TripletSet(load_sequences(frames=seq), size, multiple=8)
     data = AdaptData(triplets, load_base(), geometry_gap=2)
-    assert data.geo.shape == data.ref.shape and data.geo_mask.float().mean() > 0.3
+    assert data.geo.shape == data.ref.shape and (data.geo_weight > 0).float().mean() > 0.3
+    w = data.geo_weight[data.geo_weight > 0]
+    assert float(w.max()) < 1.0 and float(w.min()) > 0.0 and float(w.std()) > 0.01  # parallax weights
+    plain = AdaptData(triplets, load_base(), geometry_gap=2, geometry_parallax=0.0)
+    assert torch.equal(plain.geo_weight > 0, data.geo_weight > 0) and set(plain.geo_weight.unique().tolist()) <= {0.0, 1.0}
     cfg = AdaptConfig(height=size[0], width=size[1], batch_size=2, save_every=1000, steps=30, lr=2e-4,
                       lr_warmup=2, poses="pnp", geometry=5.0, keep_close=0.1)
     all_ = np.arange(len(data))

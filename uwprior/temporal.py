@@ -35,6 +35,7 @@ attributes such a change to the network. ``bench/bench_flicker.py`` measures wha
 from __future__ import annotations
 
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -219,6 +220,20 @@ MIN_PARALLAX_DEG = 0.5
 MAX_REPROJ = 0.5
 
 
+class TwoView(NamedTuple):
+    """What :func:`two_view_depth` determines from one pair of frames."""
+
+    #: HxW z-depth of frame j in units of the baseline (NaN where not determined)
+    depth: np.ndarray
+    #: rotation of camera j into camera k (3x3)
+    R: np.ndarray
+    #: unit translation of camera j into camera k (3,)
+    t: np.ndarray
+    #: HxW angle in degrees at which the two rays meet (NaN where depth is): the relative depth
+    #: error of a triangulated point grows as 1 / parallax
+    parallax: np.ndarray
+
+
 def two_view_depth(pos_x, pos_y, valid, K, *, points: int = GEOMETRY_POINTS,
                    ransac_px: float = GEOMETRY_RANSAC, min_parallax_deg: float = MIN_PARALLAX_DEG,
                    max_reproj: float = MAX_REPROJ, min_points: int = MIN_POSE_POINTS):
@@ -235,9 +250,10 @@ def two_view_depth(pos_x, pos_y, valid, K, *, points: int = GEOMETRY_POINTS,
 
     Returns
     -------
-    (depth, R, t) or None
+    TwoView (depth, R, t, parallax) or None
         ``depth``: HxW float64 z-depth of frame j in units of the (unknown) baseline -- relative
-        depth, larger = farther, one unknown scale per pair --, NaN where not determined. None
+        depth, larger = farther, one unknown scale per pair --, NaN where not determined;
+        ``parallax``: HxW angle between the two rays in degrees (NaN where ``depth`` is). None
         when fewer than ``min_points`` correspondences (or essential-matrix inliers) are usable,
         or the motion is degenerate (no translation).
 
@@ -294,7 +310,9 @@ def two_view_depth(pos_x, pos_y, valid, K, *, points: int = GEOMETRY_POINTS,
             & (cos <= np.cos(np.radians(min_parallax_deg))))
     depth = np.full(h * w, np.nan)
     depth[all_idx[keep]] = z1[keep]
-    return depth.reshape(h, w), R, t
+    par = np.full(h * w, np.nan)
+    par[all_idx[keep]] = np.degrees(np.arccos(np.clip(cos[keep], -1.0, 1.0)))
+    return TwoView(depth.reshape(h, w), R, t, par.reshape(h, w))
 
 
 #: :func:`triangulated_depth`: where two pairs both give a pixel's depth they must agree within
@@ -309,7 +327,7 @@ GEOMETRY_MIN_RANK = 0.8
 
 
 def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_rank: float = GEOMETRY_MIN_RANK,
-                       min_pairs: int = 2, **kw) -> np.ndarray | None:
+                       min_pairs: int = 2, return_parallax: bool = False, **kw):
     """A frame's relative depth from its motion against other frames of the same video.
 
     For each frame in ``others`` the forward-backward consistent DIS flow of ``rgb`` to it
@@ -323,17 +341,21 @@ def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_ran
     pair cannot be checked against another).
 
     Returns HxW float64 relative z-depth (median 1, larger = farther), NaN where not determined,
-    or None.
+    or None. With ``return_parallax``: ``(depth, parallax)``, ``parallax`` the root sum of squares
+    of the ray angles (degrees, :class:`TwoView`) of the pairs that determined each pixel, NaN
+    where ``depth`` is -- the relative error of ``depth`` falls as 1 / parallax (first order:
+    sigma(log z) = sigma_ray / parallax, sigma_ray the angular error of a ray), so it is the
+    pixel's weight for an L1 fit; or None.
     """
     from .metrics import spearman
 
-    logs = []
+    logs, pars = [], []
     for other in others:
         mx, my, valid = flow_correspondence(rgb, other)
         r = two_view_depth(mx, my, valid, K, **kw)
         if r is None:
             continue
-        lz = np.log(r[0])
+        lz = np.log(r.depth)
         if logs:
             both = np.isfinite(lz) & np.isfinite(logs[0])
             if both.sum() < MIN_POSE_POINTS:
@@ -343,6 +365,7 @@ def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_ran
                 return None
             lz = lz - np.median(lz[both] - logs[0][both])
         logs.append(lz)
+        pars.append(r.parallax)
     if len(logs) < max(1, min_pairs):
         return None
     stack = np.stack(logs)
@@ -355,7 +378,11 @@ def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_ran
     good = np.isfinite(out)
     if not good.any():
         return None
-    return np.exp(out - np.median(out[good]))
+    depth = np.exp(out - np.median(out[good]))
+    if not return_parallax:
+        return depth
+    par = np.sqrt(np.nansum(np.stack(pars) ** 2, 0))
+    return depth, np.where(good, par, np.nan)
 
 
 def robust_affine(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -579,6 +606,6 @@ def consistency_figure(records: list, path, *, title: str = "", overwrite: bool 
     return _save(fig, path, plt, dpi=100, overwrite=overwrite)
 
 
-__all__ = ["TemporalWindow", "VideoDepth", "consistency_figure", "default_camera", "forward_pose", "relative_pose",
+__all__ = ["TemporalWindow", "TwoView", "VideoDepth", "consistency_figure", "default_camera", "forward_pose", "relative_pose",
            "transfer_depth", "triangulated_depth", "two_view_depth",
            "warp_depth"]

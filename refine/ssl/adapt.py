@@ -103,6 +103,15 @@ GEOMETRY_GAP = 2
 #: a target frame's triangulated depth joins the geometry term only where it covers at least this
 #: fraction of the frame
 GEOMETRY_MIN_COVER = 0.02
+#: each triangulated pixel's weight in the geometry term is ``theta / sqrt(theta^2 + P^2)``, theta
+#: its parallax (:func:`uwprior.temporal.triangulated_depth` ``return_parallax``) and P this many
+#: degrees (0: every pixel alike, the term before): 1 / (the error of its log depth), up to a
+#: constant, for an error ``sqrt((a / theta)^2 + b^2)``. Measured on the 18 tuning sequences
+#: (seeds 600-602, 610-621, forward and lateral; frames t -+ 2; every pixel against the rendered
+#: depth): the median |log Z - log z| per octile of parallax fell from 0.090 (0.5-1.4 deg) to
+#: 0.042, 0.034, 0.027, 0.022, 0.019 (to 6.2 deg) as 0.08-0.09 / theta, then stayed at 0.017-0.018
+#: (6.2-20 deg): a = 0.085 rad-deg, b = 0.017, P = a / b = 5
+GEOMETRY_PARALLAX = 5.0
 
 
 @dataclass
@@ -118,7 +127,9 @@ class AdaptConfig:
     about the full lr whatever the gradient's size, and one such step of the shipped network at
     lr 1e-4 moved its depth by 6 % in shape and 13 % in scale (a 64x96 rendered sequence).
     ``base``: ``"shipped:NAME"`` or a refine checkpoint path. ``geometry``: weight of the
-    geometry term (:func:`geometry_loss`; 0: off, the objective of the versions before), ``geometry_gap``: its frame gap.
+    geometry term (:func:`geometry_loss`; 0: off, the objective of the versions before), ``geometry_gap``: its frame gap,
+    ``geometry_parallax``: the parallax (degrees) below which a pixel's weight in it falls
+    (:data:`GEOMETRY_PARALLAX`; 0: all alike).
     """
 
     height: int | None = None
@@ -151,6 +162,7 @@ class AdaptConfig:
     poses: str = "posenet"
     geometry: float = DEFAULT_GEOMETRY
     geometry_gap: int = GEOMETRY_GAP
+    geometry_parallax: float = GEOMETRY_PARALLAX
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -165,8 +177,8 @@ class AdaptConfig:
             raise InputError("batch size, steps and learning rates must be positive")
         if self.keep_close < 0 or self.pose_warmup < 0 or self.lr_warmup < 0:
             raise InputError("--keep-close, --pose-warmup and --lr-warmup must be >= 0")
-        if self.geometry < 0 or self.geometry_gap < 1:
-            raise InputError("--geometry must be >= 0 and --geometry-gap >= 1")
+        if self.geometry < 0 or self.geometry_gap < 1 or self.geometry_parallax < 0:
+            raise InputError("--geometry and --geometry-parallax must be >= 0 and --geometry-gap >= 1")
         if self.poses not in POSE_SOURCES:
             raise InputError(f"--poses {self.poses!r}: choose from {', '.join(POSE_SOURCES)}")
         if self.lr_schedule not in ("constant", "step", "cosine"):
@@ -262,32 +274,48 @@ def keep_close_loss(depth: torch.Tensor, depth_ref: torch.Tensor) -> torch.Tenso
     return shape + scale
 
 
-def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Shape distance of ``depth`` to the video's triangulated depth ``geo`` where ``mask`` holds.
+def _weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """The lower weighted median of 1-D ``x`` with weights ``w`` > 0 (the plain median when all equal)."""
+    order = torch.argsort(x)
+    cw = torch.cumsum(w[order], 0)
+    i = int(torch.searchsorted(cw, 0.5 * cw[-1]).clamp(max=len(x) - 1))
+    return x[order[i]]
 
-    Per image, on its masked pixels, ``mean |Delta - median Delta|`` with ``Delta = log D - log Z``
-    (Z: :func:`uwprior.temporal.triangulated_depth`, known up to scale): the keep-close term's
-    shape distance (:func:`keep_close_terms`), towards the geometry instead of the starting
-    network. Images with masked fraction below :data:`GEOMETRY_MIN_COVER` are left out; the mean
-    over the rest (0 when none).
+
+def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Shape distance of ``depth`` to the video's triangulated depth ``geo``, pixels weighted by ``weight``.
+
+    Per image, on its pixels of ``weight > 0`` (a bool mask weighs them alike), the weighted mean
+    of ``|Delta - median_w Delta|`` with ``Delta = log D - log Z`` (Z:
+    :func:`uwprior.temporal.triangulated_depth`, known up to scale; ``median_w`` the weighted
+    median): the keep-close term's shape distance (:func:`keep_close_terms`), towards the geometry
+    instead of the starting network, each pixel counted by how well its depth is determined
+    (:func:`geometry_targets`). Images with a determined fraction below
+    :data:`GEOMETRY_MIN_COVER` are left out; the mean over the rest (0 when none).
     """
     total, n = depth.new_zeros(()), 0
-    for d, z, m in zip(depth, geo, mask):
-        m = m.bool()
+    for d, z, w in zip(depth, geo, weight):
+        w = w.to(depth.dtype)
+        m = w > 0
         if m.float().mean() < GEOMETRY_MIN_COVER:
             continue
+        w = w[m]
         delta = torch.log(d[m].clamp(min=1e-6)) - torch.log(z[m].clamp(min=1e-6))
-        total = total + _soft_abs(delta - delta.median()).mean()
+        med = _weighted_median(delta.detach(), w) if bool((w != w[0]).any()) else delta.median()
+        total = total + (w * _soft_abs(delta - med)).sum() / w.sum()
         n += 1
     return total / max(n, 1)
 
 
-def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, progress=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Triangulated depth of every triplet's target frame: (geo, mask), each (N, 1, H, W).
+def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEOMETRY_PARALLAX,
+                     progress=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Triangulated depth of every triplet's target frame and its weights: (geo, weight), each (N, 1, H, W).
 
     Target t of a sequence against its frames t - gap and t + gap (those that exist), by
     :func:`uwprior.temporal.triangulated_depth` on the raw frames at the adaptation size with the
-    sequence's K: relative depth (median 1), mask False (and geo 1) where not determined.
+    sequence's K: relative depth (median 1); weight ``theta / sqrt(theta^2 + parallax^2)`` in
+    (0, 1) for a pixel of parallax theta (degrees; :data:`GEOMETRY_PARALLAX`), 1 for every
+    determined pixel when ``parallax`` is 0, and 0 (geo 1) where not determined.
     """
     from uwprior.temporal import triangulated_depth
 
@@ -297,12 +325,13 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, progress=None) -> tup
         frames = triplets.raw[si]
         rgb = lambda k: frames[k].numpy().transpose(1, 2, 0)  # noqa: E731
         others = [rgb(k) for k in (t - gap, t + gap) if 0 <= k < len(frames)]
-        z = triangulated_depth(rgb(t), others, triplets.K[si].double().numpy()) if others else None
-        if z is None:
-            z = np.full(frames.shape[-2:], np.nan)
+        r = triangulated_depth(rgb(t), others, triplets.K[si].double().numpy(),
+                               return_parallax=True) if others else None
+        z, theta = r if r is not None else (np.full(frames.shape[-2:], np.nan),) * 2
         ok = np.isfinite(z)
+        w = theta / np.sqrt(theta ** 2 + parallax ** 2) if parallax > 0 else np.ones_like(theta)
         geo.append(torch.from_numpy(np.where(ok, z, 1.0)).float()[None])
-        mask.append(torch.from_numpy(ok)[None])
+        mask.append(torch.from_numpy(np.where(ok, w, 0.0)).float()[None])
     return torch.stack(geo), torch.stack(mask)
 
 
@@ -314,10 +343,12 @@ class AdaptData:
     base network (AIS of the raw frame, :func:`uwdepth.refine.model.prior_stack`) and the base
     network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up), and
     with ``geometry_gap`` (the geometry term needs it) the triangulated depth ``geo`` and its
-    ``geo_mask`` (:func:`geometry_targets`, frames ``geometry_gap`` apart).
+    per-pixel ``geo_weight`` (:func:`geometry_targets`, frames ``geometry_gap`` apart, weights of
+    ``geometry_parallax``).
     """
 
-    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None):
+    def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None,
+                 geometry_parallax: float = GEOMETRY_PARALLAX):
         from ..model import prior_stack
 
         self.triplets = triplets
@@ -338,20 +369,21 @@ class AdaptData:
             for i in range(0, len(targets), 8):
                 refs.append(network_depth(base_model, torch.stack(targets[i:i + 8]), self.prior[i:i + 8]))
         self.ref = torch.cat(refs)
-        self.geo = self.geo_mask = None
+        self.geo = self.geo_weight = None
         if geometry_gap is not None:
-            self.geo, self.geo_mask = geometry_targets(triplets, gap=geometry_gap, progress=progress)
+            self.geo, self.geo_weight = geometry_targets(triplets, gap=geometry_gap, parallax=geometry_parallax,
+                                                         progress=progress)
 
     def __len__(self) -> int:
         return len(self.triplets)
 
     def batch(self, indices) -> dict:
         """:meth:`TripletSet.batch` plus ``prior`` (B, C, H, W) and ``ref`` (B, 1, H, W), and
-        ``geo``, ``geo_mask`` (B, 1, H, W) when computed."""
+        ``geo``, ``geo_weight`` (B, 1, H, W) when computed."""
         idx = torch.as_tensor(np.asarray(indices, dtype=np.int64))
         out = {**self.triplets.batch(indices), "prior": self.prior[idx], "ref": self.ref[idx]}
         if self.geo is not None:
-            out.update(geo=self.geo[idx], geo_mask=self.geo_mask[idx])
+            out.update(geo=self.geo[idx], geo_weight=self.geo_weight[idx])
         return out
 
 
@@ -398,7 +430,7 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
         if cfg.geometry > 0:
             if "geo" not in batch:
                 raise ValueError("cfg.geometry > 0 needs the geometry targets (AdaptData(..., geometry_gap=N))")
-            geo = geometry_loss(depth, batch["geo"], batch["geo_mask"])
+            geo = geometry_loss(depth, batch["geo"], batch["geo_weight"])
             total = total + cfg.geometry * geo
     return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()),
                       geometry=float(geo.detach()))
@@ -452,7 +484,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     out_dir = run.mkdir()
     base = load_base(cfg.base)
     if data is None:
-        data = AdaptData(triplets, base, geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None)
+        data = AdaptData(triplets, base, geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
+                         geometry_parallax=cfg.geometry_parallax)
     model = copy.deepcopy(base).eval()  # eval throughout: BatchNorm statistics stay the shipped ones
     for p in model.parameters():
         p.requires_grad_(True)
@@ -468,6 +501,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         old, new = dict(ck["adapt"]["config"]), cfg.to_dict()
         old.pop("steps"), new.pop("steps")
         old.setdefault("geometry", 0.0)  # written before the geometry term: it ran without it
+        old.setdefault("geometry_parallax", 0.0)  # written before the parallax weights: all pixels alike
         for k in new:  # other options added after that checkpoint was written: their defaults
             old.setdefault(k, new[k])
         if old != new:
