@@ -20,7 +20,7 @@ DEFAULT_KEEP_CLOSE = 1.0
 #: default --geometry (uwdepth.refine.ssl.adapt.DEFAULT_GEOMETRY, likewise)
 DEFAULT_GEOMETRY = 0.0
 #: default --geometry-parallax (uwdepth.refine.ssl.adapt.GEOMETRY_PARALLAX, likewise)
-GEOMETRY_PARALLAX = 5.0
+GEOMETRY_PARALLAX = 0.0
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -56,7 +56,8 @@ def add_arguments(p) -> None:
                    help="frames between a frame and the two it is triangulated against (default 2)")
     p.add_argument("--geometry-parallax", type=nonneg_float, default=GEOMETRY_PARALLAX, metavar="DEG",
                    help=f"in the geometry term, pixels whose two rays meet at less than about this angle "
-                        f"weigh less (their depth is less certain); 0: all alike (default {GEOMETRY_PARALLAX:g})")
+                        f"weigh less (their depth is less certain); 0: all alike (default {GEOMETRY_PARALLAX:g}; "
+                        f"5 was measured and not better, see the README)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")

@@ -141,12 +141,13 @@ def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tm
     seq = write_dataset(tmp_path / "seq", kind="sequence", n=7, seed=3, size=size, effects="none",
                         speed_m=0.3, scene_kind="rocks", mode="lateral")
     triplets = TripletSet(load_sequences(frames=seq), size, multiple=8)
-    data = AdaptData(triplets, load_base(), geometry_gap=2)
+    data = AdaptData(triplets, load_base(), geometry_gap=2)  # default: every determined pixel weighs 1
     assert data.geo.shape == data.ref.shape and (data.geo_weight > 0).float().mean() > 0.3
-    w = data.geo_weight[data.geo_weight > 0]
+    assert set(data.geo_weight.unique().tolist()) == {0.0, 1.0}
+    weighted = AdaptData(triplets, load_base(), geometry_gap=2, geometry_parallax=5.0)
+    assert torch.equal(weighted.geo_weight > 0, data.geo_weight > 0) and torch.equal(weighted.geo, data.geo)
+    w = weighted.geo_weight[weighted.geo_weight > 0]
     assert float(w.max()) < 1.0 and float(w.min()) > 0.0 and float(w.std()) > 0.01  # parallax weights
-    plain = AdaptData(triplets, load_base(), geometry_gap=2, geometry_parallax=0.0)
-    assert torch.equal(plain.geo_weight > 0, data.geo_weight > 0) and set(plain.geo_weight.unique().tolist()) <= {0.0, 1.0}
     cfg = AdaptConfig(height=size[0], width=size[1], batch_size=2, save_every=1000, steps=30, lr=2e-4,
                       lr_warmup=2, poses="pnp", geometry=5.0, keep_close=0.1)
     all_ = np.arange(len(data))

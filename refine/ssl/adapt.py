@@ -103,15 +103,18 @@ GEOMETRY_GAP = 2
 #: a target frame's triangulated depth joins the geometry term only where it covers at least this
 #: fraction of the frame
 GEOMETRY_MIN_COVER = 0.02
-#: each triangulated pixel's weight in the geometry term is ``theta / sqrt(theta^2 + P^2)``, theta
-#: its parallax (:func:`uwprior.temporal.triangulated_depth` ``return_parallax``) and P this many
-#: degrees (0: every pixel alike, the term before): 1 / (the error of its log depth), up to a
-#: constant, for an error ``sqrt((a / theta)^2 + b^2)``. Measured on the 18 tuning sequences
-#: (seeds 600-602, 610-621, forward and lateral; frames t -+ 2; every pixel against the rendered
-#: depth): the median |log Z - log z| per octile of parallax fell from 0.090 (0.5-1.4 deg) to
-#: 0.042, 0.034, 0.027, 0.022, 0.019 (to 6.2 deg) as 0.08-0.09 / theta, then stayed at 0.017-0.018
-#: (6.2-20 deg): a = 0.085 rad-deg, b = 0.017, P = a / b = 5
-GEOMETRY_PARALLAX = 5.0
+#: with ``P > 0`` each triangulated pixel's weight in the geometry term is
+#: ``theta / sqrt(theta^2 + P^2)``, theta its parallax (:func:`uwprior.temporal.triangulated_depth`
+#: ``return_parallax``): 1 / (the error of its log depth), up to a constant, for an error
+#: ``sqrt((a / theta)^2 + b^2)``. On the 18 tuning sequences (seeds 600-602, 610-621, forward and
+#: lateral; frames t -+ 2; every pixel against the rendered depth) the median |log Z - log z| per
+#: octile of parallax fell from 0.090 (0.5-1.4 deg) to 0.042, 0.034, 0.027, 0.022, 0.019 (to
+#: 6.2 deg) as 0.08-0.09 / theta, then stayed at 0.017-0.018 (6.2-20 deg): a = 0.085 rad-deg,
+#: b = 0.017, P = a / b = 5. Default 0 (every pixel alike): adapting with --geometry 10 and P = 5
+#: against P = 0 (bench/bench_adapt.py --minutes 5 --threads 1, seeds 610-615, the two side by
+#: side) gave Pearson forward canyon / wall / rocks 0.924 / 0.911 / 0.906 against 0.952 / 0.914 /
+#: 0.901, lateral 0.735 / 0.952 / 0.976 against 0.802 / 0.961 / 0.980: worse on 5 of 6
+GEOMETRY_PARALLAX = 0.0
 
 
 @dataclass
