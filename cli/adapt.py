@@ -98,7 +98,8 @@ def run(args) -> int:
     import torch
     from tqdm import tqdm
 
-    from uwdepth.refine.ssl.adapt import SIZE_MULTIPLE, AdaptConfig, AdaptData, adapt, load_base
+    from uwdepth.refine.ssl.adapt import (GEOMETRY_MIN_VIDEO_COVER, SIZE_MULTIPLE, AdaptConfig, AdaptData, adapt,
+                                          load_base)
     from uwdepth.refine.ssl.data import TripletSet, load_sequences
 
     torch.set_num_threads(args.threads)
@@ -127,6 +128,10 @@ def run(args) -> int:
     data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")),
                      geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
                      geometry_parallax=cfg.geometry_parallax)
+    for si, cover in data.geo_cover.items():
+        used = "" if cover >= GEOMETRY_MIN_VIDEO_COVER else (
+            f": below {GEOMETRY_MIN_VIDEO_COVER:.0%}, too little to trust; no geometry term for this video")
+        print(f"adapt: {seqs[si].name}: the two-view geometry determines {cover:.0%} of its frames' pixels{used}")
     n_frames = sum(len(s.frames) for s in seqs)
     print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "
           f"{cfg.height}x{cfg.width}; start {cfg.base}, keep-close {cfg.keep_close:g}")

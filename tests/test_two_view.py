@@ -132,7 +132,7 @@ def test_geometry_loss_weights_pixels_and_takes_the_weighted_median():
 def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tmp_path):
     """A few steps of --geometry lower the geometry term on the triplets the network trained on;
     the term and its targets are in the run's log, and a config without targets is refused."""
-    from uwdepth.refine.ssl.adapt import AdaptConfig, AdaptData, adapt, adapt_losses, load_base
+    from uwdepth.refine.ssl.adapt import AdaptConfig, AdaptData, adapt, adapt_losses, geometry_targets, load_base
     from uwdepth.refine.ssl.data import TripletSet, load_sequences
     from uwdepth.refine.ssl.nets import PoseNet
     from uwprior.synth import write_dataset
@@ -144,6 +144,10 @@ def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tm
     data = AdaptData(triplets, load_base(), geometry_gap=2)  # default: every determined pixel weighs 1
     assert data.geo.shape == data.ref.shape and (data.geo_weight > 0).float().mean() > 0.3
     assert set(data.geo_weight.unique().tolist()) == {0.0, 1.0}
+    assert list(data.geo_cover) == [0] and data.geo_cover[0] == pytest.approx(float((data.geo_weight > 0).float().mean()))
+    # a video whose targets cover less than the gate asks: no targets at all, its cover still reported
+    geo, weight, cover = geometry_targets(triplets, gap=2, min_cover=data.geo_cover[0] + 0.01)
+    assert torch.equal(geo, data.geo) and not weight.any() and cover == data.geo_cover
     weighted = AdaptData(triplets, load_base(), geometry_gap=2, geometry_parallax=5.0)
     assert torch.equal(weighted.geo_weight > 0, data.geo_weight > 0) and torch.equal(weighted.geo, data.geo)
     w = weighted.geo_weight[weighted.geo_weight > 0]
@@ -173,6 +177,8 @@ def test_cli_adapt_geometry_logs_the_term(tmp_path, capsys):
     rc = main(["adapt", "--frames", str(seq), "--out", str(run), "--steps", "3", "--pose-warmup", "0",
                "--size", "96x128", "--geometry", "2", "--quiet"])
     assert rc == 0
+    printed = capsys.readouterr().out
+    assert "two-view geometry determines" in printed and "no geometry term" not in printed
     assert json.loads((run / "config.json").read_text())["geometry"] == 2.0
     last = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()][-1]
     assert last["geometry"] > 0

@@ -115,6 +115,14 @@ GEOMETRY_MIN_COVER = 0.02
 #: side) gave Pearson forward canyon / wall / rocks 0.924 / 0.911 / 0.906 against 0.952 / 0.914 /
 #: 0.901, lateral 0.735 / 0.952 / 0.976 against 0.802 / 0.961 / 0.980: worse on 5 of 6
 GEOMETRY_PARALLAX = 0.0
+#: a video's geometry targets are used only where they determine at least this fraction of all its
+#: target frames' pixels (frames without targets count as none): where the flow or the motion is
+#: poor most frames fail the checks, and the few that pass are poor too. 0.25 from the 16 tuning
+#: sequences of seeds 600-602 and 610-619 (the cover as adapt computes it): 0.135 forward rocks 612
+#: (--geometry 10 lost 0.043 Pearson there, 8 of 18 frames passed, their targets ranked the rendered
+#: depth at 0.645 against the network's 0.926), 0.233 lateral canyon 619 (+0.002; 0.623 vs 0.897),
+#: then 0.304 forward wall 611 (+0.035), 0.345 forward canyon 616 (+0.090), the rest 0.45-0.90
+GEOMETRY_MIN_VIDEO_COVER = 0.25
 
 
 @dataclass
@@ -311,14 +319,20 @@ def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor) 
 
 
 def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEOMETRY_PARALLAX,
-                     progress=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Triangulated depth of every triplet's target frame and its weights: (geo, weight), each (N, 1, H, W).
+                     min_cover: float = GEOMETRY_MIN_VIDEO_COVER, progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Triangulated depth of every triplet's target frame and its weights: (geo, weight, cover).
+
+    ``geo`` and ``weight`` (N, 1, H, W); ``cover``: {sequence index: the fraction of its target
+    frames' pixels the targets determine}, before the gate below.
+
 
     Target t of a sequence against its frames t - gap and t + gap (those that exist), by
     :func:`uwprior.temporal.triangulated_depth` on the raw frames at the adaptation size with the
     sequence's K: relative depth (median 1); weight ``theta / sqrt(theta^2 + parallax^2)`` in
     (0, 1) for a pixel of parallax theta (degrees; :data:`GEOMETRY_PARALLAX`), 1 for every
-    determined pixel when ``parallax`` is 0, and 0 (geo 1) where not determined.
+    determined pixel when ``parallax`` is 0, and 0 (geo 1) where not determined. A sequence whose
+    targets determine less than ``min_cover`` of its target frames' pixels gets weight 0
+    throughout (:data:`GEOMETRY_MIN_VIDEO_COVER`).
     """
     from uwprior.temporal import triangulated_depth
 
@@ -335,7 +349,14 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
         w = theta / np.sqrt(theta ** 2 + parallax ** 2) if parallax > 0 else np.ones_like(theta)
         geo.append(torch.from_numpy(np.where(ok, z, 1.0)).float()[None])
         mask.append(torch.from_numpy(np.where(ok, w, 0.0)).float()[None])
-    return torch.stack(geo), torch.stack(mask)
+    geo, weight = torch.stack(geo), torch.stack(mask)
+    seq = np.array([si for si, _ in triplets.index])
+    det = (weight > 0).flatten(1).float().mean(1).numpy()
+    cover = {int(si): float(det[seq == si].mean()) for si in np.unique(seq)}
+    for si, c in cover.items():
+        if c < min_cover:
+            weight[torch.from_numpy(seq == si)] = 0.0
+    return geo, weight, cover
 
 
 class AdaptData:
@@ -347,7 +368,7 @@ class AdaptData:
     network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up), and
     with ``geometry_gap`` (the geometry term needs it) the triangulated depth ``geo`` and its
     per-pixel ``geo_weight`` (:func:`geometry_targets`, frames ``geometry_gap`` apart, weights of
-    ``geometry_parallax``).
+    ``geometry_parallax``), and ``geo_cover`` {sequence index: fraction of its pixels determined}.
     """
 
     def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None,
@@ -373,9 +394,10 @@ class AdaptData:
                 refs.append(network_depth(base_model, torch.stack(targets[i:i + 8]), self.prior[i:i + 8]))
         self.ref = torch.cat(refs)
         self.geo = self.geo_weight = None
+        self.geo_cover = {}
         if geometry_gap is not None:
-            self.geo, self.geo_weight = geometry_targets(triplets, gap=geometry_gap, parallax=geometry_parallax,
-                                                         progress=progress)
+            self.geo, self.geo_weight, self.geo_cover = geometry_targets(
+                triplets, gap=geometry_gap, parallax=geometry_parallax, progress=progress)
 
     def __len__(self) -> int:
         return len(self.triplets)
