@@ -35,7 +35,10 @@ Geometry term (``geometry > 0``, ``uwdepth adapt --geometry W``)
     the keep-close shape distance towards the geometry) is added to the objective. Unlike view
     synthesis it does not go through the camera motion of every step nor through the photometric
     error of turbid water: it tells the network directly what the frames' parallax says. Where the
-    video says nothing (no parallax, open water) there is no target and the keep-close term holds.
+    video says nothing (no parallax, open water) there is no target and the keep-close term holds;
+    a video whose targets determine less than :data:`GEOMETRY_MIN_VIDEO_COVER` of its pixels gets
+    no geometry term at all (poor flow or motion: the few frames that pass the checks are poor
+    too). ``geometry_parallax > 0`` weighs each pixel by its parallax (measured, not better; off).
 
 Other choices
     The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
