@@ -122,8 +122,9 @@ GEOMETRY_PARALLAX = 0.0
 #: target frames' pixels (frames without targets count as none): where the flow or the motion is
 #: poor most frames fail the checks, and the few that pass are poor too. 0.25 from the 16 tuning
 #: sequences of seeds 600-602 and 610-619 (the cover as adapt computes it): 0.135 forward rocks 612
-#: (--geometry 10 lost 0.043 Pearson there; 8 of 18 frames passed, their targets' Pearson against
-#: the rendered depth 0.645, the network's 0.926), 0.233 lateral canyon 619 (+0.002; 0.623 vs 0.897),
+#: (--geometry 10 lost 0.043 Pearson there; bench/bench_video_geometry.py: its targets' Pearson
+#: against the rendered depth 0.691, the network's 0.928), 0.233 lateral canyon 619 (+0.002; 0.590
+#: vs 0.891),
 #: then 0.304 forward wall 611 (+0.035), 0.345 forward canyon 616 (+0.090), the rest 0.45-0.90
 GEOMETRY_MIN_VIDEO_COVER = 0.25
 
