@@ -190,9 +190,7 @@ def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
     # within 2x of the held run's jitter between processes; 0.009-0.021 after 40, the held run 0.001)
     assert drift[0.0][0] > 0.005, drift
     assert drift[1000.0][0] < 0.35 * drift[0.0][0], drift
-    # the held run's own jitter depends on the process's history (float sums): shape + scale
-    # below 0.015 with this file alone, 0.0156 (0.0035 + 0.0121) after test_two_view.py in one process
-    assert sum(drift[1000.0]) < 0.025, drift
+    assert sum(drift[1000.0]) < 0.015, drift
 
 
 def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
