@@ -112,9 +112,9 @@ GEOMETRY_MIN_COVER = 0.02
 #: ``sqrt((a / theta)^2 + b^2)``. On the 18 tuning sequences (seeds 600-602, 610-621, forward and
 #: lateral; frames t -+ 2; every pixel against the rendered depth) the median |log Z - log z| per
 #: octile of parallax fell from 0.090 (0.5-1.4 deg) to 0.042, 0.034, 0.027, 0.022, 0.019 (to
-#: 6.2 deg) as 0.08-0.09 / theta, then stayed at 0.017-0.018 (6.2-20 deg): a = 0.085 rad-deg,
-#: b = 0.017, P = a / b = 5. Default 0 (every pixel alike): adapting with --geometry 10 and P = 5
-#: against P = 0 (bench/bench_adapt.py --minutes 5 --threads 1, seeds 610-615, the two side by
+#: 6.2 deg) as 0.08-0.09 / theta, then stayed at 0.017-0.018 (6.2-20 deg): a = 0.085 (theta in
+#: degrees), b = 0.017, P = a / b = 5 (bench/bench_geometry_parallax.py). Default 0 (every pixel
+#: alike): adapting with --geometry 10 and P = 5 against P = 0 (bench/bench_adapt.py --minutes 5 --threads 1, seeds 610-615, the two side by
 #: side) gave Pearson forward canyon / wall / rocks 0.924 / 0.911 / 0.906 against 0.952 / 0.914 /
 #: 0.901, lateral 0.735 / 0.952 / 0.976 against 0.802 / 0.961 / 0.980: worse on 5 of 6
 GEOMETRY_PARALLAX = 0.0
@@ -124,8 +124,8 @@ GEOMETRY_PARALLAX = 0.0
 #: sequences of seeds 600-602 and 610-619 (the cover as adapt computes it): 0.135 forward rocks 612
 #: (--geometry 10 lost 0.043 Pearson there; bench/bench_video_geometry.py: its targets' Pearson
 #: against the rendered depth 0.691, the network's 0.928), 0.233 lateral canyon 619 (+0.002; 0.590
-#: vs 0.891),
-#: then 0.304 forward wall 611 (+0.035), 0.345 forward canyon 616 (+0.090), the rest 0.45-0.90
+#: vs 0.891), then 0.304 forward wall 611 (+0.035), 0.345 forward canyon 616 (+0.090), the rest
+#: 0.45-0.90
 GEOMETRY_MIN_VIDEO_COVER = 0.25
 
 
