@@ -86,4 +86,11 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from uwprior.errors import InputError
+
+    try:
+        main()
+    except (InputError, OSError) as exc:  # a --work folder that cannot hold the sequences: one line, exit 1
+        sys.exit(f"bench_geometry_parallax: {exc}")
