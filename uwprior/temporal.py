@@ -344,8 +344,9 @@ def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_ran
     or None. With ``return_parallax``: ``(depth, parallax)``, ``parallax`` the root sum of squares
     of the ray angles (degrees, :class:`TwoView`) of the pairs that determined each pixel, NaN
     where ``depth`` is -- the relative error of ``depth`` falls as 1 / parallax (first order:
-    sigma(log z) = sigma_ray / parallax, sigma_ray the angular error of a ray), so it is the
-    pixel's weight for an L1 fit; or None.
+    sigma(log z) = sigma_ray / parallax, sigma_ray the angular error of a ray) down to a floor of
+    flow noise (``bench/bench_geometry_parallax.py``: ~0.085 / parallax in log depth, degrees, to
+    a floor of ~0.017 from ~6 degrees); or None.
     """
     from .metrics import spearman
 

@@ -340,7 +340,7 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
     """
     from uwprior.temporal import triangulated_depth
 
-    geo, mask = [], []
+    geo, weights = [], []
     it = progress(triplets.index) if progress is not None else triplets.index
     for si, t in it:
         frames = triplets.raw[si]
@@ -352,8 +352,8 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
         ok = np.isfinite(z)
         w = theta / np.sqrt(theta ** 2 + parallax ** 2) if parallax > 0 else np.ones_like(theta)
         geo.append(torch.from_numpy(np.where(ok, z, 1.0)).float()[None])
-        mask.append(torch.from_numpy(np.where(ok, w, 0.0)).float()[None])
-    geo, weight = torch.stack(geo), torch.stack(mask)
+        weights.append(torch.from_numpy(np.where(ok, w, 0.0)).float()[None])
+    geo, weight = torch.stack(geo), torch.stack(weights)
     seq = np.array([si for si, _ in triplets.index])
     det = (weight > 0).flatten(1).float().mean(1).numpy()
     cover = {int(si): float(det[seq == si].mean()) for si in np.unique(seq)}
@@ -424,7 +424,7 @@ class AdaptTerms:
     ssl: LossTerms
     keep: float
     scale: float
-    geometry: float = DEFAULT_GEOMETRY
+    geometry: float = 0.0
 
 
 def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, depth_frozen: bool = False
