@@ -1,7 +1,7 @@
 """Time of one supervised training step, by part (prints numbers; no assertions).
 
     python bench/bench_train_step.py [--variant fused] [--batch 4] [--threads 2] [--steps 12]
-                                     [--data DIR]
+                                     [--data DIR] [--coords] [--rgb-width W] [--decoder-channels C,C,C,C]
 
 One step of ``uwdepth train`` (:mod:`uwdepth.refine.train`) at 240x320: loading ``--batch``
 augmented samples with their prior maps (``DepthFolders``, as the loader does with
@@ -29,6 +29,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--data", default=None)
+    ap.add_argument("--coords", action="store_true", help="row/column input channels (the shipped fused has them)")
+    ap.add_argument("--rgb-width", type=float, default=None)
+    ap.add_argument("--decoder-channels", default=None, help="e.g. 128,96,64,48")
     ap.add_argument("--layout", choices=("channels_last", "contiguous"), default="channels_last",
                     help="memory format of weights and inputs (uwdepth train uses channels_last)")
     args = ap.parse_args()
@@ -50,7 +53,12 @@ def main() -> None:
             data = str(Path(tmp) / "train")
             synth.write_dataset(data, kind="procedural", n=16, seed=5, size=(240, 320), water="random")
         torch.manual_seed(0)
-        cfg = config_for(args.variant)
+        fields = {"coords": True} if args.coords else {}
+        if args.rgb_width is not None:
+            fields["rgb_width"] = args.rgb_width
+        if args.decoder_channels:
+            fields["decoder_channels"] = tuple(int(c) for c in args.decoder_channels.split(","))
+        cfg = config_for(args.variant, **fields)
         model = DepthNet(cfg)
         model.train()
         fmt = torch.channels_last if args.layout == "channels_last" else torch.contiguous_format
@@ -81,7 +89,8 @@ def main() -> None:
             if i >= 2:
                 for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0, time.process_time() - c0)):
                     parts[k].append(1000.0 * v)
-    print(f"one training step, {args.variant}, batch {args.batch}, {cfg.input_size[0]}x{cfg.input_size[1]}, {args.layout}, "
+    n_par = sum(p.numel() for p in model.parameters())
+    print(f"one training step, {args.variant} ({n_par / 1e6:.3f} M parameters; {fields or 'preset'}), batch {args.batch}, {cfg.input_size[0]}x{cfg.input_size[1]}, {args.layout}, "
           f"{torch.get_num_threads()} threads, median of {args.steps}; load average {os.getloadavg()[0]:.2f}")
     for k, v in parts.items():
         print(f"  {k:14s} {statistics.median(v):7.1f} ms   (min {min(v):.1f})")

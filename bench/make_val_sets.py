@@ -12,6 +12,15 @@ Writes, reproducibly from fixed seeds (240x320, random camera/water effects):
   murky water are not.
 
 No training render uses these seeds or ``slambook_tum2``; flsea_dev is never used to choose.
+
+``--gap`` also writes the four folders of the generalisation-gap check (issue 11: is the network
+short of capacity, or of data like the validation scenes?), 72 frames each, 240x320, sRGB:
+
+* ``OUT/gap_train_proc``, ``OUT/gap_train_survey``: the first 72 frames of the training folders
+  ``proc_srgb`` (seed 2) and ``survey_srgb`` (seed 12, survey layout, two views per scene) of
+  ``refine/weights/train_default.sh``, rendered again: frames the shipped models were trained on;
+* ``OUT/gap_new_proc``, ``OUT/gap_new_survey``: the same generator and settings with seeds no
+  training render uses (901, 902): new scenes from the training distribution.
 The tables of refine/weights/README.md made before this script existed used folders rendered by
 hand the same way: ``val_tum2`` is reproduced exactly (the shipped ``fused`` scores 0.162 / 0.678
 on both); ``val_murky`` has the same scenes (the image-row baseline scores the same 0.257 / 0.689
@@ -78,10 +87,26 @@ def make_murky(out: Path) -> None:
         raise
 
 
+GAP_SETS = {  # name: write_dataset keywords (the training folders' settings, see train_default.sh)
+    "gap_train_proc": dict(seed=2),
+    "gap_train_survey": dict(seed=12, mode="survey", views_per_scene=2),
+    "gap_new_proc": dict(seed=901),
+    "gap_new_survey": dict(seed=902, mode="survey", views_per_scene=2),
+}
+
+
+def make_gap(out: Path, name: str) -> None:
+    from uwprior import synth
+
+    synth.write_dataset(out / name, kind="procedural", n=72, size=(240, 320), water="random",
+                        encoding="srgb", **GAP_SETS[name])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/data", help="parent folder (default runs/data)")
     ap.add_argument("--inair", default="../shared/data/inair", help="in-air RGB-D folders")
+    ap.add_argument("--gap", action="store_true", help="also the generalisation-gap folders (see above)")
     a = ap.parse_args(argv)
     from uwprior.errors import InputError
 
@@ -92,10 +117,13 @@ def main(argv=None) -> int:
             make_tum2(out / "val_tum2", Path(a.inair))
         if not (out / "val_murky").exists():
             make_murky(out / "val_murky")
+        for name in GAP_SETS if a.gap else ():
+            if not (out / name).exists():
+                make_gap(out, name)
     except InputError as exc:
         print(f"make_val_sets: {exc}", file=sys.stderr)
         return 2
-    for name in ("val_tum2", "val_murky"):
+    for name in ("val_tum2", "val_murky") + (tuple(GAP_SETS) if a.gap else ()):
         print(out / name, len(list((out / name / "rgb").iterdir())), "frames")
     return 0
 

@@ -29,6 +29,12 @@ def add_arguments(p) -> None:
     p.add_argument("--fusion-16", action="store_true", help="also fuse at 1/16 resolution")
     p.add_argument("--coords", action="store_true",
                    help="give the network each pixel's row and column as two more input channels")
+    p.add_argument("--rgb-width", type=positive_float, default=None, metavar="W",
+                   help="channel multiplier of the RGB encoder (default 0.75; ModelConfig.rgb_width)")
+    p.add_argument("--prior-width", type=positive_float, default=None, metavar="W",
+                   help="channel multiplier of the prior encoder (default 0.5; ModelConfig.prior_width)")
+    p.add_argument("--decoder-channels", default=None, metavar="C,C,C,C",
+                   help="decoder widths, 4 entries end at 1/4 resolution, 5 at 1/2 (default 96,64,48,32)")
     p.add_argument("--input-size", default=None, metavar="HxW",
                    help="network input (and training crop) size (default 240x320)")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
@@ -129,6 +135,18 @@ def run(args) -> int:
         except ValueError:
             raise InputError(f"--input-size {args.input_size!r}: expected HxW, e.g. 240x320") from None
         model["input_size"] = (h, w)
+    for name in ("rgb_width", "prior_width"):
+        if getattr(args, name) is not None:
+            model[name] = float(getattr(args, name))
+    if args.decoder_channels:
+        try:
+            chans = tuple(int(c) for c in args.decoder_channels.split(","))
+        except ValueError:
+            chans = ()
+        if len(chans) not in (4, 5) or min(chans) < 1:
+            raise InputError(f"--decoder-channels {args.decoder_channels!r}: expected 4 or 5 positive "
+                             "integers, e.g. 96,64,48,32")
+        model["decoder_channels"] = chans
     if args.fusion_16:
         model["fusion"] = ((16, 1), (32, 1))
     if args.coords:

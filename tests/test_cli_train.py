@@ -76,6 +76,26 @@ def test_train_refuses_bad_input(data, tmp_path, capsys):
     assert main(["train", "--data", str(train), "--out", str(tmp_path / "y"), "--variant", "big", *TINY]) == 2
 
 
+def test_train_network_sizes(data, tmp_path, capsys):
+    """--rgb-width / --prior-width / --decoder-channels reach the stored config; bad sizes exit 2
+    with a short message, no traceback."""
+    train, _ = data
+    out = tmp_path / "wide"
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "1", "--rgb-width", "1.0",
+                 "--prior-width", "0.75", "--decoder-channels", "64,48,32,24", *TINY]) == 0
+    cfg = load_model(out / "model.pt")[0].config
+    assert (cfg.rgb_width, cfg.prior_width, tuple(cfg.decoder_channels)) == (1.0, 0.75, (64, 48, 32, 24))
+    for bad in (["--decoder-channels", "64,48"], ["--decoder-channels", "a,b,c,d"], ["--rgb-width", "0"]):
+        try:
+            rc = main(["train", "--data", str(train), "--out", str(tmp_path / "bad"), *bad, *TINY])
+        except SystemExit as exc:  # argparse's own type check
+            rc = exc.code
+        assert rc == 2
+        err = capsys.readouterr().err
+        assert bad[0] in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_ddp_two_cpu_processes_identical_weights(data, tmp_path):
     train, _ = data
     out = tmp_path / "ddp"

@@ -12,6 +12,7 @@
 #   SURVEY=1 ...   # also train on 6000 renders of the "survey" camera layout (issue 11)
 #   COORDS=1 ...   # the network also gets each pixel's row and column (ModelConfig.coords)
 #   LOSS="l2=0 silog=0.8" ...   # override Eq. 11 weights (each NAME=W becomes --loss-weight NAME=W)
+#   ARCH="--rgb-width 1.25 --decoder-channels 128,96,64,48" ...   # other network sizes (issue 11)
 #   MORE=1 ...     # twice as many renders again, new seeds, same mix (with SURVEY=1: 26 100 in all)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
@@ -40,7 +41,9 @@ SURVEY=${SURVEY:-0}
 COORDS=${COORDS:-0}
 LOSS=${LOSS:-}
 MORE=${MORE:-0}
+ARCH=${ARCH:-}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
+EXTRA="$EXTRA $ARCH"
 for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 MORE_PY=$([ "$MORE" = 1 ] && echo True || echo False)
