@@ -21,6 +21,8 @@ short of capacity, or of data like the validation scenes?), 72 frames each, 240x
   ``refine/weights/train_default.sh``, rendered again: frames the shipped models were trained on;
 * ``OUT/gap_new_proc``, ``OUT/gap_new_survey``: the same generator and settings with seeds no
   training render uses (901, 902): new scenes from the training distribution.
+  (Results: refine/weights/README.md, "Fit or generalisation?".)
+
 The tables of refine/weights/README.md made before this script existed used folders rendered by
 hand the same way: ``val_tum2`` is reproduced exactly (the shipped ``fused`` scores 0.162 / 0.678
 on both); ``val_murky`` has the same scenes (the image-row baseline scores the same 0.257 / 0.689
