@@ -1,7 +1,8 @@
 """Time of one supervised training step, by part (prints numbers; no assertions).
 
     python bench/bench_train_step.py [--variant fused] [--batch 4] [--threads 2] [--steps 12]
-                                     [--data DIR] [--coords] [--rgb-width W] [--decoder-channels C,C,C,C]
+                                     [--data DIR] [--coords] [--rgb-width W] [--prior-width W]
+                                     [--decoder-channels C,C,C,C]
 
 One step of ``uwdepth train`` (:mod:`uwdepth.refine.train`) at 240x320: loading ``--batch``
 augmented samples with their prior maps (``DepthFolders``, as the loader does with
@@ -31,10 +32,18 @@ def main() -> None:
     ap.add_argument("--data", default=None)
     ap.add_argument("--coords", action="store_true", help="row/column input channels (the shipped fused has them)")
     ap.add_argument("--rgb-width", type=float, default=None)
-    ap.add_argument("--decoder-channels", default=None, help="e.g. 128,96,64,48")
+    ap.add_argument("--prior-width", type=float, default=None)
+    ap.add_argument("--decoder-channels", default=None, help="e.g. 128,96,64,48 (as uwdepth train)")
     ap.add_argument("--layout", choices=("channels_last", "contiguous"), default="channels_last",
                     help="memory format of weights and inputs (uwdepth train uses channels_last)")
     args = ap.parse_args()
+    from uwdepth.cli.train import decoder_channels
+    from uwprior.errors import InputError
+
+    try:
+        chans = decoder_channels(args.decoder_channels) if args.decoder_channels else None
+    except InputError as exc:
+        ap.error(str(exc))
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import torch
 
@@ -54,10 +63,11 @@ def main() -> None:
             synth.write_dataset(data, kind="procedural", n=16, seed=5, size=(240, 320), water="random")
         torch.manual_seed(0)
         fields = {"coords": True} if args.coords else {}
-        if args.rgb_width is not None:
-            fields["rgb_width"] = args.rgb_width
-        if args.decoder_channels:
-            fields["decoder_channels"] = tuple(int(c) for c in args.decoder_channels.split(","))
+        for name in ("rgb_width", "prior_width"):
+            if getattr(args, name) is not None:
+                fields[name] = getattr(args, name)
+        if chans:
+            fields["decoder_channels"] = chans
         cfg = config_for(args.variant, **fields)
         model = DepthNet(cfg)
         model.train()

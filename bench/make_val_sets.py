@@ -113,6 +113,9 @@ def main(argv=None) -> int:
     from uwprior.errors import InputError
 
     out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        print(f"make_val_sets: {out}: exists and is not a folder (--out names the parent folder)", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     try:
         if not (out / "val_tum2").exists():

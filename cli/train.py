@@ -18,6 +18,20 @@ from ._args import nonneg_float, nonneg_int, positive_float, positive_int
 HELP = "train the fusion network on dataset folders (resumable, DDP under torchrun)"
 
 
+def decoder_channels(text: str) -> tuple:
+    """``"96,64,48,32"`` -> (96, 64, 48, 32): 4 or 5 positive decoder widths (ModelConfig.decoder_channels),
+    else :class:`InputError` naming ``--decoder-channels``."""
+    from uwprior.errors import InputError
+
+    try:
+        chans = tuple(int(c) for c in text.split(","))
+    except ValueError:
+        chans = ()
+    if len(chans) not in (4, 5) or min(chans) < 1:
+        raise InputError(f"--decoder-channels {text!r}: expected 4 or 5 positive integers, e.g. 96,64,48,32")
+    return chans
+
+
 def add_arguments(p) -> None:
     p.add_argument("--data", action="append", required=True, metavar="DIR[,DIR...]",
                    help="training dataset folder(s); comma-separated and/or repeated")
@@ -139,14 +153,7 @@ def run(args) -> int:
         if getattr(args, name) is not None:
             model[name] = float(getattr(args, name))
     if args.decoder_channels:
-        try:
-            chans = tuple(int(c) for c in args.decoder_channels.split(","))
-        except ValueError:
-            chans = ()
-        if len(chans) not in (4, 5) or min(chans) < 1:
-            raise InputError(f"--decoder-channels {args.decoder_channels!r}: expected 4 or 5 positive "
-                             "integers, e.g. 96,64,48,32")
-        model["decoder_channels"] = chans
+        model["decoder_channels"] = decoder_channels(args.decoder_channels)
     if args.fusion_16:
         model["fusion"] = ((16, 1), (32, 1))
     if args.coords:
