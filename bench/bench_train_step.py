@@ -2,9 +2,9 @@
 
     python bench/bench_train_step.py [--variant fused] [--batch 4] [--threads 2] [--steps 12]
                                      [--data DIR] [--coords] [--rgb-width W] [--prior-width W]
-                                     [--decoder-channels C,C,C,C]
+                                     [--decoder-channels C,C,C,C] [--input-size HxW]
 
-One step of ``uwdepth train`` (:mod:`uwdepth.refine.train`) at 240x320: loading ``--batch``
+One step of ``uwdepth train`` (:mod:`uwdepth.refine.train`) at 240x320 (or ``--input-size``): loading ``--batch``
 augmented samples with their prior maps (``DepthFolders``, as the loader does with
 ``--workers 0``), forward, the Eq. (11) loss, backward with gradient clipping, AdamW and the
 schedule step (``runs.optimizer_step``). Without ``--data`` a folder of 16 procedural renders is
@@ -34,14 +34,16 @@ def main() -> None:
     ap.add_argument("--rgb-width", type=float, default=None)
     ap.add_argument("--prior-width", type=float, default=None)
     ap.add_argument("--decoder-channels", default=None, help="e.g. 128,96,64,48 (as uwdepth train)")
+    ap.add_argument("--input-size", default=None, help="network input size HxW (as uwdepth train; default 240x320)")
     ap.add_argument("--layout", choices=("channels_last", "contiguous"), default="channels_last",
                     help="memory format of weights and inputs (uwdepth train uses channels_last)")
     args = ap.parse_args()
-    from uwdepth.cli.train import decoder_channels
+    from uwdepth.cli.train import decoder_channels, input_size
     from uwprior.errors import InputError
 
     try:
         chans = decoder_channels(args.decoder_channels) if args.decoder_channels else None
+        size = input_size(args.input_size) if args.input_size else None
     except InputError as exc:
         ap.error(str(exc))
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -68,6 +70,8 @@ def main() -> None:
                 fields[name] = getattr(args, name)
         if chans:
             fields["decoder_channels"] = chans
+        if size:
+            fields["input_size"] = size
         cfg = config_for(args.variant, **fields)
         model = DepthNet(cfg)
         model.train()

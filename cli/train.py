@@ -32,6 +32,18 @@ def decoder_channels(text: str) -> tuple:
     return chans
 
 
+def input_size(text: str, option: str = "--input-size") -> tuple:
+    """``"240x320"`` -> (240, 320): the network input size (ModelConfig.input_size), else
+    :class:`InputError` naming ``option``."""
+    from uwprior.errors import InputError
+
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"{option} {text!r}: expected HxW, e.g. 240x320") from None
+    return h, w
+
+
 def add_arguments(p) -> None:
     p.add_argument("--data", action="append", required=True, metavar="DIR[,DIR...]",
                    help="training dataset folder(s); comma-separated and/or repeated")
@@ -51,6 +63,9 @@ def add_arguments(p) -> None:
                    help="decoder widths, 4 entries end at 1/4 resolution, 5 at 1/2 (default 96,64,48,32)")
     p.add_argument("--input-size", default=None, metavar="HxW",
                    help="network input (and training crop) size (default 240x320)")
+    p.add_argument("--low-res", default=None, metavar="HxW:N",
+                   help="train the first N epochs at HxW (e.g. 120x160:38; about 2.7x faster steps than "
+                        "240x320), the rest at --input-size, in one schedule (progressive resizing)")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
     p.add_argument("--batch", type=positive_int, default=8, help="images per step and process (default 8)")
     p.add_argument("--lr", type=positive_float, default=None, help="peak learning rate (default 1e-4, the paper's)")
@@ -144,11 +159,20 @@ def run(args) -> int:
                 raise InputError(f"--prior-maps: unknown map {m!r}; choose ais or one of "
                                  f"{', '.join(uwprior.METHODS)}")
     if args.input_size:
+        model["input_size"] = input_size(args.input_size)
+    low_res = None
+    if args.low_res:
+        text, _, n = args.low_res.partition(":")
         try:
-            h, w = (int(v) for v in args.input_size.lower().split("x"))
+            n = int(n)
         except ValueError:
-            raise InputError(f"--input-size {args.input_size!r}: expected HxW, e.g. 240x320") from None
-        model["input_size"] = (h, w)
+            n = -1
+        if n < 0:
+            raise InputError(f"--low-res {args.low_res!r}: expected HxW:N (N epochs at HxW), e.g. 120x160:38")
+        low_res = (input_size(text, "--low-res"), n)
+        if n >= args.epochs:
+            raise InputError(f"--low-res {args.low_res!r}: N must be below --epochs ({args.epochs}): "
+                             "the last epochs train at the model's input size")
     for name in ("rgb_width", "prior_width"):
         if getattr(args, name) is not None:
             model[name] = float(getattr(args, name))
@@ -174,7 +198,7 @@ def run(args) -> int:
                         threads=args.threads, val_max=args.val_max, device=args.device,
                         resume=args.resume, overwrite=args.overwrite,
                         progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
-                        stop_after=args.stop_after, keep_every=args.keep_every)
+                        stop_after=args.stop_after, keep_every=args.keep_every, low_res=low_res)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

@@ -60,7 +60,10 @@ class TrainOptions:
     ends this invocation after that many epochs, exactly as a kill after the checkpoint would
     (continue with ``resume``); the schedule still spans ``epochs``. ``keep_every`` > 0 also
     keeps ``RUN/epoch_<e>.pt`` (the ``model.pt`` of every ``keep_every``-th epoch) for
-    learning curves.
+    learning curves. ``low_res`` = ``((h, w), n)`` trains the first ``n`` epochs at ``h x w``
+    instead of the model's ``input_size`` (progressive resizing: crops resized to it, the prior
+    maps computed there with a patch scaled alike, :func:`low_res_preprocess`), in the same
+    schedule; the model, its checkpoints and the later epochs stay at ``input_size``.
     """
 
     data: list
@@ -86,6 +89,7 @@ class TrainOptions:
     save_rank_weights: bool = False
     stop_after: int = 0
     keep_every: int = 0
+    low_res: tuple | None = None
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -105,6 +109,19 @@ def validate(model: DepthNet, root: str, *, max_images: int = 50) -> dict:
     report = evaluate(root, {"model": model.infer}, align="lstsq", max_images=max_images, on_invalid="skip")
     mean = report.mean("model")
     return {k: mean[k] for k in VAL_METRICS} | {"n": report.n_images}
+
+
+def low_res_preprocess(cfg: ModelConfig, size: tuple):
+    """The :class:`~uwdepth.refine.model.Preprocess` of ``cfg`` at another ``size``: the prior
+    maps' patch (``prior_patch``, in pixels) scaled by the height ratio to the nearest odd size
+    >= 3, so that it covers about the same part of the scene (7 px at 240 rows -> 3 px at 120)."""
+    from dataclasses import replace
+
+    from .model import Preprocess
+
+    p = cfg.prior_patch * size[0] / cfg.input_size[0]
+    patch = max(3, 2 * int(round((p - 1) / 2)) + 1)
+    return Preprocess(replace(cfg, input_size=tuple(size), prior_patch=patch))
 
 
 def make_optimizer(model: torch.nn.Module, *, lr: float = DEFAULT_LR,
@@ -169,6 +186,12 @@ def _train(opts, rank, world, device, distributed) -> dict:
     model = DepthNet(cfg).to(device).to(memory_format=torch.channels_last)
     size = tuple(cfg.input_size)
     train_ds = DepthFolders(opts.data, model.preprocess, size=size, augment=True, seed=opts.seed)
+    low_epochs = 0
+    if opts.low_res is not None:
+        low_size, low_epochs = tuple(opts.low_res[0]), int(opts.low_res[1])
+        if len(low_size) != 2 or min(low_size) < 32 or low_epochs < 0:
+            raise InputError(f"--low-res: expected HxW >= 32 and epochs >= 0, got {opts.low_res}")
+        low_pre = low_res_preprocess(cfg, low_size)
     if len(train_ds) < opts.batch * world:
         raise InputError(f"{len(train_ds)} training images are fewer than one batch of "
                          f"{opts.batch} x {world} process(es)")
@@ -178,7 +201,8 @@ def _train(opts, rank, world, device, distributed) -> dict:
                                  seed=opts.seed, drop_last=True)
     loader = DataLoader(train_ds, batch_size=opts.batch, sampler=sampler, drop_last=True,
                         num_workers=opts.workers, collate_fn=collate,
-                        persistent_workers=opts.workers > 0)
+                        # workers that persist would keep the first epoch's crop size (--low-res)
+                        persistent_workers=opts.workers > 0 and opts.low_res is None)
     steps_per_epoch = len(loader) if opts.steps_per_epoch <= 0 else min(opts.steps_per_epoch, len(loader))
     total = steps_per_epoch * opts.epochs
     opt = make_optimizer(model, lr=opts.lr, weight_decay=opts.weight_decay)
@@ -210,13 +234,15 @@ def _train(opts, rank, world, device, distributed) -> dict:
         t0 = time.time()
         sampler.set_epoch(epoch)
         train_ds.set_epoch(epoch)
+        if epoch < low_epochs:  # progressive resizing: the early epochs on smaller crops
+            train_ds.size, train_ds.preprocess = low_size, low_pre
+        else:
+            train_ds.size, train_ds.preprocess = size, model.preprocess
         net.train()
         sums: dict = {}
         bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{opts.epochs}", unit="step",
                    disable=rank != 0 or not opts.progress, mininterval=2.0, file=sys.stderr)
-        for i, batch in enumerate(loader):
-            if i >= steps_per_epoch:
-                break
+        for i, batch in zip(range(steps_per_epoch), loader):  # range first: no batch loaded past the last step
             rgb = _channels_last(batch["rgb"].to(device)) if cfg.uses_rgb else None
             prior = _channels_last(batch["prior"].to(device)) if cfg.uses_prior else None
             depth = batch["depth"].to(device)
@@ -235,6 +261,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
         if distributed:
             _broadcast_buffers(model)
         record = {"epoch": epoch + 1, "step": step, "lr": sched.get_last_lr()[0],
+                  "size": "x".join(str(v) for v in train_ds.size),
                   "train_seconds": round(time.time() - t0, 1),
                   **{f"train_{k}": v / steps_per_epoch for k, v in sums.items()}}
         if rank == 0:

@@ -117,3 +117,40 @@ def test_ddp_two_cpu_processes_identical_weights(data, tmp_path):
     assert any(not torch.equal(init[k], w0[k]) for k in w0 if w0[k].is_floating_point())
     log = json.loads((out / "options.json").read_text())
     assert log["world_size"] == 2
+
+
+def test_train_low_res_epochs(data, tmp_path, capsys, monkeypatch):
+    """--low-res HxW:N: the first N epochs see crops of HxW (priors with a scaled patch), the rest
+    the model's input size; the model and its config stay at --input-size; bad values exit 2."""
+    from uwdepth.refine import data as data_mod
+    from uwdepth.refine.config import config_for
+    from uwdepth.refine.train import low_res_preprocess
+
+    train, _ = data
+    seen = []
+    real = data_mod.DepthFolders.__getitem__
+
+    def spy(self, i):
+        item = real(self, i)
+        seen.append((tuple(item["rgb"].shape[1:]), tuple(item["prior"].shape[1:])))
+        return item
+
+    monkeypatch.setattr(data_mod.DepthFolders, "__getitem__", spy)
+    out = tmp_path / "low"
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "3", "--steps-per-epoch", "1",
+                 "--low-res", "32x48:2", *TINY]) == 0
+    # batch 2, one step per epoch: two epochs at 32x48, then one at 48x64
+    assert seen == [((32, 48), (32, 48))] * 4 + [((48, 64), (48, 64))] * 2
+    assert tuple(load_model(out / "model.pt")[0].config.input_size) == (48, 64)
+    log = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["size"] for r in log] == ["32x48", "32x48", "48x64"]
+    cfg = config_for("fused")  # 240x320, patch 7: half the rows -> patch 3, same -> 7
+    assert low_res_preprocess(cfg, (120, 160)).config.prior_patch == 3
+    assert low_res_preprocess(cfg, (240, 320)).config.prior_patch == 7
+    assert low_res_preprocess(cfg, (160, 224)).config.prior_patch == 5
+    for bad in ("32x48", "32x48:x", "axb:1", "32x48:3"):
+        assert main(["train", "--data", str(train), "--out", str(tmp_path / "bad"), "--epochs", "3",
+                     "--low-res", bad, *TINY]) == 2
+        err = capsys.readouterr().err
+        assert "--low-res" in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()

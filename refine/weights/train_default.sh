@@ -14,6 +14,8 @@
 #   LOSS="l2=0 silog=0.8" ...   # override Eq. 11 weights (each NAME=W becomes --loss-weight NAME=W)
 #   ARCH="--rgb-width 1.25 --decoder-channels 128,96,64,48" ...   # other network sizes (issue 11)
 #   MORE=1 ...     # twice as many renders again, new seeds, same mix (with SURVEY=1: 26 100 in all)
+#   LOWRES=120x160:81 EPOCHS=91 ...   # the first 81 epochs on 120x160 crops (--low-res; ~2.7x
+#       # faster steps), the last 10 at 240x320, one schedule (issue 11's progressive resizing)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -42,8 +44,10 @@ COORDS=${COORDS:-0}
 LOSS=${LOSS:-}
 MORE=${MORE:-0}
 ARCH=${ARCH:-}
+LOWRES=${LOWRES:-}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
 EXTRA="$EXTRA $ARCH"
+[ -n "$LOWRES" ] && EXTRA="$EXTRA --low-res $LOWRES"
 for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 MORE_PY=$([ "$MORE" = 1 ] && echo True || echo False)
