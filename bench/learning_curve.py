@@ -2,7 +2,7 @@
 
     python bench/learning_curve.py runs/fused_x3 [runs/fused_survey_x3 ...] \
         --data ../shared/data/underwater/flsea_dev,runs/data/val_tum2,runs/sparse_data/val \
-        [--extra refine/weights/fused.pt] [--out runs/curve.json]
+        [--extra refine/weights/fused.pt] [--out runs/curve.json] [--view forward]
 
 For every ``RUN/epoch_*.pt`` (``uwdepth train --keep-every``) and ``RUN/model.pt`` (and every
 ``--extra`` checkpoint) prints the mean per-image abs_rel and Spearman rho after per-image
@@ -10,6 +10,12 @@ least-squares scale + shift alignment (the protocol of ``uwdepth evaluate --alig
 each folder, plus the image-row baseline for reference, and the training step of the snapshot.
 Depth is relative (larger = farther); ground truth in metres, every valid pixel scored.
 Single-threaded (``OMP_NUM_THREADS=1``), so it can run beside a training run.
+
+``--view forward`` scores only the frames of a synthetic folder whose ``meta/<stem>.json`` says
+``view.mode`` is ``forward`` (the procedural renders mix forward- and down-looking cameras; down
+views vary so little in depth that their Spearman rho is near noise for every method: issue 11,
+refine/weights/README.md); a folder without such metadata (flsea_dev, the in-air ``val_tum2``) is
+scored whole. The folder names then carry ``[forward: n]``, the frames kept.
 """
 
 from __future__ import annotations
@@ -24,6 +30,23 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def view_stems(root, mode: str, max_images: int) -> set | None:
+    """Stems among the first ``max_images`` of a dataset folder whose ``meta/<stem>.json`` has
+    ``view.mode == mode``; None where no frame has a view mode (score the folder whole)."""
+    from uwprior.io import open_dataset
+
+    ds = open_dataset(root)
+    stems, known = set(), False
+    for stem in ds.stems[:max_images]:
+        meta = Path(root) / "meta" / f"{stem}.json"
+        view = json.loads(meta.read_text()).get("view", {}) if meta.is_file() else {}
+        if isinstance(view, dict) and "mode" in view:
+            known = True
+            if view["mode"] == mode:
+                stems.add(stem)
+    return stems if known else None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="*", help="run folders of uwdepth train")
@@ -32,6 +55,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-images", type=int, default=60, help="score at most this many images per folder")
     ap.add_argument("--max-depth", type=float, default=None, help="score only ground truth up to this (m)")
     ap.add_argument("--out", default=None, help="also write the numbers as JSON")
+    ap.add_argument("--view", default=None, help="score only frames of this view.mode (e.g. forward) where the metadata says")
     a = ap.parse_args(argv)
 
     import torch
@@ -47,13 +71,21 @@ def main(argv=None) -> int:
         if (Path(run) / "model.pt").is_file():
             ckpts.append(Path(run) / "model.pt")
     ckpts += [Path(p) for p in a.extra.split(",") if p]
+    keep = {d: view_stems(d, a.view, a.max_images) for d in folders} if a.view else {}
+
+    def mean(report, method, d):
+        """Mean per-image abs_rel / Spearman of ``method`` over the frames kept in folder ``d``."""
+        rows = [r for r in report.methods[method]["images"] if keep.get(d) is None or r["image"] in keep[d]]
+        return {k: sum(r[k] for r in rows) / len(rows) for k in ("abs_rel", "spearman")} | {"n": len(rows)}
+
     rows = []
     base = {}
     for d in folders:
         r = evaluate(d, {"row": BaselineMethod("row")}, align="lstsq", max_images=a.max_images,
                      max_depth=a.max_depth, on_invalid="skip")
-        base[d] = r.mean("row")
-    print("checkpoint step " + " ".join(f"{Path(d).name}:abs_rel/rho" for d in folders))
+        base[d] = mean(r, "row", d)
+    label = {d: Path(d).name + (f"[{a.view}: {len(keep[d])}]" if keep.get(d) is not None else "") for d in folders}
+    print("checkpoint step " + " ".join(f"{label[d]}:abs_rel/rho" for d in folders))
     print("row-baseline - " + " ".join(f"{base[d]['abs_rel']:.3f}/{base[d]['spearman']:.3f}" for d in folders),
           flush=True)
     for ck in ckpts:
@@ -64,13 +96,12 @@ def main(argv=None) -> int:
         for d in folders:
             r = evaluate(d, {"net": net.infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
                          on_invalid="skip")
-            m = r.mean("net")
-            scores[d] = {"abs_rel": m["abs_rel"], "spearman": m["spearman"], "n": r.n_images}
+            scores[d] = mean(r, "net", d)
         rows.append({"checkpoint": str(ck), "step": step, "scores": scores})
         print(f"{ck} {step} " + " ".join(f"{scores[d]['abs_rel']:.3f}/{scores[d]['spearman']:.3f}"
                                         for d in folders), flush=True)
     if a.out:
-        Path(a.out).write_text(json.dumps({"baseline_row": base, "checkpoints": rows,
+        Path(a.out).write_text(json.dumps({"baseline_row": base, "checkpoints": rows, "view": a.view,
                                            "command": " ".join(sys.argv)}, indent=1))
     return 0
 
