@@ -24,6 +24,12 @@ A second table scores the targets of ``uwdepth adapt --geometry`` themselves
 ``--target-gap``, every pixel it determines; same frames k): the fraction of the frame they
 cover, their Pearson / Spearman ρ against the rendered depth there, and the network's on the
 same pixels.
+
+A third table splits those target pixels of each frame into quartiles of the rendered depth and
+gives, per quartile, the mean signed and the median absolute error of log depth after one median
+scale per frame (``log Z - log z``, negative = nearer than rendered), for the targets and for the
+network on the same pixels (mean over frames): where far targets are biased, the geometry term
+pulls the far depth the wrong way.
 """
 
 from __future__ import annotations
@@ -55,6 +61,23 @@ def _scores(z, gt, net) -> tuple:
     if ok.sum() < 50:
         return (np.nan,) * 4
     return (pearson(z[ok], gt[ok]), spearman(z[ok], gt[ok]), pearson(net[ok], gt[ok]), spearman(net[ok], gt[ok]))
+
+
+def _quartile_errors(z, gt, net) -> np.ndarray:
+    """(4, 4): per quartile of ``gt`` (near to far) the mean and median |.| of the log error of
+    ``z`` and of ``net``, each median-scaled over all the pixels given (NaN when too few)."""
+    out = np.full((4, 4), np.nan)
+    if len(gt) < 200:
+        return out
+    errs = []
+    for x in (z, net):
+        e = np.log(np.maximum(x, 1e-9)) - np.log(gt)
+        errs.append(e - np.median(e))
+    q = np.digitize(gt, np.quantile(gt, [0.25, 0.5, 0.75]))
+    for i in range(4):
+        s = q == i
+        out[i] = (errs[0][s].mean(), np.median(np.abs(errs[0][s])), errs[1][s].mean(), np.median(np.abs(errs[1][s])))
+    return out
 
 
 def main() -> None:
@@ -96,7 +119,7 @@ def main() -> None:
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
         poses = read_poses(ds.root / "poses.txt")  # camera-to-world
         samples = [ds.load(s) for s in ds.stems]
-        est, true, flow_px, base_m, tgt = [], [], [], [], []
+        est, true, flow_px, base_m, tgt, quart = [], [], [], [], [], []
         for a in range(0, len(samples) - args.gap, 3):
             b = a + args.gap
             mx, my, valid = flow_correspondence(samples[a].rgb, samples[b].rgb)
@@ -118,6 +141,7 @@ def main() -> None:
             else:
                 cov = np.isfinite(z) & (g > 0) & (g <= MAX_DEPTH)
                 tgt.append((float(np.isfinite(z).mean()),) + _scores(z[cov], g[cov], dn[cov]))
+                quart.append(_quartile_errors(z[cov], g[cov], dn[cov]))
             flow_px.append(float(np.median(np.hypot(*(p2 - p1).T))))
             T = np.linalg.inv(poses[b]) @ poses[a]  # frame a's camera -> frame b's
             base_m.append(float(np.linalg.norm(T[:3, 3])))
@@ -135,17 +159,24 @@ def main() -> None:
         name = folder.name
         print(f"{name}: {len(true)} pairs, gap {args.gap}, median flow {np.median(flow_px):.1f} px, "
               f"baseline {np.median(base_m):.2f} m", flush=True)
-        table.append((name, e, t, np.nanmean(np.array(tgt), 0)))
+        qm = np.nanmean(np.array(quart), 0) if quart else np.full((4, 4), np.nan)
+        table.append((name, e, t, np.nanmean(np.array(tgt), 0), qm))
 
     print(f"\n| sequence | estimated pose: Pearson / Spearman | true pose | shipped `fused` (same pixels) |\n|---|---|---|---|")
-    for name, e, t, _ in table:
+    for name, e, t, _, _ in table:
         print(f"| {name} | {e[0]:.3f} / {e[1]:.3f} | {t[0]:.3f} / {t[1]:.3f} | {t[2]:.3f} / {t[3]:.3f} |")
     print(f"(z-depth <= {MAX_DEPTH:g} m, flow-consistent pixels of frame k, pairs k, k+{args.gap}; sequences in {work})")
     print(f"\n| sequence | adapt --geometry targets: cover | Pearson / Spearman | shipped `fused` (same pixels) |"
           f"\n|---|---|---|---|")
-    for name, _, _, g in table:
+    for name, _, _, g, _ in table:
         print(f"| {name} | {g[0]:.2f} | {g[1]:.3f} / {g[2]:.3f} | {g[3]:.3f} / {g[4]:.3f} |")
     print(f"(triangulated_depth of frame k against k-{args.target_gap} and k+{args.target_gap})")
+    print("\n| sequence | depth quartile | targets: mean / median abs log error | shipped `fused` (same pixels) |"
+          "\n|---|---|---|---|")
+    for name, _, _, _, q in table:
+        for i, label in enumerate(("nearest", "2nd", "3rd", "farthest")):
+            print(f"| {name if i == 0 else ''} | {label} | {q[i, 0]:+.3f} / {q[i, 1]:.3f} | {q[i, 2]:+.3f} / {q[i, 3]:.3f} |")
+    print("(log Z - log z after one median scale per frame, on the target pixels of the second table; mean over frames)")
 
 
 if __name__ == "__main__":
