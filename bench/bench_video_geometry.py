@@ -28,8 +28,8 @@ same pixels.
 A third table splits those target pixels of each frame into quartiles of the rendered depth and
 gives, per quartile, the mean signed and the median absolute error of log depth after one median
 scale per frame (``log Z - log z``, negative = nearer than rendered), for the targets and for the
-network on the same pixels (mean over frames): where far targets are biased, the geometry term
-pulls the far depth the wrong way.
+network on the same pixels, and the targets' median parallax (degrees; mean over frames): where
+far targets are biased, the geometry term pulls the far depth the wrong way.
 """
 
 from __future__ import annotations
@@ -63,10 +63,11 @@ def _scores(z, gt, net) -> tuple:
     return (pearson(z[ok], gt[ok]), spearman(z[ok], gt[ok]), pearson(net[ok], gt[ok]), spearman(net[ok], gt[ok]))
 
 
-def _quartile_errors(z, gt, net) -> np.ndarray:
-    """(4, 4): per quartile of ``gt`` (near to far) the mean and median |.| of the log error of
-    ``z`` and of ``net``, each median-scaled over all the pixels given (NaN when too few)."""
-    out = np.full((4, 4), np.nan)
+def _quartile_errors(z, gt, net, parallax) -> np.ndarray:
+    """(4, 5): per quartile of ``gt`` (near to far) the mean and median |.| of the log error of
+    ``z`` and of ``net``, each median-scaled over all the pixels given, and the median
+    ``parallax`` (NaN when too few pixels)."""
+    out = np.full((4, 5), np.nan)
     if len(gt) < 200:
         return out
     errs = []
@@ -76,7 +77,8 @@ def _quartile_errors(z, gt, net) -> np.ndarray:
     q = np.digitize(gt, np.quantile(gt, [0.25, 0.5, 0.75]))
     for i in range(4):
         s = q == i
-        out[i] = (errs[0][s].mean(), np.median(np.abs(errs[0][s])), errs[1][s].mean(), np.median(np.abs(errs[1][s])))
+        out[i] = (errs[0][s].mean(), np.median(np.abs(errs[0][s])), errs[1][s].mean(), np.median(np.abs(errs[1][s])),
+                  np.median(parallax[s]))
     return out
 
 
@@ -134,14 +136,15 @@ def main() -> None:
             dn = net.relative(samples[a].rgb)
             d = dn[ys, xs]
             others = [samples[j].rgb for j in (a - args.target_gap, a + args.target_gap) if 0 <= j < len(samples)]
-            z = triangulated_depth(samples[a].rgb, others, K)
+            r = triangulated_depth(samples[a].rgb, others, K, return_parallax=True)
+            z, theta = r if r is not None else (None, None)
             g = samples[a].depth
             if z is None:
                 tgt.append((0.0,) + (np.nan,) * 4)
             else:
                 cov = np.isfinite(z) & (g > 0) & (g <= MAX_DEPTH)
                 tgt.append((float(np.isfinite(z).mean()),) + _scores(z[cov], g[cov], dn[cov]))
-                quart.append(_quartile_errors(z[cov], g[cov], dn[cov]))
+                quart.append(_quartile_errors(z[cov], g[cov], dn[cov], theta[cov]))
             flow_px.append(float(np.median(np.hypot(*(p2 - p1).T))))
             T = np.linalg.inv(poses[b]) @ poses[a]  # frame a's camera -> frame b's
             base_m.append(float(np.linalg.norm(T[:3, 3])))
@@ -159,7 +162,7 @@ def main() -> None:
         name = folder.name
         print(f"{name}: {len(true)} pairs, gap {args.gap}, median flow {np.median(flow_px):.1f} px, "
               f"baseline {np.median(base_m):.2f} m", flush=True)
-        qm = np.nanmean(np.array(quart), 0) if quart else np.full((4, 4), np.nan)
+        qm = np.nanmean(np.array(quart), 0) if quart else np.full((4, 5), np.nan)
         table.append((name, e, t, np.nanmean(np.array(tgt), 0), qm))
 
     print(f"\n| sequence | estimated pose: Pearson / Spearman | true pose | shipped `fused` (same pixels) |\n|---|---|---|---|")
@@ -171,11 +174,11 @@ def main() -> None:
     for name, _, _, g, _ in table:
         print(f"| {name} | {g[0]:.2f} | {g[1]:.3f} / {g[2]:.3f} | {g[3]:.3f} / {g[4]:.3f} |")
     print(f"(triangulated_depth of frame k against k-{args.target_gap} and k+{args.target_gap})")
-    print("\n| sequence | depth quartile | targets: mean / median abs log error | shipped `fused` (same pixels) |"
-          "\n|---|---|---|---|")
+    print("\n| sequence | depth quartile | targets: mean / median abs log error | shipped `fused` (same pixels) | parallax (median) |"
+          "\n|---|---|---|---|---|")
     for name, _, _, _, q in table:
         for i, label in enumerate(("nearest", "2nd", "3rd", "farthest")):
-            print(f"| {name if i == 0 else ''} | {label} | {q[i, 0]:+.3f} / {q[i, 1]:.3f} | {q[i, 2]:+.3f} / {q[i, 3]:.3f} |")
+            print(f"| {name if i == 0 else ''} | {label} | {q[i, 0]:+.3f} / {q[i, 1]:.3f} | {q[i, 2]:+.3f} / {q[i, 3]:.3f} | {q[i, 4]:.1f}° |")
     print("(log Z - log z after one median scale per frame, on the target pixels of the second table; mean over frames)")
 
 
