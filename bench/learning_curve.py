@@ -16,6 +16,10 @@ Single-threaded (``OMP_NUM_THREADS=1``), so it can run beside a training run.
 views vary so little in depth that their Spearman rho is near noise for every method: issue 11,
 refine/weights/README.md); a folder without such metadata (flsea_dev, the in-air ``val_tum2``) is
 scored whole. The folder names then carry ``[forward: n]``, the frames kept.
+
+An ``--extra`` entry ``A.pt+B.pt`` scores the ensemble of those checkpoints: the mean of their
+relative depths (each a fraction of its own per-image maximum) per image, then aligned as one
+prediction (issue 11: are two training seeds together better than either?).
 """
 
 from __future__ import annotations
@@ -45,6 +49,17 @@ def view_stems(root, mode: str, max_images: int) -> set | None:
             if view["mode"] == mode:
                 stems.add(stem)
     return stems if known else None
+
+
+def ensemble(nets):
+    """``rgb -> DepthResult``: the mean of the networks' relative depths (seed ensembles)."""
+    from uwprior.result import DepthResult
+
+    def infer(rgb):
+        depth = sum(n.infer(rgb).depth for n in nets) / len(nets)
+        return DepthResult(depth.astype("float32"), "relative", {"variant": "ensemble"})
+
+    return infer
 
 
 def main(argv=None) -> int:
@@ -89,12 +104,12 @@ def main(argv=None) -> int:
     print("row-baseline - " + " ".join(f"{base[d]['abs_rel']:.3f}/{base[d]['spearman']:.3f}" for d in folders),
           flush=True)
     for ck in ckpts:
-        net, _ = load_model(ck)
-        net.eval()
-        step = read_checkpoint(ck).get("trained", {}).get("steps", "?")
+        nets = [load_model(p)[0].eval() for p in str(ck).split("+")]
+        step = "+".join(str(read_checkpoint(p).get("trained", {}).get("steps", "?")) for p in str(ck).split("+"))
+        infer = nets[0].infer if len(nets) == 1 else ensemble(nets)
         scores = {}
         for d in folders:
-            r = evaluate(d, {"net": net.infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
+            r = evaluate(d, {"net": infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
                          on_invalid="skip")
             scores[d] = mean(r, "net", d)
         rows.append({"checkpoint": str(ck), "step": step, "scores": scores})
