@@ -91,7 +91,8 @@ def main(argv=None) -> int:
     def mean(report, method, d):
         """Mean per-image abs_rel / Spearman of ``method`` over the frames kept in folder ``d``."""
         rows = [r for r in report.methods[method]["images"] if keep.get(d) is None or r["image"] in keep[d]]
-        return {k: sum(r[k] for r in rows) / len(rows) for k in ("abs_rel", "spearman")} | {"n": len(rows)}
+        return {k: sum(r[k] for r in rows) / len(rows) if rows else float("nan")
+                for k in ("abs_rel", "spearman")} | {"n": len(rows)}
 
     rows = []
     base = {}

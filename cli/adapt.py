@@ -21,6 +21,8 @@ DEFAULT_KEEP_CLOSE = 1.0
 DEFAULT_GEOMETRY = 0.0
 #: default --geometry-parallax (uwdepth.refine.ssl.adapt.GEOMETRY_PARALLAX, likewise)
 GEOMETRY_PARALLAX = 0.0
+#: default --geometry-far (uwdepth.refine.ssl.adapt.GEOMETRY_FAR, likewise)
+GEOMETRY_FAR = 1.0
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -58,6 +60,9 @@ def add_arguments(p) -> None:
                    help=f"in the geometry term, pixels whose two rays meet at less than about this angle "
                         f"weigh less (their depth is less certain); 0: all alike (default {GEOMETRY_PARALLAX:g}; "
                         f"5 was measured and not better, see the README)")
+    p.add_argument("--geometry-far", type=positive_float, default=GEOMETRY_FAR, metavar="Q",
+                   help="in the geometry term, drop each frame's triangulated pixels beyond this quantile of its "
+                        f"triangulated depth (far targets are often too near); 1: keep all (default {GEOMETRY_FAR:g})")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
@@ -110,7 +115,7 @@ def run(args) -> int:
                       consistency=not args.no_consistency, gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
                       flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses,
                       geometry=args.geometry, geometry_gap=args.geometry_gap,
-                      geometry_parallax=args.geometry_parallax)
+                      geometry_parallax=args.geometry_parallax, geometry_far=args.geometry_far)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)
@@ -127,7 +132,7 @@ def run(args) -> int:
                           multiple=SIZE_MULTIPLE)
     data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")),
                      geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
-                     geometry_parallax=cfg.geometry_parallax)
+                     geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far)
     for si, cover in data.geo_cover.items():
         used = "" if cover >= GEOMETRY_MIN_VIDEO_COVER else (
             f": below {GEOMETRY_MIN_VIDEO_COVER:.0%}, too little to trust; no geometry term for this video")

@@ -152,6 +152,17 @@ def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tm
     assert torch.equal(weighted.geo_weight > 0, data.geo_weight > 0) and torch.equal(weighted.geo, data.geo)
     w = weighted.geo_weight[weighted.geo_weight > 0]
     assert float(w.max()) < 1.0 and float(w.min()) > 0.0 and float(w.std()) > 0.01  # parallax weights
+    # --geometry-far 0.75: each frame keeps its nearer three quarters of the targets, same depths,
+    # same cover (the gate per video does not move)
+    near = AdaptData(triplets, load_base(), geometry_gap=2, geometry_far=0.75)
+    assert torch.equal(near.geo, data.geo) and near.geo_cover == data.geo_cover
+    for k in range(len(data)):
+        full, kept = data.geo_weight[k] > 0, near.geo_weight[k] > 0
+        if not full.any():
+            continue
+        assert bool((kept <= full).all()) and 0.70 < float(kept.sum() / full.sum()) <= 0.76
+        z = data.geo[k][full]
+        assert float(data.geo[k][kept].max()) <= float(torch.quantile(z.double(), 0.75)) + 1e-6
     cfg = AdaptConfig(height=size[0], width=size[1], batch_size=2, save_every=1000, steps=30, lr=2e-4,
                       lr_warmup=2, poses="pnp", geometry=5.0, keep_close=0.1)
     all_ = np.arange(len(data))

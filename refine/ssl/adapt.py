@@ -127,6 +127,12 @@ GEOMETRY_PARALLAX = 0.0
 #: vs 0.891), then 0.304 forward wall 611 (+0.035), 0.345 forward canyon 616 (+0.090), the rest
 #: 0.45-0.90
 GEOMETRY_MIN_VIDEO_COVER = 0.25
+#: with ``Q < 1`` each target frame's triangulated pixels beyond the ``Q``-quantile of its own
+#: triangulated depth leave the geometry term (1: none leave; default). In the farthest quartile
+#: of the rendered depth the targets are too near on five of six lateral videos (5-25 %; README,
+#: "Where the far targets go wrong", bench/bench_video_geometry.py third table) while the nearer
+#: three quartiles are 2-5x more accurate than the network
+GEOMETRY_FAR = 1.0
 
 
 @dataclass
@@ -144,7 +150,8 @@ class AdaptConfig:
     ``base``: ``"shipped:NAME"`` or a refine checkpoint path. ``geometry``: weight of the
     geometry term (:func:`geometry_loss`; 0: off, the objective of the versions before), ``geometry_gap``: its frame gap,
     ``geometry_parallax``: the parallax (degrees) below which a pixel's weight in it falls
-    (:data:`GEOMETRY_PARALLAX`; 0: all alike).
+    (:data:`GEOMETRY_PARALLAX`; 0: all alike), ``geometry_far``: the quantile of each frame's
+    triangulated depth beyond which its targets are dropped (:data:`GEOMETRY_FAR`; 1: none).
     """
 
     height: int | None = None
@@ -178,6 +185,7 @@ class AdaptConfig:
     geometry: float = DEFAULT_GEOMETRY
     geometry_gap: int = GEOMETRY_GAP
     geometry_parallax: float = GEOMETRY_PARALLAX
+    geometry_far: float = GEOMETRY_FAR
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -194,6 +202,8 @@ class AdaptConfig:
             raise InputError("--keep-close, --pose-warmup and --lr-warmup must be >= 0")
         if self.geometry < 0 or self.geometry_gap < 1 or self.geometry_parallax < 0:
             raise InputError("--geometry and --geometry-parallax must be >= 0 and --geometry-gap >= 1")
+        if not 0 < self.geometry_far <= 1:
+            raise InputError(f"--geometry-far must be in (0, 1], got {self.geometry_far:g}")
         if self.poses not in POSE_SOURCES:
             raise InputError(f"--poses {self.poses!r}: choose from {', '.join(POSE_SOURCES)}")
         if self.lr_schedule not in ("constant", "step", "cosine"):
@@ -323,7 +333,7 @@ def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor) 
 
 
 def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEOMETRY_PARALLAX,
-                     min_cover: float = GEOMETRY_MIN_VIDEO_COVER, progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
+                     min_cover: float = GEOMETRY_MIN_VIDEO_COVER, far: float = GEOMETRY_FAR, progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Triangulated depth of every triplet's target frame and its weights: (geo, weight, cover).
 
     ``geo`` and ``weight`` (N, 1, H, W); ``cover``: {sequence index: the fraction of its target
@@ -336,11 +346,13 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
     (0, 1) for a pixel of parallax theta (degrees; :data:`GEOMETRY_PARALLAX`), 1 for every
     determined pixel when ``parallax`` is 0, and 0 (geo 1) where not determined. A sequence whose
     targets determine less than ``min_cover`` of its target frames' pixels gets weight 0
-    throughout (:data:`GEOMETRY_MIN_VIDEO_COVER`).
+    throughout (:data:`GEOMETRY_MIN_VIDEO_COVER`). With ``far < 1`` a frame's pixels whose
+    triangulated depth is beyond its ``far``-quantile get weight 0 too (:data:`GEOMETRY_FAR`;
+    ``cover`` counts them as determined, so the gate per video does not move).
     """
     from uwprior.temporal import triangulated_depth
 
-    geo, weights = [], []
+    geo, weights, dets = [], [], []
     it = progress(triplets.index) if progress is not None else triplets.index
     for si, t in it:
         frames = triplets.raw[si]
@@ -349,13 +361,15 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
         r = triangulated_depth(rgb(t), others, triplets.K[si].double().numpy(),
                                return_parallax=True) if others else None
         z, theta = r if r is not None else (np.full(frames.shape[-2:], np.nan),) * 2
-        ok = np.isfinite(z)
+        det = np.isfinite(z)
+        dets.append(float(det.mean()))
+        ok = det & (z <= np.quantile(z[det], far)) if far < 1 and det.any() else det
         w = theta / np.sqrt(theta ** 2 + parallax ** 2) if parallax > 0 else np.ones_like(theta)
-        geo.append(torch.from_numpy(np.where(ok, z, 1.0)).float()[None])
+        geo.append(torch.from_numpy(np.where(det, z, 1.0)).float()[None])
         weights.append(torch.from_numpy(np.where(ok, w, 0.0)).float()[None])
     geo, weight = torch.stack(geo), torch.stack(weights)
     seq = np.array([si for si, _ in triplets.index])
-    det = (weight > 0).flatten(1).float().mean(1).numpy()
+    det = np.array(dets)
     cover = {int(si): float(det[seq == si].mean()) for si in np.unique(seq)}
     for si, c in cover.items():
         if c < min_cover:
@@ -372,11 +386,12 @@ class AdaptData:
     network's own depth ``ref`` (relative, for the keep-close term and the pose warm-up), and
     with ``geometry_gap`` (the geometry term needs it) the triangulated depth ``geo`` and its
     per-pixel ``geo_weight`` (:func:`geometry_targets`, frames ``geometry_gap`` apart, weights of
-    ``geometry_parallax``), and ``geo_cover`` {sequence index: fraction of its pixels determined}.
+    ``geometry_parallax``, far targets dropped by ``geometry_far``), and ``geo_cover`` {sequence
+    index: fraction of its pixels determined}.
     """
 
     def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None,
-                 geometry_parallax: float = GEOMETRY_PARALLAX):
+                 geometry_parallax: float = GEOMETRY_PARALLAX, geometry_far: float = GEOMETRY_FAR):
         from ..model import prior_stack
 
         self.triplets = triplets
@@ -401,7 +416,7 @@ class AdaptData:
         self.geo_cover = {}
         if geometry_gap is not None:
             self.geo, self.geo_weight, self.geo_cover = geometry_targets(
-                triplets, gap=geometry_gap, parallax=geometry_parallax, progress=progress)
+                triplets, gap=geometry_gap, parallax=geometry_parallax, far=geometry_far, progress=progress)
 
     def __len__(self) -> int:
         return len(self.triplets)
@@ -514,7 +529,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     base = load_base(cfg.base)
     if data is None:
         data = AdaptData(triplets, base, geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
-                         geometry_parallax=cfg.geometry_parallax)
+                         geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far)
     model = copy.deepcopy(base).eval()  # eval throughout: BatchNorm statistics stay the shipped ones
     for p in model.parameters():
         p.requires_grad_(True)
