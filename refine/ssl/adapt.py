@@ -131,7 +131,10 @@ GEOMETRY_MIN_VIDEO_COVER = 0.25
 #: triangulated depth leave the geometry term (1: none leave; default). In the farthest quartile
 #: of the rendered depth the targets are too near on five of six lateral videos (5-25 %; README,
 #: "Where the far targets go wrong", bench/bench_video_geometry.py third table) while the nearer
-#: three quartiles are 2-5x more accurate than the network
+#: three quartiles are 2-5x more accurate than the network. Measured at 0.75 on the lateral
+#: tuning videos (bench/bench_adapt.py --minutes 5 --seed 613 --mode lateral, --geometry 10, side
+#: by side with all targets): canyon / wall / rocks 0.747 / 0.955 / 0.970 against 0.819 / 0.963 /
+#: 0.982, worse on all three: off
 GEOMETRY_FAR = 1.0
 
 
