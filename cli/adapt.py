@@ -62,7 +62,8 @@ def add_arguments(p) -> None:
                         f"5 was measured and not better, see the README)")
     p.add_argument("--geometry-far", type=positive_float, default=GEOMETRY_FAR, metavar="Q",
                    help="in the geometry term, drop each frame's triangulated pixels beyond this quantile of its "
-                        f"triangulated depth (far targets are often too near); 1: keep all (default {GEOMETRY_FAR:g})")
+                        f"triangulated depth (far targets are often too near); 1: keep all (default {GEOMETRY_FAR:g}; "
+                        "0.75 was measured and not better, see the README)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
