@@ -1,0 +1,44 @@
+"""The prepared GPU run (refine/weights/train_gpu.py) imports the project from the checkout
+without pip, and renders the CPU recipe's mix at scale in chunks of new seeds. (Its whole path
+runs on a CPU with ``--smoke``, about 40 s: not part of the suite.)"""
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("train_gpu", ROOT / "refine" / "weights" / "train_gpu.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_linked_package_imports_the_checkout(tmp_path):
+    path = _module().link_package()
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import uwdepth.refine.train, uwdepth.cli.main, uwprior; "
+            "print(uwdepth.refine.train.__file__); print(uwprior.__file__)")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    # the installed uwdepth is on the path too: check where the modules come from
+    r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    files = r.stdout.split()
+    assert files[0].startswith(str(path)) and files[1].startswith(str(path))
+    assert Path(files[0]).resolve() == (ROOT / "refine" / "train.py").resolve()
+
+
+def test_render_jobs_keep_the_mix_with_new_seeds(tmp_path):
+    mod = _module()
+    jobs = mod.render_jobs(tmp_path / "data", tmp_path / "inair", chunks=4, scale=1.0)
+    assert len(jobs) == 4 * len(mod.MIX)
+    seeds = [kw["seed"] for _, kw in jobs]
+    assert len(set(seeds)) == len(seeds) and min(seeds) >= 1000  # not the CPU recipe's seeds 1-12
+    total = {name: sum(kw["n"] for out, kw in jobs if Path(out).name.startswith(name + "_")) for name, _, _ in mod.MIX}
+    assert all(abs(total[name] - n) <= 4 for name, _, n in mod.MIX), total  # rounding per chunk
+    survey = [kw for out, kw in jobs if "survey" in out]
+    assert all(kw["n"] % 2 == 0 and kw["mode"] == "survey" for kw in survey)  # two views per scene
+    assert all(kw["rgbd_dir"].startswith(str(tmp_path / "inair")) for out, kw in jobs if "rgbd" in out)
