@@ -23,7 +23,8 @@ What it does:
    in the proportions 2400 : 6000 : 300) in ``--chunks`` folders of new seeds (1000 + k; the CPU
    recipe's seeds 1-12 are not reused, so these are more distinct renders, not the same ones).
 3. Times a few training steps on the GPU, then chooses the number of epochs (of 150 steps of
-   batch 8, the shipped recipe: coordinate inputs, lr 5e-4, cosine, AdamW) that fills
+   batch 8, the shipped recipe: coordinate inputs, lr 5e-4, cosine, AdamW; ``--batch`` and
+   ``--lr`` change the last two) that fills
    ``--minutes`` per run, and trains seeds 0 and 1 at the same time on the one GPU (``uwdepth
    train --device cuda --workers N``), a snapshot every quarter of the run.
 4. Writes into ``--out``: ``fused_s0.pt``, ``fused_s1.pt`` (float16, as shipped), and for each
@@ -53,6 +54,7 @@ MIX = (("proc_lin", dict(kind="procedural", encoding="linear"), 1200),
        ("survey_srgb", dict(kind="procedural", encoding="srgb", mode="survey", views_per_scene=2), 3000),
        ("rgbd_nyu", dict(kind="rgbd", encoding="srgb", rgbd="nyu2_test50"), 250),
        ("rgbd_slam", dict(kind="rgbd", encoding="srgb", rgbd="slambook_seq5"), 50))
+#: the shipped recipe's epoch length, batch and peak learning rate (refine/weights/train_default.sh)
 STEPS_PER_EPOCH, BATCH, LR = 150, 8, 5e-4
 
 
@@ -98,8 +100,8 @@ def render_jobs(data: Path, inair: Path, chunks: int, scale: float) -> list:
     return jobs
 
 
-def step_seconds(data: list, *, device: str, steps: int = 12) -> float:
-    """Median wall time of one training step of the shipped ``fused`` (coords, batch 8) on ``device``."""
+def step_seconds(data: list, *, device: str, steps: int = 12, batch_size: int = BATCH) -> float:
+    """Median wall time of one training step of the shipped ``fused`` (coords) on ``device``."""
     import statistics
 
     import torch
@@ -116,7 +118,7 @@ def step_seconds(data: list, *, device: str, steps: int = 12) -> float:
     ds = DepthFolders(data[:1], model.preprocess, augment=True, seed=0)
     opt = make_optimizer(model, lr=LR)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: warmup_cosine(s, 1000, 10))
-    batch = collate([ds[j % len(ds)] for j in range(BATCH)])
+    batch = collate([ds[j % len(ds)] for j in range(batch_size)])
     times = []
     for i in range(steps + 2):
         if dev.type == "cuda":
@@ -143,6 +145,10 @@ def main() -> int:
     ap.add_argument("--chunks", type=int, default=0, help="folders per kind (default: CPU cores / 2)")
     ap.add_argument("--workers", type=int, default=0, help="data-loader processes per run (default: cores / 2 - 1)")
     ap.add_argument("--work", default=None, help="where data and runs go (default: a temporary folder)")
+    ap.add_argument("--batch", type=int, default=BATCH,
+                    help=f"images per step (default {BATCH}, the shipped recipe; on a GPU a step of 32 costs "
+                         "little more than one of 8: more images for the same time, with a larger --lr)")
+    ap.add_argument("--lr", type=float, default=LR, help=f"peak learning rate (default {LR:g})")
     ap.add_argument("--smoke", action="store_true", help="tiny data, two epochs of 2 steps, on the CPU: checks the path")
     a = ap.parse_args()
     t_start = time.time()
@@ -169,7 +175,9 @@ def main() -> int:
     print(f"train_gpu: rendered {len(data)} folders in {t_render:.0f} s on {cores} cores "
           f"(torch {torch.__version__}, {device})", flush=True)
 
-    sec = step_seconds(data, device=device, steps=1 if a.smoke else 12)
+    sec = step_seconds(data, device=device, steps=1 if a.smoke else 12, batch_size=a.batch)
+    if device == "cuda":
+        torch.cuda.empty_cache()  # the timing's model and batch: the two runs need the memory
     if a.smoke:
         epochs, steps = 2, 2
     else:
@@ -187,7 +195,7 @@ def main() -> int:
         run = work / f"fused_s{seed}"
         cmd = [sys.executable, "-m", "uwdepth.cli.main", "train", "--data", ",".join(data), "--out", str(run),
                "--variant", "fused", "--coords", "--epochs", str(epochs), "--steps-per-epoch", str(steps),
-               "--batch", str(BATCH), "--lr", str(LR), "--seed", str(seed), "--threads", "1",
+               "--batch", str(a.batch), "--lr", str(a.lr), "--seed", str(seed), "--threads", "1",
                "--workers", str(workers), "--keep-every", str(keep), "--device", device, "--no-progress",
                "--overwrite"]
         procs.append((seed, run, subprocess.Popen(cmd, env=env)))
@@ -204,7 +212,7 @@ def main() -> int:
                 save_checkpoint(out / dst, m, half=True, extra={"trained": read_checkpoint(src).get("trained", {})})
         shutil.copyfile(run / "log.jsonl", out / f"log_s{seed}.jsonl")
     summary = {"render_s": round(t_render), "total_s": round(time.time() - t_start), "step_s": sec,
-               "epochs": epochs, "steps_per_epoch": steps, "folders": len(data), "device": device,
+               "epochs": epochs, "steps_per_epoch": steps, "batch": a.batch, "lr": a.lr, "folders": len(data), "device": device,
                "torch": torch.__version__}
     print("train_gpu: " + json.dumps(summary), flush=True)
     return 0
