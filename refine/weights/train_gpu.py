@@ -151,6 +151,10 @@ def main() -> int:
     ap.add_argument("--lr", type=float, default=LR, help=f"peak learning rate (default {LR:g})")
     ap.add_argument("--smoke", action="store_true", help="tiny data, two epochs of 2 steps, on the CPU: checks the path")
     a = ap.parse_args()
+    if a.minutes <= 0 or a.scale <= 0 or a.batch < 1 or a.lr <= 0 or a.chunks < 0 or a.workers < 0:
+        ap.error("--minutes, --scale, --batch and --lr must be positive, --chunks and --workers >= 0")
+    if Path(a.out).exists() and not Path(a.out).is_dir():
+        ap.error(f"--out {a.out}: exists and is not a folder")
     t_start = time.time()
     sys.path.insert(0, str(link_package()))
     import torch
