@@ -90,7 +90,10 @@ def main(argv=None) -> int:
 
     def mean(report, method, d):
         """Mean per-image abs_rel / Spearman of ``method`` over the frames kept in folder ``d``."""
-        rows = [r for r in report.methods[method]["images"] if keep.get(d) is None or r["image"] in keep[d]]
+        if keep.get(d) is None:  # the whole folder: the report's own means
+            m = report.mean(method)
+            return {"abs_rel": m["abs_rel"], "spearman": m["spearman"], "n": report.n_images}
+        rows = [r for r in report.methods[method]["images"] if r["image"] in keep[d]]
         return {k: sum(r[k] for r in rows) / len(rows) if rows else float("nan")
                 for k in ("abs_rel", "spearman")} | {"n": len(rows)}
 
