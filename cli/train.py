@@ -66,6 +66,9 @@ def add_arguments(p) -> None:
     p.add_argument("--low-res", default=None, metavar="HxW:N",
                    help="train the first N epochs at HxW (e.g. 120x160:38; about 2.7x faster steps than "
                         "240x320), the rest at --input-size, in one schedule (progressive resizing)")
+    p.add_argument("--ema", default=None, metavar="D[,D...]",
+                   help="also keep an exponential moving average of the weights with each decay "
+                        "(e.g. 0.999), written as RUN/ema_<D>.pt after every epoch; training is unchanged")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
     p.add_argument("--batch", type=positive_int, default=8, help="images per step and process (default 8)")
     p.add_argument("--lr", type=positive_float, default=None, help="peak learning rate (default 1e-4, the paper's)")
@@ -173,6 +176,14 @@ def run(args) -> int:
         if n >= args.epochs:
             raise InputError(f"--low-res {args.low_res!r}: N must be below --epochs ({args.epochs}): "
                              "the last epochs train at the model's input size")
+    ema = ()
+    if args.ema:
+        try:
+            ema = tuple(sorted({float(d) for d in args.ema.split(",") if d.strip()}))
+        except ValueError:
+            ema = (-1.0,)
+        if not ema or not all(0.0 < d < 1.0 for d in ema):
+            raise InputError(f"--ema {args.ema!r}: expected decays in (0, 1), e.g. 0.999 or 0.998,0.9995")
     for name in ("rgb_width", "prior_width"):
         if getattr(args, name) is not None:
             model[name] = float(getattr(args, name))
@@ -198,7 +209,8 @@ def run(args) -> int:
                         threads=args.threads, val_max=args.val_max, device=args.device,
                         resume=args.resume, overwrite=args.overwrite,
                         progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
-                        stop_after=args.stop_after, keep_every=args.keep_every, low_res=low_res)
+                        stop_after=args.stop_after, keep_every=args.keep_every, low_res=low_res,
+                        ema=ema)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

@@ -64,6 +64,10 @@ class TrainOptions:
     instead of the model's ``input_size`` (progressive resizing: crops resized to it, the prior
     maps computed there with a patch scaled alike, :func:`low_res_preprocess`), in the same
     schedule; the model, its checkpoints and the later epochs stay at ``input_size``.
+    ``ema`` = decays (e.g. ``(0.999,)``): also keep an exponential moving average of the weights
+    and BatchNorm statistics for each (:func:`ema_model`), written as ``RUN/ema_<decay>.pt``
+    beside ``model.pt`` after every epoch (and ``RUN/epoch_<e>_ema_<decay>.pt`` with
+    ``keep_every``); the training itself is unchanged.
     """
 
     data: list
@@ -90,6 +94,7 @@ class TrainOptions:
     stop_after: int = 0
     keep_every: int = 0
     low_res: tuple | None = None
+    ema: tuple = ()
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -129,6 +134,34 @@ def make_optimizer(model: torch.nn.Module, *, lr: float = DEFAULT_LR,
     """AdamW of the paper; the fused implementation (one kernel for all parameters: 5 ms instead
     of 16 ms per step on CPU here, the same update up to float rounding)."""
     return torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay, fused=True)
+
+
+def ema_model(model: torch.nn.Module, decay: float) -> torch.optim.swa_utils.AveragedModel:
+    """An exponential moving average of ``model``'s parameters and buffers (Polyak averaging),
+    ``torch.optim.swa_utils.AveragedModel`` with ``update_parameters(model)`` after every step.
+
+    The decay is warmed up as ``min(decay, (1 + n) / (10 + n))`` after ``n`` updates, so that
+    the random initial weights do not linger in the average of a short run (with 0.999 fixed
+    they would still weigh exp(-2.7) = 7 % after 2 700 steps). Integer buffers (BatchNorm's
+    ``num_batches_tracked``) are copied, not averaged.
+    """
+    if not 0.0 < decay < 1.0:
+        raise InputError(f"EMA decay must lie in (0, 1), got {decay}")
+
+    def update(avg: list, cur: list, n: torch.Tensor) -> None:
+        d = min(decay, (1.0 + float(n)) / (10.0 + float(n)))
+        if avg[0].is_floating_point():
+            torch._foreach_lerp_(avg, cur, 1.0 - d)
+        else:
+            for a, c in zip(avg, cur):
+                a.copy_(c)
+
+    return torch.optim.swa_utils.AveragedModel(model, multi_avg_fn=update, use_buffers=True)
+
+
+def ema_name(decay: float) -> str:
+    """File stem of an EMA checkpoint: ``ema_0.999``."""
+    return f"ema_{decay:g}"
 
 
 def _channels_last(x: torch.Tensor) -> torch.Tensor:
@@ -209,8 +242,15 @@ def _train(opts, rank, world, device, distributed) -> dict:
     warmup = min(opts.warmup, total // 4 + 1)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: warmup_cosine(s, total, warmup))
     start_epoch, step = 0, 0
+    emas = {float(d): ema_model(model, float(d)) for d in opts.ema}
     if state is not None:
+        saved = state.get("ema", {})
+        if set(saved) != {ema_name(d) for d in emas}:
+            raise InputError(f"{out}: --ema differs from the run being resumed "
+                             f"({', '.join(sorted(saved)) or 'none'})")
         model.load_state_dict(state["state_dict"])
+        for d, e in emas.items():
+            e.load_state_dict(saved[ema_name(d)])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         start_epoch, step = state["train"]["epoch"] + 1, state["train"]["step"]
@@ -252,6 +292,8 @@ def _train(opts, rank, world, device, distributed) -> dict:
             pred = net(rgb, prior)["depth"]
             loss, parts = total_loss(image, pred, target, mask, weights=weights)
             optimizer_step(loss, model, opt, sched)
+            for e in emas.values():
+                e.update_parameters(model)
             step += 1
             for k, v in {"loss": float(loss.detach()), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + v
@@ -268,10 +310,12 @@ def _train(opts, rank, world, device, distributed) -> dict:
             if opts.val is not None:
                 model.eval()
                 record.update({f"val_{k}": v for k, v in validate(model, opts.val, max_images=opts.val_max).items()})
-            _save(out, model, opt, sched, opts, epoch, step)
+            _save(out, model, opt, sched, opts, epoch, step, emas)
             if opts.keep_every > 0 and (epoch + 1) % opts.keep_every == 0:
                 import shutil
                 shutil.copyfile(out / "model.pt", out / f"epoch_{epoch + 1:03d}.pt")
+                for d in emas:
+                    shutil.copyfile(out / f"{ema_name(d)}.pt", out / f"epoch_{epoch + 1:03d}_{ema_name(d)}.pt")
             run.log(record)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in record.items()), flush=True)
@@ -282,12 +326,15 @@ def _train(opts, rank, world, device, distributed) -> dict:
     return record
 
 
-def _save(out: Path, model, opt, sched, opts, epoch: int, step: int) -> None:
+def _save(out: Path, model, opt, sched, opts, epoch: int, step: int, emas: dict) -> None:
     train_state = {"epoch": epoch, "step": step, "batch": opts.batch, "seed": opts.seed,
                    "torch_rng": torch.get_rng_state()}
     save_checkpoint(out / "last.pt", model, extra={"optimizer": opt.state_dict(),
                                                   "scheduler": sched.state_dict(),
-                                                  "train": train_state})
-    save_checkpoint(out / "model.pt", model, extra={"trained": {
-        "epochs": epoch + 1, "steps": step, "data": [str(d) for d in opts.data],
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}})
+                                                  "train": train_state,
+                                                  "ema": {ema_name(d): e.state_dict() for d, e in emas.items()}})
+    trained = {"epochs": epoch + 1, "steps": step, "data": [str(d) for d in opts.data],
+               "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])}
+    save_checkpoint(out / "model.pt", model, extra={"trained": trained})
+    for d, e in emas.items():
+        save_checkpoint(out / f"{ema_name(d)}.pt", e.module, extra={"trained": {**trained, "ema": d}})

@@ -154,3 +154,65 @@ def test_train_low_res_epochs(data, tmp_path, capsys, monkeypatch):
         err = capsys.readouterr().err
         assert "--low-res" in err and "Traceback" not in err
     assert not (tmp_path / "bad").exists()
+
+
+def test_ema_model_follows_the_update_rule():
+    """ema_model: after n updates each float tensor is the warmed-up exponential average
+    (decay min(d, (1 + n) / (10 + n)) with n updates before, the first update a copy), computed here by
+    hand; integer buffers are copied."""
+    from uwdepth.refine.train import ema_model
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4))
+    avg = ema_model(net, 0.5)
+    ref = {k: None for k in net.state_dict()}
+    for k_upd in range(5):
+        with torch.no_grad():
+            for p in net.parameters():
+                p.add_(torch.randn_like(p))
+            net[1].running_mean.add_(1.0)
+            net[1].num_batches_tracked.add_(3)
+        avg.update_parameters(net)
+        for name, v in net.state_dict().items():
+            if ref[name] is None or not v.is_floating_point():
+                ref[name] = v.clone()
+            else:
+                d = min(0.5, (1.0 + k_upd) / (10.0 + k_upd))  # k_upd updates averaged before this one
+                ref[name] = d * ref[name] + (1 - d) * v
+    got = avg.module.state_dict()
+    for name, v in ref.items():
+        assert torch.allclose(got[name].double(), v.double(), atol=1e-6), name
+    with pytest.raises(Exception, match="decay"):
+        ema_model(net, 1.0)
+
+
+def test_train_ema_files_and_resume(data, tmp_path, capsys):
+    """--ema D,D: ema_<D>.pt beside model.pt (loadable, different weights), snapshots with
+    --keep-every, the averages survive a stop + resume; a resume with other decays and bad
+    values are one line, exit 2."""
+    train, _ = data
+    no_att = ["--loss-weight", "attenuation=0"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    args = ["--data", str(train), "--epochs", "2", "--ema", "0.9,0.5", *no_att, *TINY]
+    assert main(["train", "--out", str(a), "--keep-every", "1", *args]) == 0
+    for name in ("ema_0.5.pt", "ema_0.9.pt", "epoch_001_ema_0.9.pt", "epoch_002_ema_0.5.pt"):
+        assert (a / name).is_file(), name
+    m, e = load_model(a / "model.pt")[0], load_model(a / "ema_0.9.pt")[0]
+    assert m.config == e.config
+    assert any(not torch.equal(p, q) for p, q in zip(m.parameters(), e.parameters()))
+    assert main(["train", "--out", str(b), "--stop-after", "1", *args]) == 0
+    assert main(["train", "--out", str(b), "--resume", *args]) == 0
+    ea, eb = load_model(a / "ema_0.9.pt")[0], load_model(b / "ema_0.9.pt")[0]
+    with torch.no_grad():
+        diffs = torch.cat([(p - q).abs().flatten() for p, q in zip(ea.parameters(), eb.parameters())])
+    assert float(diffs.mean()) < 1e-4
+    capsys.readouterr()
+    assert main(["train", "--out", str(b), "--resume", "--data", str(train), "--epochs", "3",
+                 "--ema", "0.99", *no_att, *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "--ema" in err and "Traceback" not in err
+    for bad in ("1.5", "x", "0", ","):
+        assert main(["train", "--out", str(tmp_path / "bad"), "--data", str(train), "--ema", bad, *TINY]) == 2
+        err = capsys.readouterr().err
+        assert "--ema" in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()
