@@ -30,6 +30,12 @@ gives, per quartile, the mean signed and the median absolute error of log depth 
 scale per frame (``log Z - log z``, negative = nearer than rendered), for the targets and for the
 network on the same pixels, and the targets' median parallax (degrees; mean over frames): where
 far targets are biased, the geometry term pulls the far depth the wrong way.
+
+``--flow NAME`` replaces the DIS flow (medium preset) that every table and ``uwdepth adapt`` use
+by another OpenCV flow in this process (:data:`FLOWS`), to ask whether the far targets' bias is
+the flow's: ``dis-full`` (DIS at full resolution, patch stride 2), ``dis-full-novar`` (the same
+without the variational refinement, the smoothing step), ``deepflow``, ``rlof``, ``pca``,
+``farneback`` (``cv2.optflow``, opencv-contrib).
 """
 
 from __future__ import annotations
@@ -82,6 +88,44 @@ def _quartile_errors(z, gt, net, parallax) -> np.ndarray:
     return out
 
 
+def _dis(finest: int = 1, stride: int = 3, var_iters: int = 5):
+    def flow(a, b):
+        import cv2
+
+        from uwprior.metrics import _gray8
+
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        dis.setFinestScale(finest)
+        dis.setPatchStride(stride)
+        dis.setVariationalRefinementIterations(var_iters)
+        return dis.calc(_gray8(a), _gray8(b), None)
+    return flow
+
+
+def _contrib(name: str):
+    def flow(a, b):
+        import cv2
+
+        from uwprior.metrics import _gray8
+
+        ga, gb = _gray8(a), _gray8(b)
+        if name == "deepflow":
+            return cv2.optflow.createOptFlow_DeepFlow().calc(ga, gb, None)
+        if name == "pca":
+            return cv2.optflow.createOptFlow_PCAFlow().calc(ga, gb, None)
+        if name == "rlof":
+            return cv2.optflow.calcOpticalFlowDenseRLOF(cv2.cvtColor(ga, cv2.COLOR_GRAY2BGR),
+                                                        cv2.cvtColor(gb, cv2.COLOR_GRAY2BGR), None)
+        return cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 4, 15, 5, 7, 1.5, 0)
+    return flow
+
+
+#: ``--flow`` alternatives to :func:`uwprior.metrics.dis_flow` (``dis``: that one, unchanged)
+FLOWS = {"dis": None, "dis-full": _dis(0, 2), "dis-full-novar": _dis(0, 2, 0),
+         "deepflow": _contrib("deepflow"), "rlof": _contrib("rlof"), "pca": _contrib("pca"),
+         "farneback": _contrib("farneback")}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kinds", default="canyon,wall,rocks", help="scene kinds, one sequence each")
@@ -94,7 +138,13 @@ def main() -> None:
                     help="frame gap of the adapt --geometry targets in the second table (default 2, adapt's)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--work", default=None, help="folder for the sequences (default: a temporary one)")
+    ap.add_argument("--flow", default="dis", choices=tuple(FLOWS),
+                    help="optical flow for every table (default dis: uwprior.metrics.dis_flow)")
     args = ap.parse_args()
+    if FLOWS[args.flow] is not None:
+        import uwprior.metrics
+
+        uwprior.metrics.dis_flow = FLOWS[args.flow]  # flow_correspondence looks it up at each call
 
     import cv2
     import torch
