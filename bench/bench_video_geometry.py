@@ -33,7 +33,8 @@ far targets are biased, the geometry term pulls the far depth the wrong way.
 
 ``--flow NAME`` replaces the DIS flow (medium preset) that every table and ``uwdepth adapt`` use
 by another OpenCV flow in this process (:data:`FLOWS`), to ask whether the far targets' bias is
-the flow's: ``dis-full`` (DIS at full resolution, patch stride 2), ``dis-full-novar`` (the same
+the flow's: ``dis-full`` (DIS at full resolution, patch stride 2: the ``full`` preset of
+:func:`uwprior.metrics.dis_flow`, ``uwdepth adapt --geometry-flow full``), ``dis-full-novar`` (the same
 without the variational refinement, the smoothing step), ``deepflow``, ``rlof``, ``pca``,
 ``farneback`` (``cv2.optflow``, opencv-contrib).
 """
@@ -89,7 +90,7 @@ def _quartile_errors(z, gt, net, parallax) -> np.ndarray:
 
 
 def _dis(finest: int = 1, stride: int = 3, var_iters: int = 5):
-    def flow(a, b):
+    def flow(a, b, **_):
         import cv2
 
         from uwprior.metrics import _gray8
@@ -103,7 +104,7 @@ def _dis(finest: int = 1, stride: int = 3, var_iters: int = 5):
 
 
 def _contrib(name: str):
-    def flow(a, b):
+    def flow(a, b, **_):
         import cv2
 
         from uwprior.metrics import _gray8

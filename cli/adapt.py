@@ -64,6 +64,9 @@ def add_arguments(p) -> None:
                    help="in the geometry term, drop each frame's triangulated pixels beyond this quantile of its "
                         f"triangulated depth (far targets are often too near); 1: keep all (default {GEOMETRY_FAR:g}; "
                         "0.75 was measured and not better, see the README)")
+    p.add_argument("--geometry-flow", choices=("medium", "full"), default="medium",
+                   help="DIS optical-flow preset the geometry targets are triangulated from: medium (default) "
+                        "or full (down to full resolution, ~3x the flow time; see the README)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
@@ -116,7 +119,8 @@ def run(args) -> int:
                       consistency=not args.no_consistency, gradient=not args.no_gradient, lambda_s=args.lambda_s, lambda_c=args.lambda_c,
                       flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses,
                       geometry=args.geometry, geometry_gap=args.geometry_gap,
-                      geometry_parallax=args.geometry_parallax, geometry_far=args.geometry_far)
+                      geometry_parallax=args.geometry_parallax, geometry_far=args.geometry_far,
+                      geometry_flow=args.geometry_flow)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)
@@ -133,7 +137,8 @@ def run(args) -> int:
                           multiple=SIZE_MULTIPLE)
     data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")),
                      geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
-                     geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far)
+                     geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far,
+                     geometry_flow=cfg.geometry_flow)
     for si, cover in data.geo_cover.items():
         used = "" if cover >= GEOMETRY_MIN_VIDEO_COVER else (
             f": below {GEOMETRY_MIN_VIDEO_COVER:.0%}, too little to trust; no geometry term for this video")

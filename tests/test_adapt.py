@@ -206,6 +206,7 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     assert cli_adapt.DEFAULT_GEOMETRY == DEFAULT_GEOMETRY == AdaptConfig().geometry
     assert cli_adapt.GEOMETRY_PARALLAX == GEOMETRY_PARALLAX == AdaptConfig().geometry_parallax
     assert cli_adapt.GEOMETRY_FAR == AdaptConfig().geometry_far == 1.0
+    assert AdaptConfig().geometry_flow == "medium"
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["keep_close"] == DEFAULT_KEEP_CLOSE and cfg["base"] == "shipped:fused"
     assert (cfg["height"], cfg["width"]) == SIZE
@@ -242,6 +243,7 @@ def test_cli_default_intrinsics_are_stated(seq, tmp_path, capsys):
     (["--resume", "--overwrite"], "exclude each other"),
     (["--intrinsics", "1,2"], "fx,fy,cx,cy"),
     (["--geometry-far", "1.5"], "--geometry-far"),
+    (["--geometry-flow", "fast"], "--geometry-flow"),
 ])
 def test_bad_input_is_one_line(seq, tmp_path, capsys, extra, message):
     err = _one_line_error(capsys, main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r"), *extra]))

@@ -72,6 +72,13 @@ def test_flow_correspondence_on_a_shifted_texture():
     assert np.median(mx[inner] - u[inner]) == pytest.approx(3.0, abs=0.3)
     assert np.median(np.abs(my[inner] - v[inner])) < 0.3
     assert dis_flow(a, b).shape == (80, 100, 2)
+    # the full-resolution preset finds the same shift; an unknown preset is refused
+    fx, _, fvalid = flow_correspondence(a, b, preset="full")
+    finner = fvalid & (u > 10) & (u < 90) & (v > 10) & (v < 70)
+    assert finner.sum() > 0.5 * 60 * 80 and np.median(fx[finner] - u[finner]) == pytest.approx(3.0, abs=0.3)
+    assert not np.array_equal(dis_flow(a, b, preset="full"), dis_flow(a, b))
+    with pytest.raises(ValueError, match="preset"):
+        dis_flow(a, b, preset="fast")
     # flow flicker of a map that moves with the texture is ~0, of a rescaled one the scale change
     d = 1.0 + tex
     assert pair_flicker(d[:, 5:105], d[:, 2:102], mx, my, valid) < 0.02

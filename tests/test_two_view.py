@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from uwprior.errors import InputError
 from uwprior.metrics import pose_correspondence, spearman
 from uwprior.temporal import MIN_PARALLAX_DEG, triangulated_depth, two_view_depth
 
@@ -163,6 +164,11 @@ def test_adapt_with_geometry_moves_the_network_towards_the_triangulated_depth(tm
         assert bool((kept <= full).all()) and 0.70 < float(kept.sum() / full.sum()) <= 0.76
         z = data.geo[k][full]
         assert float(data.geo[k][kept].max()) <= float(torch.quantile(z.double(), 0.75)) + 1e-6
+    # targets from the full-resolution DIS preset: other depths, about the same cover
+    fine = AdaptData(triplets, load_base(), geometry_gap=2, geometry_flow="full")
+    assert not torch.equal(fine.geo, data.geo) and abs(fine.geo_cover[0] - data.geo_cover[0]) < 0.2
+    with pytest.raises(InputError, match="geometry-flow"):
+        AdaptConfig(geometry_flow="fast")
     cfg = AdaptConfig(height=size[0], width=size[1], batch_size=2, save_every=1000, steps=30, lr=2e-4,
                       lr_warmup=2, poses="pnp", geometry=5.0, keep_close=0.1)
     all_ = np.arange(len(data))

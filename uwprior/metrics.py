@@ -614,27 +614,42 @@ def _gray8(rgb) -> np.ndarray:
     return np.clip(a * scale + 0.5, 0, 255).astype(np.uint8)
 
 
-def dis_flow(rgb_a, rgb_b) -> np.ndarray:
-    """OpenCV DIS optical flow (medium preset) from image a to image b: float32 HxWx2 (dx, dy) in
-    pixels, so pixel (u, v) of a is at (u + dx, v + dy) in b. Images: HxWx3 RGB or HxW, float in
-    [0, 1] or uint8."""
+#: :func:`dis_flow` presets: ``medium`` (OpenCV's medium preset: patches searched down to half
+#: resolution, every 3rd pixel), ``full`` (the same down to full resolution, every 2nd pixel; ~3x
+#: the time). On the 9 tuning sequences of ``bench/bench_video_geometry.py`` (seeds 600-602 and
+#: 613-615 lateral, 610-612 forward) ``full`` made the farthest quartile of the two-view depth less
+#: biased towards the camera on 8 of 9 (mean log error -0.123 -> -0.100)
+DIS_PRESETS = ("medium", "full")
+
+
+def dis_flow(rgb_a, rgb_b, *, preset: str = "medium") -> np.ndarray:
+    """OpenCV DIS optical flow from image a to image b: float32 HxWx2 (dx, dy) in pixels, so
+    pixel (u, v) of a is at (u + dx, v + dy) in b. Images: HxWx3 RGB or HxW, float in [0, 1] or
+    uint8. ``preset``: :data:`DIS_PRESETS`."""
     import cv2
 
+    if preset not in DIS_PRESETS:
+        raise ValueError(f"DIS preset must be one of {DIS_PRESETS}, got {preset!r}")
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    if preset == "full":
+        dis.setFinestScale(0)
+        dis.setPatchStride(2)
     return dis.calc(_gray8(rgb_a), _gray8(rgb_b), None)
 
 
-def flow_correspondence(rgb_k, rgb_next, *, fb_pixels: float = FLOW_FB_PIXELS, flows=None):
+def flow_correspondence(rgb_k, rgb_next, *, fb_pixels: float = FLOW_FB_PIXELS, flows=None,
+                        preset: str = "medium"):
     """Where each pixel of frame k lands in frame k+1, from optical flow (no poses).
 
-    Forward flow f (k -> k+1) and backward flow b (k+1 -> k) by :func:`dis_flow` (or given as
-    ``flows=(f, b)``); a pixel is valid when it lands inside the image and is forward-backward
+    Forward flow f (k -> k+1) and backward flow b (k+1 -> k) by :func:`dis_flow` (its ``preset``;
+    or given as ``flows=(f, b)``); a pixel is valid when it lands inside the image and is forward-backward
     consistent, ``|f(p) + b(p + f(p))| <= fb_pixels + 0.05 |f(p)|`` -- the "static" pixels: an
     occluded or independently moving pixel usually fails the check. Returns (map_x, map_y, valid).
     """
     from ._kernels import flow_consistency
 
-    f, b = flows if flows is not None else (dis_flow(rgb_k, rgb_next), dis_flow(rgb_next, rgb_k))
+    f, b = flows if flows is not None else (dis_flow(rgb_k, rgb_next, preset=preset),
+                                            dis_flow(rgb_next, rgb_k, preset=preset))
     f = np.ascontiguousarray(f, dtype=np.float32)
     b = np.ascontiguousarray(b, dtype=np.float32)
     if f.ndim != 3 or f.shape[2] != 2 or b.shape != f.shape:

@@ -327,11 +327,11 @@ GEOMETRY_MIN_RANK = 0.8
 
 
 def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_rank: float = GEOMETRY_MIN_RANK,
-                       min_pairs: int = 2, return_parallax: bool = False, **kw):
+                       min_pairs: int = 2, return_parallax: bool = False, flow_preset: str = "medium", **kw):
     """A frame's relative depth from its motion against other frames of the same video.
 
     For each frame in ``others`` the forward-backward consistent DIS flow of ``rgb`` to it
-    (:func:`uwprior.metrics.flow_correspondence`) gives a two-view depth
+    (:func:`uwprior.metrics.flow_correspondence`, DIS preset ``flow_preset``) gives a two-view depth
     (:func:`two_view_depth`, keyword options ``kw`` passed on), each in its own unknown scale. The
     pairs' depths are brought to the first usable pair's scale (median log ratio on the pixels
     both determine) and must rank those pixels alike (Spearman rho >= ``min_rank``, else None);
@@ -352,7 +352,7 @@ def triangulated_depth(rgb, others, K, *, agree: float = GEOMETRY_AGREE, min_ran
 
     logs, pars = [], []
     for other in others:
-        mx, my, valid = flow_correspondence(rgb, other)
+        mx, my, valid = flow_correspondence(rgb, other, preset=flow_preset)
         r = two_view_depth(mx, my, valid, K, **kw)
         if r is None:
             continue

@@ -136,6 +136,11 @@ GEOMETRY_MIN_VIDEO_COVER = 0.25
 #: by side with all targets): canyon / wall / rocks 0.747 / 0.955 / 0.970 against 0.819 / 0.963 /
 #: 0.982, worse on all three: off
 GEOMETRY_FAR = 1.0
+#: DIS preset of the flow the geometry targets are triangulated from (uwprior.metrics.DIS_PRESETS):
+#: ``full`` (down to full resolution) made the farthest quartile of the targets less biased on 8
+#: of the 9 tuning sequences of bench/bench_video_geometry.py --flow dis-full (README, "Where the
+#: far targets go wrong"); measured in adaptation before it became the default (README)
+GEOMETRY_FLOW = "medium"
 
 
 @dataclass
@@ -154,7 +159,9 @@ class AdaptConfig:
     geometry term (:func:`geometry_loss`; 0: off, the objective of the versions before), ``geometry_gap``: its frame gap,
     ``geometry_parallax``: the parallax (degrees) below which a pixel's weight in it falls
     (:data:`GEOMETRY_PARALLAX`; 0: all alike), ``geometry_far``: the quantile of each frame's
-    triangulated depth beyond which its targets are dropped (:data:`GEOMETRY_FAR`; 1: none).
+    triangulated depth beyond which its targets are dropped (:data:`GEOMETRY_FAR`; 1: none),
+    ``geometry_flow``: the DIS preset of the flow the targets are triangulated from
+    (:data:`uwprior.metrics.DIS_PRESETS`, :data:`GEOMETRY_FLOW`).
     """
 
     height: int | None = None
@@ -189,6 +196,7 @@ class AdaptConfig:
     geometry_gap: int = GEOMETRY_GAP
     geometry_parallax: float = GEOMETRY_PARALLAX
     geometry_far: float = GEOMETRY_FAR
+    geometry_flow: str = GEOMETRY_FLOW
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -207,6 +215,10 @@ class AdaptConfig:
             raise InputError("--geometry and --geometry-parallax must be >= 0 and --geometry-gap >= 1")
         if not 0 < self.geometry_far <= 1:
             raise InputError(f"--geometry-far must be in (0, 1], got {self.geometry_far:g}")
+        from uwprior.metrics import DIS_PRESETS
+
+        if self.geometry_flow not in DIS_PRESETS:
+            raise InputError(f"--geometry-flow {self.geometry_flow!r}: choose from {', '.join(DIS_PRESETS)}")
         if self.poses not in POSE_SOURCES:
             raise InputError(f"--poses {self.poses!r}: choose from {', '.join(POSE_SOURCES)}")
         if self.lr_schedule not in ("constant", "step", "cosine"):
@@ -336,7 +348,8 @@ def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor) 
 
 
 def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEOMETRY_PARALLAX,
-                     min_cover: float = GEOMETRY_MIN_VIDEO_COVER, far: float = GEOMETRY_FAR, progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
+                     min_cover: float = GEOMETRY_MIN_VIDEO_COVER, far: float = GEOMETRY_FAR,
+                     flow: str = "medium", progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Triangulated depth of every triplet's target frame and its weights: (geo, weight, cover).
 
     ``geo`` and ``weight`` (N, 1, H, W); ``cover``: {sequence index: the fraction of its target
@@ -351,7 +364,8 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
     targets determine less than ``min_cover`` of its target frames' pixels gets weight 0
     throughout (:data:`GEOMETRY_MIN_VIDEO_COVER`). With ``far < 1`` a frame's pixels whose
     triangulated depth is beyond its ``far``-quantile get weight 0 too (:data:`GEOMETRY_FAR`;
-    ``cover`` counts them as determined, so the gate per video does not move).
+    ``cover`` counts them as determined, so the gate per video does not move). ``flow``: the DIS
+    preset of the flow (:data:`uwprior.metrics.DIS_PRESETS`).
     """
     from uwprior.temporal import triangulated_depth
 
@@ -362,7 +376,7 @@ def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEO
         rgb = lambda k: frames[k].numpy().transpose(1, 2, 0)  # noqa: E731
         others = [rgb(k) for k in (t - gap, t + gap) if 0 <= k < len(frames)]
         r = triangulated_depth(rgb(t), others, triplets.K[si].double().numpy(),
-                               return_parallax=True) if others else None
+                               return_parallax=True, flow_preset=flow) if others else None
         z, theta = r if r is not None else (np.full(frames.shape[-2:], np.nan),) * 2
         det = np.isfinite(z)
         dets.append(float(det.mean()))
@@ -394,7 +408,8 @@ class AdaptData:
     """
 
     def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None,
-                 geometry_parallax: float = GEOMETRY_PARALLAX, geometry_far: float = GEOMETRY_FAR):
+                 geometry_parallax: float = GEOMETRY_PARALLAX, geometry_far: float = GEOMETRY_FAR,
+                 geometry_flow: str = "medium"):
         from ..model import prior_stack
 
         self.triplets = triplets
@@ -419,7 +434,8 @@ class AdaptData:
         self.geo_cover = {}
         if geometry_gap is not None:
             self.geo, self.geo_weight, self.geo_cover = geometry_targets(
-                triplets, gap=geometry_gap, parallax=geometry_parallax, far=geometry_far, progress=progress)
+                triplets, gap=geometry_gap, parallax=geometry_parallax, far=geometry_far, flow=geometry_flow,
+                progress=progress)
 
     def __len__(self) -> int:
         return len(self.triplets)
@@ -532,7 +548,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     base = load_base(cfg.base)
     if data is None:
         data = AdaptData(triplets, base, geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
-                         geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far)
+                         geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far,
+                         geometry_flow=cfg.geometry_flow)
     model = copy.deepcopy(base).eval()  # eval throughout: BatchNorm statistics stay the shipped ones
     for p in model.parameters():
         p.requires_grad_(True)
