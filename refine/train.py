@@ -140,8 +140,9 @@ def ema_model(model: torch.nn.Module, decay: float) -> torch.optim.swa_utils.Ave
     """An exponential moving average of ``model``'s parameters and buffers (Polyak averaging),
     ``torch.optim.swa_utils.AveragedModel`` with ``update_parameters(model)`` after every step.
 
-    The decay is warmed up as ``min(decay, (1 + n) / (10 + n))`` after ``n`` updates, so that
-    the random initial weights do not linger in the average of a short run (with 0.999 fixed
+    The decay after ``n`` updates is ``min(decay, n / (n + 1))``: the plain mean of all weights
+    so far until ``n`` reaches ``1 / (1 - decay)``, then the exponential average, so that the
+    random initial weights do not linger in the average of a short run (with 0.999 from the start
     they would still weigh exp(-2.7) = 7 % after 2 700 steps). Integer buffers (BatchNorm's
     ``num_batches_tracked``) are copied, not averaged.
     """
@@ -149,7 +150,7 @@ def ema_model(model: torch.nn.Module, decay: float) -> torch.optim.swa_utils.Ave
         raise InputError(f"EMA decay must lie in (0, 1), got {decay}")
 
     def update(avg: list, cur: list, n: torch.Tensor) -> None:
-        d = min(decay, (1.0 + float(n)) / (10.0 + float(n)))
+        d = min(decay, float(n) / (float(n) + 1.0))
         if avg[0].is_floating_point():
             torch._foreach_lerp_(avg, cur, 1.0 - d)
         else:

@@ -158,15 +158,16 @@ def test_train_low_res_epochs(data, tmp_path, capsys, monkeypatch):
 
 def test_ema_model_follows_the_update_rule():
     """ema_model: after n updates each float tensor is the warmed-up exponential average
-    (decay min(d, (1 + n) / (10 + n)) with n updates before, the first update a copy), computed here by
+    (decay min(d, n / (n + 1)) with n updates before: the plain mean, then the EMA; the first
+    update a copy), computed here by
     hand; integer buffers are copied."""
     from uwdepth.refine.train import ema_model
 
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4))
-    avg = ema_model(net, 0.5)
+    avg = ema_model(net, 0.8)
     ref = {k: None for k in net.state_dict()}
-    for k_upd in range(5):
+    for k_upd in range(8):
         with torch.no_grad():
             for p in net.parameters():
                 p.add_(torch.randn_like(p))
@@ -177,7 +178,7 @@ def test_ema_model_follows_the_update_rule():
             if ref[name] is None or not v.is_floating_point():
                 ref[name] = v.clone()
             else:
-                d = min(0.5, (1.0 + k_upd) / (10.0 + k_upd))  # k_upd updates averaged before this one
+                d = min(0.8, k_upd / (k_upd + 1.0))  # k_upd updates averaged before this one
                 ref[name] = d * ref[name] + (1 - d) * v
     got = avg.module.state_dict()
     for name, v in ref.items():
