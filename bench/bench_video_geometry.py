@@ -200,7 +200,10 @@ def main() -> None:
             T = np.linalg.inv(poses[b]) @ poses[a]  # frame a's camera -> frame b's
             base_m.append(float(np.linalg.norm(T[:3, 3])))
             true.append(_scores(_triangulate(K, T[:3, :3], T[:3, 3], p1, p2), gt, d))
-            E, inl = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, 0.5)
+            try:  # degenerate correspondences (e.g. an over-smooth flow) make the solver assert
+                E, inl = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, 0.5)
+            except cv2.error:
+                E = None
             if E is None or E.shape[0] < 3:
                 est.append((np.nan,) * 4)
                 continue
