@@ -89,7 +89,7 @@ def _quartile_errors(z, gt, net, parallax) -> np.ndarray:
     return out
 
 
-def _dis(finest: int = 1, stride: int = 3, var_iters: int = 5):
+def _dis(finest: int, stride: int, var_iters: int):
     def flow(a, b, **_):
         import cv2
 
@@ -121,8 +121,14 @@ def _contrib(name: str):
     return flow
 
 
+def _preset(name: str):
+    from uwprior.metrics import dis_flow  # the library's own, bound before main() replaces it
+
+    return lambda a, b, **_: dis_flow(a, b, preset=name)
+
+
 #: ``--flow`` alternatives to :func:`uwprior.metrics.dis_flow` (``dis``: that one, unchanged)
-FLOWS = {"dis": None, "dis-full": _dis(0, 2), "dis-full-novar": _dis(0, 2, 0),
+FLOWS = {"dis": None, "dis-full": _preset("full"), "dis-full-novar": _dis(0, 2, 0),
          "deepflow": _contrib("deepflow"), "rlof": _contrib("rlof"), "pca": _contrib("pca"),
          "farneback": _contrib("farneback")}
 

@@ -23,6 +23,8 @@ DEFAULT_GEOMETRY = 0.0
 GEOMETRY_PARALLAX = 0.0
 #: default --geometry-far (uwdepth.refine.ssl.adapt.GEOMETRY_FAR, likewise)
 GEOMETRY_FAR = 1.0
+#: default --geometry-flow (uwdepth.refine.ssl.adapt.GEOMETRY_FLOW, likewise)
+GEOMETRY_FLOW = "medium"
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -64,7 +66,9 @@ def add_arguments(p) -> None:
                    help="in the geometry term, drop each frame's triangulated pixels beyond this quantile of its "
                         f"triangulated depth (far targets are often too near); 1: keep all (default {GEOMETRY_FAR:g}; "
                         "0.75 was measured and not better, see the README)")
-    p.add_argument("--geometry-flow", choices=("medium", "full"), default="medium",
+    from uwprior.metrics import DIS_PRESETS  # numpy only: cheap at parser build
+
+    p.add_argument("--geometry-flow", choices=DIS_PRESETS, default=GEOMETRY_FLOW,
                    help="DIS optical-flow preset the geometry targets are triangulated from: medium (default) "
                         "or full (down to full resolution, ~3x the flow time; see the README)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")

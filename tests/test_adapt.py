@@ -206,7 +206,7 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     assert cli_adapt.DEFAULT_GEOMETRY == DEFAULT_GEOMETRY == AdaptConfig().geometry
     assert cli_adapt.GEOMETRY_PARALLAX == GEOMETRY_PARALLAX == AdaptConfig().geometry_parallax
     assert cli_adapt.GEOMETRY_FAR == AdaptConfig().geometry_far == 1.0
-    assert AdaptConfig().geometry_flow == "medium"
+    assert cli_adapt.GEOMETRY_FLOW == AdaptConfig().geometry_flow == "medium"
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["keep_close"] == DEFAULT_KEEP_CLOSE and cfg["base"] == "shipped:fused"
     assert (cfg["height"], cfg["width"]) == SIZE

@@ -349,7 +349,7 @@ def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor) 
 
 def geometry_targets(triplets, *, gap: int = GEOMETRY_GAP, parallax: float = GEOMETRY_PARALLAX,
                      min_cover: float = GEOMETRY_MIN_VIDEO_COVER, far: float = GEOMETRY_FAR,
-                     flow: str = "medium", progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
+                     flow: str = GEOMETRY_FLOW, progress=None) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Triangulated depth of every triplet's target frame and its weights: (geo, weight, cover).
 
     ``geo`` and ``weight`` (N, 1, H, W); ``cover``: {sequence index: the fraction of its target
@@ -409,7 +409,7 @@ class AdaptData:
 
     def __init__(self, triplets, base_model, *, progress=None, geometry_gap: int | None = None,
                  geometry_parallax: float = GEOMETRY_PARALLAX, geometry_far: float = GEOMETRY_FAR,
-                 geometry_flow: str = "medium"):
+                 geometry_flow: str = GEOMETRY_FLOW):
         from ..model import prior_stack
 
         self.triplets = triplets
