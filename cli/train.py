@@ -78,7 +78,8 @@ def add_arguments(p) -> None:
     p.add_argument("--steps-per-epoch", type=nonneg_int, default=0,
                    help="cap steps per epoch (default 0: one pass over the data)")
     p.add_argument("--loss-weight", action="append", default=[], metavar="NAME=W",
-                   help="override a loss weight of Eq. 11 (l2, silog, attenuation, edge)")
+                   help="override a loss weight: Eq. 11's l2, silog, attenuation, edge, or the "
+                        "off-by-default ssi, grad (scale-and-shift-invariant, gradient matching)")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the initialisation, sample order and augmentation (default 0)")
     p.add_argument("--workers", type=nonneg_int, default=0,

@@ -23,6 +23,11 @@ from uwprior.metrics import SILOG_ALPHA, SILOG_LAMBDA
 
 #: Eq. (11) weights mu_L2, mu_S, mu_D, mu_E (ULAD-Depth, Sec. III-C)
 LOSS_WEIGHTS = {"l2": 0.2, "silog": 0.6, "attenuation": 0.1, "edge": 0.1}
+#: terms beyond the paper, off by default (weight 0; ``uwdepth train --loss-weight ssi=W``):
+#: the scale-and-shift-invariant loss and gradient matching of Ranftl et al. (MiDaS, TPAMI 2022)
+EXTRA_LOSS_WEIGHTS = {"ssi": 0.0, "grad": 0.0}
+#: every weight :func:`total_loss` knows, with its default
+ALL_LOSS_WEIGHTS = {**LOSS_WEIGHTS, **EXTRA_LOSS_WEIGHTS}
 
 
 def _check(pred, target, mask):
@@ -185,14 +190,73 @@ def edge_loss(image: torch.Tensor, pred: torch.Tensor, target: torch.Tensor,
     return (w * (pred - target).abs() * mask).mean()
 
 
+def align_scale_shift(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``s * pred + t`` with per-image (s, t) = argmin sum_valid (s pred + t - target)^2.
+
+    The closed-form least-squares fit of Ranftl et al. (MiDaS, TPAMI 2022, Sec. 5, "scale- and
+    shift-invariant losses"), the same alignment as ``uwdepth evaluate --align lstsq``. (s, t) are
+    functions of ``pred``, so the gradient flows through them as in that paper. s may be negative
+    (an inverted order fits too): the order is left to Eq. (11)'s terms. An image with
+    fewer than two valid pixels or a constant prediction gets s = 1, t = 0.
+    """
+    _check(pred, target, mask)
+    m = mask.flatten(1).to(pred.dtype)
+    x, y = pred.flatten(1), target.flatten(1)
+    n = m.sum(1)
+    sx, sy = (m * x).sum(1), (m * y).sum(1)
+    sxx, sxy = (m * x * x).sum(1), (m * x * y).sum(1)
+    det = n * sxx - sx * sx
+    ok = (n >= 2) & (det > 1e-12 * n.clamp_min(1) ** 2)
+    safe = torch.where(ok, det, torch.ones_like(det))
+    s = torch.where(ok, (n * sxy - sx * sy) / safe, torch.ones_like(det))
+    t = torch.where(ok, (sxx * sy - sx * sxy) / safe, torch.zeros_like(det))
+    return s.view(-1, 1, 1, 1) * pred + t.view(-1, 1, 1, 1)
+
+
+def ssi_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Scale-and-shift-invariant loss: mean |s pred + t - target| over valid pixels after the
+    per-image least-squares alignment of :func:`align_scale_shift` (Ranftl et al., MiDaS, Sec. 5;
+    the absolute residual, their robust choice, with their least-squares alignment).
+
+    Zero for any prediction that is an affine function of the target; on relative depth (larger =
+    farther) it scores exactly what ``uwdepth evaluate --align lstsq`` aligns for.
+    """
+    r = (align_scale_shift(pred, target, mask) - target).abs() * mask
+    return r.sum() / mask.sum().clamp_min(1)
+
+
+def gradient_matching_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, *,
+                           scales: int = 4) -> torch.Tensor:
+    """Multi-scale gradient matching of Ranftl et al. (MiDaS, Sec. 5, after Li & Snavely's
+    MegaDepth): with R = aligned pred - target, the mean over ``scales`` of
+    sum (|d_x R| + |d_y R|) / (valid pixels), at strides 1, 2, 4, 8, counting only differences
+    between two valid pixels. Penalises blurred or shifted depth edges that a per-pixel loss
+    tolerates; zero for an affine function of the target.
+    """
+    r = (align_scale_shift(pred, target, mask) - target) * mask
+    m = mask.to(pred.dtype)
+    total = pred.sum() * 0.0
+    for k in range(scales):
+        step = 2 ** k
+        rk, mk = r[..., ::step, ::step], m[..., ::step, ::step]
+        if rk.shape[-1] < 2 or rk.shape[-2] < 2:
+            break
+        gx = (rk[..., :, 1:] - rk[..., :, :-1]).abs() * (mk[..., :, 1:] * mk[..., :, :-1])
+        gy = (rk[..., 1:, :] - rk[..., :-1, :]).abs() * (mk[..., 1:, :] * mk[..., :-1, :])
+        total = total + (gx.sum() + gy.sum()) / mk.sum().clamp_min(1)
+    return total / scales
+
+
 def total_loss(image: torch.Tensor, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
                *, weights: dict | None = None) -> tuple[torch.Tensor, dict]:
-    """Eq. (11): mu_L2 L2 + mu_S SILog + mu_D L_ULAD + mu_E L_Edge with weights 0.2/0.6/0.1/0.1.
+    """Eq. (11): mu_L2 L2 + mu_S SILog + mu_D L_ULAD + mu_E L_Edge with weights 0.2/0.6/0.1/0.1,
+    plus ``ssi`` (:func:`ssi_loss`) and ``grad`` (:func:`gradient_matching_loss`), weight 0 by
+    default (:data:`EXTRA_LOSS_WEIGHTS`).
 
     Returns the total and a dict of the detached parts (floats) for logging. A weight of 0 skips
     its term.
     """
-    w = {**LOSS_WEIGHTS, **(weights or {})}
+    w = {**ALL_LOSS_WEIGHTS, **(weights or {})}
     parts = {}
     if w["l2"]:
         parts["l2"] = l2_loss(pred, target, mask)
@@ -202,5 +266,9 @@ def total_loss(image: torch.Tensor, pred: torch.Tensor, target: torch.Tensor, ma
         parts["attenuation"] = attenuation_prior_loss(image, pred)
     if w["edge"]:
         parts["edge"] = edge_loss(image, pred, target, mask)
+    if w["ssi"]:
+        parts["ssi"] = ssi_loss(pred, target, mask)
+    if w["grad"]:
+        parts["grad"] = gradient_matching_loss(pred, target, mask)
     total = sum(w[k] * v for k, v in parts.items())
     return total, {k: float(v.detach()) for k, v in parts.items()}

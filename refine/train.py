@@ -38,7 +38,7 @@ from uwprior.io import open_dataset
 
 from .config import ModelConfig, config_for
 from .data import DepthFolders, collate
-from .losses import LOSS_WEIGHTS, relative_target, total_loss
+from .losses import ALL_LOSS_WEIGHTS, relative_target, total_loss
 from .model import DepthNet, count_parameters, save_checkpoint
 from .runs import RunFolder, optimizer_step, warmup_cosine
 
@@ -194,9 +194,9 @@ def train(opts: TrainOptions) -> dict:
 def _train(opts, rank, world, device, distributed) -> dict:
     if opts.batch < 1 or opts.epochs < 1:
         raise InputError("--batch and --epochs must be >= 1")
-    unknown = set(opts.loss_weights) - set(LOSS_WEIGHTS)
+    unknown = set(opts.loss_weights) - set(ALL_LOSS_WEIGHTS)
     if unknown:
-        raise InputError(f"unknown loss weights {sorted(unknown)}; choose from {list(LOSS_WEIGHTS)}")
+        raise InputError(f"unknown loss weights {sorted(unknown)}; choose from {list(ALL_LOSS_WEIGHTS)}")
     run = RunFolder(opts.out, resume=opts.resume, overwrite=opts.overwrite, resume_file="last.pt",
                     check=rank == 0)
     out = run.path
@@ -266,7 +266,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
             run.save_json("options.json", {"options": asdict(opts), "model": cfg.to_dict(),
                                            "world_size": world, "parameters": count_parameters(model),
                                            "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])})
-    weights = {**LOSS_WEIGHTS, **opts.loss_weights}
+    weights = {**ALL_LOSS_WEIGHTS, **opts.loss_weights}
     record = {}
     from tqdm import tqdm
 

@@ -96,6 +96,25 @@ def test_train_network_sizes(data, tmp_path, capsys):
     assert not (tmp_path / "bad").exists()
 
 
+def test_train_scale_shift_invariant_terms(data, tmp_path, capsys):
+    """--loss-weight ssi=W grad=W switches the MiDaS terms on (logged per epoch, stored in
+    options.json); an unknown name is one line, exit 2, no run folder."""
+    train, _ = data
+    out = tmp_path / "ssi"
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "1",
+                 "--loss-weight", "ssi=30", "--loss-weight", "grad=15", *TINY]) == 0
+    log = json.loads((out / "log.jsonl").read_text().splitlines()[0])
+    assert log["train_ssi"] > 0 and log["train_grad"] > 0
+    opts = json.loads((out / "options.json").read_text())["options"]
+    assert opts["loss_weights"] == {"ssi": 30.0, "grad": 15.0}
+    capsys.readouterr()
+    assert main(["train", "--data", str(train), "--out", str(tmp_path / "bad"),
+                 "--loss-weight", "ssim=1", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "unknown loss weights" in err and "ssi" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
+
+
 def test_ddp_two_cpu_processes_identical_weights(data, tmp_path):
     train, _ = data
     out = tmp_path / "ddp"

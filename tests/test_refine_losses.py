@@ -120,3 +120,63 @@ def test_box_max_equals_max_pool():
     x = torch.randn(2, 1, 19, 27, generator=torch.Generator().manual_seed(0))
     for size in (1, 3, 5):
         assert torch.equal(_box_max(x, size), F.max_pool2d(x, size, stride=1))
+
+
+def test_align_scale_shift_matches_numpy_least_squares():
+    from uwdepth.refine.losses import align_scale_shift
+
+    rng = np.random.default_rng(3)
+    pred = torch.from_numpy(rng.random((3, 1, 12, 16)).astype(np.float64))
+    target = torch.from_numpy(rng.random((3, 1, 12, 16)).astype(np.float64))
+    mask = torch.from_numpy(rng.random((3, 1, 12, 16)) > 0.3)
+    mask[2] = False
+    mask[2, 0, 0, 0] = True  # one valid pixel: no fit, s = 1, t = 0
+    out = align_scale_shift(pred, target, mask)
+    for b in range(2):
+        m = mask[b, 0].numpy()
+        s, t = np.polyfit(pred[b, 0].numpy()[m], target[b, 0].numpy()[m], 1)
+        np.testing.assert_allclose(out[b, 0].numpy(), s * pred[b, 0].numpy() + t, rtol=1e-9, atol=1e-12)
+    assert torch.equal(out[2], pred[2])
+    const = torch.full((1, 1, 8, 8), 0.5, dtype=torch.float64)  # constant prediction: no fit
+    assert torch.equal(align_scale_shift(const, target[:1, :, :8, :8], mask[:1, :, :8, :8]), const)
+
+
+def test_ssi_and_gradient_matching_zero_for_affine_prediction_and_grow_with_error():
+    from uwdepth.refine.losses import gradient_matching_loss, ssi_loss
+
+    img, d = _scene(64, 64)
+    d = d + torch.from_numpy(cv2.resize(np.random.default_rng(1).random((8, 8)).astype(np.float32),
+                                        (64, 64), interpolation=cv2.INTER_NEAREST))[None, None]
+    m = d > 0
+    t = relative_target(d, m)
+    affine = (0.3 * t + 0.2).requires_grad_(True)
+    assert float(ssi_loss(affine.detach(), t, m)) < 1e-6
+    assert float(gradient_matching_loss(affine.detach(), t, m)) < 1e-6
+    # blurring the depth edges is what gradient matching is for; a wrong layout costs both (an
+    # inverted order, 1 - t, is affine too: s may be negative, the order comes from Eq. 11's terms)
+    assert float(ssi_loss(1.0 - t, t, m)) < 1e-6
+    blurred = torch.from_numpy(cv2.GaussianBlur(t[0, 0].numpy(), (0, 0), 2.0))[None, None]
+    inverted = torch.roll(t, 32, dims=2)
+    assert float(gradient_matching_loss(blurred, t, m)) > 0.002
+    assert float(ssi_loss(inverted, t, m)) > float(ssi_loss(blurred, t, m)) > 1e-3
+    # the gradient flows through the alignment
+    loss = ssi_loss(affine * 1.0 + 0.05 * torch.sin(40 * t), t, m) + gradient_matching_loss(affine, t, m)
+    loss.backward()
+    assert affine.grad is not None and torch.isfinite(affine.grad).all()
+
+
+def test_total_loss_extra_terms_off_by_default_and_on_by_weight():
+    from uwdepth.refine.losses import ALL_LOSS_WEIGHTS, EXTRA_LOSS_WEIGHTS, gradient_matching_loss, ssi_loss
+
+    assert set(EXTRA_LOSS_WEIGHTS) == {"ssi", "grad"} and not any(EXTRA_LOSS_WEIGHTS.values())
+    assert set(ALL_LOSS_WEIGHTS) == set(LOSS_WEIGHTS) | set(EXTRA_LOSS_WEIGHTS)
+    img, d = _scene(64, 64)
+    m = d > 0
+    t = relative_target(d, m)
+    p = t * 0.9 + 0.01 * torch.cos(30 * t)
+    base, parts = total_loss(img, p, t, m)
+    assert "ssi" not in parts and "grad" not in parts
+    total, parts = total_loss(img, p, t, m, weights={"ssi": 30.0, "grad": 15.0})
+    assert parts["ssi"] == pytest.approx(float(ssi_loss(p, t, m)))
+    assert parts["grad"] == pytest.approx(float(gradient_matching_loss(p, t, m)))
+    assert float(total) == pytest.approx(float(base) + 30 * parts["ssi"] + 15 * parts["grad"], rel=1e-5)
