@@ -69,6 +69,9 @@ def add_arguments(p) -> None:
     p.add_argument("--ema", default=None, metavar="D[,D...]",
                    help="also keep an exponential moving average of the weights with each decay "
                         "(e.g. 0.999), written as RUN/ema_<D>.pt after every epoch; training is unchanged")
+    p.add_argument("--camera-aug", type=float, default=0.0, metavar="P",
+                   help="probability that a training sample also gets camera degradations: defocus or "
+                        "motion blur and JPEG re-encoding (default 0: off)")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
     p.add_argument("--batch", type=positive_int, default=8, help="images per step and process (default 8)")
     p.add_argument("--lr", type=positive_float, default=None, help="peak learning rate (default 1e-4, the paper's)")
@@ -211,7 +214,7 @@ def run(args) -> int:
                         resume=args.resume, overwrite=args.overwrite,
                         progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
                         stop_after=args.stop_after, keep_every=args.keep_every, low_res=low_res,
-                        ema=ema)
+                        ema=ema, camera_aug=args.camera_aug)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

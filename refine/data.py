@@ -5,7 +5,9 @@ renderings (``uwdepth simulate``) and real RGB-D folders alike. Several folders 
 
 Augmentation keeps what the attenuation cue relies on: the **same** exposure gain and gamma for
 R, G and B (so the per-pixel channel order and hence the sign of beta^{c,R}, ULAD-Depth Eq. 8, is
-kept), sensor noise, horizontal flips, crops with mild aspect changes. No hue or per-channel
+kept), sensor noise, horizontal flips, crops with mild aspect changes; optionally (``camera``,
+off by default) the camera's own degradations: defocus or motion blur and JPEG compression, which
+real survey frames have and renders do not. No hue or per-channel
 jitter (it would break the attenuation ordering) and no vertical flips (the seabed recedes upward
 in the frame; a flip would teach a non-physical scene).
 
@@ -36,6 +38,10 @@ class Augment:
     gamma: tuple = (0.85, 1.15)         # same for R, G, B: preserves each pixel's channel order
     noise: tuple = (0.0, 0.015)         # std of additive Gaussian sensor noise
     flip: float = 0.5                   # probability of a horizontal flip
+    camera: float = 0.0                 # probability of camera degradations (0 = off, the shipped recipe)
+    defocus: tuple = (0.4, 1.5)         # Gaussian blur sigma, px at the training size
+    motion: tuple = (3, 9)              # motion blur length, px (straight line, any angle)
+    jpeg: tuple = (25, 90)              # JPEG quality of the re-encoding
 
 
 def _resize_pair(rgb, depth, size):
@@ -47,10 +53,42 @@ def _resize_pair(rgb, depth, size):
     return rgb, depth
 
 
+def motion_kernel(length: int, angle_deg: float) -> np.ndarray:
+    """A normalised straight-line blur kernel of ``length`` px at ``angle_deg`` (0 = horizontal)."""
+    length = max(1, int(length))
+    k = np.zeros((length, length), np.float32)
+    c = (length - 1) / 2.0
+    dx, dy = np.cos(np.radians(angle_deg)) * c, np.sin(np.radians(angle_deg)) * c
+    cv2.line(k, (int(round(c - dx)), int(round(c - dy))), (int(round(c + dx)), int(round(c + dy))), 1.0, 1)
+    return k / k.sum()
+
+
+def camera_blur(rgb: np.ndarray, rng: np.random.Generator, aug: Augment = Augment()) -> np.ndarray:
+    """Defocus (Gaussian, sigma from ``aug.defocus``) or motion blur (a line of ``aug.motion`` px
+    at any angle), half of the time each, on an HxWx3 float32 image; the same for R, G, B."""
+    if rng.random() < 0.5:
+        return cv2.GaussianBlur(rgb, (0, 0), float(rng.uniform(*aug.defocus)), borderType=cv2.BORDER_REFLECT)
+    k = motion_kernel(int(rng.integers(aug.motion[0], aug.motion[1] + 1)), float(rng.uniform(0, 180)))
+    return cv2.filter2D(rgb, -1, k, borderType=cv2.BORDER_REFLECT)
+
+
+def jpeg_roundtrip(rgb: np.ndarray, quality: int) -> np.ndarray:
+    """Encode an HxWx3 RGB float image in [0, 1] as 8-bit JPEG at ``quality`` and decode it (the
+    blocks, ringing and chroma subsampling of a compressed survey frame)."""
+    u8 = np.ascontiguousarray(np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)[..., ::-1])
+    ok, buf = cv2.imencode(".jpg", u8, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32) / 255.0
+
+
 def augment_sample(rgb: np.ndarray, depth: np.ndarray, size: tuple, rng: np.random.Generator,
                    aug: Augment = Augment()) -> tuple[np.ndarray, np.ndarray]:
-    """Random crop (then resize to ``size``), flip, gain, gamma, noise. Depth follows the geometry
-    with nearest-neighbour resizing (invalid 0 stays 0); photometric changes apply to RGB only."""
+    """Random crop (then resize to ``size``), flip, gain, gamma, noise; with probability
+    ``aug.camera`` also blur before the gain (:func:`camera_blur`, optics come first) and JPEG at
+    the end (:func:`jpeg_roundtrip`). Depth follows the geometry with nearest-neighbour resizing
+    (invalid 0 stays 0); photometric changes apply to RGB only. With ``aug.camera == 0`` no extra
+    random number is drawn: the same samples as without the option."""
     H, W = rgb.shape[:2]
     h, w = size
     area = rng.uniform(*aug.crop_area) * H * W
@@ -63,12 +101,18 @@ def augment_sample(rgb: np.ndarray, depth: np.ndarray, size: tuple, rng: np.rand
     rgb, depth = _resize_pair(rgb[y0:y0 + ch, x0:x0 + cw], depth[y0:y0 + ch, x0:x0 + cw], size)
     if rng.random() < aug.flip:
         rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+    degrade = aug.camera > 0 and rng.random() < aug.camera
+    if degrade:  # blur is optical (before the sensor's gain and noise), JPEG the last step
+        crng = np.random.default_rng(int(rng.integers(0, 2**62)))
+        rgb = camera_blur(np.ascontiguousarray(rgb, dtype=np.float32), crng, aug)
     gain = rng.uniform(*aug.gain)
     gamma = rng.uniform(*aug.gamma)
     rgb = np.clip(rgb * gain, 0.0, 1.0) ** gamma
     sigma = rng.uniform(*aug.noise)
     if sigma > 0:
         rgb = rgb + rng.normal(0.0, sigma, rgb.shape)
+    if degrade:
+        rgb = jpeg_roundtrip(np.clip(rgb, 0.0, 1.0), int(crng.integers(aug.jpeg[0], aug.jpeg[1] + 1)))
     return (np.ascontiguousarray(np.clip(rgb, 0.0, 1.0), dtype=np.float32),
             np.ascontiguousarray(depth, dtype=np.float32))
 

@@ -37,7 +37,7 @@ from uwprior.errors import InputError
 from uwprior.io import open_dataset
 
 from .config import ModelConfig, config_for
-from .data import DepthFolders, collate
+from .data import Augment, DepthFolders, collate
 from .losses import ALL_LOSS_WEIGHTS, relative_target, total_loss
 from .model import DepthNet, count_parameters, save_checkpoint
 from .runs import RunFolder, optimizer_step, warmup_cosine
@@ -67,7 +67,9 @@ class TrainOptions:
     ``ema`` = decays (e.g. ``(0.999,)``): also keep an exponential moving average of the weights
     and BatchNorm statistics for each (:func:`ema_model`), written as ``RUN/ema_<decay>.pt``
     beside ``model.pt`` after every epoch (and ``RUN/epoch_<e>_ema_<decay>.pt`` with
-    ``keep_every``); the training itself is unchanged.
+    ``keep_every``); the training itself is unchanged. ``camera_aug`` = probability that a
+    training sample also gets the camera's degradations (blur, JPEG; :class:`Augment` ``camera``;
+    0 = off, the shipped recipe).
     """
 
     data: list
@@ -95,6 +97,7 @@ class TrainOptions:
     keep_every: int = 0
     low_res: tuple | None = None
     ema: tuple = ()
+    camera_aug: float = 0.0
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -219,7 +222,10 @@ def _train(opts, rank, world, device, distributed) -> dict:
     # rounding; checkpoints are written contiguous (save_checkpoint), so files do not change
     model = DepthNet(cfg).to(device).to(memory_format=torch.channels_last)
     size = tuple(cfg.input_size)
-    train_ds = DepthFolders(opts.data, model.preprocess, size=size, augment=True, seed=opts.seed)
+    if not 0.0 <= opts.camera_aug <= 1.0:
+        raise InputError(f"--camera-aug {opts.camera_aug}: expected a probability in [0, 1]")
+    train_ds = DepthFolders(opts.data, model.preprocess, size=size, augment=True, seed=opts.seed,
+                            aug=Augment(camera=float(opts.camera_aug)))
     low_epochs = 0
     if opts.low_res is not None:
         low_size, low_epochs = tuple(opts.low_res[0]), int(opts.low_res[1])

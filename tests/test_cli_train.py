@@ -98,7 +98,7 @@ def test_train_network_sizes(data, tmp_path, capsys):
 
 def test_train_scale_shift_invariant_terms(data, tmp_path, capsys):
     """--loss-weight ssi=W grad=W switches the MiDaS terms on (logged per epoch, stored in
-    options.json); an unknown name is one line, exit 2, no run folder."""
+    options.json); an unknown name is one line, exit 2, no run folder. --camera-aug likewise."""
     train, _ = data
     out = tmp_path / "ssi"
     assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "1",
@@ -112,6 +112,14 @@ def test_train_scale_shift_invariant_terms(data, tmp_path, capsys):
                  "--loss-weight", "ssim=1", *TINY]) == 2
     err = capsys.readouterr().err
     assert "unknown loss weights" in err and "ssi" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
+    cam = tmp_path / "cam"
+    assert main(["train", "--data", str(train), "--out", str(cam), "--epochs", "1", "--camera-aug", "0.5", *TINY]) == 0
+    assert json.loads((cam / "options.json").read_text())["options"]["camera_aug"] == 0.5
+    capsys.readouterr()
+    assert main(["train", "--data", str(train), "--out", str(tmp_path / "bad"), "--camera-aug", "1.5", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "--camera-aug" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
 
 

@@ -44,3 +44,33 @@ def test_dataset_items_reproducible(tmp_path):
 def test_dataset_errors(tmp_path):
     with pytest.raises(InputError):
         DepthFolders([tmp_path / "missing"], Preprocess(config_for("rgb")))
+
+
+def test_camera_degradations_blur_compress_and_leave_the_geometry():
+    from uwdepth.refine.data import camera_blur, jpeg_roundtrip, motion_kernel
+
+    k = motion_kernel(7, 0.0)
+    assert k.shape == (7, 7) and k.sum() == pytest.approx(1.0) and np.count_nonzero(k) == 7
+    assert np.count_nonzero(motion_kernel(7, 90.0)[:, 3]) == 7  # vertical line
+    rng = np.random.default_rng(0)
+    h, w = 64, 96
+    rgb = rng.random((h, w, 3)).astype(np.float32)  # white noise: all high frequency
+    for seed in range(4):
+        b = camera_blur(rgb, np.random.default_rng(seed))
+        assert b.shape == rgb.shape and b.dtype == np.float32
+        assert np.abs(np.diff(b, axis=1)).mean() < 0.7 * np.abs(np.diff(rgb, axis=1)).mean()
+    smooth = np.repeat(np.linspace(0.1, 0.9, w, dtype=np.float32)[None, :, None], h, 0).repeat(3, 2)
+    err = [np.abs(jpeg_roundtrip(rgb, q) - rgb).mean() for q in (95, 25)]
+    assert err[0] < err[1]  # lower quality, larger error
+    assert np.abs(jpeg_roundtrip(smooth, 90) - smooth).max() < 0.03
+    depth = rng.uniform(1, 5, (h, w)).astype(np.float32)
+    for seed in range(6):
+        a0, d0 = augment_sample(rgb, depth, (32, 48), np.random.default_rng(seed), Augment())
+        a1, d1 = augment_sample(rgb, depth, (32, 48), np.random.default_rng(seed), Augment(camera=1.0))
+        # same crop and flip (the depth), another image; camera=0 draws nothing extra
+        np.testing.assert_array_equal(d0, d1)
+        assert np.abs(a1 - a0).mean() > 0.02 and a1.min() >= 0 and a1.max() <= 1
+        r0, r1 = np.random.default_rng(seed), np.random.default_rng(seed)
+        augment_sample(rgb, depth, (32, 48), r0, Augment())
+        augment_sample(rgb, depth, (32, 48), r1, Augment(camera=0.0, jpeg=(10, 20)))
+        assert r0.random() == r1.random()

@@ -17,6 +17,7 @@
 #   LOWRES=120x160:81 EPOCHS=91 ...   # the first 81 epochs on 120x160 crops (--low-res; ~2.7x
 #       # faster steps), the last 10 at 240x320, one schedule (issue 11's progressive resizing)
 #   EMA=0.998,0.9995 ...   # also write weight averages RUN/ema_<decay>.pt (--ema; issue 11)
+#   CAMERA=0.5 ...   # half of the samples also get defocus/motion blur and JPEG (--camera-aug; issue 11)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -47,10 +48,12 @@ MORE=${MORE:-0}
 ARCH=${ARCH:-}
 LOWRES=${LOWRES:-}
 EMA=${EMA:-}
+CAMERA=${CAMERA:-}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
 EXTRA="$EXTRA $ARCH"
 [ -n "$LOWRES" ] && EXTRA="$EXTRA --low-res $LOWRES"
 [ -n "$EMA" ] && EXTRA="$EXTRA --ema $EMA"
+[ -n "$CAMERA" ] && EXTRA="$EXTRA --camera-aug $CAMERA"
 for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 MORE_PY=$([ "$MORE" = 1 ] && echo True || echo False)
