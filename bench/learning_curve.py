@@ -20,6 +20,12 @@ scored whole. The folder names then carry ``[forward: n]``, the frames kept.
 An ``--extra`` entry ``A.pt+B.pt`` scores the ensemble of those checkpoints: the mean of their
 relative depths (each a fraction of its own per-image maximum) per image, then aligned as one
 prediction (issue 11: are two training seeds together better than either?).
+
+``--degrade jpeg:Q`` / ``blur:S`` / ``motion:L`` feeds every network (not the row baseline,
+which ignores the image) a JPEG re-encoding at quality Q, a Gaussian blur of sigma S px or a
+horizontal motion blur of L px of each frame at its own resolution
+(:func:`uwdepth.refine.data.jpeg_roundtrip`, the kernels of ``uwdepth train --camera-aug``):
+how much do the camera's degradations cost a network, and does ``--camera-aug`` buy it back?
 """
 
 from __future__ import annotations
@@ -62,6 +68,32 @@ def ensemble(nets):
     return infer
 
 
+def degrader(spec: str | None):
+    """``rgb -> rgb`` for a ``--degrade`` spec (``jpeg:Q``, ``blur:S``, ``motion:L``), or None."""
+    if not spec:
+        return None
+    import cv2
+    import numpy as np
+
+    from uwdepth.refine.data import jpeg_roundtrip, motion_kernel
+
+    kind, _, val = spec.partition(":")
+    try:
+        v = float(val)
+    except ValueError:
+        raise SystemExit(f"--degrade {spec!r}: expected jpeg:Q, blur:S or motion:L") from None
+    if kind == "jpeg" and 1 <= v <= 100:
+        return lambda rgb: jpeg_roundtrip(rgb, int(v))
+    if kind == "blur" and v > 0:
+        return lambda rgb: cv2.GaussianBlur(np.ascontiguousarray(rgb, np.float32), (0, 0), v,
+                                            borderType=cv2.BORDER_REFLECT)
+    if kind == "motion" and v >= 1:
+        k = motion_kernel(int(v), 0.0)
+        return lambda rgb: cv2.filter2D(np.ascontiguousarray(rgb, np.float32), -1, k,
+                                        borderType=cv2.BORDER_REFLECT)
+    raise SystemExit(f"--degrade {spec!r}: expected jpeg:Q (1-100), blur:S (> 0) or motion:L (>= 1)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="*", help="run folders of uwdepth train")
@@ -71,7 +103,10 @@ def main(argv=None) -> int:
     ap.add_argument("--max-depth", type=float, default=None, help="score only ground truth up to this (m)")
     ap.add_argument("--out", default=None, help="also write the numbers as JSON")
     ap.add_argument("--view", default=None, help="score only frames of this view.mode (e.g. forward) where the metadata says")
+    ap.add_argument("--degrade", default=None, metavar="jpeg:Q|blur:S|motion:L",
+                    help="degrade each frame before the networks see it (the camera's JPEG or blur)")
     a = ap.parse_args(argv)
+    degrade = degrader(a.degrade)
 
     import torch
 
@@ -111,6 +146,8 @@ def main(argv=None) -> int:
         nets = [load_model(p)[0].eval() for p in str(ck).split("+")]
         step = "+".join(str(read_checkpoint(p).get("trained", {}).get("steps", "?")) for p in str(ck).split("+"))
         infer = nets[0].infer if len(nets) == 1 else ensemble(nets)
+        if degrade is not None:
+            infer = (lambda f: lambda rgb: f(degrade(rgb)))(infer)
         scores = {}
         for d in folders:
             r = evaluate(d, {"net": infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
