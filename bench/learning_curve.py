@@ -24,7 +24,7 @@ prediction (issue 11: are two training seeds together better than either?).
 ``--degrade jpeg:Q`` / ``blur:S`` / ``motion:L`` feeds every network (not the row baseline,
 which ignores the image) a JPEG re-encoding at quality Q, a Gaussian blur of sigma S px or a
 horizontal motion blur of L px of each frame at its own resolution
-(:func:`uwdepth.refine.data.jpeg_roundtrip`, the kernels of ``uwdepth train --camera-aug``):
+(:func:`uwdepth.refine.data.jpeg_roundtrip`, ``defocus_blur``, ``motion_blur``: those of ``uwdepth train --camera-aug``):
 how much do the camera's degradations cost a network, and does ``--camera-aug`` buy it back?
 """
 
@@ -72,10 +72,7 @@ def degrader(spec: str | None):
     """``rgb -> rgb`` for a ``--degrade`` spec (``jpeg:Q``, ``blur:S``, ``motion:L``), or None."""
     if not spec:
         return None
-    import cv2
-    import numpy as np
-
-    from uwdepth.refine.data import jpeg_roundtrip, motion_kernel
+    from uwdepth.refine.data import defocus_blur, jpeg_roundtrip, motion_blur
 
     kind, _, val = spec.partition(":")
     try:
@@ -85,12 +82,9 @@ def degrader(spec: str | None):
     if kind == "jpeg" and 1 <= v <= 100:
         return lambda rgb: jpeg_roundtrip(rgb, int(v))
     if kind == "blur" and v > 0:
-        return lambda rgb: cv2.GaussianBlur(np.ascontiguousarray(rgb, np.float32), (0, 0), v,
-                                            borderType=cv2.BORDER_REFLECT)
+        return lambda rgb: defocus_blur(rgb, v)
     if kind == "motion" and v >= 1:
-        k = motion_kernel(int(v), 0.0)
-        return lambda rgb: cv2.filter2D(np.ascontiguousarray(rgb, np.float32), -1, k,
-                                        borderType=cv2.BORDER_REFLECT)
+        return lambda rgb: motion_blur(rgb, int(v), 0.0)
     raise SystemExit(f"--degrade {spec!r}: expected jpeg:Q (1-100), blur:S (> 0) or motion:L (>= 1)")
 
 

@@ -63,13 +63,23 @@ def motion_kernel(length: int, angle_deg: float) -> np.ndarray:
     return k / k.sum()
 
 
+def defocus_blur(rgb: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian defocus blur of ``sigma`` px (reflected borders), the same for R, G, B."""
+    return cv2.GaussianBlur(np.ascontiguousarray(rgb, np.float32), (0, 0), float(sigma), borderType=cv2.BORDER_REFLECT)
+
+
+def motion_blur(rgb: np.ndarray, length: int, angle_deg: float) -> np.ndarray:
+    """Motion blur along a ``length`` px line at ``angle_deg`` (:func:`motion_kernel`)."""
+    return cv2.filter2D(np.ascontiguousarray(rgb, np.float32), -1, motion_kernel(length, angle_deg),
+                        borderType=cv2.BORDER_REFLECT)
+
+
 def camera_blur(rgb: np.ndarray, rng: np.random.Generator, aug: Augment = Augment()) -> np.ndarray:
     """Defocus (Gaussian, sigma from ``aug.defocus``) or motion blur (a line of ``aug.motion`` px
     at any angle), half of the time each, on an HxWx3 float32 image; the same for R, G, B."""
     if rng.random() < 0.5:
-        return cv2.GaussianBlur(rgb, (0, 0), float(rng.uniform(*aug.defocus)), borderType=cv2.BORDER_REFLECT)
-    k = motion_kernel(int(rng.integers(aug.motion[0], aug.motion[1] + 1)), float(rng.uniform(0, 180)))
-    return cv2.filter2D(rgb, -1, k, borderType=cv2.BORDER_REFLECT)
+        return defocus_blur(rgb, rng.uniform(*aug.defocus))
+    return motion_blur(rgb, int(rng.integers(aug.motion[0], aug.motion[1] + 1)), float(rng.uniform(0, 180)))
 
 
 def jpeg_roundtrip(rgb: np.ndarray, quality: int) -> np.ndarray:
