@@ -71,6 +71,9 @@ def add_arguments(p) -> None:
     p.add_argument("--geometry-flow", choices=DIS_PRESETS, default=GEOMETRY_FLOW,
                    help="DIS optical-flow preset the geometry targets are triangulated from: medium (default) "
                         "or full (down to full resolution, ~3x the flow time; see the README)")
+    p.add_argument("--geometry-mode", choices=("shape", "order"), default="shape",
+                   help="what the geometry term asks: the targets' log depth up to a scale (shape, default) or only "
+                        "the depth order of pixel pairs whose targets differ by over 10%% (order; see the README)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")
@@ -124,7 +127,7 @@ def run(args) -> int:
                       flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses,
                       geometry=args.geometry, geometry_gap=args.geometry_gap,
                       geometry_parallax=args.geometry_parallax, geometry_far=args.geometry_far,
-                      geometry_flow=args.geometry_flow)
+                      geometry_flow=args.geometry_flow, geometry_mode=args.geometry_mode)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)

@@ -212,3 +212,33 @@ def test_cli_adapt_geometry_logs_the_term(tmp_path, capsys):
     rc = main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r2"), "--geometry", "-1"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and "--geometry" in err
+
+
+def test_geometry_order_loss_sees_only_the_order_and_skips_uncovered_frames():
+    from uwdepth.refine.ssl.adapt import GEOMETRY_MIN_COVER, geometry_loss, geometry_order_loss
+
+    rng = np.random.default_rng(1)
+    d = torch.from_numpy(rng.uniform(0.1, 1.0, (2, 1, 16, 20)).astype(np.float32))
+    m = torch.ones_like(d, dtype=torch.bool)
+    g = torch.Generator().manual_seed(0)
+    agree = float(geometry_order_loss(d, d, m, generator=g))
+    assert agree < 1e-3  # same order: only the soft hinge's tail
+    # a monotone distortion of the targets (far ones compressed) changes the shape term, not this one
+    squashed = torch.log1p(5.0 * d)
+    assert float(geometry_loss(d, squashed, m)) > 0.05
+    assert float(geometry_order_loss(d, squashed, m, generator=g)) == pytest.approx(agree, abs=1e-3)
+    # reversed order: about the mean |log D_i - log D_j| of the counted pairs
+    assert float(geometry_order_loss(d, 1.0 / d, m, generator=g)) > 0.3
+    # the reversed frame not covered: only the agreeing one counts; nothing covered: 0
+    z = torch.cat([d[:1], 1.0 / d[1:]])
+    m[1] = False
+    assert float(geometry_order_loss(d, z, m, generator=g)) < 1e-3
+    assert float(geometry_order_loss(d, z, torch.zeros_like(m), generator=g)) == 0.0
+    sparse = torch.zeros_like(m)
+    sparse.view(2, -1)[:, 0] = True  # one pixel per frame: below GEOMETRY_MIN_COVER
+    assert 1 / sparse[0].numel() < GEOMETRY_MIN_COVER
+    assert float(geometry_order_loss(d, 1.0 / d, sparse, generator=g)) == 0.0
+    # the gradient pushes a wrongly ordered pair apart the right way
+    x = d.clone().requires_grad_(True)
+    geometry_order_loss(x, 1.0 / d, torch.ones_like(m), generator=g).backward()
+    assert torch.isfinite(x.grad).all() and float(x.grad.abs().sum()) > 0

@@ -136,6 +136,18 @@ GEOMETRY_MIN_VIDEO_COVER = 0.25
 #: by side with all targets): canyon / wall / rocks 0.747 / 0.955 / 0.970 against 0.819 / 0.963 /
 #: 0.982, worse on all three: off
 GEOMETRY_FAR = 1.0
+#: what the geometry term asks of the network: ``"shape"`` (:func:`geometry_loss`: its log depth
+#: equal to the targets' up to a scale; default) or ``"order"`` (:func:`geometry_order_loss`: only
+#: the depth order of pixel pairs whose targets differ by more than :data:`GEOMETRY_ORDER_RATIO`,
+#: which a monotone bias of the far targets -- "Where the far targets go wrong" -- leaves intact)
+GEOMETRY_MODES = ("shape", "order")
+#: pixel pairs of one image in :func:`geometry_order_loss`, drawn anew every step
+GEOMETRY_ORDER_PAIRS = 4096
+#: a pair counts only where its two targets differ by more than this ratio (log 1.1: the targets'
+#: median |log error| is 0.01-0.06 on the three nearer quartiles, README "Where the far targets go wrong")
+GEOMETRY_ORDER_RATIO = 0.1
+#: softness of the order hinge, in log depth (:func:`geometry_order_loss`)
+GEOMETRY_ORDER_SOFT = 0.02
 #: DIS preset of the flow the geometry targets are triangulated from (uwprior.metrics.DIS_PRESETS):
 #: ``full`` (down to full resolution) made the farthest quartile of the targets less biased on 8
 #: of the 9 tuning sequences of bench/bench_video_geometry.py --flow dis-full (README, "Where the
@@ -161,7 +173,8 @@ class AdaptConfig:
     (:data:`GEOMETRY_PARALLAX`; 0: all alike), ``geometry_far``: the quantile of each frame's
     triangulated depth beyond which its targets are dropped (:data:`GEOMETRY_FAR`; 1: none),
     ``geometry_flow``: the DIS preset of the flow the targets are triangulated from
-    (:data:`uwprior.metrics.DIS_PRESETS`, :data:`GEOMETRY_FLOW`).
+    (:data:`uwprior.metrics.DIS_PRESETS`, :data:`GEOMETRY_FLOW`); ``geometry_mode``: ``"shape"``
+    (:func:`geometry_loss`) or ``"order"`` (:func:`geometry_order_loss`), :data:`GEOMETRY_MODES`.
     """
 
     height: int | None = None
@@ -197,6 +210,7 @@ class AdaptConfig:
     geometry_parallax: float = GEOMETRY_PARALLAX
     geometry_far: float = GEOMETRY_FAR
     geometry_flow: str = GEOMETRY_FLOW
+    geometry_mode: str = "shape"
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -219,6 +233,8 @@ class AdaptConfig:
 
         if self.geometry_flow not in DIS_PRESETS:
             raise InputError(f"--geometry-flow {self.geometry_flow!r}: choose from {', '.join(DIS_PRESETS)}")
+        if self.geometry_mode not in GEOMETRY_MODES:
+            raise InputError(f"--geometry-mode {self.geometry_mode!r}: choose from {', '.join(GEOMETRY_MODES)}")
         if self.poses not in POSE_SOURCES:
             raise InputError(f"--poses {self.poses!r}: choose from {', '.join(POSE_SOURCES)}")
         if self.lr_schedule not in ("constant", "step", "cosine"):
@@ -343,6 +359,45 @@ def geometry_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor) 
         delta = torch.log(d[m].clamp(min=1e-6)) - torch.log(z[m].clamp(min=1e-6))
         med = _weighted_median(delta.detach(), w) if bool((w != w[0]).any()) else delta.median()
         total = total + (w * _soft_abs(delta - med)).sum() / w.sum()
+        n += 1
+    return total / max(n, 1)
+
+
+def geometry_order_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Tensor, *,
+                        pairs: int = GEOMETRY_ORDER_PAIRS, ratio: float = GEOMETRY_ORDER_RATIO,
+                        soft: float = GEOMETRY_ORDER_SOFT, generator: torch.Generator | None = None
+                        ) -> torch.Tensor:
+    """Ordinal distance of ``depth`` to the triangulated depth ``geo``: how often, and by how much, pixel pairs are in the wrong order.
+
+    Per image, ``pairs`` random pairs (i, j) of its pixels of ``weight > 0``; a pair counts where
+    ``|log Z_i - log Z_j| > log(1 + ratio)``, with ``s = sign(log Z_i - log Z_j)``, as
+    ``w_i w_j soft * softplus(-s (log D_i - log D_j) / soft)``: about ``|log D_i - log D_j|``
+    where D orders the pair against the targets, near 0 where it agrees by more than ``soft``
+    (the ranking loss of relative-depth supervision, with a soft hinge at 0). Unlike
+    :func:`geometry_loss` it asks nothing of the depth's spacing, only of its order, so a
+    monotone bias of the targets (far ones too near) does not pull the network. Images with a
+    determined fraction below :data:`GEOMETRY_MIN_COVER`, or without a counted pair, are left out;
+    the weighted mean over the counted pairs of the rest, averaged over images (0 when none).
+    """
+    total, n = depth.new_zeros(()), 0
+    thr = float(np.log1p(ratio))
+    for d, z, w in zip(depth, geo, weight):
+        m = (w > 0).reshape(-1)
+        if m.float().mean() < GEOMETRY_MIN_COVER:
+            continue
+        idx = torch.nonzero(m).squeeze(1)
+        i = idx[torch.randint(len(idx), (pairs,), generator=generator)]
+        j = idx[torch.randint(len(idx), (pairs,), generator=generator)]
+        lz = torch.log(z.reshape(-1).clamp(min=1e-6))
+        dz = lz[i] - lz[j]
+        keep = dz.abs() > thr
+        if not bool(keep.any()):
+            continue
+        ld = torch.log(d.reshape(-1).clamp(min=1e-6))
+        sgn = torch.sign(dz[keep])
+        ww = (w.reshape(-1).to(depth.dtype)[i] * w.reshape(-1).to(depth.dtype)[j])[keep]
+        hinge = soft * torch.nn.functional.softplus(-sgn * (ld[i][keep] - ld[j][keep]) / soft)
+        total = total + (ww * hinge).sum() / ww.sum()
         n += 1
     return total / max(n, 1)
 
@@ -493,7 +548,8 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
         if cfg.geometry > 0:
             if "geo" not in batch:
                 raise ValueError("cfg.geometry > 0 needs the geometry targets (AdaptData(..., geometry_gap=N))")
-            geo = geometry_loss(depth, batch["geo"], batch["geo_weight"])
+            term = geometry_order_loss if cfg.geometry_mode == "order" else geometry_loss
+            geo = term(depth, batch["geo"], batch["geo_weight"])
             total = total + cfg.geometry * geo
     return AdaptTerms(total=total, ssl=terms, keep=float(keep.detach()), scale=float(scale.detach()),
                       geometry=float(geo.detach()))
