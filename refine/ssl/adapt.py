@@ -139,7 +139,11 @@ GEOMETRY_FAR = 1.0
 #: what the geometry term asks of the network: ``"shape"`` (:func:`geometry_loss`: its log depth
 #: equal to the targets' up to a scale; default) or ``"order"`` (:func:`geometry_order_loss`: only
 #: the depth order of pixel pairs whose targets differ by more than :data:`GEOMETRY_ORDER_RATIO`,
-#: which a monotone bias of the far targets -- "Where the far targets go wrong" -- leaves intact)
+#: which a monotone bias of the far targets -- "Where the far targets go wrong" -- leaves intact).
+#: Measured with --geometry 10 on the reported lateral videos (bench/bench_adapt.py --minutes 10
+#: --mode lateral, seeds 500-502): canyon / wall / rocks Pearson 0.855 / 0.922 / 0.972 against
+#: 0.844 / 0.953 / 0.944 for "shape" (shipped 0.902 / 0.898 / 0.969): the canyon loses as much, the
+#: wall gains half as much; "shape" stays the default
 GEOMETRY_MODES = ("shape", "order")
 #: pixel pairs of one image in :func:`geometry_order_loss`, drawn anew every step
 GEOMETRY_ORDER_PAIRS = 4096
