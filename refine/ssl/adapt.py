@@ -399,7 +399,8 @@ def geometry_order_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Te
             continue
         ld = torch.log(d.reshape(-1).clamp(min=1e-6))
         sgn = torch.sign(dz[keep])
-        ww = (w.reshape(-1).to(depth.dtype)[i] * w.reshape(-1).to(depth.dtype)[j])[keep]
+        wf = w.reshape(-1).to(depth.dtype)
+        ww = (wf[i] * wf[j])[keep]
         hinge = soft * torch.nn.functional.softplus(-sgn * (ld[i][keep] - ld[j][keep]) / soft)
         total = total + (ww * hinge).sum() / ww.sum()
         n += 1
