@@ -30,14 +30,6 @@ MAX_DEPTH = 20.0
 PRIORS = ("ulad", "udcp", "mip", "dcp")
 
 
-def corr(a: np.ndarray, b: np.ndarray) -> float:
-    """Pearson ρ of two maps over all pixels (0 where either is constant)."""
-    a, b = a.ravel().astype(np.float64), b.ravel().astype(np.float64)
-    if a.std() < 1e-12 or b.std() < 1e-12:
-        return 0.0
-    return float(np.corrcoef(a, b)[0, 1])
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="500", help="comma-separated base seeds (canyon S, wall S+1, rocks S+2)")
@@ -54,7 +46,7 @@ def main() -> None:
     import uwprior
     from uwdepth.refine.infer import Predictor
     from uwprior.io import open_dataset
-    from uwprior.metrics import evaluate_depth
+    from uwprior.metrics import evaluate_depth, pearson
     from uwprior.synth import write_dataset
 
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_video_priors_"))
@@ -78,8 +70,8 @@ def main() -> None:
                     maps.update({p: np.asarray(uwprior.estimate(s.rgb, p).depth) for p in PRIORS})
                     for m, d in maps.items():
                         score[m].append(evaluate_depth(d, s.depth, max_depth=MAX_DEPTH)["pearson"])
-                    agree_pp.append(corr(maps["ulad"], maps["udcp"]))
-                    agree_np.append(corr(maps["fused"], maps["ulad"]))
+                    agree_pp.append(pearson(maps["ulad"], maps["udcp"]))
+                    agree_np.append(pearson(maps["fused"], maps["ulad"]))
                 row = {"video": folder.name, "water": water, **{m: float(np.mean(v)) for m, v in score.items()},
                        "ulad~udcp": float(np.mean(agree_pp)), "fused~ulad": float(np.mean(agree_np))}
                 rows.append(row)
