@@ -25,6 +25,9 @@ GEOMETRY_PARALLAX = 0.0
 GEOMETRY_FAR = 1.0
 #: default --geometry-flow (uwdepth.refine.ssl.adapt.GEOMETRY_FLOW, likewise)
 GEOMETRY_FLOW = "medium"
+#: --geometry-mode choices and default (uwdepth.refine.ssl.adapt.GEOMETRY_MODES, GEOMETRY_MODE, likewise)
+GEOMETRY_MODES = ("shape", "order")
+GEOMETRY_MODE = "shape"
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -71,7 +74,7 @@ def add_arguments(p) -> None:
     p.add_argument("--geometry-flow", choices=DIS_PRESETS, default=GEOMETRY_FLOW,
                    help="DIS optical-flow preset the geometry targets are triangulated from: medium (default) "
                         "or full (down to full resolution, ~3x the flow time; see the README)")
-    p.add_argument("--geometry-mode", choices=("shape", "order"), default="shape",
+    p.add_argument("--geometry-mode", choices=GEOMETRY_MODES, default=GEOMETRY_MODE,
                    help="what the geometry term asks: the targets' log depth up to a scale (shape, default) or only "
                         "the depth order of pixel pairs whose targets differ by over 10%% (order; see the README)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")

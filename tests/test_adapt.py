@@ -207,6 +207,9 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     assert cli_adapt.GEOMETRY_PARALLAX == GEOMETRY_PARALLAX == AdaptConfig().geometry_parallax
     assert cli_adapt.GEOMETRY_FAR == AdaptConfig().geometry_far == 1.0
     assert cli_adapt.GEOMETRY_FLOW == AdaptConfig().geometry_flow == "medium"
+    from uwdepth.refine.ssl.adapt import GEOMETRY_MODES
+
+    assert cli_adapt.GEOMETRY_MODES == GEOMETRY_MODES and cli_adapt.GEOMETRY_MODE == AdaptConfig().geometry_mode
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["keep_close"] == DEFAULT_KEEP_CLOSE and cfg["base"] == "shipped:fused"
     assert (cfg["height"], cfg["width"]) == SIZE

@@ -145,6 +145,8 @@ GEOMETRY_FAR = 1.0
 #: 0.844 / 0.953 / 0.944 for "shape" (shipped 0.902 / 0.898 / 0.969): the canyon loses as much, the
 #: wall gains half as much; "shape" stays the default
 GEOMETRY_MODES = ("shape", "order")
+#: default of ``AdaptConfig.geometry_mode`` (and of ``uwdepth adapt --geometry-mode``)
+GEOMETRY_MODE = "shape"
 #: pixel pairs of one image in :func:`geometry_order_loss`, drawn anew every step
 GEOMETRY_ORDER_PAIRS = 4096
 #: a pair counts only where its two targets differ by more than this ratio (log 1.1: the targets'
@@ -214,7 +216,7 @@ class AdaptConfig:
     geometry_parallax: float = GEOMETRY_PARALLAX
     geometry_far: float = GEOMETRY_FAR
     geometry_flow: str = GEOMETRY_FLOW
-    geometry_mode: str = "shape"
+    geometry_mode: str = GEOMETRY_MODE
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -401,7 +403,7 @@ def geometry_order_loss(depth: torch.Tensor, geo: torch.Tensor, weight: torch.Te
         sgn = torch.sign(dz[keep])
         wf = w.reshape(-1).to(depth.dtype)
         ww = (wf[i] * wf[j])[keep]
-        hinge = soft * torch.nn.functional.softplus(-sgn * (ld[i][keep] - ld[j][keep]) / soft)
+        hinge = soft * torch.nn.functional.softplus(-sgn * (ld[i] - ld[j])[keep] / soft)
         total = total + (ww * hinge).sum() / ww.sum()
         n += 1
     return total / max(n, 1)
