@@ -72,6 +72,10 @@ def add_arguments(p) -> None:
     p.add_argument("--camera-aug", type=float, default=0.0, metavar="P",
                    help="probability that a training sample also gets camera degradations: defocus or "
                         "motion blur and JPEG re-encoding (default 0: off)")
+    p.add_argument("--roll", default=None, metavar="P:DEG",
+                   help="with probability P roll a training sample about the optical axis by an angle "
+                        "uniform in +-DEG degrees (e.g. 0.5:90; corners that leave the frame are not "
+                        "scored; default off)")
     p.add_argument("--epochs", type=positive_int, default=10, help="epochs (passes over the data; default 10)")
     p.add_argument("--batch", type=positive_int, default=8, help="images per step and process (default 8)")
     p.add_argument("--lr", type=positive_float, default=None, help="peak learning rate (default 1e-4, the paper's)")
@@ -204,6 +208,13 @@ def run(args) -> int:
             weights[name.strip()] = float(val)
         except ValueError:
             raise InputError(f"--loss-weight {item!r}: expected NAME=NUMBER") from None
+    roll = (0.0, 0.0)
+    if args.roll:
+        p_text, _, deg_text = args.roll.partition(":")
+        try:
+            roll = (float(p_text), float(deg_text))
+        except ValueError:
+            raise InputError(f"--roll {args.roll!r}: expected P:DEG, e.g. 0.5:90") from None
     opts = TrainOptions(data=data, out=args.out, val=args.val, variant=args.variant, model=model,
                         epochs=args.epochs, batch=args.batch,
                         lr=DEFAULT_LR if args.lr is None else args.lr,
@@ -214,7 +225,7 @@ def run(args) -> int:
                         resume=args.resume, overwrite=args.overwrite,
                         progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
                         stop_after=args.stop_after, keep_every=args.keep_every, low_res=low_res,
-                        ema=ema, camera_aug=args.camera_aug)
+                        ema=ema, camera_aug=args.camera_aug, roll=roll)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

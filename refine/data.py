@@ -7,9 +7,13 @@ Augmentation keeps what the attenuation cue relies on: the **same** exposure gai
 R, G and B (so the per-pixel channel order and hence the sign of beta^{c,R}, ULAD-Depth Eq. 8, is
 kept), sensor noise, horizontal flips, crops with mild aspect changes; optionally (``camera``,
 off by default) the camera's own degradations: defocus or motion blur and JPEG compression, which
-real survey frames have and renders do not. No hue or per-channel
+real survey frames have and renders do not; optionally (``roll``, off by default) a roll of the
+camera about its optical axis (the image rotated, z-depth unchanged; the corners that leave the
+frame are invalid), which breaks the renders' tie between image row and depth (issue 11: the
+shipped network ranks pixels almost exactly as the image row does). No hue or per-channel
 jitter (it would break the attenuation ordering) and no vertical flips (the seabed recedes upward
-in the frame; a flip would teach a non-physical scene).
+in the frame; a flip would teach a non-physical scene; a roll of 180 degrees is a camera held
+upside down, with the light from below in the frame).
 
 Every random choice is drawn from ``numpy.random.default_rng((seed, epoch, index))``, so a sample
 is the same in every run, process and resumed run.
@@ -42,6 +46,8 @@ class Augment:
     defocus: tuple = (0.4, 1.5)         # Gaussian blur sigma, px at the training size
     motion: tuple = (3, 9)              # motion blur length, px (straight line, any angle)
     jpeg: tuple = (25, 90)              # JPEG quality of the re-encoding
+    roll: float = 0.0                   # probability of a camera roll (0 = off, the shipped recipe)
+    roll_deg: float = 0.0               # roll angle uniform in [-roll_deg, roll_deg] degrees
 
 
 def _resize_pair(rgb, depth, size):
@@ -92,13 +98,31 @@ def jpeg_roundtrip(rgb: np.ndarray, quality: int) -> np.ndarray:
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32) / 255.0
 
 
+def roll_camera(rgb: np.ndarray, depth: np.ndarray, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Roll the camera by ``angle_deg`` about the optical axis through the image centre
+    (positive = the image turns counter-clockwise). Depth is z-depth, which a roll about the
+    optical axis leaves unchanged (the principal point taken at the centre, square pixels): it is
+    resampled nearest-neighbour, and the pixels whose source lies outside the frame are 0
+    (invalid, no loss); RGB there is the reflected image, so no hard border marks them."""
+    h, w = depth.shape
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(angle_deg), 1.0)
+    rgb = cv2.warpAffine(np.ascontiguousarray(rgb, np.float32), m, (w, h), flags=cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REFLECT_101)
+    depth = cv2.warpAffine(np.ascontiguousarray(depth, np.float32), m, (w, h), flags=cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return rgb, depth
+
+
 def augment_sample(rgb: np.ndarray, depth: np.ndarray, size: tuple, rng: np.random.Generator,
                    aug: Augment = Augment()) -> tuple[np.ndarray, np.ndarray]:
     """Random crop (then resize to ``size``), flip, gain, gamma, noise; with probability
-    ``aug.camera`` also blur before the gain (:func:`camera_blur`, optics come first) and JPEG at
+    ``aug.roll`` first a camera roll (:func:`roll_camera`, angle uniform in +-``aug.roll_deg``);
+    with probability ``aug.camera`` also blur before the gain (:func:`camera_blur`, optics come first) and JPEG at
     the end (:func:`jpeg_roundtrip`). Depth follows the geometry with nearest-neighbour resizing
     (invalid 0 stays 0); photometric changes apply to RGB only. With ``aug.camera == 0`` no extra
-    random number is drawn: the same samples as without the option."""
+    random number is drawn (nor with ``aug.roll == 0``): the same samples as without the options."""
+    if aug.roll > 0 and rng.random() < aug.roll:
+        rgb, depth = roll_camera(rgb, depth, rng.uniform(-aug.roll_deg, aug.roll_deg))
     H, W = rgb.shape[:2]
     h, w = size
     area = rng.uniform(*aug.crop_area) * H * W

@@ -69,7 +69,9 @@ class TrainOptions:
     beside ``model.pt`` after every epoch (and ``RUN/epoch_<e>_ema_<decay>.pt`` with
     ``keep_every``); the training itself is unchanged. ``camera_aug`` = probability that a
     training sample also gets the camera's degradations (blur, JPEG; :class:`Augment` ``camera``;
-    0 = off, the shipped recipe).
+    0 = off, the shipped recipe). ``roll`` = ``(p, degrees)``: with probability p a training
+    sample is rolled about the optical axis by an angle uniform in +-degrees (:class:`Augment`
+    ``roll``; ``(0, 0)`` = off, the shipped recipe).
     """
 
     data: list
@@ -98,6 +100,7 @@ class TrainOptions:
     low_res: tuple | None = None
     ema: tuple = ()
     camera_aug: float = 0.0
+    roll: tuple = (0.0, 0.0)
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -224,8 +227,11 @@ def _train(opts, rank, world, device, distributed) -> dict:
     size = tuple(cfg.input_size)
     if not 0.0 <= opts.camera_aug <= 1.0:
         raise InputError(f"--camera-aug {opts.camera_aug}: expected a probability in [0, 1]")
+    if len(opts.roll) != 2 or not 0.0 <= opts.roll[0] <= 1.0 or not 0.0 <= opts.roll[1] <= 180.0:
+        raise InputError(f"--roll {opts.roll}: expected P:DEG, P in [0, 1], DEG in [0, 180]")
     train_ds = DepthFolders(opts.data, model.preprocess, size=size, augment=True, seed=opts.seed,
-                            aug=Augment(camera=float(opts.camera_aug)))
+                            aug=Augment(camera=float(opts.camera_aug), roll=float(opts.roll[0]),
+                                        roll_deg=float(opts.roll[1])))
     low_epochs = 0
     if opts.low_res is not None:
         low_size, low_epochs = tuple(opts.low_res[0]), int(opts.low_res[1])

@@ -121,6 +121,15 @@ def test_train_scale_shift_invariant_terms(data, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--camera-aug" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
+    roll = tmp_path / "roll"
+    assert main(["train", "--data", str(train), "--out", str(roll), "--epochs", "1", "--roll", "0.5:90", *TINY]) == 0
+    assert json.loads((roll / "options.json").read_text())["options"]["roll"] == [0.5, 90.0]
+    for bad in ("0.5", "2:30", "0.5:200", "a:b"):
+        capsys.readouterr()
+        assert main(["train", "--data", str(train), "--out", str(tmp_path / "bad"), "--roll", bad, *TINY]) == 2
+        err = capsys.readouterr().err
+        assert "--roll" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+        assert not (tmp_path / "bad").exists()
 
 
 def test_ddp_two_cpu_processes_identical_weights(data, tmp_path):

@@ -74,3 +74,55 @@ def test_camera_degradations_blur_compress_and_leave_the_geometry():
         augment_sample(rgb, depth, (32, 48), r0, Augment())
         augment_sample(rgb, depth, (32, 48), r1, Augment(camera=0.0, jpeg=(10, 20)))
         assert r0.random() == r1.random()
+
+
+def _plane_depth(h, w, f, normal, dist):
+    """z-depth of the plane n . X = dist seen by a pinhole camera (principal point at the centre)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.stack([(u - (w - 1) / 2) / f, (v - (h - 1) / 2) / f, np.ones_like(u)], -1)
+    return (dist / (rays @ np.asarray(normal, np.float64))).astype(np.float32)
+
+
+@pytest.mark.parametrize("angle", [17.0, -40.0, 90.0])
+def test_roll_is_the_depth_of_the_rolled_camera(angle):
+    """roll_camera on the depth of a tilted seabed plane equals the analytic depth seen by the
+    camera rolled about its optical axis (X' = Rz(-angle) X: the image content turns by +angle):
+    z-depth is unchanged by a roll, only resampled; the corners that leave the frame are 0."""
+    from uwdepth.refine.data import roll_camera
+
+    h, w, f = 120, 160, 140.0
+    n = np.array([0.0, -np.cos(np.radians(50)), -np.sin(np.radians(50))])  # ground below, tilted away
+    n = -n if n[2] < 0 else n
+    depth = _plane_depth(h, w, f, n, 2.0)
+    assert depth.min() > 0
+    a = np.radians(-angle)
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    want = _plane_depth(h, w, f, rz @ n, 2.0)
+    rgb = np.dstack([depth / depth.max()] * 3)
+    rgb_r, got = roll_camera(rgb, depth, angle)
+    assert got.shape == depth.shape and rgb_r.shape == rgb.shape
+    valid = got > 0
+    assert 0.4 < valid.mean() < 1.0  # some corners left the frame
+    rel = np.abs(got[valid] - want[valid]) / want[valid]
+    assert np.median(rel) < 0.005 and np.percentile(rel, 99) < 0.03
+    wrong = _plane_depth(h, w, f, rz.T @ n, 2.0)  # the other sense of rotation does not match
+    assert np.median(np.abs(got[valid] - wrong[valid]) / wrong[valid]) > 5 * np.median(rel)
+    assert np.isfinite(rgb_r).all() and rgb_r.min() >= 0
+
+
+def test_roll_off_draws_nothing_and_on_marks_corners_invalid():
+    """Augment(roll=0) gives the very samples of the default (no extra random draw, whatever
+    roll_deg); roll=1 rolls every sample, with invalid (0) corners and the same depth values."""
+    rng = np.random.default_rng(0)
+    rgb = rng.uniform(0.1, 0.9, (60, 80, 3)).astype(np.float32)
+    depth = rng.uniform(1.0, 5.0, (60, 80)).astype(np.float32)
+    a = augment_sample(rgb, depth, (48, 64), np.random.default_rng(5), Augment())
+    b = augment_sample(rgb, depth, (48, 64), np.random.default_rng(5), Augment(roll=0.0, roll_deg=45.0))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    zero = 0
+    for seed in range(6):
+        _, d = augment_sample(rgb, depth, (48, 64), np.random.default_rng(seed),
+                              Augment(roll=1.0, roll_deg=60.0, crop_area=(1.0, 1.0), aspect_jitter=(1.0, 1.0)))
+        zero += (d == 0).mean()
+        assert set(np.unique(d[d > 0])) <= set(np.unique(depth))  # nearest neighbour: no new values
+    assert zero / 6 > 0.02

@@ -18,6 +18,7 @@
 #       # faster steps), the last 10 at 240x320, one schedule (issue 11's progressive resizing)
 #   EMA=0.998,0.9995 ...   # also write weight averages RUN/ema_<decay>.pt (--ema; issue 11)
 #   CAMERA=0.5 ...   # half of the samples also get defocus/motion blur and JPEG (--camera-aug; issue 11)
+#   ROLL=0.5:90 ...  # half of the samples rolled about the optical axis by up to +-90 deg (--roll; issue 11)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -49,11 +50,13 @@ ARCH=${ARCH:-}
 LOWRES=${LOWRES:-}
 EMA=${EMA:-}
 CAMERA=${CAMERA:-}
+ROLL=${ROLL:-}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
 EXTRA="$EXTRA $ARCH"
 [ -n "$LOWRES" ] && EXTRA="$EXTRA --low-res $LOWRES"
 [ -n "$EMA" ] && EXTRA="$EXTRA --ema $EMA"
 [ -n "$CAMERA" ] && EXTRA="$EXTRA --camera-aug $CAMERA"
+[ -n "$ROLL" ] && EXTRA="$EXTRA --roll $ROLL"
 for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 MORE_PY=$([ "$MORE" = 1 ] && echo True || echo False)
