@@ -21,6 +21,12 @@ An ``--extra`` entry ``A.pt+B.pt`` scores the ensemble of those checkpoints: the
 relative depths (each a fraction of its own per-image maximum) per image, then aligned as one
 prediction (issue 11: are two training seeds together better than either?).
 
+``--row-agreement`` also prints, per folder, the mean per-image Spearman rho between each
+network's prediction and the image row (farther = higher in the frame, the row baseline) over
+every pixel: 1 = the network ranks pixels exactly as the row baseline does. The shipped
+network scores 0.94-0.99 here while the ground truth agrees with the row by 0.65-0.84 (issue 11:
+the row shortcut; ``uwdepth train --roll`` is meant to break it).
+
 ``--degrade jpeg:Q`` / ``blur:S`` / ``motion:L`` feeds every network (not the row baseline,
 which ignores the image) a JPEG re-encoding at quality Q, a Gaussian blur of sigma S px or a
 horizontal motion blur of L px of each frame at its own resolution
@@ -35,6 +41,8 @@ import json
 import os
 import sys
 from pathlib import Path
+
+import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -68,6 +76,18 @@ def ensemble(nets):
     return infer
 
 
+def row_agreement(depth) -> float:
+    """Spearman rho between a relative depth map and the image row (farther = higher up), over a
+    fixed subsample of 20 000 pixels."""
+    from uwprior.metrics import spearman
+
+    d = np.asarray(depth, np.float64)
+    h, w = d.shape
+    row = np.broadcast_to(np.arange(h, 0, -1, dtype=np.float64)[:, None], (h, w))
+    idx = np.random.default_rng(0).choice(h * w, min(20000, h * w), replace=False)
+    return float(spearman(d.ravel()[idx], row.ravel()[idx]))
+
+
 def degrader(spec: str | None):
     """``rgb -> rgb`` for a ``--degrade`` spec (``jpeg:Q``, ``blur:S``, ``motion:L``), or None."""
     if not spec:
@@ -99,6 +119,8 @@ def main(argv=None) -> int:
     ap.add_argument("--view", default=None, help="score only frames of this view.mode (e.g. forward) where the metadata says")
     ap.add_argument("--degrade", default=None, metavar="jpeg:Q|blur:S|motion:L",
                     help="degrade each frame before the networks see it (the camera's JPEG or blur)")
+    ap.add_argument("--row-agreement", action="store_true",
+                    help="also print each network's Spearman rho with the image row (the row shortcut)")
     a = ap.parse_args(argv)
     degrade = degrader(a.degrade)
 
@@ -144,11 +166,16 @@ def main(argv=None) -> int:
             infer = (lambda f: lambda rgb: f(degrade(rgb)))(infer)
         scores = {}
         for d in folders:
-            r = evaluate(d, {"net": infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
+            seen = []
+            score_infer = infer if not a.row_agreement else (lambda f, acc: lambda rgb: acc.append(f(rgb)) or acc[-1])(infer, seen)
+            r = evaluate(d, {"net": score_infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
                          on_invalid="skip")
             scores[d] = mean(r, "net", d)
+            if a.row_agreement:  # every frame of the folder the network saw (not only --view ones)
+                scores[d]["row_rho"] = float(np.mean([row_agreement(res.depth) for res in seen]))
         rows.append({"checkpoint": str(ck), "step": step, "scores": scores})
         print(f"{ck} {step} " + " ".join(f"{scores[d]['abs_rel']:.3f}/{scores[d]['spearman']:.3f}"
+                                        + (f" (row {scores[d]['row_rho']:.3f})" if a.row_agreement else "")
                                         for d in folders), flush=True)
     if a.out:
         Path(a.out).write_text(json.dumps({"baseline_row": base, "checkpoints": rows, "view": a.view,
