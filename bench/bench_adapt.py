@@ -16,6 +16,11 @@ that same sequence. Scores, against the rendered z-depth <= 20 m:
   least-squares scale + shift per sequence, then the mean relative change of consecutive frames
   beyond the true one).
 
+``--base WEIGHTS`` starts from another network (a checkpoint path; ``uwdepth adapt --base``), which
+then also stands in for "shipped" in the table and the target check (e.g. a network trained with
+``uwdepth train --roll``). ``--steps 1 --minutes 1`` only renders the sequences and scores the
+starting network (the adapted line is then that network after one step).
+
 The issue-13 targets checked at the end: adapted rho >= 0.80 and >= shipped + 0.05 (mean over
 sequences), and never worse than shipped by more than 0.02 on any sequence.
 """
@@ -56,6 +61,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100000, help="step cap (the time limit normally ends a run)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--work", default=None, help="folder for sequences and runs (default: a temporary one)")
+    ap.add_argument("--base", default=None, metavar="WEIGHTS",
+                    help="start from this checkpoint instead of the shipped fused (uwdepth adapt --base)")
     ap.add_argument("--extra", default="", help="more options for uwdepth adapt, e.g. '--lr 1e-4 --size 120x160'")
     args = ap.parse_args()
 
@@ -70,7 +77,7 @@ def main() -> None:
 
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_adapt_"))
     weights = [float(w) for w in args.keep_close.split(",")]
-    shipped = Predictor(None)
+    shipped = Predictor(args.base)
     rows = []  # (sequence, variant, scores)
     for i, kind in enumerate(k.strip() for k in args.kinds.split(",")):
         seed = args.seed + i
@@ -90,7 +97,7 @@ def main() -> None:
             run = work / f"run_{name}_k{w:g}"
             argv = ["adapt", "--frames", str(folder), "--out", str(run), "--overwrite", "--keep-close", str(w),
                     "--time-limit", str(args.minutes), "--steps", str(args.steps), "--threads", str(args.threads),
-                    *args.extra.split()]
+                    *(["--base", args.base] if args.base else []), *args.extra.split()]
             t0 = time.time()
             rc = uwdepth(argv)
             if rc != 0:
