@@ -42,3 +42,19 @@ def test_render_jobs_keep_the_mix_with_new_seeds(tmp_path):
     survey = [kw for out, kw in jobs if "survey" in out]
     assert all(kw["n"] % 2 == 0 and kw["mode"] == "survey" for kw in survey)  # two views per scene
     assert all(kw["rgbd_dir"].startswith(str(tmp_path / "inair")) for out, kw in jobs if "rgbd" in out)
+
+
+def test_train_command_is_the_shipped_recipe_and_parses(tmp_path):
+    """The GPU runs train the shipped recipe (coordinates, the scale-and-shift-invariant terms),
+    optionally with --roll, and the command line is one `uwdepth train` accepts."""
+    from uwdepth.cli.main import build_parser
+
+    mod = _module()
+    cmd = mod.train_command([tmp_path / "a", tmp_path / "b"], tmp_path / "run", epochs=3, steps=5, batch=8,
+                            lr=5e-4, seed=1, workers=2, keep=1, device="cuda", roll="0.5:30")
+    assert cmd[3] == "train"
+    args = build_parser().parse_args(cmd[3:])
+    assert args.coords and args.variant == "fused" and args.roll == "0.5:30" and args.seed == 1
+    assert sorted(args.loss_weight) == ["grad=15", "ssi=30"]
+    assert "--roll" not in mod.train_command([tmp_path], tmp_path / "r", epochs=1, steps=1, batch=8, lr=5e-4,
+                                             seed=0, workers=0, keep=1, device="cpu")

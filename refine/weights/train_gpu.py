@@ -23,8 +23,9 @@ What it does:
    in the proportions 2400 : 6000 : 300) in ``--chunks`` folders of new seeds (1000 + k; the CPU
    recipe's seeds 1-12 are not reused, so these are more distinct renders, not the same ones).
 3. Times a few training steps on the GPU, then chooses the number of epochs (of 150 steps of
-   batch 8, the shipped recipe: coordinate inputs, lr 5e-4, cosine, AdamW; ``--batch`` and
-   ``--lr`` change the last two) that fills
+   batch 8, the shipped recipe: coordinate inputs, Eq. 11 plus the scale-and-shift-invariant
+   terms ``ssi=30 grad=15``, lr 5e-4, cosine, AdamW; ``--batch`` and ``--lr`` change those two,
+   ``--roll P:DEG`` adds ``uwdepth train --roll``) that fills
    ``--minutes`` per run, and trains seeds 0 and 1 at the same time on the one GPU (``uwdepth
    train --device cuda --workers N``), a snapshot every quarter of the run.
 4. Writes into ``--out``: ``fused_s0.pt``, ``fused_s1.pt`` (float16, as shipped), and for each
@@ -136,6 +137,20 @@ def step_seconds(data: list, *, device: str, steps: int = 12, batch_size: int = 
     return statistics.median(times)
 
 
+# the shipped recipe's options beyond data, budget and device (refine/weights/README.md)
+RECIPE = ("--variant", "fused", "--coords", "--loss-weight", "ssi=30", "--loss-weight", "grad=15")
+
+
+def train_command(data: list, run: Path, *, epochs: int, steps: int, batch: int, lr: float, seed: int,
+                  workers: int, keep: int, device: str, roll: str | None = None) -> list:
+    """The ``uwdepth train`` command line of one GPU run: :data:`RECIPE` at this budget."""
+    cmd = [sys.executable, "-m", "uwdepth.cli.main", "train", "--data", ",".join(map(str, data)), "--out", str(run),
+           *RECIPE, "--epochs", str(epochs), "--steps-per-epoch", str(steps), "--batch", str(batch),
+           "--lr", str(lr), "--seed", str(seed), "--threads", "1", "--workers", str(workers),
+           "--keep-every", str(keep), "--device", device, "--no-progress", "--overwrite"]
+    return cmd + (["--roll", roll] if roll else [])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="folder for the (at most 8) result files")
@@ -149,6 +164,8 @@ def main() -> int:
                     help=f"images per step (default {BATCH}, the shipped recipe; on a GPU a step of 32 costs "
                          "little more than one of 8: more images for the same time, with a larger --lr)")
     ap.add_argument("--lr", type=float, default=LR, help=f"peak learning rate (default {LR:g})")
+    ap.add_argument("--roll", default=None, metavar="P:DEG",
+                    help="also roll training samples about the optical axis (uwdepth train --roll; default off)")
     ap.add_argument("--smoke", action="store_true", help="tiny data, two epochs of 2 steps, on the CPU: checks the path")
     a = ap.parse_args()
     if a.minutes <= 0 or a.scale <= 0 or a.batch < 1 or a.lr <= 0 or a.chunks < 0 or a.workers < 0:
@@ -197,11 +214,8 @@ def main() -> int:
                PYTHONPATH=os.pathsep.join([sys.path[0], os.environ.get("PYTHONPATH", "")]))
     for seed in (0, 1):
         run = work / f"fused_s{seed}"
-        cmd = [sys.executable, "-m", "uwdepth.cli.main", "train", "--data", ",".join(data), "--out", str(run),
-               "--variant", "fused", "--coords", "--epochs", str(epochs), "--steps-per-epoch", str(steps),
-               "--batch", str(a.batch), "--lr", str(a.lr), "--seed", str(seed), "--threads", "1",
-               "--workers", str(workers), "--keep-every", str(keep), "--device", device, "--no-progress",
-               "--overwrite"]
+        cmd = train_command(data, run, epochs=epochs, steps=steps, batch=a.batch, lr=a.lr, seed=seed,
+                            workers=workers, keep=keep, device=device, roll=a.roll)
         procs.append((seed, run, subprocess.Popen(cmd, env=env)))
     failed = [seed for seed, _, p in procs if p.wait() != 0]
     if failed:
