@@ -79,12 +79,12 @@ def ensemble(nets):
 def row_agreement(depth) -> float:
     """Spearman rho between a relative depth map and the image row (farther = higher up), over a
     fixed subsample of 20 000 pixels."""
+    from uwprior.baselines import image_row
     from uwprior.metrics import spearman
 
     d = np.asarray(depth, np.float64)
-    h, w = d.shape
-    row = np.broadcast_to(np.arange(h, 0, -1, dtype=np.float64)[:, None], (h, w))
-    idx = np.random.default_rng(0).choice(h * w, min(20000, h * w), replace=False)
+    row = image_row(np.zeros(d.shape + (3,), np.float32)).depth  # the row baseline's own depth map
+    idx = np.random.default_rng(0).choice(d.size, min(20000, d.size), replace=False)
     return float(spearman(d.ravel()[idx], row.ravel()[idx]))
 
 
@@ -166,8 +166,14 @@ def main(argv=None) -> int:
             infer = (lambda f: lambda rgb: f(degrade(rgb)))(infer)
         scores = {}
         for d in folders:
-            seen = []
-            score_infer = infer if not a.row_agreement else (lambda f, acc: lambda rgb: acc.append(f(rgb)) or acc[-1])(infer, seen)
+            seen = []  # the predictions, for --row-agreement
+
+            def score_infer(rgb, infer=infer, seen=seen):
+                res = infer(rgb)
+                if a.row_agreement:
+                    seen.append(res)
+                return res
+
             r = evaluate(d, {"net": score_infer}, align="lstsq", max_images=a.max_images, max_depth=a.max_depth,
                          on_invalid="skip")
             scores[d] = mean(r, "net", d)

@@ -91,8 +91,7 @@ def test_roll_is_the_depth_of_the_rolled_camera(angle):
     from uwdepth.refine.data import roll_camera
 
     h, w, f = 120, 160, 140.0
-    n = np.array([0.0, -np.cos(np.radians(50)), -np.sin(np.radians(50))])  # ground below, tilted away
-    n = -n if n[2] < 0 else n
+    n = np.array([0.0, np.cos(np.radians(50)), np.sin(np.radians(50))])  # seabed below, receding upward
     depth = _plane_depth(h, w, f, n, 2.0)
     assert depth.min() > 0
     a = np.radians(-angle)
