@@ -41,9 +41,11 @@ def add_arguments(p) -> None:
                    help="force the image formation model (default: as --effects draws it)")
     p.add_argument("--kind", default=None, help="procedural scene kind: rocks, boulders, canyon, wall, reef, "
                                                 "pilings, wreck, flat (default random)")
-    p.add_argument("--mode", choices=("forward", "down", "survey", "lateral"), default=None,
+    p.add_argument("--mode", choices=("forward", "down", "survey", "facing", "lateral"), default=None,
                    help="camera looks forward or down (default: random of the two for --procedural, forward for --sequence); "
-                        "survey: the wider survey layout (pitch -10..90; --procedural only); lateral: the camera looks "
+                        "survey: the wider survey layout (pitch -10..90; --procedural only); facing: level with or "
+                        "looking up at a standing structure (pitch -30..15; --procedural only, best with --kind wall, "
+                        "canyon, pilings or wreck); lateral: the camera looks "
                         "to one side of its track, moving sideways to its view (--sequence only)")
     p.add_argument("--sequences", type=positive_int, default=1,
                    help="--sequence: write this many sequences as seq_0000/, seq_0001/, ... (default 1)")
@@ -168,8 +170,8 @@ def run(args) -> int:
             raise InputError(f"--kind must be one of {', '.join(SCENE_KINDS)}, got {args.kind!r}")
     if args.mode == "lateral" and args.sequence is None:
         raise InputError("--mode lateral is for --sequence only (a camera moving along a track)")
-    if args.mode == "survey" and args.procedural is None:
-        raise InputError("--mode survey is for --procedural only")
+    if args.mode in ("survey", "facing") and args.procedural is None:
+        raise InputError(f"--mode {args.mode} is for --procedural only")
     common = dict(water=water, effects=effects, seed=args.seed, encoding=args.encoding,
                   transmission=not args.no_transmission, crops_dir=args.crops, scene_kind=args.kind,
                   mode=args.mode, overwrite=args.overwrite, progress=True)

@@ -46,6 +46,7 @@ def test_teach(tmp_path):
     (["--rgbd", "/nonexistent/folder"], "no such dataset folder"),
     (["--procedural", "1", "--mode", "lateral"], "--sequence only"),
     (["--sequence", "3", "--mode", "survey"], "--procedural only"),
+    (["--sequence", "3", "--mode", "facing"], "--procedural only"),
     (["--teach", "x.png"], "--depth"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, args, msg):

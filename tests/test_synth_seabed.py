@@ -71,6 +71,45 @@ def test_survey_mode_draws_its_layout():
     assert (tilts > 40).any()  # beyond the classic forward range
 
 
+def test_facing_view_pitch_and_altitude():
+    # issue 11: "facing" cameras pitch from 30 deg up to 15 deg down at survey altitudes
+    from uwprior.synth.procedural import FACING_TILT_DEG, SURVEY_ALTITUDE_M, sample_view
+    from uwprior.synth.seabed import make_scene
+
+    rng = np.random.default_rng(1)
+    scene = make_scene(rng, kind="wall")
+    tilts = []
+    for _ in range(100):
+        _, T, view = sample_view(rng, scene, (24, 32), mode="facing")
+        assert view["mode"] == "facing"
+        assert SURVEY_ALTITUDE_M[0] <= view["altitude_m"] <= SURVEY_ALTITUDE_M[1]
+        np.testing.assert_allclose(-np.degrees(np.arcsin(T[2, 2])), view["tilt_deg"], atol=1e-6)
+        tilts.append(view["tilt_deg"])
+    tilts = np.array(tilts)
+    assert FACING_TILT_DEG[0] <= tilts.min() and tilts.max() <= FACING_TILT_DEG[1]
+    assert (tilts < -15).any() and (tilts > 5).any()
+
+
+def _row_rho(depth):
+    """Spearman rho between valid depth and height in the frame (1 = farther exactly where higher)."""
+    from scipy.stats import spearmanr
+
+    rows = np.broadcast_to(-np.arange(depth.shape[0], dtype=float)[:, None], depth.shape)
+    ok = depth > 0
+    return spearmanr(depth[ok], rows[ok])[0]
+
+
+def test_facing_walls_break_the_depth_row_tie():
+    # what the mode is for: over a wall scene, depth follows the row far less than in forward
+    # views of the same kind (the shortcut the networks learned; issue 11)
+    rho = {}
+    for mode in ("forward", "facing"):
+        vals = [_row_rho(render_procedural(100 + i, (48, 64), effects="none", water="I", kind="wall",
+                                           mode=mode)["depth"]) for i in range(6)]
+        rho[mode] = np.nanmean(vals)
+    assert rho["facing"] < rho["forward"] - 0.2, rho
+
+
 def test_depth_is_z_along_optical_axis():
     s = render_procedural(4, SIZE, effects="none", water="I")
     cam, T = s["camera"], s["pose"]

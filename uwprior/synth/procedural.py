@@ -18,7 +18,7 @@ from .render import (Effects, artificial_light, camera_effects, daylight_colour,
 from .meshes import Mesh
 from .seabed import Scene, make_scene
 
-VIEW_MODES = ("forward", "down", "survey")
+VIEW_MODES = ("forward", "down", "survey", "facing")
 ALTITUDE_M = (0.5, 5.0)     # camera height above the seabed, as AUVs fly
 FORWARD_TILT_DEG = (0.0, 40.0)
 DOWN_TILT_DEG = (70.0, 90.0)
@@ -29,6 +29,10 @@ SURVEY_ALTITUDE_M = (0.5, 4.0)
 SURVEY_TILT_DEG = (0.0, 70.0)
 SURVEY_UP_TILT_DEG = (-10.0, 0.0)
 SURVEY_P_UP, SURVEY_P_DOWN = 0.08, 0.12
+# "facing": a camera level with or looking up at what stands in front of it (walls, piles,
+# hulls, canyon sides; issue 11's row shortcut): pitch 30 deg up to 15 deg down at 0.5-4 m, so
+# the depth no longer grows towards the top of the frame (on a leaning wall it shrinks there).
+FACING_TILT_DEG = (-30.0, 15.0)
 FOV_DEG = (50.0, 80.0)      # horizontal field of view
 
 
@@ -45,15 +49,18 @@ def sample_view(rng: np.random.Generator, scene: Scene, size: tuple[int, int], *
     looking (tilt 0-40 deg down) or down-looking (70-90 deg), FOV 50-80 deg, heading within
     30 deg of ``heading_deg``. ``mode="survey"`` draws the wider survey layout instead
     (:data:`SURVEY_TILT_DEG`: 0-70 deg down at 0.5-4 m, 8 % looking up to 10 deg above the
-    horizon, 12 % down-looking); it is never drawn by ``mode=None``, so older datasets render
-    as before. Returns (camera, camera-to-world pose, description)."""
+    horizon, 12 % down-looking); ``mode="facing"`` a camera at 0.5-4 m pitched
+    :data:`FACING_TILT_DEG` (30 deg up to 15 deg down), meant for the scene kinds that stand up
+    in front of the camera (wall, canyon, pilings, wreck). Neither is ever drawn by
+    ``mode=None``, so older datasets render as before. Returns (camera, camera-to-world pose,
+    description)."""
     mode = mode or ("forward" if rng.random() < 0.7 else "down")
     if mode not in VIEW_MODES:
         raise InputError(f"view mode must be one of {VIEW_MODES}, got {mode!r}")
     fov = float(fov_deg if fov_deg is not None else rng.uniform(*FOV_DEG))
     cam = Camera.from_fov(size, fov)
     xy = np.asarray(centre, float) + rng.uniform(-1.0, 1.0, 2)
-    alt_range = SURVEY_ALTITUDE_M if mode == "survey" else ALTITUDE_M
+    alt_range = SURVEY_ALTITUDE_M if mode in ("survey", "facing") else ALTITUDE_M
     alt = float(altitude_m if altitude_m is not None else np.exp(rng.uniform(*np.log(alt_range))))
     z = scene.ground(xy[0], xy[1]) + alt
     if mode == "survey":
@@ -61,7 +68,7 @@ def sample_view(rng: np.random.Generator, scene: Scene, size: tuple[int, int], *
         tilt_range = (SURVEY_UP_TILT_DEG if u < SURVEY_P_UP else
                       DOWN_TILT_DEG if u < SURVEY_P_UP + SURVEY_P_DOWN else SURVEY_TILT_DEG)
     else:
-        tilt_range = FORWARD_TILT_DEG if mode == "forward" else DOWN_TILT_DEG
+        tilt_range = {"forward": FORWARD_TILT_DEG, "down": DOWN_TILT_DEG, "facing": FACING_TILT_DEG}[mode]
     tilt = float(rng.uniform(*tilt_range))
     yaw = float(heading_deg + rng.uniform(-30, 30))
     roll = float(rng.normal(0, 3))
@@ -157,7 +164,8 @@ def render_procedural(seed: int, size: tuple[int, int] = (240, 320), *, water="r
     water : "random", a Jerlov name ("I" ... "9C"), a dict(beta=..., B_inf=...) or WaterType
     effects : "random", "none", "default", dict or :class:`Effects`
     kind : scene kind (see :data:`uwprior.synth.seabed.SCENE_KINDS`), None = random
-    mode : "forward", "down", "survey" (the wider survey layout of :func:`sample_view`) or None
+    mode : "forward", "down", "survey" (the wider survey layout of :func:`sample_view`), "facing"
+        (level with or looking up at a standing structure) or None
         = random forward/down
     fov_deg : horizontal field of view, None = random in 50-80
     crops : in-air sRGB images to texture the "crop" material from
