@@ -19,6 +19,8 @@
 #   EMA=0.998,0.9995 ...   # also write weight averages RUN/ema_<decay>.pt (--ema; issue 11)
 #   CAMERA=0.5 ...   # half of the samples also get defocus/motion blur and JPEG (--camera-aug; issue 11)
 #   ROLL=0.5:90 ...  # half of the samples rolled about the optical axis by up to +-90 deg (--roll; issue 11)
+#   FACING=1 ...   # also train on 1800 renders of cameras level with or looking up at walls and
+#       # canyon sides (simulate --mode facing: depth that does not follow the row; issue 11)
 #
 # Training data: uwprior.synth renderings only (procedural seabed scenes in linear and sRGB
 # encoding, plus in-air RGB-D frames rendered in water). FLSea (flsea_dev) is scored after every
@@ -51,6 +53,7 @@ LOWRES=${LOWRES:-}
 EMA=${EMA:-}
 CAMERA=${CAMERA:-}
 ROLL=${ROLL:-}
+FACING=${FACING:-0}
 EXTRA=$([ "$COORDS" = 1 ] && echo --coords || true)
 EXTRA="$EXTRA $ARCH"
 [ -n "$LOWRES" ] && EXTRA="$EXTRA --low-res $LOWRES"
@@ -60,6 +63,7 @@ EXTRA="$EXTRA $ARCH"
 for w in $LOSS; do EXTRA="$EXTRA --loss-weight $w"; done
 SURVEY_PY=$([ "$SURVEY" = 1 ] && echo True || echo False)
 MORE_PY=$([ "$MORE" = 1 ] && echo True || echo False)
+FACING_PY=$([ "$FACING" = 1 ] && echo True || echo False)
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 
 python - <<PY
@@ -72,6 +76,11 @@ jobs = [("proc_lin", dict(kind="procedural", n=1200, seed=1, encoding="linear"))
 if $SURVEY_PY:
     jobs += [("survey_lin", dict(kind="procedural", n=3000, seed=11, encoding="linear", mode="survey", views_per_scene=2)),
              ("survey_srgb", dict(kind="procedural", n=3000, seed=12, encoding="srgb", mode="survey", views_per_scene=2))]
+if $FACING_PY:  # two views per scene, as the survey renders
+    jobs += [("facing_wall_lin", dict(kind="procedural", n=600, seed=31, encoding="linear", mode="facing", scene_kind="wall", views_per_scene=2)),
+             ("facing_canyon_srgb", dict(kind="procedural", n=600, seed=32, encoding="srgb", mode="facing", scene_kind="canyon", views_per_scene=2)),
+             ("facing_wall_srgb", dict(kind="procedural", n=300, seed=33, encoding="srgb", mode="facing", scene_kind="wall", views_per_scene=2)),
+             ("facing_canyon_lin", dict(kind="procedural", n=300, seed=34, encoding="linear", mode="facing", scene_kind="canyon", views_per_scene=2))]
 if $MORE_PY:  # the same kinds of render at twice the count, seeds no other render uses
     jobs += [(n + "_b", dict(kw, n=2 * kw["n"], seed=kw["seed"] + 20)) for n, kw in list(jobs)]
 for name, kw in jobs:
@@ -81,6 +90,7 @@ PY
 
 TRAIN=$DATA/proc_lin,$DATA/proc_srgb,$DATA/rgbd_nyu,$DATA/rgbd_slam
 [ "$SURVEY" = 1 ] && TRAIN=$TRAIN,$DATA/survey_lin,$DATA/survey_srgb
+[ "$FACING" = 1 ] && TRAIN=$TRAIN,$DATA/facing_wall_lin,$DATA/facing_canyon_srgb,$DATA/facing_wall_srgb,$DATA/facing_canyon_lin
 if [ "$MORE" = 1 ]; then
     for d in proc_lin proc_srgb rgbd_nyu rgbd_slam; do TRAIN=$TRAIN,$DATA/${d}_b; done
     [ "$SURVEY" = 1 ] && TRAIN=$TRAIN,$DATA/survey_lin_b,$DATA/survey_srgb_b
