@@ -50,22 +50,28 @@ def test_down_looking_altitude_matches_depth():
     assert 0.5 * alt < centre < 2.5 * alt
 
 
-def test_survey_mode_draws_its_layout():
-    # the survey layout (issue 11): pitch -10..90, 0.5-4 m up, some looking up and some down;
-    # the camera's forward axis really points as the drawn tilt says
+def _drawn_tilts(kind: str, mode: str, n: int, seed: int) -> np.ndarray:
+    """Tilts of ``n`` cameras drawn in ``mode`` over a ``kind`` scene; checks on the way that each
+    is 0.5-4 m up and that its forward axis really points as the drawn tilt says."""
     from uwprior.synth.procedural import SURVEY_ALTITUDE_M, sample_view
     from uwprior.synth.seabed import make_scene
 
-    rng = np.random.default_rng(0)
-    scene = make_scene(rng, kind="flat")
+    rng = np.random.default_rng(seed)
+    scene = make_scene(rng, kind=kind)
     tilts = []
-    for _ in range(200):
-        _, T, view = sample_view(rng, scene, (24, 32), mode="survey")
+    for _ in range(n):
+        _, T, view = sample_view(rng, scene, (24, 32), mode=mode)
+        assert view["mode"] == mode
         assert SURVEY_ALTITUDE_M[0] <= view["altitude_m"] <= SURVEY_ALTITUDE_M[1]
         forward = T[:3, 2]  # camera z axis in the world (z up)
         np.testing.assert_allclose(-np.degrees(np.arcsin(forward[2])), view["tilt_deg"], atol=1e-6)
         tilts.append(view["tilt_deg"])
-    tilts = np.array(tilts)
+    return np.array(tilts)
+
+
+def test_survey_mode_draws_its_layout():
+    # the survey layout (issue 11): pitch -10..90, 0.5-4 m up, some looking up and some down
+    tilts = _drawn_tilts("flat", "survey", 200, seed=0)
     assert tilts.min() >= -10 and tilts.max() <= 90
     assert 0.02 < (tilts < 0).mean() < 0.2 and 0.05 < (tilts >= 70).mean() < 0.25
     assert (tilts > 40).any()  # beyond the classic forward range
@@ -73,19 +79,9 @@ def test_survey_mode_draws_its_layout():
 
 def test_facing_view_pitch_and_altitude():
     # issue 11: "facing" cameras pitch from 30 deg up to 15 deg down at survey altitudes
-    from uwprior.synth.procedural import FACING_TILT_DEG, SURVEY_ALTITUDE_M, sample_view
-    from uwprior.synth.seabed import make_scene
+    from uwprior.synth.procedural import FACING_TILT_DEG
 
-    rng = np.random.default_rng(1)
-    scene = make_scene(rng, kind="wall")
-    tilts = []
-    for _ in range(100):
-        _, T, view = sample_view(rng, scene, (24, 32), mode="facing")
-        assert view["mode"] == "facing"
-        assert SURVEY_ALTITUDE_M[0] <= view["altitude_m"] <= SURVEY_ALTITUDE_M[1]
-        np.testing.assert_allclose(-np.degrees(np.arcsin(T[2, 2])), view["tilt_deg"], atol=1e-6)
-        tilts.append(view["tilt_deg"])
-    tilts = np.array(tilts)
+    tilts = _drawn_tilts("wall", "facing", 100, seed=1)
     assert FACING_TILT_DEG[0] <= tilts.min() and tilts.max() <= FACING_TILT_DEG[1]
     assert (tilts < -15).any() and (tilts > 5).any()
 
