@@ -11,6 +11,9 @@ Writes, reproducibly from fixed seeds (240x320, random camera/water effects):
   stems ``<kind>_<water>_<i>``. These scene kinds are trained on; these seeds and this mix of
   murky water are not.
 
+``--facing`` also writes ``OUT/val_facing``: 72 ``pilings`` views of the "facing" camera
+(``uwdepth simulate --mode facing``: level with or looking up at the piles, seed 121), the one
+folder whose depth does not follow the image row (issue 11: which recipe leaves the row shortcut?).
 No training render uses these seeds or ``slambook_tum2``; flsea_dev is never used to choose.
 
 ``--gap`` also writes the four folders of the generalisation-gap check (issue 11: is the network
@@ -97,6 +100,13 @@ GAP_SETS = {  # name: write_dataset keywords (the training folders' settings, se
 }
 
 
+# ``--facing``: ``OUT/val_facing``, 72 ``pilings`` views of the "facing" camera (level with or
+# looking up at the piles: depth that does not follow the image row), seed 121, random water,
+# sRGB: the kind the FACING=1 training renders (walls, canyon sides) never show in that view.
+FACING_SET = dict(kind="procedural", n=72, seed=121, size=(240, 320), water="random", encoding="srgb",
+                  mode="facing", scene_kind="pilings", views_per_scene=2)
+
+
 def make_gap(out: Path, name: str) -> None:
     from uwprior import synth
 
@@ -109,6 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/data", help="parent folder (default runs/data)")
     ap.add_argument("--inair", default="../shared/data/inair", help="in-air RGB-D folders")
     ap.add_argument("--gap", action="store_true", help="also the generalisation-gap folders (see above)")
+    ap.add_argument("--facing", action="store_true", help="also val_facing (facing views of piles, see FACING_SET)")
     a = ap.parse_args(argv)
     from uwprior.errors import InputError
 
@@ -125,10 +136,14 @@ def main(argv=None) -> int:
         for name in GAP_SETS if a.gap else ():
             if not (out / name).exists():
                 make_gap(out, name)
+        if a.facing and not (out / "val_facing").exists():
+            from uwprior import synth
+
+            synth.write_dataset(out / "val_facing", **FACING_SET)
     except InputError as exc:
         print(f"make_val_sets: {exc}", file=sys.stderr)
         return 2
-    for name in ("val_tum2", "val_murky") + (tuple(GAP_SETS) if a.gap else ()):
+    for name in ("val_tum2", "val_murky") + (tuple(GAP_SETS) if a.gap else ()) + (("val_facing",) if a.facing else ()):
         print(out / name, len(list((out / name / "rgb").iterdir())), "frames")
     return 0
 
