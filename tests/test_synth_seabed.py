@@ -87,12 +87,14 @@ def test_facing_view_pitch_and_altitude():
 
 
 def _row_rho(depth):
-    """Spearman rho between valid depth and height in the frame (1 = farther exactly where higher)."""
-    from scipy.stats import spearmanr
+    """Spearman rho between valid depth and the image-row baseline's depth (1 = farther exactly
+    where higher in the frame)."""
+    from uwprior.baselines import image_row
+    from uwprior.metrics import spearman
 
-    rows = np.broadcast_to(-np.arange(depth.shape[0], dtype=float)[:, None], depth.shape)
+    row = image_row(np.zeros(depth.shape + (3,), np.float32)).depth
     ok = depth > 0
-    return spearmanr(depth[ok], rows[ok])[0]
+    return spearman(depth[ok], row[ok])
 
 
 def test_facing_walls_break_the_depth_row_tie():
