@@ -78,14 +78,10 @@ def ensemble(nets):
 
 def row_agreement(depth) -> float:
     """Spearman rho between a relative depth map and the image row (farther = higher up), over a
-    fixed subsample of 20 000 pixels."""
-    from uwprior.baselines import image_row
-    from uwprior.metrics import spearman
+    fixed subsample of 20 000 pixels (:func:`uwprior.baselines.row_agreement`)."""
+    from uwprior.baselines import row_agreement as agreement
 
-    d = np.asarray(depth, np.float64)
-    row = image_row(np.zeros(d.shape + (3,), np.float32)).depth  # the row baseline's own depth map
-    idx = np.random.default_rng(0).choice(d.size, min(20000, d.size), replace=False)
-    return float(spearman(d.ravel()[idx], row.ravel()[idx]))
+    return agreement(depth, max_pixels=20000)
 
 
 def degrader(spec: str | None):

@@ -41,3 +41,22 @@ def test_registry_and_errors():
         estimate_baseline(img, "nope")
     with pytest.raises(InputError):
         image_row(np.zeros((3, 3), np.float32))  # gray refused like every prior
+
+
+def test_row_agreement():
+    from uwprior.baselines import row_agreement
+
+    h, w = 30, 20
+    up = np.broadcast_to(np.arange(h, 0, -1, dtype=float)[:, None], (h, w))  # farther higher up
+    assert row_agreement(up) == pytest.approx(1.0)
+    assert row_agreement(up[::-1]) == pytest.approx(-1.0)
+    assert row_agreement(np.ones((h, w))) == 0.0  # constant: no agreement, not NaN
+    cols = np.broadcast_to(np.arange(w, dtype=float)[None, :], (h, w))
+    assert abs(row_agreement(cols)) < 1e-9  # depth along the columns only: unrelated to the row
+    # valid pixels only: a map that follows the row in its upper half and is 0 (invalid) below
+    d = up.copy()
+    d[h // 2:] = 0.0
+    assert row_agreement(d, valid=d > 0) == pytest.approx(1.0)
+    assert row_agreement(up, max_pixels=50) == pytest.approx(1.0)
+    with pytest.raises(InputError):
+        row_agreement(np.zeros(5))

@@ -86,25 +86,16 @@ def test_facing_view_pitch_and_altitude():
     assert (tilts < -15).any() and (tilts > 5).any()
 
 
-def _row_rho(depth):
-    """Spearman rho between valid depth and the image-row baseline's depth (1 = farther exactly
-    where higher in the frame)."""
-    from uwprior.baselines import image_row
-    from uwprior.metrics import spearman
-
-    row = image_row(np.zeros(depth.shape + (3,), np.float32)).depth
-    ok = depth > 0
-    return spearman(depth[ok], row[ok])
-
-
 def test_facing_walls_break_the_depth_row_tie():
     # what the mode is for: over a wall scene, depth follows the row far less than in forward
     # views of the same kind (the shortcut the networks learned; issue 11)
+    from uwprior.baselines import row_agreement
+
     rho = {}
     for mode in ("forward", "facing"):
-        vals = [_row_rho(render_procedural(100 + i, (48, 64), effects="none", water="I", kind="wall",
-                                           mode=mode)["depth"]) for i in range(6)]
-        rho[mode] = np.nanmean(vals)
+        depths = [render_procedural(100 + i, (48, 64), effects="none", water="I", kind="wall", mode=mode)["depth"]
+                  for i in range(6)]
+        rho[mode] = np.mean([row_agreement(d, valid=d > 0) for d in depths])
     assert rho["facing"] < rho["forward"] - 0.2, rho
 
 

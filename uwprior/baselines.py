@@ -30,6 +30,37 @@ def image_row(image: np.ndarray) -> PriorResult:
     return PriorResult("row", depth, params={})
 
 
+def row_agreement(depth: np.ndarray, *, valid: np.ndarray | None = None, max_pixels: int | None = None,
+                  seed: int = 0) -> float:
+    """How closely a depth map follows the image row: Spearman rho between ``depth`` and the
+    :func:`image_row` baseline's depth (1 = farther exactly where higher in the frame, -1 = the
+    reverse, 0 = unrelated; 0 for a constant map). Used to measure the "row shortcut" of the
+    learned networks and of the renders that train them.
+
+    Parameters
+    ----------
+    depth : HxW array, depth or relative depth (larger = farther)
+    valid : HxW bool array, optional
+        The pixels to compare (e.g. ground truth > 0); default every pixel.
+    max_pixels : int, optional
+        Compare a fixed random subsample of at most this many of them (seeded by ``seed``).
+    """
+    from .metrics import spearman
+
+    d = np.asarray(depth, np.float64)
+    if d.ndim != 2:
+        raise InputError(f"row_agreement needs an HxW depth map, got shape {d.shape}")
+    row = image_row(np.zeros(d.shape + (3,), np.float32)).depth.astype(np.float64)
+    d, row = d.ravel(), row.ravel()
+    if valid is not None:
+        keep = np.asarray(valid, bool).ravel()
+        d, row = d[keep], row[keep]
+    if max_pixels is not None and d.size > max_pixels:
+        idx = np.random.default_rng(seed).choice(d.size, max_pixels, replace=False)
+        d, row = d[idx], row[idx]
+    return float(spearman(d, row))
+
+
 def constant(image: np.ndarray, *, value: float = 1.0) -> PriorResult:
     """Constant depth ``value`` everywhere (float32 HxW).
 
