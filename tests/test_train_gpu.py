@@ -56,5 +56,6 @@ def test_train_command_is_the_shipped_recipe_and_parses(tmp_path):
     args = build_parser().parse_args(cmd[3:])
     assert args.coords and args.variant == "fused" and args.roll == "0.5:30" and args.seed == 1
     assert sorted(args.loss_weight) == ["grad=15", "ssi=30"]
+    assert mod.ROLL == "0.5:30"  # the shipped recipe's roll is the script's default
     assert "--roll" not in mod.train_command([tmp_path], tmp_path / "r", epochs=1, steps=1, batch=8, lr=5e-4,
                                              seed=0, workers=0, keep=1, device="cpu")

@@ -24,8 +24,8 @@ What it does:
    recipe's seeds 1-12 are not reused, so these are more distinct renders, not the same ones).
 3. Times a few training steps on the GPU, then chooses the number of epochs (of 150 steps of
    batch 8, the shipped recipe: coordinate inputs, Eq. 11 plus the scale-and-shift-invariant
-   terms ``ssi=30 grad=15``, lr 5e-4, cosine, AdamW; ``--batch`` and ``--lr`` change those two,
-   ``--roll P:DEG`` adds ``uwdepth train --roll``) that fills
+   terms ``ssi=30 grad=15``, half of the samples rolled by up to +-30 deg, lr 5e-4, cosine,
+   AdamW; ``--batch``, ``--lr`` and ``--roll`` change those, ``--roll off`` trains without) that fills
    ``--minutes`` per run, and trains seeds 0 and 1 at the same time on the one GPU (``uwdepth
    train --device cuda --workers N``), a snapshot every quarter of the run.
 4. Writes into ``--out``: ``fused_s0.pt``, ``fused_s1.pt`` (float16, as shipped), and for each
@@ -139,6 +139,7 @@ def step_seconds(data: list, *, device: str, steps: int = 12, batch_size: int = 
 
 # the shipped recipe's options beyond data, budget and device (refine/weights/README.md)
 RECIPE = ("--variant", "fused", "--coords", "--loss-weight", "ssi=30", "--loss-weight", "grad=15")
+ROLL = "0.5:30"  # the shipped recipe rolls half of the samples by up to +-30 deg (uwdepth train --roll)
 
 
 def train_command(data: list, run: Path, *, epochs: int, steps: int, batch: int, lr: float, seed: int,
@@ -164,8 +165,9 @@ def main() -> int:
                     help=f"images per step (default {BATCH}, the shipped recipe; on a GPU a step of 32 costs "
                          "little more than one of 8: more images for the same time, with a larger --lr)")
     ap.add_argument("--lr", type=float, default=LR, help=f"peak learning rate (default {LR:g})")
-    ap.add_argument("--roll", default=None, metavar="P:DEG",
-                    help="also roll training samples about the optical axis (uwdepth train --roll; default off)")
+    ap.add_argument("--roll", default=ROLL, metavar="P:DEG|off",
+                    help=f"roll training samples about the optical axis (uwdepth train --roll; default {ROLL}, "
+                         "the shipped recipe; 'off' for none)")
     ap.add_argument("--smoke", action="store_true", help="tiny data, two epochs of 2 steps, on the CPU: checks the path")
     a = ap.parse_args()
     if a.minutes <= 0 or a.scale <= 0 or a.batch < 1 or a.lr <= 0 or a.chunks < 0 or a.workers < 0:
@@ -215,7 +217,7 @@ def main() -> int:
     for seed in (0, 1):
         run = work / f"fused_s{seed}"
         cmd = train_command(data, run, epochs=epochs, steps=steps, batch=a.batch, lr=a.lr, seed=seed,
-                            workers=workers, keep=keep, device=device, roll=a.roll)
+                            workers=workers, keep=keep, device=device, roll=None if a.roll == "off" else a.roll)
         procs.append((seed, run, subprocess.Popen(cmd, env=env)))
     failed = [seed for seed, _, p in procs if p.wait() != 0]
     if failed:
