@@ -3,7 +3,9 @@
 # 2-core CPU machine (one thread per run; the three runs use identical data, steps, batch, seed,
 # optimiser and schedule, so the ablations are "trained the same way").
 #
-#   bash refine/weights/train_default.sh            # data + all three runs, into runs/
+#   LOSS="ssi=30 grad=15" EPOCHS=40 SURVEY=1 COORDS=1 ROLL=0.5:30 bash refine/weights/train_default.sh
+#       # the recipe of the shipped files (refine/weights/README.md): data, all three runs, ship
+#   bash refine/weights/train_default.sh            # data + all three runs of the 1x recipe, into runs/
 #   VARIANTS="fused" bash refine/weights/train_default.sh
 #   INAIR=path/to/inair VAL=path/to/flsea_dev bash refine/weights/train_default.sh   # other data folders
 #   EPOCHS=18 KEEP=3 SHIP=0 TAG=_x3 VARIANTS=fused bash refine/weights/train_default.sh
