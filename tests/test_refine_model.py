@@ -287,3 +287,27 @@ def test_coords_channels_reach_the_first_encoder_and_roundtrip(variant, tmp_path
         assert torch.allclose(model(*x)["depth"], loaded(*x)["depth"], atol=1e-6)
     img = np.random.default_rng(0).random((64, 96, 3)).astype(np.float32)
     np.testing.assert_allclose(model.infer(img).depth, loaded.infer(img).depth, atol=1e-5)
+
+
+def test_shipped_ablation_files_were_trained_the_same_way():
+    """`fused.pt`, `rgb.pt` and `prior.pt` are the ablation at equal budget (README): their
+    recorded `uwdepth train` commands differ only in variant, output folder, seed and --resume."""
+    import shlex
+
+    from uwdepth.refine.model import WEIGHTS_DIR, read_checkpoint
+
+    def recipe(variant):
+        ckpt = read_checkpoint(WEIGHTS_DIR / f"{variant}.pt")
+        assert ckpt["config"]["variant"] == variant
+        words = shlex.split(ckpt["trained"]["command"])
+        out = {}
+        for i, w in enumerate(words):
+            if w.startswith("--") and w not in ("--resume", "--variant", "--out", "--seed"):
+                nxt = words[i + 1] if i + 1 < len(words) and not words[i + 1].startswith("--") else ""
+                out.setdefault(w, []).append(nxt)
+        return out, ckpt["trained"]["steps"]
+
+    fused, steps = recipe("fused")
+    for variant in ("rgb", "prior"):
+        assert recipe(variant) == (fused, steps), variant
+    assert fused["--roll"] == ["0.5:30"] and fused["--coords"] == [""] and steps == 6000
