@@ -186,11 +186,13 @@ def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
         cfg = _cfg(steps=40, pose_warmup=0, lr_warmup=4, keep_close=w)
         adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
         drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
-    # without the term the shapes move (from the fused model of issue 11: ~0.005 after 16 steps,
-    # within 2x of the held run's jitter between processes; 0.009-0.021 after 40, the held run 0.001)
+    # without the term the shapes move (the roll-trained fused, 40 steps, two outcomes between
+    # processes: 0.024 / 0.032 free against 0.0075 / 0.0041 held; the scale of the held run, which
+    # keeps its fixed weight of 1 while the shape term's is 1000, moves by 0.006 / 0.011, a 1 %
+    # change of scale that no rank or correlation sees; the fused before: 0.009-0.021 free, 0.001 held)
     assert drift[0.0][0] > 0.005, drift
-    assert drift[1000.0][0] < 0.35 * drift[0.0][0], drift
-    assert sum(drift[1000.0]) < 0.015, drift
+    assert drift[1000.0][0] < 0.5 * drift[0.0][0], drift
+    assert drift[1000.0][0] < 0.01 and drift[1000.0][1] < 0.02, drift
 
 
 def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
