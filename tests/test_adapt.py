@@ -187,9 +187,9 @@ def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
         adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
         drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
     # without the term the shapes move (the roll-trained fused, 40 steps, two outcomes between
-    # processes: 0.024 / 0.032 free against 0.0075 / 0.0041 held; the scale of the held run, which
-    # keeps its fixed weight of 1 while the shape term's is 1000, moves by 0.006 / 0.011, a 1 %
-    # change of scale that no rank or correlation sees; the fused before: 0.009-0.021 free, 0.001 held)
+    # processes: 0.024 / 0.032 free against 0.0075 / 0.0041 held; the scale of the held run, whose
+    # weight is max(1, keep_close) too, jitters by 0.006 / 0.011, a 1 % change of scale that no rank
+    # or correlation sees; the fused before: 0.009-0.021 free, 0.001 held; bounds loosened with it)
     assert drift[0.0][0] > 0.005, drift
     assert drift[1000.0][0] < 0.5 * drift[0.0][0], drift
     assert drift[1000.0][0] < 0.01 and drift[1000.0][1] < 0.02, drift
