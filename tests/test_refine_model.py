@@ -291,23 +291,23 @@ def test_coords_channels_reach_the_first_encoder_and_roundtrip(variant, tmp_path
 
 def test_shipped_ablation_files_were_trained_the_same_way():
     """`fused.pt`, `rgb.pt` and `prior.pt` are the ablation at equal budget (README): their
-    recorded `uwdepth train` commands differ only in variant, output folder, seed and --resume."""
+    recorded `uwdepth train` commands, read by the command's own parser, differ only in variant,
+    output folder, seed and --resume."""
     import shlex
 
+    from uwdepth.cli.main import build_parser
     from uwdepth.refine.model import WEIGHTS_DIR, read_checkpoint
 
     def recipe(variant):
         ckpt = read_checkpoint(WEIGHTS_DIR / f"{variant}.pt")
         assert ckpt["config"]["variant"] == variant
-        words = shlex.split(ckpt["trained"]["command"])
-        out = {}
-        for i, w in enumerate(words):
-            if w.startswith("--") and w not in ("--resume", "--variant", "--out", "--seed"):
-                nxt = words[i + 1] if i + 1 < len(words) and not words[i + 1].startswith("--") else ""
-                out.setdefault(w, []).append(nxt)
-        return out, ckpt["trained"]["steps"]
+        args = vars(build_parser().parse_args(shlex.split(ckpt["trained"]["command"])[1:]))
+        assert args.pop("variant") == variant
+        for name in ("out", "seed", "resume"):
+            args.pop(name)
+        return args, ckpt["trained"]["steps"]
 
     fused, steps = recipe("fused")
     for variant in ("rgb", "prior"):
         assert recipe(variant) == (fused, steps), variant
-    assert fused["--roll"] == ["0.5:30"] and fused["--coords"] == [""] and steps == 6000
+    assert fused["roll"] == "0.5:30" and fused["coords"] and steps == 6000
