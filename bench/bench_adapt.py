@@ -63,6 +63,8 @@ def main() -> None:
     ap.add_argument("--work", default=None, help="folder for sequences and runs (default: a temporary one)")
     ap.add_argument("--base", default=None, metavar="WEIGHTS",
                     help="start from this checkpoint instead of the shipped fused (uwdepth adapt --base)")
+    ap.add_argument("--last-step", action="store_true",
+                    help="also score each run's last-step weights (RUN/checkpoint.pt; model.pt holds their average)")
     ap.add_argument("--extra", default="", help="more options for uwdepth adapt, e.g. '--lr 1e-4 --size 120x160'")
     args = ap.parse_args()
 
@@ -106,6 +108,11 @@ def main() -> None:
             rows.append((name, f"adapted k={w:g}", score(lambda rgb: adapted.relative(rgb), samples, poses, K)))
             print(f"{name}: adapted k={w:g} ({time.time() - t0:.0f} s incl. flow/priors)  "
                   + "  ".join(f"{m} {v:.3f}" for m, v in rows[-1][2].items()), flush=True)
+            if args.last_step:
+                last = Predictor(run / "checkpoint.pt")
+                rows.append((name, f"last step k={w:g}", score(lambda rgb: last.relative(rgb), samples, poses, K)))
+                print(f"{name}: last step k={w:g}  " + "  ".join(f"{m} {v:.3f}" for m, v in rows[-1][2].items()),
+                      flush=True)
 
     print(f"\n| sequence | variant | Pearson (<= {MAX_DEPTH:g} m) | Spearman | flicker |\n|---|---|---|---|---|")
     for name, variant, s in rows:

@@ -4,8 +4,8 @@ The shipped ``fused`` network (both encoders, fusion, decoder) is trained furthe
 with the self-supervised objective of Yang et al. 2022 (PoseNet alongside) plus a keep-close term
 to its own original predictions (:mod:`uwdepth.refine.ssl.adapt`). Writes into ``--out RUN``:
 ``model.pt`` (for ``uwdepth predict --model RUN/model.pt``; output relative depth in [1e-4, 1],
-larger = farther, like the shipped model), ``checkpoint.pt`` (+ PoseNet and optimiser, for
-``--resume``), ``config.json`` and ``log.jsonl`` (loss terms every 10 steps).
+larger = farther, like the shipped model; the weights averaged over the last ~10 steps, ``--average``),
+``checkpoint.pt`` (the last step's weights + PoseNet and optimiser, for ``--resume``), ``config.json`` and ``log.jsonl`` (loss terms every 10 steps).
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ GEOMETRY_FLOW = "medium"
 #: --geometry-mode choices and default (uwdepth.refine.ssl.adapt.GEOMETRY_MODES, GEOMETRY_MODE, likewise)
 GEOMETRY_MODES = ("shape", "order")
 GEOMETRY_MODE = "shape"
+#: default --average (uwdepth.refine.ssl.adapt.DEFAULT_AVERAGE, likewise)
+DEFAULT_AVERAGE = 0.9
 #: horizontal field of view assumed when neither --intrinsics nor dataset.json gives the camera
 DEFAULT_FOV_DEG = 60.0
 
@@ -41,6 +43,9 @@ def add_arguments(p) -> None:
     p.add_argument("--keep-close", type=nonneg_float, default=DEFAULT_KEEP_CLOSE, metavar="W",
                    help="weight of the term tying the network to its starting predictions "
                         f"(mean |log D - log D_ref| after a median scale; default {DEFAULT_KEEP_CLOSE:g})")
+    p.add_argument("--average", type=nonneg_float, default=DEFAULT_AVERAGE, metavar="DECAY",
+                   help="RUN/model.pt holds a moving average of the weights with this decay, in [0, 1) "
+                        f"(cancels Adam's step-to-step jitter; 0: the last step's; default {DEFAULT_AVERAGE:g})")
     p.add_argument("--stride", type=positive_int, default=1, help="keep every N-th frame (default 1)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="at most this many frames (after --stride)")
     p.add_argument("--size", type=size_hw, default=None,
@@ -130,7 +135,7 @@ def run(args) -> int:
                       flow_method=args.flow, save_every=args.save_every, base=args.base, poses=args.poses,
                       geometry=args.geometry, geometry_gap=args.geometry_gap,
                       geometry_parallax=args.geometry_parallax, geometry_far=args.geometry_far,
-                      geometry_flow=args.geometry_flow, geometry_mode=args.geometry_mode)
+                      geometry_flow=args.geometry_flow, geometry_mode=args.geometry_mode, average=args.average)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)

@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from uwdepth.cli.main import main
-from uwdepth.refine.ssl.adapt import (DEFAULT_GEOMETRY, GEOMETRY_PARALLAX, DEFAULT_KEEP_CLOSE, KEEP_EPS, AdaptConfig, AdaptData, adapt, adapt_losses,
+from uwprior.errors import InputError
+from uwdepth.refine.ssl.adapt import (DEFAULT_AVERAGE, DEFAULT_GEOMETRY, GEOMETRY_PARALLAX, DEFAULT_KEEP_CLOSE, KEEP_EPS, AdaptConfig, AdaptData, adapt, adapt_losses,
                                       keep_close_loss, keep_close_terms, load_base, mean_adapt_loss,
                                       median_scaled, network_depth, pnp_motion)
 from uwdepth.refine.ssl.data import TripletSet, default_intrinsics, load_sequences
@@ -179,20 +180,50 @@ def _drift(data, path) -> tuple[float, float]:
 
 def test_large_keep_close_weight_holds_the_shipped_predictions(data, tmp_path):
     """The guarantee: with a large keep-close weight the adapted network stays at the shipped
-    network's predictions (within Adam's jitter, about one lr-sized step), where the same steps
-    without it move them. At the default lr; the scale part is held in both runs."""
+    network's predictions, where the same steps without it move them. At the default lr; the scale
+    part is held in both runs. ``model.pt`` holds the moving average of the weights (default
+    --average 0.9), which cancels Adam's step-to-step jitter (about one lr per weight whatever
+    the loss's size)."""
     drift = {}
     for w in (0.0, 1000.0):
         cfg = _cfg(steps=40, pose_warmup=0, lr_warmup=4, keep_close=w)
         adapt(data.triplets, cfg, tmp_path / f"w{w:g}", progress=False, data=data)
         drift[w] = _drift(data, tmp_path / f"w{w:g}" / "model.pt")
-    # without the term the shapes move (the roll-trained fused, 40 steps, two outcomes between
-    # processes: 0.024 / 0.032 free against 0.0075 / 0.0041 held; the scale of the held run, whose
-    # weight is max(1, keep_close) too, jitters by 0.006 / 0.011, a 1 % change of scale that no rank
-    # or correlation sees; the fused before: 0.009-0.021 free, 0.001 held; bounds loosened with it)
+    # measured (the roll-trained fused, one thread): free shape 0.026 with the average (0.031 with
+    # the last step's weights, checkpoint.pt); held shape / scale 0.0022 / 0.0024 (last step's:
+    # 0.0053 / 0.0208 -- the jitter that made the bounds of the version before loosen)
     assert drift[0.0][0] > 0.005, drift
-    assert drift[1000.0][0] < 0.5 * drift[0.0][0], drift
-    assert drift[1000.0][0] < 0.01 and drift[1000.0][1] < 0.02, drift
+    assert drift[1000.0][0] < 0.35 * drift[0.0][0], drift
+    assert drift[1000.0][0] + drift[1000.0][1] < 0.015, drift
+
+
+def test_model_holds_the_weight_average_and_checkpoint_the_last_step(data, tmp_path):
+    """--average: model.pt is the moving average of the weights, checkpoint.pt the last step's
+    (what --resume continues); with --average 0 the two are the same weights. A resumed run
+    continues the average: 3 + 2 steps give the model.pt of 5 uninterrupted steps."""
+    def params(path):
+        ck = torch.load(path, weights_only=True)
+        return {k: v.float() for k, v in ck["state_dict"].items() if v.is_floating_point()}
+
+    for avg in (0.0, 0.5):
+        out = tmp_path / f"a{avg:g}"
+        adapt(data.triplets, _cfg(steps=3, pose_warmup=0, lr_warmup=1, average=avg), out, progress=False, data=data)
+        m, c = params(out / "model.pt"), params(out / "checkpoint.pt")
+        diff = max(float((m[k] - c[k]).abs().max()) for k in m)
+        assert (diff == 0) if avg == 0 else (diff > 0), (avg, diff)
+        ck = torch.load(out / "model.pt", weights_only=True)
+        assert ck["adapt"]["weights"] == ("last step" if avg == 0 else "moving average, decay 0.5")
+    full, split = tmp_path / "full", tmp_path / "split"
+    adapt(data.triplets, _cfg(steps=5, pose_warmup=0, lr_warmup=1, average=0.5), full, progress=False, data=data)
+    adapt(data.triplets, _cfg(steps=3, pose_warmup=0, lr_warmup=1, average=0.5), split, progress=False, data=data)
+    adapt(data.triplets, _cfg(steps=5, pose_warmup=0, lr_warmup=1, average=0.5), split, resume=True,
+          progress=False, data=data)
+    a, b, last = params(full / "model.pt"), params(split / "model.pt"), params(full / "checkpoint.pt")
+    gap = max(float((a[k] - last[k]).abs().max()) for k in a)  # average vs last step: ~ one lr
+    same = max(float((a[k] - b[k]).abs().max()) for k in a)
+    assert same < 0.01 * gap, (same, gap)
+    with pytest.raises(InputError, match="average"):
+        AdaptConfig(average=1.0)
 
 
 def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
@@ -205,6 +236,7 @@ def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     from uwdepth.cli import adapt as cli_adapt
 
     assert cli_adapt.DEFAULT_KEEP_CLOSE == DEFAULT_KEEP_CLOSE == AdaptConfig().keep_close
+    assert cli_adapt.DEFAULT_AVERAGE == DEFAULT_AVERAGE == AdaptConfig().average
     assert cli_adapt.DEFAULT_GEOMETRY == DEFAULT_GEOMETRY == AdaptConfig().geometry
     assert cli_adapt.GEOMETRY_PARALLAX == GEOMETRY_PARALLAX == AdaptConfig().geometry_parallax
     assert cli_adapt.GEOMETRY_FAR == AdaptConfig().geometry_far == 1.0

@@ -40,6 +40,14 @@ Geometry term (``geometry > 0``, ``uwdepth adapt --geometry W``)
     no geometry term at all (poor flow or motion: the few frames that pass the checks are poor
     too). ``geometry_parallax > 0`` weighs each pixel by its parallax (measured, not better; off).
 
+Weight averaging (``average``, ``uwdepth adapt --average DECAY``)
+    ``model.pt`` holds an exponential moving average of the network's weights over the steps
+    (decay :data:`DEFAULT_AVERAGE`, a horizon of about 10 steps; Polyak averaging), not the last
+    step's weights (those are in ``checkpoint.pt``). Adam moves every weight by about one learning
+    rate per step whatever the size of the loss, so where a stiff term such as a large keep-close
+    weight dominates, the weights jitter around their optimum by about that much instead of
+    settling; the average cancels most of the jitter and lags a steady drift by ~10 steps.
+
 Other choices
     The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
     batches of a few frames of one video would overwrite them), gradients still reach every
@@ -87,6 +95,13 @@ KEEP_EPS = 0.01
 #: 501), beyond the -0.02 the issue allows; 1 kept all three of its sequences within +-0.005
 #: (chosen on those same sequences, the only ones measured: README, "Adapting")
 DEFAULT_KEEP_CLOSE = 1.0
+#: decay of the moving average of the network weights that ``model.pt`` holds (module notes, "Weight
+#: averaging"; 0: the last step's weights, as before). 0.9 from the 6-frame 64x96 sequence of
+#: tests/test_adapt.py, 40 steps at the default lr, keep-close 1000 (one thread): the held run's
+#: shape / scale drift from the shipped predictions 0.0053 / 0.0208 with the last step's weights,
+#: 0.0029 / 0.0051 (decay 0.8), 0.0022 / 0.0024 (0.9), 0.0016 / 0.0026 (0.95); without the term
+#: (keep-close 0) the shape moves 0.031 / 0.029 / 0.026 / 0.020, the lag of the average
+DEFAULT_AVERAGE = 0.9
 #: where the camera motion of each triplet comes from: "posenet" (Yang et al. 2022, trained
 #: alongside) or "pnp" (:func:`pnp_motion`: PnP of the current depth against the optical flow,
 #: recomputed every step, no PoseNet)
@@ -181,6 +196,8 @@ class AdaptConfig:
     ``geometry_flow``: the DIS preset of the flow the targets are triangulated from
     (:data:`uwprior.metrics.DIS_PRESETS`, :data:`GEOMETRY_FLOW`); ``geometry_mode``: ``"shape"``
     (:func:`geometry_loss`) or ``"order"`` (:func:`geometry_order_loss`), :data:`GEOMETRY_MODES`.
+    ``average``: decay of the moving average of the weights saved as ``model.pt``
+    (:data:`DEFAULT_AVERAGE`; 0: the last step's weights).
     """
 
     height: int | None = None
@@ -217,6 +234,7 @@ class AdaptConfig:
     geometry_far: float = GEOMETRY_FAR
     geometry_flow: str = GEOMETRY_FLOW
     geometry_mode: str = GEOMETRY_MODE
+    average: float = DEFAULT_AVERAGE
 
     def __post_init__(self):
         if self.occlusion is None:
@@ -231,6 +249,8 @@ class AdaptConfig:
             raise InputError("batch size, steps and learning rates must be positive")
         if self.keep_close < 0 or self.pose_warmup < 0 or self.lr_warmup < 0:
             raise InputError("--keep-close, --pose-warmup and --lr-warmup must be >= 0")
+        if not 0 <= self.average < 1:
+            raise InputError(f"--average must be in [0, 1), got {self.average:g}")
         if self.geometry < 0 or self.geometry_gap < 1 or self.geometry_parallax < 0:
             raise InputError("--geometry and --geometry-parallax must be >= 0 and --geometry-gap >= 1")
         if not 0 < self.geometry_far <= 1:
@@ -562,9 +582,20 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
                       geometry=float(geo.detach()))
 
 
-def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full: bool) -> dict:
+def _averaged(model, average: list[torch.Tensor]):
+    """A copy of ``model`` whose parameters are ``average`` (same order as ``model.parameters()``)."""
+    out = copy.deepcopy(model)
+    with torch.no_grad():
+        for p, a in zip(out.parameters(), average):
+            p.copy_(a)
+    return out
+
+
+def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full: bool,
+                average: list[torch.Tensor] | None = None) -> dict:
     """Extra entries of the ``refine-depthnet`` checkpoint (``save_checkpoint(..., extra=)``)."""
-    d = {"adapt": {"config": cfg.to_dict(), "step": step},
+    d = {"adapt": {"config": cfg.to_dict(), "step": step, "weights": "last step" if full else
+                   (f"moving average, decay {cfg.average:g}" if cfg.average > 0 else "last step")},
          "output": "relative depth in [min_depth, max_depth], larger = farther (the base network's "
                    "convention), fine-tuned self-supervised on a video by uwdepth adapt"}
     if full:
@@ -572,6 +603,8 @@ def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full
         d["pose_state"] = pose_net.state_dict()
         d["optim_state"] = optimizer.state_dict()
         d["torch_rng"] = torch.get_rng_state()
+        if average is not None:
+            d["average_state"] = [a.clone() for a in average]
     return d
 
 
@@ -585,9 +618,10 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         At the adaptation size (``cfg.height`` x ``cfg.width``, or the base network's input size).
     cfg : AdaptConfig
     out_dir : path
-        Receives ``model.pt`` (the adapted network, a ``refine-depthnet`` checkpoint for
-        ``uwdepth predict --model``), ``checkpoint.pt`` (the same plus PoseNet and optimiser, for
-        ``resume``; also loadable by ``predict``), ``config.json`` and ``log.jsonl``. The caller
+        Receives ``model.pt`` (the adapted network, its weights averaged over the steps as
+        ``cfg.average`` says; a ``refine-depthnet`` checkpoint for ``uwdepth predict --model``),
+        ``checkpoint.pt`` (the last step's weights plus PoseNet, optimiser and the running
+        average, for ``resume``; also loadable by ``predict``), ``config.json`` and ``log.jsonl``. The caller
         decides about overwriting (``RunFolder(..., overwrite=True)`` here).
     resume : bool
         Continue ``out_dir/checkpoint.pt`` (same configuration except ``steps``).
@@ -621,6 +655,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     optimizer = torch.optim.Adam([{"params": list(model.parameters()), "lr": cfg.lr},
                                   {"params": list(pose_net.parameters()), "lr": cfg.pose_lr}])
     step = 0
+    average = None  # the moving average of the network's weights (module notes), from the start weights
     if resume:
         ck = read_checkpoint(out_dir / "checkpoint.pt", kinds=("refine-depthnet",))
         if "adapt" not in ck or "pose_state" not in ck:
@@ -629,6 +664,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         old.pop("steps"), new.pop("steps")
         old.setdefault("geometry", 0.0)  # written before the geometry term: it ran without it
         old.setdefault("geometry_parallax", 0.0)  # written before the parallax weights: all pixels alike
+        old.setdefault("average", 0.0)  # written before the weight averaging: the last step's weights
         for k in new:  # other options added after that checkpoint was written: their defaults
             old.setdefault(k, new[k])
         if old != new:
@@ -640,6 +676,11 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         optimizer.load_state_dict(ck["optim_state"])
         torch.set_rng_state(ck["torch_rng"])
         step = int(ck["adapt"]["step"])
+        if "average_state" in ck:
+            average = [a.float().clone() for a in ck["average_state"]]
+    params = list(model.parameters())
+    if average is None:
+        average = [p.detach().clone() for p in params]
     run.save_json("config.json", cfg.to_dict())
     pose_net.train()
     bar = None
@@ -650,8 +691,12 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     t0 = time.time()
     last = {}
     pose_warmup = 0 if cfg.poses == "pnp" else cfg.pose_warmup  # PnP needs no PoseNet warm-up
-    save = lambda name, full: save_checkpoint(  # noqa: E731
-        out_dir / name, model, extra=_checkpoint(model, pose_net, optimizer, cfg, step, full=full))
+
+    def save(name: str, full: bool) -> None:
+        net = model if full or cfg.average == 0 else _averaged(model, average)
+        save_checkpoint(out_dir / name, net, extra=_checkpoint(
+            model, pose_net, optimizer, cfg, step, full=full, average=average if cfg.average > 0 else None))
+
     try:
         while step < cfg.steps:
             factor = learning_rate(cfg.lr_schedule, 1.0, step, cfg.steps)
@@ -666,6 +711,10 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             optimizer.step()
+            if cfg.average > 0:
+                with torch.no_grad():
+                    for a, p in zip(average, params):
+                        a.mul_(cfg.average).add_(p, alpha=1.0 - cfg.average)
             step += 1
             s = terms.ssl
             last = {"step": step, "loss": float(terms.total.detach()), "photometric": s.photometric,
@@ -702,7 +751,7 @@ def mean_adapt_loss(data: AdaptData, cfg: AdaptConfig, model, pose_net: PoseNet,
     return val
 
 
-__all__ = ["AdaptConfig", "AdaptData", "adapt", "adapt_losses", "geometry_loss", "geometry_targets", "keep_close_loss", "keep_close_terms", "median_scaled",
+__all__ = ["DEFAULT_AVERAGE", "AdaptConfig", "AdaptData", "adapt", "adapt_losses", "geometry_loss", "geometry_targets", "keep_close_loss", "keep_close_terms", "median_scaled",
            "pnp_motion",
            "network_depth", "load_base", "base_path", "mean_adapt_loss", "DEFAULT_BASE", "DEFAULT_GEOMETRY", "DEFAULT_KEEP_CLOSE",
            "KEEP_SCALE"]
