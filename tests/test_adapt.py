@@ -281,6 +281,7 @@ def test_cli_default_intrinsics_are_stated(seq, tmp_path, capsys):
     (["--intrinsics", "1,2"], "fx,fy,cx,cy"),
     (["--geometry-far", "1.5"], "--geometry-far"),
     (["--geometry-flow", "fast"], "--geometry-flow"),
+    (["--average", "1"], "--average must be in [0, 1)"),
 ])
 def test_bad_input_is_one_line(seq, tmp_path, capsys, extra, message):
     err = _one_line_error(capsys, main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r"), *extra]))
