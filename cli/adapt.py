@@ -4,8 +4,9 @@ The shipped ``fused`` network (both encoders, fusion, decoder) is trained furthe
 with the self-supervised objective of Yang et al. 2022 (PoseNet alongside) plus a keep-close term
 to its own original predictions (:mod:`uwdepth.refine.ssl.adapt`). Writes into ``--out RUN``:
 ``model.pt`` (for ``uwdepth predict --model RUN/model.pt``; output relative depth in [1e-4, 1],
-larger = farther, like the shipped model; the weights averaged over the last ~10 steps, ``--average``),
-``checkpoint.pt`` (the last step's weights + PoseNet and optimiser, for ``--resume``), ``config.json`` and ``log.jsonl`` (loss terms every 10 steps).
+larger = farther, like the shipped model; the weights averaged over the last ~10 steps,
+``--average``), ``checkpoint.pt`` (the last step's weights + PoseNet and optimiser, for
+``--resume``), ``config.json`` and ``log.jsonl`` (loss terms every 10 steps).
 """
 
 from __future__ import annotations

@@ -621,8 +621,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         Receives ``model.pt`` (the adapted network, its weights averaged over the steps as
         ``cfg.average`` says; a ``refine-depthnet`` checkpoint for ``uwdepth predict --model``),
         ``checkpoint.pt`` (the last step's weights plus PoseNet, optimiser and the running
-        average, for ``resume``; also loadable by ``predict``), ``config.json`` and ``log.jsonl``. The caller
-        decides about overwriting (``RunFolder(..., overwrite=True)`` here).
+        average, for ``resume``; also loadable by ``predict``), ``config.json`` and
+        ``log.jsonl``. The caller decides about overwriting (``RunFolder(..., overwrite=True)`` here).
     resume : bool
         Continue ``out_dir/checkpoint.pt`` (same configuration except ``steps``).
     time_limit_s : float, optional
