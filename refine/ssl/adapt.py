@@ -46,7 +46,8 @@ Weight averaging (``average``, ``uwdepth adapt --average DECAY``)
     step's weights (those are in ``checkpoint.pt``). Adam moves every weight by about one learning
     rate per step whatever the size of the loss, so where a stiff term such as a large keep-close
     weight dominates, the weights jitter around their optimum by about that much instead of
-    settling; the average cancels most of the jitter and lags a steady drift by ~10 steps.
+    settling; the average cancels most of the jitter and lags a steady drift by ~10 steps. The
+    average is :func:`uwdepth.refine.train.ema_model`'s, the one ``uwdepth train --ema`` keeps.
 
 Other choices
     The network runs in eval mode throughout (BatchNorm statistics of the shipped model frozen:
@@ -582,17 +583,8 @@ def adapt_losses(model, pose_net: PoseNet, batch: dict, cfg: AdaptConfig, *, dep
                       geometry=float(geo.detach()))
 
 
-def _averaged(model, average: list[torch.Tensor]):
-    """A copy of ``model`` whose parameters are ``average`` (same order as ``model.parameters()``)."""
-    out = copy.deepcopy(model)
-    with torch.no_grad():
-        for p, a in zip(out.parameters(), average):
-            p.copy_(a)
-    return out
-
-
 def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full: bool,
-                average: list[torch.Tensor] | None = None) -> dict:
+                average=None) -> dict:
     """Extra entries of the ``refine-depthnet`` checkpoint (``save_checkpoint(..., extra=)``)."""
     d = {"adapt": {"config": cfg.to_dict(), "step": step, "weights": "last step" if full else
                    (f"moving average, decay {cfg.average:g}" if cfg.average > 0 else "last step")},
@@ -604,7 +596,7 @@ def _checkpoint(model, pose_net, optimizer, cfg: AdaptConfig, step: int, *, full
         d["optim_state"] = optimizer.state_dict()
         d["torch_rng"] = torch.get_rng_state()
         if average is not None:
-            d["average_state"] = [a.clone() for a in average]
+            d["average_state"] = average.state_dict()
     return d
 
 
@@ -639,6 +631,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     """
     from ..model import save_checkpoint
     from ..runs import read_checkpoint
+    from ..train import ema_model
 
     run = RunFolder(out_dir, resume=resume, overwrite=True, resume_file="checkpoint.pt")
     out_dir = run.mkdir()
@@ -655,7 +648,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     optimizer = torch.optim.Adam([{"params": list(model.parameters()), "lr": cfg.lr},
                                   {"params": list(pose_net.parameters()), "lr": cfg.pose_lr}])
     step = 0
-    average = None  # the moving average of the network's weights (module notes), from the start weights
+    # the moving average of the network's weights (module notes "Weight averaging"; uwdepth train --ema's)
+    average = ema_model(model, cfg.average) if cfg.average > 0 else None
     if resume:
         ck = read_checkpoint(out_dir / "checkpoint.pt", kinds=("refine-depthnet",))
         if "adapt" not in ck or "pose_state" not in ck:
@@ -676,11 +670,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         optimizer.load_state_dict(ck["optim_state"])
         torch.set_rng_state(ck["torch_rng"])
         step = int(ck["adapt"]["step"])
-        if "average_state" in ck:
-            average = [a.float().clone() for a in ck["average_state"]]
-    params = list(model.parameters())
-    if average is None:
-        average = [p.detach().clone() for p in params]
+        if average is not None:
+            average.load_state_dict(ck["average_state"])
     run.save_json("config.json", cfg.to_dict())
     pose_net.train()
     bar = None
@@ -693,9 +684,9 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
     pose_warmup = 0 if cfg.poses == "pnp" else cfg.pose_warmup  # PnP needs no PoseNet warm-up
 
     def save(name: str, full: bool) -> None:
-        net = model if full or cfg.average == 0 else _averaged(model, average)
-        save_checkpoint(out_dir / name, net, extra=_checkpoint(
-            model, pose_net, optimizer, cfg, step, full=full, average=average if cfg.average > 0 else None))
+        net = model if full or average is None else average.module
+        save_checkpoint(out_dir / name, net, extra=_checkpoint(model, pose_net, optimizer, cfg, step, full=full,
+                                                               average=average))
 
     try:
         while step < cfg.steps:
@@ -711,10 +702,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             optimizer.step()
-            if cfg.average > 0:
-                with torch.no_grad():
-                    for a, p in zip(average, params):
-                        a.mul_(cfg.average).add_(p, alpha=1.0 - cfg.average)
+            if average is not None:
+                average.update_parameters(model)
             step += 1
             s = terms.ssl
             last = {"step": step, "loss": float(terms.total.detach()), "photometric": s.photometric,
