@@ -339,3 +339,16 @@ def test_predict_sequence_refuses_gray_frames_unless_replicate(tmp_path, capsys)
     assert "gray" in err and not list(out.glob("*_depth.mp4"))
     assert main(["predict", "--sequence", str(seq), "--out", str(out), "--no-progress",
                  "--gray", "replicate", "--overwrite"]) == 0
+
+
+def test_flow_flicker_scores_only_ground_truth_within_max_depth():
+    from scipy.ndimage import gaussian_filter
+
+    tex = gaussian_filter(np.random.default_rng(0).random((80, 110)), 1.5)
+    tex = (tex - tex.min()) / np.ptp(tex)
+    rgbs = [tex[:, 5:105], tex[:, 2:102]]          # the scene moves 3 px right
+    gts = [1.0 + 5.0 * t for t in rgbs]             # 1-6 m
+    preds = [gts[0].copy(), np.where(gts[1] > 4.0, 2.0 * gts[1], gts[1])]   # wrong only beyond 4 m
+    r = sequence_flicker(preds, gts, rgbs=rgbs, kind="metric", max_depth=4.0)
+    assert r["correspondence"] == "flow" and r["flicker"] < 0.02
+    assert sequence_flicker(preds, gts, rgbs=rgbs, kind="metric")["flicker"] > 0.05

@@ -700,7 +700,8 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
         poses (:func:`pose_correspondence`, needs ``gts``), including the true depth change.
         Otherwise ``rgbs`` (N frames) give the correspondence by optical flow on forward-backward
         consistent pixels (:func:`flow_correspondence`); the true depth change between frames is then
-        unknown and counts as flicker.
+        unknown and counts as flicker. With ground truth, either way only pixels whose ground truth
+        is valid and <= ``max_depth`` in frame k are scored.
     kind : {"relative", "metric"}
 
     Returns
@@ -749,6 +750,8 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
         else:
             mx, my, valid = flow_correspondence(rgbs[k], rgbs[k + 1])
             ratio = None
+            if gts is not None:   # the pixels the alignment was fitted on: valid, <= max_depth
+                valid &= valid_mask(gs[k], None, max_depth)
         per.append(pair_flicker(ds[k], ds[k + 1], mx, my, valid, ratio=ratio))
     arr = np.array(per, dtype=np.float64)
     mean = float(np.nanmean(arr)) if np.isfinite(arr).any() else float("nan")
