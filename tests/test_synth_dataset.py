@@ -174,3 +174,19 @@ def test_rgbd_random_crops_keep_geometry():
         z = (out["depth"] - b) / a  # back to the in-air depth
         y = out["camera"].rays()[..., 1]
         np.testing.assert_allclose(z, 2.0 / (1 - 0.5 * y), rtol=0.03)
+
+
+def test_srgb_files_are_rounded_once_after_the_encoding(tmp_path):
+    # rounding in linear light first and again after the encoding reaches only 183 of the 256
+    # sRGB codes (none between 1 and 12); a camera rounds once, after its tone curve
+    from uwprior.colour import linear_to_srgb
+    from uwprior.io import read_rgb
+
+    twice = set(np.round(255 * linear_to_srgb(np.arange(256) / 255.0)).astype(int).tolist())
+    assert len(twice) == 183
+    for kind, kw in (("procedural", {}), ("rgbd", dict(rgbd_dir=SAMPLES / "inair"))):
+        out = write_dataset(tmp_path / kind, kind=kind, n=2, seed=3, size=(48, 64), encoding="srgb", **kw)
+        codes = set()
+        for f in sorted((out / "rgb").glob("*.png")):
+            codes |= set(np.round(255 * read_rgb(f)).astype(int).ravel().tolist())
+        assert codes - twice, kind

@@ -43,14 +43,18 @@ def sample_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
 
 
-def _encode(rgb: np.ndarray, encoding: str) -> np.ndarray:
-    return linear_to_srgb(rgb) if encoding == "srgb" else rgb
+def _encode(frame: dict, encoding: str) -> np.ndarray:
+    """The frame's image as written: linear ``rgb``, or the sRGB encoding of the image before its
+    8-bit rounding (``rgb_unrounded`` when the renderer gives it), so the file is rounded once."""
+    if encoding != "srgb":
+        return frame["rgb"]
+    return linear_to_srgb(frame.get("rgb_unrounded", frame["rgb"]))
 
 
 def write_frame(root: Path, stem: str, frame: dict, *, encoding: str = "linear",
                 transmission: bool = True, moving: bool = False) -> None:
     """Write one rendered frame (a dict from the render functions) under ``root``."""
-    save_image(root / "rgb" / f"{stem}.png", _encode(frame["rgb"], encoding))
+    save_image(root / "rgb" / f"{stem}.png", _encode(frame, encoding))
     save_tiff(root / "depth" / f"{stem}.tif", np.asarray(frame["depth"], np.float32))
     if transmission:
         t16 = np.round(np.clip(frame["transmission"], 0, 1) * 65535).astype(np.uint16)

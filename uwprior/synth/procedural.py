@@ -13,7 +13,7 @@ from ..errors import InputError
 from ..water import WaterType, sample_water
 from .camera import Camera, pose as make_pose
 from .raycast import ambient_occlusion, rasterize, shade, to_camera
-from .render import (Effects, artificial_light, camera_effects, daylight_colour, expose, get_effects, lambert,
+from .render import (Effects, artificial_light, sensor_output, daylight_colour, expose, get_effects, lambert,
                      water_image)
 from .meshes import Mesh
 from .seabed import Scene, make_scene
@@ -124,7 +124,7 @@ def finish_view(geom: dict, camera: Camera, cam_to_world: np.ndarray, water: Wat
     w = water_image(J, geom["range"], water, model=effects.model, forward_scatter=effects.forward_scatter)
     w, J, gain = expose(w, J, water, effects.exposure)
     J[geom["face"] < 0] = 0.0
-    geom.update(rgb=camera_effects(w["image"], camera, effects, rng), transmission=w["transmission"], J=J,
+    geom.update(**sensor_output(w["image"], camera, effects, rng), transmission=w["transmission"], J=J,
                 B=w["B"], exposure_gain=gain, light_dir=ld)
     return geom
 
@@ -137,7 +137,8 @@ def render_view(scene: Scene, camera: Camera, cam_to_world: np.ndarray, water: W
     Returns
     -------
     dict
-        ``rgb`` float32 HxWx3 linear [0, 1] (the camera image); ``depth`` float32 HxW z-depth (m,
+        ``rgb`` float32 HxWx3 linear [0, 1] (the camera image, on the 8-bit grid when the effects
+        round), ``rgb_unrounded`` (before that rounding); ``depth`` float32 HxW z-depth (m,
         along the optical axis, 0 = open water); ``range`` float32 HxW distance along the ray
         (m, 0 = none); ``transmission`` float32 HxWx3 exp(-beta range) (0 = none); ``J`` scene
         radiance before the water (times the exposure gain, so it may exceed 1 where the image

@@ -16,7 +16,8 @@ Order of the pipeline (each step optional except the water):
    (a common simplification of the small-angle scattering point spread function, Jaffe 1990);
 4. auto-exposure (a global gain; J and B scale with it, so the model still holds);
 6. sensor noise: signal-dependent shot noise plus read noise, variance = a I + b^2;
-7. 8-bit quantisation.
+7. 8-bit quantisation (in linear light for linear files; an sRGB file is rounded after its
+   encoding instead, once, as a camera does: :func:`sensor_output`).
 
 All images are linear light in [0, 1]; encoding (linear or sRGB) happens when files are written.
 """
@@ -280,13 +281,29 @@ def quantize8(image: np.ndarray) -> np.ndarray:
     return (np.round(np.clip(image, 0, 1) * 255.0) / 255.0).astype(np.float32)
 
 
-def camera_effects(image: np.ndarray, camera: Camera, effects: Effects,
+def sensor_effects(image: np.ndarray, camera: Camera, effects: Effects,
                    rng: np.random.Generator) -> np.ndarray:
-    """Vignetting, noise and quantisation, in that order, as switched on in ``effects``."""
+    """Vignetting and noise, in that order, as switched on in ``effects`` (linear light, float,
+    before the 8-bit rounding)."""
     if effects.vignetting > 0:
         image = vignette(image, camera, effects.vignetting)
     if effects.noise_shot > 0 or effects.noise_read > 0:
         image = sensor_noise(image, rng, shot=effects.noise_shot, read=effects.noise_read)
-    if effects.quantize:
-        image = quantize8(image)
     return image
+
+
+def camera_effects(image: np.ndarray, camera: Camera, effects: Effects,
+                   rng: np.random.Generator) -> np.ndarray:
+    """Vignetting, noise and quantisation, in that order, as switched on in ``effects``."""
+    image = sensor_effects(image, camera, effects, rng)
+    return quantize8(image) if effects.quantize else image
+
+
+def sensor_output(image: np.ndarray, camera: Camera, effects: Effects,
+                  rng: np.random.Generator) -> dict:
+    """:func:`camera_effects` for the renderers: ``rgb`` (linear light, rounded to the 8-bit grid
+    when ``effects.quantize``) and ``rgb_unrounded`` (the same before rounding). An sRGB-encoded
+    file is encoded from the latter, so it is rounded once, after the encoding, as a camera does
+    (rounding in linear light first leaves only 183 of the 256 sRGB codes reachable)."""
+    raw = sensor_effects(image, camera, effects, rng)
+    return {"rgb": quantize8(raw) if effects.quantize else raw, "rgb_unrounded": raw}

@@ -17,7 +17,7 @@ from ..errors import InputError
 from ..io import Sample, open_dataset
 from ..water import sample_water
 from .camera import Camera
-from .render import artificial_light, camera_effects, daylight_colour, expose, get_effects, water_image
+from .render import artificial_light, sensor_output, daylight_colour, expose, get_effects, water_image
 
 NEAR_M, FAR_M = 0.5, 20.0       # where the mapped depth lands
 MAX_OFFSET_M = 3.0
@@ -104,7 +104,7 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
 
     Returns
     -------
-    dict with ``rgb`` (linear), ``depth`` (mapped z-depth, m, 0 = invalid), ``range``,
+    dict with ``rgb`` (linear), ``rgb_unrounded`` (before the 8-bit rounding), ``depth`` (mapped z-depth, m, 0 = invalid), ``range``,
     ``transmission``, ``J`` and ``B`` (both times the exposure gain), ``exposure_gain``,
     ``camera``, ``water``, ``effects``, ``depth_scale_a``,
     ``depth_offset_b_m``.
@@ -134,10 +134,10 @@ def render_rgbd(rgb_srgb: np.ndarray, depth_m: np.ndarray, rng: np.random.Genera
     rng_m = (filled * cam.range_per_z()).astype(np.float32)
     out = water_image(J, rng_m, w, model=fx.model, forward_scatter=fx.forward_scatter)
     out, J, gain = expose(out, J, w, fx.exposure)
-    image = camera_effects(out["image"], cam, fx, rng)
+    sensor = sensor_output(out["image"], cam, fx, rng)
     depth_out = np.where(valid, depth * a + b, 0.0).astype(np.float32)
     t = out["transmission"]
-    return {"rgb": image, "depth": depth_out, "range": np.where(valid, rng_m, 0).astype(np.float32),
+    return {**sensor, "depth": depth_out, "range": np.where(valid, rng_m, 0).astype(np.float32),
             "transmission": np.where(valid[..., None], t, 0).astype(np.float32), "J": J, "B": out["B"],
             "exposure_gain": gain, "camera": cam, "water": w, "effects": fx, "depth_scale_a": a,
             "depth_offset_b_m": b}
