@@ -237,8 +237,9 @@ def _frames(path: Path):
 
 
 def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bool) -> int:
-    """Restore every frame of a video into ``<stem>_restored.mp4`` (written under a temporary name
-    and renamed when complete). Returns the number of warnings printed."""
+    """Restore every frame of a video into ``<stem>_restored.mp4`` and ``<stem>_restore.json``
+    (the video written under a temporary name; both renamed into place as one set when complete).
+    Returns the number of warnings printed."""
     import os
 
     import cv2
@@ -247,7 +248,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
 
     from uwprior import seathru as st
     from uwprior.errors import InputError
-    from uwprior.io import read_dataset_json, save_json
+    from uwprior.io import atomic_write_set, json_writer, read_dataset_json
 
     depth_dir = Path(args.depth) if args.depth else None
     if depth_dir is not None and not depth_dir.is_dir():
@@ -310,7 +311,22 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
             n += 1
         writer.release()
         writer = None
-        os.replace(tmp, final)
+        early = total > 0 and n < total
+        if early:  # as predict does: the frames that could be read are written, and the user is told
+            print(f"uwdepth restore: warning: {path.name}: the video ended early ({n} of {total} frames "
+                  "readable; the file may be truncated)", file=sys.stderr)
+            warned += 1
+        meta = {"video": str(path), "frames": n, "expected_frames": total, "ended_early": early,
+                "depth": {"kind": kind, "source": str(depth_dir) if depth_dir else f"network {predictor.path.name}"},
+                "per_survey": bool(args.per_survey), "input_encoding": enc, "output": "mp4, 8-bit sRGB",
+                "coefficients": (coefficients or first.coefficients).to_dict(),
+                "coefficients_note": "one set for every frame" if args.per_survey else "of the first frame; "
+                                     "every frame was fitted on its own", "warnings_printed": warned}
+        # the video and its JSON as one set: both appear, or neither (--skip-existing reaches here
+        # only when not every output exists: the set is written anew)
+        atomic_write_set([(final, lambda t: os.replace(tmp, t)),
+                          (out / f"{path.stem}_restore.json", json_writer(meta))],
+                         overwrite=args.overwrite or args.skip_existing)
         done = True
     finally:
         if writer is not None:
@@ -319,19 +335,6 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
             tmp.unlink()
         if not done:
             _remove_if_empty(made)
-    early = total > 0 and n < total
-    if early:  # as predict does: the frames that could be read are written, and the user is told
-        print(f"uwdepth restore: warning: {path.name}: the video ended early ({n} of {total} frames "
-              "readable; the file may be truncated)", file=sys.stderr)
-        warned += 1
-    meta = {"video": str(path), "frames": n, "expected_frames": total, "ended_early": early,
-            "depth": {"kind": kind, "source": str(depth_dir) if depth_dir else f"network {predictor.path.name}"},
-            "per_survey": bool(args.per_survey), "input_encoding": enc, "output": "mp4, 8-bit sRGB",
-            "coefficients": (coefficients or first.coefficients).to_dict(),
-            "coefficients_note": "one set for every frame" if args.per_survey else "of the first frame; "
-                                 "every frame was fitted on its own", "warnings_printed": warned}
-    # --skip-existing reaches here only when not every output exists: the set is written anew
-    save_json(out / f"{path.stem}_restore.json", meta, overwrite=args.overwrite or args.skip_existing)
     return warned
 
 

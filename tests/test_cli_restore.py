@@ -164,3 +164,24 @@ def test_restore_video_edge_cases(tmp_path, capsys):
     assert main(["restore", str(tiny), "--out", str(tmp_path / "t"), *args]) == 2
     err = capsys.readouterr().err
     assert "smaller than the minimum" in err and len(err.strip().splitlines()) == 1
+
+
+def test_restore_video_and_json_appear_as_one_set(tmp_path, monkeypatch, capsys):
+    """If the JSON cannot be written, the finished video is not left without it (a rerun with
+    --skip-existing would take the video alone for done)."""
+    import uwprior.io as uio
+
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    write_dive_video(vid, depth_dir, 3, 64, 96)
+    out = tmp_path / "v"
+
+    def broken(obj):
+        def w(tmp):
+            raise OSError(28, "No space left on device")
+        return w
+    monkeypatch.setattr(uio, "json_writer", broken)
+    code = main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear",
+                 "--out", str(out), "--no-progress"])
+    assert code != 0 and "Traceback" not in capsys.readouterr().err
+    assert not (out / "dive_restored.mp4").exists() and not (out / "dive_restore.json").exists()
+    assert not out.exists() or not any(out.iterdir())
