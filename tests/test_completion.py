@@ -176,3 +176,37 @@ def test_methods_needing_a_relative_map_say_so(scene):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         C.complete(pts, depth.shape, method="spline")
+
+
+def test_local_keeps_a_near_object_the_map_shows_and_drops_a_wrong_range():
+    # a wall 5-6 m away with a box 1 m in front of it; one range on the box, a grid on the wall
+    h, w = 120, 160
+    rr, cc = np.mgrid[0:h, 0:w]
+    depth = 5.0 + cc / w
+    depth[50:70, 70:90] = 1.0
+    grid = [(r, c) for r in range(5, h, 15) for c in range(5, w, 15)]
+    pts = np.array([(r, c, depth[r, c]) for r, c in grid] + [(60.0, 80.0, 1.0)])
+    relative = 0.3 * depth + 2.0                 # the map shows the box exactly
+    res = C.complete(pts, relative=relative, method="local")
+    # judged on raw log depth (the points alone) the box's range stood out and was dropped
+    assert res.info["n_outliers"] == 0 and len(res.points) == len(pts)
+    assert abs(res.depth[60, 80] - 1.0) < 0.02
+    bad = pts.copy()
+    bad[10, 2] *= 3.0                            # a wrong range on the wall is still dropped
+    res = C.complete(bad, relative=relative, method="local")
+    assert res.info["n_outliers"] == 1
+    assert not np.any(np.all(res.points == bad[10], axis=1))
+    assert any(np.all(res.points == bad[-1], axis=1))
+
+
+def test_an_outliers_neighbours_are_taken_back():
+    # one range 3x too far at a corner of a grid on a wall: its neighbours' leave-one-out
+    # residuals are spoiled by it, but once it is gone they fit, and they are kept
+    h, w = 120, 160
+    grid = [(r, c) for r in range(5, h, 15) for c in range(5, w, 15)]
+    pts = np.array([(r, c, 5.0 + c / w) for r, c in grid])
+    pts[10, 2] *= 3.0
+    for kw in (dict(method="spline"), dict(method="local", relative=np.tile(np.arange(w, dtype=float), (h, 1)))):
+        res = C.complete(pts, (h, w), **kw)
+        assert res.info["n_outliers"] == 1, kw["method"]
+        assert len(res.points) == len(pts) - 1 and not np.any(np.all(res.points == pts[10], axis=1))

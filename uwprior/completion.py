@@ -26,6 +26,8 @@ Methods
     detail (edges, objects) between points; one that does not gets ``a`` = 0 and the result is
     ``spline``: a bad relative map cannot do much harm. With a constant relative map it reduces
     exactly to the points-alone base (``base="spline"``, or ``interp`` with ``base="linear"``).
+    Outliers are judged on that log-ratio at the chosen weight (a correct range on a near object
+    the map shows is kept, however much it stands out from the points around it).
 
 Coordinates
 -----------
@@ -74,7 +76,7 @@ SPLINE_MAX_POINTS = 2000
 #: Leave-one-out outlier rejection: a point whose LOO log residual exceeds this many robust sigmas
 #: (1.4826 MAD) and ``OUTLIER_FLOOR`` is dropped and the spline refitted.
 OUTLIER_SIGMAS = 5.0
-#: ... but never for a residual below 10 % (log 1.1): range noise of a few percent is not an outlier.
+#: ... but never for a residual below 50 % (log 1.5): range noise of a few percent is not an outlier.
 OUTLIER_FLOOR = float(np.log(1.5))
 #: ``spline`` stays within [min / f, max * f] of the measured ranges (10 random points of the FLSea
 #: dev frames: abs_rel 0.196 unclamped, 0.186 with f = 1.5; no change with 30 or more points).
@@ -253,24 +255,45 @@ def _robust_sigma(x: np.ndarray) -> float:
     return 1.4826 * float(np.median(np.abs(x - np.median(x))))
 
 
-def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float) -> tuple[_Spline, np.ndarray]:
-    """Fit, drop gross outliers of ``values[:, 0]`` by their leave-one-out residual, refit (at
-    most twice; the refit downdates the system inverse instead of inverting again). Returns the
-    final spline (fitted on the kept points) and the kept mask."""
+def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float,
+                combine=None) -> tuple[_Spline, np.ndarray]:
+    """Fit, drop gross outliers by their leave-one-out residual, refit (at most twice; the refit
+    downdates the system inverse instead of inverting again), then take back the dropped points
+    that the final fit predicts within the threshold (a gross outlier also spoils its neighbours'
+    leave-one-out residuals, and they were dropped with it). The residual judged is
+    ``loo @ combine(loo)``, ``combine`` giving a (K,) vector from the (M, K) leave-one-out residuals
+    of the kept points; default the first column. Returns the final spline (fitted on the kept
+    points) and the kept mask."""
+    combine = (lambda loo: np.eye(loo.shape[1])[0]) if combine is None else combine
     keep = np.ones(len(xy), bool)
     ainv = _system_inverse(xy, smoothing)
     sp = _solve(ainv, xy, values)
     for _ in range(2):
         if keep.sum() <= MIN_POINTS + 1:
             break
-        e = sp.loo[:, 0]
+        e = sp.loo @ combine(sp.loo)
         bad = np.abs(e) > max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
         if not bad.any() or keep.sum() - bad.sum() < MIN_POINTS:
             break
         ainv = _drop_points(ainv, np.flatnonzero(bad))
         keep[np.flatnonzero(keep)[bad]] = False
         sp = _solve(ainv, xy[keep], values[keep])
+    if not keep.all():
+        c = combine(sp.loo)
+        e = sp.loo @ c
+        dropped = np.flatnonzero(~keep)
+        r = (values[dropped] - sp(xy[dropped])) @ c
+        back = np.abs(r) <= max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
+        if back.any():
+            keep[dropped[back]] = True
+            sp = _fit_spline(xy[keep], values[keep], smoothing)
     return sp, keep
+
+
+def _local_errors(loo: np.ndarray) -> list:
+    """``local``'s leave-one-out abs_rel at the points for each weight in :data:`LOCAL_WEIGHTS`,
+    from the spline's residuals of (log depth, log affine map)."""
+    return [float(np.mean(np.abs(np.expm1(-(loo[:, 0] - a * loo[:, 1]))))) for a in LOCAL_WEIGHTS]
 
 
 def _grid_eval(spline: _Spline, shape: tuple, scale: float, step: int) -> np.ndarray:
@@ -424,17 +447,25 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
 
     aff, fit = _affine(relative, pts, shape)
     la_pts = np.log(sample_at(aff, pts[:, 0], pts[:, 1], mode="bilinear"))
-    sp, keep = _robust_fit(xy, np.column_stack([ld, la_pts]), smoothing)
+    fixed = None if weight is None else float(np.clip(weight, 0.0, 1.0))
+
+    def ratio(loo):
+        # a point is judged by what local would predict for it (the log-ratio to the map at the
+        # weight the points choose), not by its raw log depth: a correct range on a near object
+        # that the map shows is no outlier, though it stands out from the points around it
+        a = fixed if fixed is not None else float(LOCAL_WEIGHTS[int(np.argmin(_local_errors(loo)))])
+        return np.array([1.0, -a])
+    sp, keep = _robust_fit(xy, np.column_stack([ld, la_pts]), smoothing, combine=ratio)
     info["n_outliers"] = int((~keep).sum())
     used = inliers(keep)
     pts, ld, la_pts = pts[keep], ld[keep], la_pts[keep]
-    if weight is None:
+    if fixed is None:
         # leave-one-out error of the log depth at every point, for each candidate weight
-        errs = [float(np.mean(np.abs(np.expm1(-(sp.loo[:, 0] - a * sp.loo[:, 1]))))) for a in LOCAL_WEIGHTS]
+        errs = _local_errors(sp.loo)
         a = float(LOCAL_WEIGHTS[int(np.argmin(errs))])
         loo = {"loo_abs_rel": min(errs), "loo_abs_rel_points_alone": errs[0]}
     else:
-        a = float(np.clip(weight, 0.0, 1.0))
+        a = fixed
         loo = {}
     la = np.log(aff)
     if base == "spline":
