@@ -7,6 +7,7 @@ import pytest
 
 from uwprior import _kernels as K
 from uwprior import reference as R
+from uwprior.errors import InputError
 
 RNG = np.random.default_rng(0)
 IMG = RNG.random((23, 31, 3)).astype(np.float32)  # odd sizes: no accidental symmetry
@@ -141,3 +142,44 @@ def test_ulad_and_ais_references(variant):
     _same(fast[..., ad], ref[..., ad])
     np.testing.assert_allclose(fast, ref, atol=5e-3)
     _same(ulad.ais_prior(img, variant=variant).depth, R.ais_prior(img, variant=variant).depth)
+
+
+def test_nan_keys_are_refused_not_read_out_of_bounds():
+    from uwprior import background as bg
+
+    img = np.random.default_rng(0).random((40, 40, 3)).astype(np.float32)
+    key = img.mean(2)
+    key[0, 0] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        bg.top_fraction(key, 0.01)
+    # the kernel itself never returns an index it did not set
+    idx = K.indices_by_threshold(key.ravel(), np.float32(np.nan), 16, True)
+    assert idx.size < 16 and np.all((idx >= 0) & (idx < key.size))
+    bad = img.copy()
+    bad[3, 3] = np.nan
+    for call in (lambda: bg.dark_channel_top(bad, patch=3), lambda: bg.quadtree(bad),
+                 lambda: bg.brightest_pixel(bad), lambda: bg.dark_channel(bad, patch=3)):
+        with pytest.raises(InputError, match="NaN"):
+            call()
+    with pytest.raises(InputError, match="indices"):
+        bg.mean_of(img, np.array([0, 40 * 40], np.int64))
+
+
+def test_quadtree_ties_between_flat_quadrants_go_top_left():
+    # four constant quadrants: every variance is 0 (up to the rounding of a one-pass sum), so the
+    # documented tie rule decides, in the kernel as in the reference
+    key = np.empty((64, 64), np.float32)
+    key[:32, :32], key[:32, 32:], key[32:, :32], key[32:, 32:] = 0.7, 0.3, 0.9, 0.1
+    for largest in (False, True):
+        np.testing.assert_array_equal(K.quadtree_region(key, 16, True, largest), [0, 16, 0, 16])
+        np.testing.assert_array_equal(R.quadtree_region(key, 16, True, largest), [0, 16, 0, 16])
+
+
+def test_median_filter_of_gdcp_takes_odd_patches_only():
+    from uwprior.priors.gdcp import transmission_filter
+
+    raw = np.random.default_rng(1).random((20, 21)).astype(np.float32)
+    with pytest.raises(InputError, match="odd"):
+        transmission_filter(raw, 4)
+    np.testing.assert_allclose(transmission_filter(raw, 3),
+                               R.median_u8(R.quantize_u8(raw), 3) / 255.0, rtol=1e-6)

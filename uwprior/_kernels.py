@@ -212,7 +212,7 @@ def indices_by_threshold(key, thr, k, largest):
         if key[i] == thr:
             out[m] = i
             m += 1
-    return out
+    return out[:m]  # fewer than k only for a NaN key or threshold (the callers refuse NaN)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -358,6 +358,10 @@ def linear_fit_channels(x, img):
     return out
 
 
+#: Quadrant scores (mean or variance of a key in [0, 1]) closer than this are a tie.
+QUADTREE_TIE = 1e-9
+
+
 @nb.njit(cache=True, nogil=True)
 def _region_stat(key, r0, r1, c0, c1, variance):
     s = 0.0
@@ -377,7 +381,9 @@ def quadtree_region(key, min_size, variance, largest):
     """Quadtree search (Peng & Cosman 2017's background light): split the region into four quadrants and
     keep the one with the smallest (or largest) mean (or variance) of ``key``, while the region is
     at least 2 * min_size pixels in both directions. Returns [r0, r1, c0, c1] (half-open); on ties
-    the first quadrant in the order top-left, top-right, bottom-left, bottom-right."""
+    (scores within :data:`QUADTREE_TIE` of the best so far, so that rounding cannot decide between
+    equally flat regions) the first quadrant in the order top-left, top-right, bottom-left,
+    bottom-right."""
     r0, r1, c0, c1 = 0, key.shape[0], 0, key.shape[1]
     while (r1 - r0) >= 2 * min_size and (c1 - c0) >= 2 * min_size:
         rm = r0 + (r1 - r0) // 2
@@ -390,7 +396,7 @@ def quadtree_region(key, min_size, variance, largest):
             v = _region_stat(key, a0, a1, b0, b1, variance)
             if largest:
                 v = -v
-            if q == 0 or v < best_v:
+            if q == 0 or v < best_v - QUADTREE_TIE:
                 best = q
                 best_v = v
         if best < 2:
@@ -419,7 +425,7 @@ def quantize_u8(x):
 
 @nb.njit(cache=True, nogil=True)
 def median_u8(img, k):
-    """k x k median of a uint8 HxW image, replicated border (= scipy.ndimage.median_filter with
+    """k x k median (k odd) of a uint8 HxW image, replicated border (= scipy.ndimage.median_filter with
     mode="nearest" and OpenCV's medianBlur), by Huang's sliding histogram: per step the window
     loses one column and gains one, and the median moves from its last value. About 2x faster
     than OpenCV's k = 15 path on smooth maps such as GDCP's transmission."""

@@ -14,6 +14,14 @@ from .errors import InputError
 from .filters import min_filter
 
 
+def _finite(a: np.ndarray, what: str) -> np.ndarray:
+    """``a`` unchanged; InputError if it holds NaN or inf (min and max propagate NaN: two fast
+    reductions instead of an isfinite pass)."""
+    if a.size and not np.isfinite(float(a.min()) + float(a.max())):
+        raise InputError(f"{what} contains NaN or inf")
+    return a
+
+
 
 def top_fraction(key: np.ndarray, fraction: float, *, largest: bool = True) -> np.ndarray:
     """Flat indices of the ``fraction`` (e.g. 0.001 = 0.1 %) largest/smallest pixels of ``key``.
@@ -22,7 +30,7 @@ def top_fraction(key: np.ndarray, fraction: float, *, largest: bool = True) -> n
     """
     if not 0.0 < fraction <= 1.0:
         raise InputError(f"fraction must be in (0, 1], got {fraction}")
-    key = np.ascontiguousarray(key, dtype=np.float32).ravel()
+    key = _finite(np.ascontiguousarray(key, dtype=np.float32).ravel(), "key")
     k = max(1, int(round(fraction * key.size)))
     # NumPy's introselect finds the k-th value ~5x faster than the same call inside Numba; the
     # kernel then collects the indices exactly as _kernels.top_k_indices does.
@@ -34,6 +42,9 @@ def top_fraction(key: np.ndarray, fraction: float, *, largest: bool = True) -> n
 def mean_of(image: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """Mean RGB of the pixels at flat indices ``idx`` -> float32 (3,)."""
     flat = np.ascontiguousarray(image, dtype=np.float32).reshape(-1, image.shape[-1])
+    idx = np.ascontiguousarray(idx, dtype=np.int64).ravel()
+    if idx.size and (idx.min() < 0 or idx.max() >= flat.shape[0]):
+        raise InputError(f"pixel indices must lie in [0, {flat.shape[0]}), got [{idx.min()}, {idx.max()}]")
     return _kernels.mean_at(flat, idx).astype(np.float32)
 
 
@@ -50,7 +61,7 @@ def dark_channel(image: np.ndarray, *, patch: int = 15, channels: tuple = (0, 1,
     ndarray
         float32 HxW; high = hazy (far) where the prior holds.
     """
-    img = np.ascontiguousarray(image, dtype=np.float32)
+    img = _finite(np.ascontiguousarray(image, dtype=np.float32), "image")
     scale, offset = _dark_weights(channels, background)
     return min_filter(_kernels.min_channels_affine(img, scale, offset), patch)
 
@@ -83,7 +94,7 @@ def dark_channel_top(image: np.ndarray, *, patch: int = 15, fraction: float = 0.
     ``dark``: the dark channel of ``image`` with these ``patch`` and ``channels`` when the caller
     has it already (it is not recomputed).
     """
-    img = np.ascontiguousarray(image, dtype=np.float32)
+    img = _finite(np.ascontiguousarray(image, dtype=np.float32), "image")
     if dark is None:
         dark = dark_channel(img, patch=patch, channels=channels)
     elif dark.shape != img.shape[:2]:
@@ -99,7 +110,7 @@ def dark_channel_top(image: np.ndarray, *, patch: int = 15, fraction: float = 0.
 
 def brightest_pixel(image: np.ndarray) -> np.ndarray:
     """B as the colour of the pixel with the largest R+G+B (the simplest estimator)."""
-    flat = np.asarray(image, dtype=np.float32).reshape(-1, 3)
+    flat = _finite(np.asarray(image, dtype=np.float32).reshape(-1, 3), "image")
     return flat[int(np.argmax(flat.sum(axis=1)))].copy()
 
 
@@ -131,10 +142,10 @@ def quadtree(image: np.ndarray, key: np.ndarray | None = None, *, statistic: str
     ndarray
         float32 (3,) RGB.
     """
-    img = np.ascontiguousarray(image, dtype=np.float32)
+    img = _finite(np.ascontiguousarray(image, dtype=np.float32), "image")
     if key is None:
         key = _kernels.weighted_channels(img, LUMA_BT601)
-    key = np.ascontiguousarray(key, dtype=np.float32)
+    key = _finite(np.ascontiguousarray(key, dtype=np.float32), "key")
     if key.shape != img.shape[:2]:
         raise InputError(f"key shape {key.shape} != image shape {img.shape[:2]}")
     if statistic not in ("variance", "mean") or select not in ("min", "max"):

@@ -143,14 +143,18 @@ def linear_fit_channels(x, img):
     return coef.T
 
 
+QUADTREE_TIE = 1e-9  # as _kernels.QUADTREE_TIE: quadrant scores this close are a tie
+
+
 def quadtree_region(key, min_size, variance, largest):
     r0, r1, c0, c1 = 0, key.shape[0], 0, key.shape[1]
     while r1 - r0 >= 2 * min_size and c1 - c0 >= 2 * min_size:
         rm, cm = r0 + (r1 - r0) // 2, c0 + (c1 - c0) // 2
         quads = [(r0, rm, c0, cm), (r0, rm, cm, c1), (rm, r1, c0, cm), (rm, r1, cm, c1)]
         stats = [key[a:b, c:d].astype(np.float64) for a, b, c, d in quads]
-        score = np.array([s.var() if variance else s.mean() for s in stats])
-        r0, r1, c0, c1 = quads[int(np.argmax(score) if largest else np.argmin(score))]
+        score = np.array([s.var() if variance else s.mean() for s in stats]) * (-1.0 if largest else 1.0)
+        best = int(np.flatnonzero(score <= score.min() + QUADTREE_TIE)[0])  # ties: first
+        r0, r1, c0, c1 = quads[best]
     return np.array([r0, r1, c0, c1], np.int64)
 
 

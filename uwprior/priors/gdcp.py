@@ -138,5 +138,7 @@ def transmission_filter(raw: np.ndarray, patch: int, kind: str = "median") -> np
     ``"max"``: patch maximum (the transmission as written in the paper)."""
     if kind == "max":
         return np.clip(max_filter(raw, patch), 0.0, 1.0).astype(np.float32)
+    if isinstance(patch, bool) or int(patch) != patch or patch < 1 or patch % 2 == 0:
+        raise InputError(f"patch must be a positive odd integer, got {patch}")
     q = _kernels.median_u8(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), int(patch))
     return q.astype(np.float32) * np.float32(1.0 / 255.0)
