@@ -107,24 +107,67 @@ def check_contrast(image: np.ndarray, *, name: str = "image") -> np.ndarray:
     raise InputError(f"{name} is one colour everywhere: no contrast, no depth cue")
 
 
+def _decode(data: np.ndarray, flags: int, *, quiet: bool) -> np.ndarray | None:
+    """``cv2.imdecode``, None when it fails; ``quiet`` silences OpenCV's own error log meanwhile."""
+    if not data.size:
+        return None
+    level = cv2.utils.logging.getLogLevel()
+    if quiet:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        return cv2.imdecode(data, flags)
+    except cv2.error:  # some corrupt headers raise instead of returning None
+        return None
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+
+
+def _read_tiff(path: Path) -> np.ndarray:
+    """First page of a TIFF with tifffile (RGB order); planar (3|4, H, W) becomes (H, W, 3|4)."""
+    import tifffile
+
+    try:
+        arr = tifffile.imread(str(path), key=0)
+    except Exception as exc:  # tifffile raises many types for corrupt files
+        raise InputError(f"{path}: cannot read TIFF ({type(exc).__name__}: {exc})") from None
+    if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
+        arr = arr.transpose(1, 2, 0)
+    return np.ascontiguousarray(arr)
+
+
+def _tiff_samples(path: Path) -> int:
+    """Samples per pixel of a TIFF's first page (1 when tifffile cannot tell)."""
+    import tifffile
+
+    try:
+        with tifffile.TiffFile(str(path)) as tif:
+            return int(tif.pages[0].samplesperpixel)
+    except Exception:
+        return 1
+
+
 def _imread_unchanged(path: Path) -> np.ndarray:
+    """Decode an image file as stored (RGB(A) order, bit depth kept).
+
+    JPEG is decoded with its EXIF orientation applied; other formats keep alpha and 16 bits.
+    OpenCV reads TIFFs first (quietly); tifffile reads those it cannot and those with more than
+    one sample that OpenCV would read as gray.
+    """
     if not path.exists():
         raise InputError(f"{path}: no such file")
     if not path.is_file():
         raise InputError(f"{path}: not a file")
     data = np.fromfile(str(path), dtype=np.uint8)
-    try:
-        arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except cv2.error:  # some corrupt headers raise instead of returning None
-        arr = None
-    if arr is None and path.suffix.lower() in (".tif", ".tiff"):
-        # OpenCV's libtiff reads LZW/Deflate and float TIFFs; tifffile covers the rest.
-        import tifffile
-
-        try:
-            return np.ascontiguousarray(tifffile.imread(str(path)))  # already RGB order
-        except Exception as exc:  # tifffile raises many types for corrupt files
-            raise InputError(f"{path}: cannot read TIFF ({type(exc).__name__}: {exc})") from None
+    is_tiff = path.suffix.lower() in (".tif", ".tiff")
+    if data[:3].tobytes() == b"\xff\xd8\xff":  # JPEG: IMREAD_UNCHANGED would ignore EXIF orientation
+        flags = cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH  # keeps gray as one channel
+    else:
+        flags = cv2.IMREAD_UNCHANGED
+    arr = _decode(data, flags, quiet=is_tiff)
+    if is_tiff and (arr is None or (arr.ndim == 2 and _tiff_samples(path) > 1)):
+        # OpenCV's libtiff reads LZW/Deflate and float TIFFs; tifffile covers the rest, and gives
+        # the real shape of a 2-channel TIFF (OpenCV would keep only the first channel).
+        return _read_tiff(path)
     if arr is None:
         raise InputError(f"{path}: not a readable image (corrupt or unsupported format)")
     if arr.ndim == 3 and arr.shape[2] == 3 and arr.dtype in (np.uint8, np.uint16, np.float32):
@@ -136,14 +179,40 @@ def _imread_unchanged(path: Path) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def _png_gray_alpha(path: Path) -> bool:
+    """True for a PNG whose header (IHDR colour type 4) says gray + alpha."""
+    with open(path, "rb") as f:
+        head = f.read(26)
+    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and head[25] == 4
+
+
 def read_rgb(path: str | os.PathLike, *, gray: str = "error") -> np.ndarray:
     """Read an image file as float32 HxWx3 RGB in [0, 1].
 
-    PNG, JPEG, TIFF (8/16-bit and float), BMP, WebP. RGBA drops alpha; gray is refused unless
-    ``gray="replicate"``. Raises :class:`InputError` for missing, corrupt or unsupported files.
+    Parameters
+    ----------
+    path : path
+        PNG, JPEG, TIFF (8/16-bit and float; planar TIFFs too), BMP, WebP.
+    gray : {"error", "replicate"}
+        What to do with a gray image (gray + alpha PNGs included): refuse it, or copy it into
+        R, G and B.
+
+    Returns
+    -------
+    ndarray
+        float32 HxWx3, RGB, [0, 1]. RGBA drops alpha. A JPEG's EXIF orientation is applied, so
+        the image is returned upright (as viewers show it), not in the sensor's raw orientation.
+
+    Raises
+    ------
+    InputError
+        For missing, corrupt or unsupported files, and gray images unless ``gray="replicate"``.
     """
     path = Path(path)
-    return as_float_rgb(_imread_unchanged(path), gray=gray, name=str(path))
+    arr = _imread_unchanged(path)
+    if arr.ndim == 3 and arr.shape[2] == 4 and _png_gray_alpha(path):
+        arr = arr[..., 0]  # OpenCV expands gray + alpha to RGBA with R = G = B = gray
+    return as_float_rgb(arr, gray=gray, name=str(path))
 
 
 def check_min_size(image: np.ndarray, *, name: str = "image") -> None:
@@ -249,7 +318,7 @@ def read_sparse(path: str | os.PathLike) -> np.ndarray:
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     try:
-        with open(path, encoding="utf-8") as f:
+        with open(path, encoding="utf-8-sig") as f:  # -sig: Excel's "CSV UTF-8" starts with a BOM
             head = f.readline().strip()
         cols = [c.strip().lower() for c in head.split(",")]
         if len(cols) != 3 or any(_is_number(c) for c in cols):
@@ -349,10 +418,14 @@ class Dataset:
 
 
 def _by_stem(folder: Path, exts: Iterable[str]) -> dict:
+    """``{stem: path}`` of the files in ``folder`` with one of ``exts``; two files of one stem
+    (``a.png`` and ``a.jpg``) are an :class:`InputError` naming both."""
     out = {}
     if folder.is_dir():
         for p in sorted(folder.iterdir()):
             if p.is_file() and p.suffix.lower() in exts:
+                if p.stem in out:
+                    raise InputError(f"{out[p.stem]} and {p}: two files for stem '{p.stem}' (keep one)")
                 out[p.stem] = p
     return out
 
@@ -451,11 +524,37 @@ def atomic_write_set(items: Sequence[tuple[str | os.PathLike, Callable[[str], No
     """Write several files as one set: all appear, or none of the new ones does.
 
     Each ``writer(tmp_path)`` creates its file at a temporary name in the target folder; only
-    when every writer has finished are the files renamed into place. A failure or Ctrl-C while
-    writing removes the temporary files; one during the (fast) renames also removes the files of
-    this set already renamed, so an image never keeps half of its outputs.
+    when every writer has finished are the files renamed into place.
+
+    Parameters
+    ----------
+    items : sequence of (path, writer)
+        Target paths and the functions that write them.
+    overwrite : bool
+        Replace existing files; without it an existing target is refused before any work.
+
+    Returns
+    -------
+    list of Path
+        The target paths.
+
+    Raises
+    ------
+    InputError
+        One line naming the target path: a target that is a folder (checked before any work), an
+        existing target without ``overwrite``, or a folder or file that cannot be written.
+
+    Notes
+    -----
+    A failure or Ctrl-C while writing removes the temporary files and leaves existing files as
+    they were. One during the (fast) renames, once some files of the set are in place, removes
+    those and, with ``overwrite=True`` (the user asked to replace them), the old files still at
+    the set's other paths, so no mix of old and new outputs stays.
     """
     paths = [Path(p) for p, _ in items]
+    for path in paths:
+        if path.is_dir():
+            raise InputError(f"{path} is a folder")
     if not overwrite:
         check_writable(paths, overwrite=False)
     tmps: list[str] = []
@@ -477,16 +576,21 @@ def atomic_write_set(items: Sequence[tuple[str | os.PathLike, Callable[[str], No
         umask = os.umask(0)
         os.umask(umask)
         for path, tmp in zip(paths, tmps):
-            os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file normal permissions
-            os.replace(tmp, path)
+            try:
+                os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file normal permissions
+                os.replace(tmp, path)
+            except OSError as exc:
+                raise _cannot_write(path, exc) from None
             placed.append(path)
     except BaseException:
         for tmp in tmps:
             if os.path.exists(tmp):
                 os.unlink(tmp)
-        if len(placed) < len(paths):
-            for path in placed:
-                path.unlink(missing_ok=True)
+        if placed and len(placed) < len(paths):
+            stale = paths[len(placed):] if overwrite else []
+            for path in placed + stale:
+                if path.is_file() or path.is_symlink():
+                    path.unlink(missing_ok=True)
         raise
     return paths
 
