@@ -172,12 +172,18 @@ def collect_inputs(inputs: Iterable[str | os.PathLike], *, recursive: bool = Fal
             if not imgs:
                 raise InputError(f"{p}: folder tree holds no images ({', '.join(IMAGE_EXTS)})")
             found += [(q, q.relative_to(p).with_suffix("").as_posix()) for q in imgs]
+        elif p.is_dir():   # hidden files (macOS ._name, editors' .name) as in recursive scans
+            imgs = [q for q in list_images([p], allow_video=allow_video) if not q.name.startswith(".")]
+            if not imgs:
+                raise InputError(f"{p}: folder holds no images ({', '.join(IMAGE_EXTS)}) besides hidden files")
+            found += [(q, q.stem) for q in imgs]
         else:
             found += [(q, q.stem) for q in list_images([p], allow_video=allow_video)]
     seen: dict[str, Path] = {}
     for path, name in found:
         if name in seen:
-            hint = "rename one" if recursive else "use --recursive to mirror folders, or rename"
+            hint = ("rename one" if recursive else
+                    "name their common parent folder with --recursive, which mirrors subfolders, or rename one")
             raise InputError(f"{seen[name]} and {path} share the output name {name!r}; their outputs "
                              f"would collide ({hint})")
         seen[name] = path
@@ -200,6 +206,11 @@ class FrameJob:
     def kind(self, frame: Frame) -> str:
         """A label the summary counts done frames by (``predict``: metric or relative)."""
         return "frame"
+
+    def current(self, frame: Frame) -> bool:
+        """Whether ``frame``'s existing outputs were written as this run would write them (for
+        ``--skip-existing``; ``predict``: the same kind of depth). Default: yes."""
+        return True
 
     def load(self) -> Any:
         """State loaded once per worker process (e.g. the network); ``None`` if there is none."""
@@ -565,10 +576,13 @@ def plan(job: FrameJob, frames: list[Frame], *, overwrite: bool, skip_existing: 
     by_path = {f.path: f for f in frames}
     p = plan_outputs({f.path: job.outputs(f) for f in frames}, overwrite=overwrite,
                      skip_existing=skip_existing)
-    skipped, changed = [], []
+    skipped, changed, other = [], [], []
     if p.skipped:
         seen = read_manifest(job.out)
         for path in p.skipped:
+            if not job.current(by_path[path]):
+                other.append(path)
+                continue
             rec = seen.get(path)
             if rec is not None and rec.get("status") == "done" and rec.get("size") is not None:
                 st = os.stat(path)
@@ -580,7 +594,9 @@ def plan(job: FrameJob, frames: list[Frame], *, overwrite: bool, skip_existing: 
     _say(job.command, [f"warning: {f}: only part of its outputs exist; writing them again" for f in p.redone])
     _say(job.command, [f"warning: {f}: changed since its outputs were written (manifest); writing "
                        "them again" for f in changed])
-    todo = {**p.todo, **{c: True for c in changed}}
+    _say(job.command, [f"warning: {f}: its outputs were written with other options (another kind of "
+                       "depth); writing them again" for f in other])
+    todo = {**p.todo, **{c: True for c in changed + other}}
     tasks = [(f, todo[f.path]) for f in frames if f.path in todo]
     return tasks, [by_path[s] for s in skipped]
 

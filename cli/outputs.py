@@ -39,6 +39,8 @@ import numpy as np
 
 from uwprior.errors import InputError
 
+#: deepest metric depth a ``_depth_mm.png`` holds (uint16 millimetres)
+MM_PNG_MAX_M = 65.535
 #: colour range of relative-depth PNGs and videos. The shipped model's output spans about this:
 #: its 1st-99th percentiles over the 13 images in data_samples/ are 0.06-0.83 (issue 14: the
 #: earlier fixed [0, 1] left every frame green/teal); for the fused model of issue 11, 0.04-0.84
@@ -107,7 +109,17 @@ def depth_meta(kind: str, vmin: float, vmax: float, info: dict) -> dict:
 def _json(r: Rendered):
     from uwprior.io import json_writer
 
-    return json_writer(depth_meta(r.kind, r.vmin, r.vmax, r.info))
+    meta = depth_meta(r.kind, r.vmin, r.vmax, r.info)
+    if r.kind == "metric":
+        over = int(np.count_nonzero(np.asarray(r.depth) > MM_PNG_MAX_M))
+        meta["mm_png"] = (f"uint16 depth in millimetres, 0 = invalid, saturates at {MM_PNG_MAX_M:g} m"
+                          + (f" ({over} pixels beyond it hold 65535)" if over else ""))
+    if r.intrinsics is not None:
+        fx, fy, cx, cy = r.intrinsics
+        meta["ply"] = {"points": "metres in the camera frame: x right, y down, z forward (the depth)",
+                       "intrinsics_px": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
+                       "stride_px": int(r.ply_stride)}
+    return json_writer(meta)
 
 
 def _npy(r: Rendered):
@@ -137,18 +149,37 @@ def colour_range(kind: str, vmin: float | None, vmax: float | None) -> tuple[flo
     return (lo if vmin is None else float(vmin)), (hi if vmax is None else float(vmax))
 
 
+def written_kind(out: Path, stem: str) -> str | None:
+    """The ``kind`` (metric / relative) the image's ``_depth.json`` records, or None."""
+    import json
+
+    try:
+        return json.loads((out / f"{stem}_depth.json").read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def image_paths(out: Path, stem: str, wanted: Wanted) -> list[Path]:
     """The files written for one image (for the overwrite check before any work)."""
     return [out / f"{stem}{s.suffix}" for s in IMAGE_OUTPUTS if s.applies(wanted)]
 
 
 def write_image(out: Path, stem: str, rendered: Rendered, *, overwrite: bool = False) -> list[Path]:
-    """Write every output of one image as a set (see the module docstring); returns the paths."""
+    """Write every output of one image as a set (see the module docstring); returns the paths.
+    With ``overwrite`` the image's whole set is replaced: outputs this run does not write that an
+    earlier run with other options left (a metric ``_depth_mm.png`` beside new relative depth, a
+    ``.ply``) are removed, so no file contradicts the new ``_depth.json``."""
     from uwprior.io import atomic_write_set
 
     wanted = Wanted(metric=rendered.kind == "metric", ply=rendered.intrinsics is not None)
     items = [(out / f"{stem}{s.suffix}", s.writer(rendered)) for s in IMAGE_OUTPUTS if s.applies(wanted)]
-    return atomic_write_set(items, overwrite=overwrite)
+    written = atomic_write_set(items, overwrite=overwrite)
+    if overwrite:
+        for s in IMAGE_OUTPUTS:
+            stale = out / f"{stem}{s.suffix}"
+            if not s.applies(wanted) and stale.is_file():
+                stale.unlink()
+    return written
 
 
 # ------------------------------------------------------------------ overwrite / skip planning

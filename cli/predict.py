@@ -93,12 +93,17 @@ def add_arguments(p) -> None:
         "frames, one after another, get all the torch threads; with --workers N, cores / N per worker"))
 
 
-def resolve_sparse(spec: str | None, images: list, *, missing: str = "error") -> dict:
+def resolve_sparse(spec: str | None, images: list, *, missing: str = "error", names: dict | None = None) -> dict:
     """Map each image to its sparse-range CSV, or to ``None`` (relative output).
 
     ``spec``: one CSV (exactly one image) or a folder of ``<stem>.csv``. With a folder, images
-    without a CSV are refused unless ``missing == "relative"``. Returns ``{}`` without ``spec``.
+    without a CSV are refused unless ``missing == "relative"``. ``names``: each image's output
+    name (``d1/a`` under ``--recursive``); the folder is searched for ``<name>.csv`` first (the
+    same subfolders), then for ``<stem>.csv``, which is refused when several images share the
+    stem (one CSV would be given to all of them). Returns ``{}`` without ``spec``.
     """
+    from collections import Counter
+
     from uwprior.errors import InputError
 
     if spec is None:
@@ -108,7 +113,21 @@ def resolve_sparse(spec: str | None, images: list, *, missing: str = "error") ->
         if len(images) != 1:
             raise InputError("--sparse CSV applies to one image; pass a folder of <stem>.csv for several")
         return {images[0]: p}
-    found = {img: (p / f"{img.stem}.csv" if (p / f"{img.stem}.csv").is_file() else None) for img in images}
+    names = names or {}
+    stems = Counter(img.stem for img in images)
+
+    def lookup(img):
+        mirrored = p / f"{names.get(img, img.stem)}.csv"
+        if mirrored.is_file():
+            return mirrored
+        flat = p / f"{img.stem}.csv"
+        if not flat.is_file():
+            return None
+        if stems[img.stem] > 1:
+            raise InputError(f"{flat}: {stems[img.stem]} input images are named {img.stem}; put each one's "
+                             f"CSV at its own path under {p} (e.g. {names.get(img, img.stem)}.csv)")
+        return flat
+    found = {img: lookup(img) for img in images}
     lacking = [img for img, c in found.items() if c is None]
     if len(lacking) == len(images):
         raise InputError(f"{p}: no <stem>.csv matches any input image")
@@ -157,6 +176,11 @@ class PredictJob(batch.FrameJob):
     def kind(self, frame) -> str:
         return "relative" if frame.data is None else "metric"
 
+    def current(self, frame) -> bool:
+        from . import outputs as o
+
+        return o.written_kind(Path(self.out), frame.name) == self.kind(frame)
+
     def load(self):
         from ._runtime import set_torch_threads
         from uwdepth.refine.infer import Predictor
@@ -177,8 +201,9 @@ class PredictJob(batch.FrameJob):
             raise InputError(f"{f}: image is constant (all black or saturated); no depth to read")
         points, csv_name = frame.data if frame.data is not None else (None, None)
         pred = predictor(rgb, sparse=points, name=str(csv_name or f))
+        info = {**pred.info, **({"sparse_csv": str(csv_name)} if csv_name else {})}
         lo, hi = o.colour_range(pred.kind, self.vmin, self.vmax)
-        o.write_image(Path(self.out), frame.name, o.Rendered(rgb, pred.depth, pred.kind, pred.info, lo, hi,
+        o.write_image(Path(self.out), frame.name, o.Rendered(rgb, pred.depth, pred.kind, info, lo, hi,
                                                              intrinsics=self.intrinsics,
                                                              ply_stride=self.ply_stride),
                       overwrite=overwrite)
@@ -215,14 +240,21 @@ def run(args) -> int:
         raise InputError("--ply needs --intrinsics fx,fy,cx,cy")
     if args.ply and not images:
         raise InputError("--ply: point clouds are written for images only, and every input is a video")
-    csv = resolve_sparse(args.sparse, images, missing=args.sparse_missing)
+    csv = resolve_sparse(args.sparse, images, missing=args.sparse_missing, names=names)
     sparse = {img: read_sparse(c) for img, c in csv.items() if c is not None}
     colour_kinds = {"metric" if f in sparse else "relative" for f in images} | ({"relative"} if videos else set())
     _check_colour_range(colour_kinds, args.vmin, args.vmax)
     from uwdepth.refine.infer import parse_intrinsics
 
     intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
-    plan = o.plan_outputs({v: o.video_paths(out, o.video_stem(v), frames_npy=args.frames) for v in videos},
+    vid_out = {v: o.video_paths(out, o.video_stem(v), frames_npy=args.frames) for v in videos}
+    img_out = {p for f in images for p in o.image_paths(out, names[f], o.Wanted(metric=f in sparse, ply=bool(intr)))}
+    for v, paths in vid_out.items():
+        clash = img_out.intersection(paths)
+        if clash:
+            raise InputError(f"{v} and an image input would both write {sorted(clash)[0]}; give them "
+                             "different names (or run them into different --out folders)")
+    plan = o.plan_outputs(vid_out,
                           overwrite=args.overwrite, skip_existing=args.skip_existing)
     for f in plan.skipped:
         print(f"uwdepth predict: {f}: outputs exist, skipped (--skip-existing)", file=sys.stderr)

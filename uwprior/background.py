@@ -14,11 +14,13 @@ from .errors import InputError
 from .filters import min_filter
 
 
-def _finite(a: np.ndarray, what: str) -> np.ndarray:
-    """``a`` unchanged; InputError if it holds NaN or inf (min and max propagate NaN: two fast
-    reductions instead of an isfinite pass)."""
-    if a.size and not np.isfinite(float(a.min()) + float(a.max())):
-        raise InputError(f"{what} contains NaN or inf")
+def _finite(a: np.ndarray, what: str, *, inf: bool = False) -> np.ndarray:
+    """``a`` unchanged; InputError if it holds NaN (or, unless ``inf``, +-inf). Min and max
+    propagate NaN: two fast reductions instead of an isfinite pass."""
+    if a.size:
+        lo, hi = float(a.min()), float(a.max())
+        if lo != lo or hi != hi or (not inf and not np.isfinite(lo + hi)):
+            raise InputError(f"{what} contains NaN" + ("" if inf else " or inf"))
     return a
 
 
@@ -27,10 +29,12 @@ def top_fraction(key: np.ndarray, fraction: float, *, largest: bool = True) -> n
     """Flat indices of the ``fraction`` (e.g. 0.001 = 0.1 %) largest/smallest pixels of ``key``.
 
     At least one pixel is taken; ties are broken by lower flat index, so the result is deterministic.
+    A NaN key is refused; -inf (with ``largest``) or +inf (without) marks pixels never to take,
+    as long as enough others remain.
     """
     if not 0.0 < fraction <= 1.0:
         raise InputError(f"fraction must be in (0, 1], got {fraction}")
-    key = _finite(np.ascontiguousarray(key, dtype=np.float32).ravel(), "key")
+    key = _finite(np.ascontiguousarray(key, dtype=np.float32).ravel(), "key", inf=True)
     k = max(1, int(round(fraction * key.size)))
     # NumPy's introselect finds the k-th value ~5x faster than the same call inside Numba; the
     # kernel then collects the indices exactly as _kernels.top_k_indices does.
