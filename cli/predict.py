@@ -70,7 +70,9 @@ def add_arguments(p) -> None:
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
                    help="pinhole intrinsics in pixels of the input image; writes <stem>.ply for "
                         "images, and is the camera of --temporal-motion camera for videos")
-    p.add_argument("--ply", action="store_true", help="write a point cloud (needs --intrinsics; images only)")
+    p.add_argument("--ply", action="store_true",
+                   help="insist on point clouds: refuse the run unless --intrinsics is given and some "
+                        "input is an image (--intrinsics alone already writes <stem>.ply for images)")
     p.add_argument("--ply-stride", type=positive_int, default=2,
                    help="keep every n-th pixel in the PLY (default 2)")
     p.add_argument("--vmin", type=finite_float, default=None,
@@ -89,7 +91,7 @@ def add_arguments(p) -> None:
     batch.add_arguments(p, threads_help=(
         "CPU threads (default 0: one per core). A folder of images runs that many frames at once "
         "(at most 4; the other threads are shared out), each with one torch thread (on 2 cores "
-        "2.2x faster than 2 torch threads on one frame: README, 'Learned depth'); a video's "
+        "whole commands 2.2x faster than 2 torch threads on one frame: README, 'Learned depth'); a video's "
         "frames, one after another, get all the torch threads; with --workers N, cores / N per worker"))
 
 

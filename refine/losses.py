@@ -51,7 +51,10 @@ def relative_target(depth: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def l2_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Eq. (4): squared error over valid pixels, as a mean (the paper writes a sum)."""
+    """ULAD-Depth Eq. (4), the "L2 loss": squared error over valid pixels, as a mean. The paper
+    writes a sum of per-pixel norms ||d^ - d||_2, which for a scalar depth is the absolute error;
+    it names the term the L2 loss, and the squared error is what that name means in practice
+    (the shipped networks were trained with this form)."""
     _check(pred, target, mask)
     n = mask.sum().clamp_min(1)
     return ((pred - target) ** 2 * mask).sum() / n

@@ -22,7 +22,7 @@ from .water import jerlov
 
 DEFAULT_WATERS = ("I", "III", "3C", "7C")
 DEFAULT_DISTANCES_M = (1.0, 3.0, 6.0, 12.0)
-AD_PATCH = 15  # ULAD-Depth's patch for the minima of Eq. 3
+AD_PATCH = 15  # patch of the minima of ULAD-Depth Eq. 3 (the paper gives no size; the priors' default)
 
 
 def extreme_colour(J: np.ndarray, *, patch: int = AD_PATCH) -> np.ndarray:
