@@ -86,11 +86,19 @@ def _dataset_json(folder: Path) -> dict:
     return read_dataset_json(meta) if meta.is_file() else {}
 
 
-def _candidates(folder: Path, name: str, stem: str, patterns) -> list:
+def _candidates(folder: Path, name: str, stem: str, patterns, *, shared: bool = False) -> list:
     """Files in ``folder`` for an input named ``name`` (``dive3/0001`` with ``--recursive``, the
-    folder tree mirrored) or, failing that, its ``stem``."""
-    keys = [name] + ([stem] if stem != name else [])
+    folder tree mirrored) or, failing that, its ``stem``, unless several inputs share that stem
+    (``shared``: one file would serve all of them)."""
+    keys = [name] + ([stem] if stem != name and not shared else [])
     return [folder / pat.format(k) for k in keys for pat in patterns]
+
+
+def _shared_stems(images: list) -> set:
+    from collections import Counter
+
+    n = Counter(img.stem for img, _ in images)
+    return {s for s, k in n.items() if k > 1}
 
 
 def _depth_files(spec: str, images: list) -> dict:
@@ -106,10 +114,14 @@ def _depth_files(spec: str, images: list) -> dict:
         raise InputError(f"{p}: no such depth file or folder")
     found = {}
     patterns = [f"{{}}{e}" for e in DEPTH_EXTS] + ["{}_depth.npy"]
+    shared = _shared_stems(images)
     for img, name in images:
-        hit = next((c for c in _candidates(p, name, img.stem, patterns) if c.is_file()), None)
+        hit = next((c for c in _candidates(p, name, img.stem, patterns, shared=img.stem in shared)
+                    if c.is_file()), None)
         if hit is None:
-            raise InputError(f"{p}: no depth map for '{name}' (expected {name}.tif/.npy/.png)")
+            raise InputError(f"{p}: no depth map for '{name}' (expected {name}.tif/.npy/.png"
+                             + (f"; several inputs are named {img.stem}, so {img.stem}.* is not used)"
+                                if img.stem in shared else ")"))
         found[img] = hit
     return found
 
@@ -125,10 +137,14 @@ def _sparse_files(spec: str | None, images: list) -> dict:
     p = Path(spec)
     if p.is_dir():
         found = {}
+        shared = _shared_stems(images)
         for img, name in images:
-            hit = next((c for c in _candidates(p, name, img.stem, ["{}.csv"]) if c.is_file()), None)
+            hit = next((c for c in _candidates(p, name, img.stem, ["{}.csv"], shared=img.stem in shared)
+                        if c.is_file()), None)
             if hit is None:
-                raise InputError(f"{p}: no sparse ranges for '{name}' (expected {name}.csv)")
+                raise InputError(f"{p}: no sparse ranges for '{name}' (expected {name}.csv"
+                                 + (f"; several inputs are named {img.stem}, so {img.stem}.csv is not used)"
+                                    if img.stem in shared else ")"))
             found[img] = read_sparse(hit)
         return found
     if len(images) != 1:

@@ -185,3 +185,23 @@ def test_restore_video_and_json_appear_as_one_set(tmp_path, monkeypatch, capsys)
     assert code != 0 and "Traceback" not in capsys.readouterr().err
     assert not (out / "dive_restored.mp4").exists() and not (out / "dive_restore.json").exists()
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_restore_recursive_does_not_give_one_depth_map_to_same_stem_images(tmp_path, capsys):
+    from uwprior.formation import render
+    from uwprior.io import save_image, save_tiff
+
+    d = smooth_depth(48, 64, near=1.0, far=8.0, seed=0)
+    img = render(textured_radiance(48, 64, seed=0), d, (0.4, 0.1, 0.05), (0.05, 0.3, 0.4))
+    for sub in ("d1", "d2"):
+        save_image(tmp_path / "rgb" / sub / "a.png", img)
+    save_tiff(tmp_path / "depth" / "a.tif", d)      # one flat depth map for both images named a
+    args = ["restore", str(tmp_path / "rgb"), "--recursive", "--depth", str(tmp_path / "depth"),
+            "--encoding", "linear", "--no-progress"]
+    capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "o1")]) == 2
+    err = capsys.readouterr().err
+    assert "d1/a" in err and "several inputs" in err and "Traceback" not in err
+    for sub in ("d1", "d2"):                          # mirrored depth maps: each image its own
+        save_tiff(tmp_path / "depth" / sub / "a.tif", d)
+    assert main([*args, "--out", str(tmp_path / "o2")]) == 0
