@@ -1,9 +1,11 @@
 """``uwdepth prior``: physics-prior depth maps for images and folders.
 
 Per image and method it writes ``<stem>_<method>.npy`` (float32 HxW **relative depth**, larger =
-farther, arbitrary scale; not metric, not disparity) and ``<stem>_<method>.png`` (colourised, near =
-yellow, far = blue, the colour range written on the bar). An image's files are written as one set:
-all of them appear, or none does, so ``--skip-existing`` can finish an interrupted folder run.
+farther, arbitrary scale; not metric, not disparity), ``<stem>_<method>.png`` (colourised, near =
+yellow, far = blue, the colour range written on the bar) and ``<stem>_<method>.json`` (what the
+numbers mean, the PNG's colour range, the method's background light B and options). An image's
+files are written as one set: all of them appear, or none does, so ``--skip-existing`` can finish
+an interrupted folder run.
 """
 
 from __future__ import annotations
@@ -58,8 +60,25 @@ def parse_methods(spec: str) -> list[str]:
     return names
 
 
+EXTS = (".npy", ".png", ".json")
+
+
 def _outputs(out: Path, name: str, methods) -> list[Path]:
-    return [out / f"{name}_{m}{ext}" for m in methods for ext in (".npy", ".png")]
+    return [out / f"{name}_{m}{ext}" for m in methods for ext in EXTS]
+
+
+def prior_meta(path: str, res, lo: float, hi: float) -> dict:
+    """The ``<stem>_<method>.json`` record of one prior's outputs."""
+    b = None if res.background is None else [round(float(v), 6) for v in res.background]
+    return {"input": path, "method": res.method,
+            "npy": "float32 HxW relative depth: larger = farther, arbitrary scale and offset "
+                   "(not metric, not disparity)",
+            "png_range": [lo, hi], "png_range_note": "2-98 percentiles of this map (per image)",
+            "background_light_rgb": b,
+            "background_light_note": "B of I = J t + B (1 - t): R, G, B in [0, 1] in the input's own encoding (the priors "
+                                     "read the pixel values as stored; an sRGB image is not linearised)"
+                                     if b is not None else "this method estimates no background light",
+            "params": {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in res.params.items()}}
 
 
 def process_image(path: str, outputs: list[Path], methods, patch: int | None, gray: str,
@@ -67,27 +86,31 @@ def process_image(path: str, outputs: list[Path], methods, patch: int | None, gr
     """Compute every method for one image and write ``outputs`` (``.npy``, ``.png`` per method)."""
     import uwprior
     from uwprior.errors import InputError
-    from uwprior.io import atomic_write_set, check_min_size, image_writer, npy_writer, read_rgb
-    from uwprior.viz import depth_png
+    from uwprior.io import atomic_write_set, check_min_size, image_writer, json_writer, npy_writer, read_rgb
+    from uwprior.viz import depth_png, depth_range
 
     rgb = read_rgb(path, gray=gray)
     check_min_size(rgb, name=path)
     if float(rgb.max() - rgb.min()) < 1e-6:
         raise InputError(f"{path}: image is constant (all black or saturated); no prior can read depth from it")
     items = []
-    for m, (npy, png) in zip(methods, _pairs(outputs)):
+    for m, (npy, png, meta) in zip(methods, _groups(outputs)):
         opts = {} if patch is None or m in ("rmi",) else {"patch": patch}
         try:
-            depth = uwprior.estimate(rgb, m, **opts).depth
+            res = uwprior.estimate(rgb, m, **opts)
         except InputError as exc:  # e.g. --patch larger than the image: say which image
             raise InputError(f"{path}: {m}: {exc}") from None
+        depth = res.depth
+        lo, hi = depth_range(depth)
         items += [(npy, npy_writer(depth.astype("float32"))),
-                  (png, image_writer(depth_png(depth, label=f"{m}\nrelative\ndepth"), ".png"))]
+                  (png, image_writer(depth_png(depth, vmin=lo, vmax=hi, label=f"{m}\nrelative\ndepth"), ".png")),
+                  (meta, json_writer(prior_meta(path, res, lo, hi)))]
     atomic_write_set(items, overwrite=overwrite)  # all of this image's files, or none
 
 
-def _pairs(paths: list) -> list:
-    return list(zip(paths[::2], paths[1::2]))
+def _groups(paths: list) -> list:
+    k = len(EXTS)
+    return list(zip(*(paths[i::k] for i in range(k))))
 
 
 @dataclass(frozen=True)
@@ -121,7 +144,7 @@ def run(args) -> int:
                             workers=args.workers, scheduler=args.scheduler, fail_fast=args.fail_fast,
                             threads=threads)
     skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
-    print(f"wrote {len(methods) * summary.done * 2} files for {summary.done} image(s) x {len(methods)} "
+    print(f"wrote {len(methods) * summary.done * len(EXTS)} files for {summary.done} image(s) x {len(methods)} "
           f"method(s) to {args.out}{skipped}"
           + (f"; {batch.describe(summary, len(frames))}" if summary.failed else ""))
     return 2 if summary.failed else 0

@@ -98,7 +98,7 @@ def test_manifest_records_and_resume_exactly(tmp_path, capsys):
     recs = [json.loads(line) for line in (out / batch.MANIFEST).read_text().splitlines()]
     assert [r["input"] for r in recs] == [str(src / f"f0{i}.png") for i in range(3)]
     r = recs[0]
-    assert r["status"] == "done" and r["error"] is None and r["outputs"] == ["f00_ulad.npy", "f00_ulad.png"]
+    assert r["status"] == "done" and r["error"] is None and r["outputs"] == ["f00_ulad.npy", "f00_ulad.png", "f00_ulad.json"]
     assert r["size"] == (src / "f00.png").stat().st_size and r["mtime"] == (src / "f00.png").stat().st_mtime
     before = _mtimes(out)
     capsys.readouterr()
@@ -159,7 +159,7 @@ def test_threads_in_process_write_the_same_files_in_order(tmp_path):
             assert len(threads) == 1
         lines = (out / batch.MANIFEST).read_text().splitlines()
         assert [json.loads(ln)["input"] for ln in lines] == [f.path for f in frames]
-    assert files[1] == files[3] and len(files[1]) == 14
+    assert files[1] == files[3] and len(files[1]) == 21
 
 
 # ------------------------------------------------------------------------ failures
@@ -175,7 +175,7 @@ def test_corrupt_frame_in_the_middle_is_reported_and_the_others_written(tmp_path
     assert len(errors) == 1 and "f01.png" in errors[0] and "Traceback" not in cap.err
     assert cap.err.rstrip().endswith(errors[0].split("\r")[-1])  # listed at the end, on its own line
     assert "3 done, 0 skipped (outputs exist), 1 failed" in cap.out
-    assert sorted(_files(out)) == [f"f0{i}_mip.{e}" for i in (0, 2, 3) for e in ("npy", "png")]
+    assert sorted(_files(out)) == [f"f0{i}_mip.{e}" for i in (0, 2, 3) for e in ("json", "npy", "png")]
     rec = batch.read_manifest(out)[str(src / "f01.png")]
     assert rec["status"] == "failed" and "f01.png" in rec["error"]
 
@@ -186,7 +186,7 @@ def test_fail_fast_stops_at_the_first_failure(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["prior", str(src), "--method", "mip", "--out", str(out), "--fail-fast"]) == 2
     assert "1 done, 0 skipped (outputs exist), 1 failed, 2 not started (--fail-fast)" in capsys.readouterr().out
-    assert sorted(_files(out)) == ["f00_mip.npy", "f00_mip.png"]
+    assert sorted(_files(out)) == ["f00_mip.json", "f00_mip.npy", "f00_mip.png"]
 
 
 def test_all_frames_failing_leave_no_folder(tmp_path, capsys):
@@ -207,7 +207,7 @@ def test_dask_writes_the_same_files_bit_for_bit(tmp_path, capsys, cluster):
     assert main(prior + ["--out", str(tmp_path / "pool"), "--workers", "2"]) == 0
     assert main(prior + ["--out", str(tmp_path / "dask"), "--scheduler", cluster]) == 0
     a, b = _files(tmp_path / "pool"), _files(tmp_path / "dask")
-    assert len(a) == 16 and "d2/f03_ulad.npy" in a and a == b
+    assert len(a) == 24 and "d2/f03_ulad.npy" in a and a == b
     # predict on the sample frames themselves: on 40x48 inputs the network's CPU output varies by
     # 1 ulp from call to call even in one process (so no scheduler could match it bit for bit)
     real = tmp_path / "real"
@@ -225,7 +225,7 @@ def test_dask_writes_the_same_files_bit_for_bit(tmp_path, capsys, cluster):
 def test_local_cluster_scheduler(tmp_path, capsys):
     src = _frames(tmp_path / "in", 3)
     assert main(["prior", str(src), "--method", "mip", "--out", str(tmp_path / "o"), "--scheduler", "local:2"]) == 0
-    assert "for 3 image(s)" in capsys.readouterr().out and len(_files(tmp_path / "o")) == 6
+    assert "for 3 image(s)" in capsys.readouterr().out and len(_files(tmp_path / "o")) == 9
 
 
 # ------------------------------------------------- a worker killed mid-job, then resumed
@@ -243,7 +243,7 @@ def test_worker_killed_mid_job_then_skip_existing_finishes_and_redoes_nothing(tm
         assert failed == {str(src / "f03.png")}, failed
     assert all("died" in r["error"] for r in first.failed), first.failed
     kept = _mtimes(out)
-    assert len(kept) == 2 * first.done  # every frame written whole or not at all
+    assert len(kept) == 3 * first.done  # every frame written whole or not at all
     assert not [p for p in out.iterdir() if ".tmp" in p.name]
     capsys.readouterr()
     argv = ["prior", str(src), "--method", "mip", "--out", str(out), "--skip-existing"]
@@ -251,5 +251,5 @@ def test_worker_killed_mid_job_then_skip_existing_finishes_and_redoes_nothing(tm
     said = capsys.readouterr().out
     assert f"for {len(failed)} image(s) x 1 method(s)" in said and f"{first.done} image(s) skipped" in said
     now = _mtimes(out)
-    assert len(now) == 16 and all(now[k] == v for k, v in kept.items())  # nothing redone
+    assert len(now) == 24 and all(now[k] == v for k, v in kept.items())  # nothing redone
     assert all(r["status"] == "done" for r in batch.read_manifest(out).values())

@@ -1,5 +1,6 @@
 """End-to-end tests of `uwdepth prior` and `uwdepth inspect`, in-process."""
 
+import json
 import cv2
 import numpy as np
 import pytest
@@ -30,8 +31,15 @@ def test_prior_writes_npy_and_png(tmp_path, capsys):
     assert d.dtype == np.float32 and d.shape == (304, 484) and np.isfinite(d).all()
     png = cv2.imread(str(tmp_path / "0000_ulad.png"))
     assert png.shape[0] == 304 and png.shape[1] > 484  # colour bar appended
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["0000_ais.npy", "0000_ais.png", "0000_ulad.npy", "0000_ulad.png",
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0000_ais.json", "0000_ais.npy", "0000_ais.png",
+                                                         "0000_ulad.json", "0000_ulad.npy", "0000_ulad.png",
                                                          "manifest.jsonl"]
+    meta = json.loads((tmp_path / "0000_ulad.json").read_text())
+    assert meta["method"] == "ulad" and "larger = farther" in meta["npy"] and meta["params"]["patch"] == 15
+    lo, hi = meta["png_range"]
+    assert lo == pytest.approx(float(np.percentile(d, 2)), rel=1e-5) and hi > lo
+    udcp = json.loads(main_json(tmp_path, capsys))
+    assert len(udcp["background_light_rgb"]) == 3 and all(0 <= v <= 1 for v in udcp["background_light_rgb"])
     # no overwrite without --overwrite, and nothing touched
     before = (tmp_path / "0000_ulad.npy").stat().st_mtime_ns
     rc, _, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "ulad", "--out", tmp_path)
@@ -55,7 +63,7 @@ def test_prior_folder_frames_in_threads_write_the_same_bytes(tmp_path, capsys):
                              "--threads", t)
         assert rc == 0, err
         files[t] = {f.name: f.read_bytes() for f in sorted(out.glob("*_*.*"))}
-    assert len(files[1]) == 3 * 3 * 2 and files[1] == files[2]
+    assert len(files[1]) == 3 * 3 * 3 and files[1] == files[2]
 
 
 def _img(path, arr):
@@ -131,3 +139,10 @@ def test_inspect_figure(tmp_path, capsys):
     rc, _, err = run_cli(capsys, "inspect", tmp_path / "nope.png", "--out", tmp_path / "f3.png")
     assert_one_line_error(rc, err, "no such file")
     assert not (tmp_path / "f3.png").exists()
+
+
+def main_json(tmp_path, capsys):
+    """The JSON of a udcp run on the first sample (its background light)."""
+    rc, _, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "udcp", "--out", tmp_path / "u")
+    assert rc == 0, err
+    return (tmp_path / "u" / "0000_udcp.json").read_text()
