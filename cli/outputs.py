@@ -97,13 +97,18 @@ def _ply(r: Rendered):
     return ply_writer(*point_cloud(r.depth, r.rgb, r.intrinsics, stride=r.ply_stride))
 
 
-def depth_meta(kind: str, vmin: float, vmax: float, info: dict) -> dict:
-    """The ``_depth.json`` record: what the numbers in the other files mean."""
+def depth_meta(kind: str, vmin: float, vmax: float, info: dict, *, video: bool = False,
+               frames_npy: bool = False) -> dict:
+    """The ``_depth.json`` record: what the numbers in the other files mean (``video``: of a
+    depth video, one relative scale for all its frames; ``frames_npy``: with a frame folder)."""
     metric = kind == "metric"
-    return {"kind": kind,
-            "unit": "m" if metric else "relative (larger = farther, [1e-4, 1], per-image scale)",
-            "npy": "float32 HxW depth along the optical axis (not disparity)",
-            "png_range": [vmin, vmax], **info}
+    scale = "one scale for the whole video, the first frame's" if video else "per-image scale"
+    meta = {"kind": kind, "unit": "m" if metric else f"relative (larger = farther, [1e-4, 1], {scale})"}
+    if not video:
+        meta["npy"] = "float32 HxW depth along the optical axis (not disparity)"
+    elif frames_npy:
+        meta["npy"] = "<stem>_depth/<frame>.npy: float32 HxW depth along the optical axis (not disparity)"
+    return {**meta, "png_range": [vmin, vmax], **info}
 
 
 def _json(r: Rendered):
@@ -479,7 +484,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
         bar.close()
         writer.release()
         early = (expected > 0 and n < expected) or error is not None
-        meta = depth_meta("relative", lo, hi, {**pred.info, "frames": n,
+        meta = depth_meta("relative", lo, hi, video=True, frames_npy=frames_npy, info={**pred.info, "frames": n,
                                                "expected_frames": expected, "fps": fps,
                                                "ended_early": early, **temporal.summary(),
                                                "temporal_window": temporal_window,

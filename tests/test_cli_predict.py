@@ -75,6 +75,12 @@ def test_predict_video_and_truncated_video(tmp_path, capsys):
     while cap.read()[0]:
         n += 1
     assert n == 4 and len(list((out / "clip_depth").glob("*.npy"))) == 4
+    import json
+
+    meta = json.loads((out / "clip_depth.json").read_text())
+    assert "whole video" in meta["unit"] and "per-image" not in meta["unit"] and meta["npy"].startswith("<stem>_depth/")
+    assert main(["predict", str(vid), "--out", str(tmp_path / "nof"), "--no-progress"]) == 0
+    assert "npy" not in json.loads((tmp_path / "nof" / "clip_depth.json").read_text())  # no frames written
     # a video cut short: the frames that could be read are all written
     cut = tmp_path / "cut.avi"
     _write_video(cut, 8)
