@@ -125,20 +125,27 @@ def _run_teach(args) -> int:
         raise InputError(f"--teach writes a PNG figure; --out must end in .png, got {out}")
     check_writable([out] + ([out.with_name(out.stem + "_restore.png")] if args.restore_panel else []),
                    overwrite=args.overwrite)
-    rgb = read_rgb(args.teach)
-    depth = read_depth(args.depth, scale=_teach_depth_scale(args))
+    if args.beta or args.binf:
+        raise InputError("--teach shows Jerlov types (--water I,III,...); --beta/--binf apply to renders only")
+    distances = _floats(args.distances, "--distances", None)
+    if not distances:
+        raise InputError(f"--distances: no distance given ({args.distances!r})")
     waters = [w.strip() for w in args.water.split(",") if w.strip()]
     if waters == ["random"]:
         waters = None
-    teaching_figure(rgb, depth, out, waters=waters, distances_m=_floats(args.distances, "--distances", None),
-                    overwrite=args.overwrite)
+    elif any(w.lower() == "random" for w in waters):
+        raise InputError("--water: 'random' cannot be mixed with named types for --teach")
+    rgb = read_rgb(args.teach)
+    depth = read_depth(args.depth, scale=_teach_depth_scale(args))
+    teaching_figure(rgb, depth, out, waters=waters, distances_m=distances, overwrite=args.overwrite)
     print(f"wrote {out}")
     if args.restore_panel:
         from uwdepth.refine.infer import Predictor
         from uwprior.teaching import restoration_panel
 
         panel = out.with_name(out.stem + "_restore.png")
-        restoration_panel(rgb, depth, panel, network_depth=Predictor()(rgb).depth, overwrite=args.overwrite)
+        restoration_panel(rgb, depth, panel, water=(waters or ["III"])[0],
+                          network_depth=Predictor()(rgb).depth, overwrite=args.overwrite)
         print(f"wrote {panel}")
     return 0
 

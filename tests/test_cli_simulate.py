@@ -36,6 +36,20 @@ def test_teach(tmp_path):
     assert out.stat().st_size > 10_000
 
 
+def test_teach_restore_panel_in_the_first_water_asked_for(tmp_path, capsys, monkeypatch):
+    # clear water renders above 1 near the camera (revised model); the panel clips as a camera would
+    import uwprior.teaching as teaching
+
+    seen = {}
+    real = teaching.restoration_panel
+    monkeypatch.setattr(teaching, "restoration_panel", lambda *a, **kw: seen.update(kw) or real(*a, **kw))
+    out = tmp_path / "fig.png"
+    assert main(["simulate", "--teach", str(SAMPLES / "inair" / "rgb" / "1.png"), "--depth",
+                 str(SAMPLES / "inair" / "depth" / "1.png"), "--water", "I", "--distances", "3",
+                 "--out", str(out), "--restore-panel"]) == 0, capsys.readouterr().err
+    assert seen["water"] == "I" and (tmp_path / "fig_restore.png").stat().st_size > 10_000
+
+
 @pytest.mark.parametrize("args, msg", [
     (["--procedural", "2", "--water", "IV"], "unknown water type"),
     (["--procedural", "2", "--size", "big"], "--size"),
@@ -48,9 +62,16 @@ def test_teach(tmp_path):
     (["--sequence", "3", "--mode", "survey"], "--procedural only"),
     (["--sequence", "3", "--mode", "facing"], "--procedural only"),
     (["--teach", "x.png"], "--depth"),
+    (["--teach", "TEACH", "--depth", "DEPTH", "--distances", "nan"], "finite"),
+    (["--teach", "TEACH", "--depth", "DEPTH", "--distances", "1,inf"], "finite"),
+    (["--teach", "TEACH", "--depth", "DEPTH", "--distances", ","], "no distance"),
+    (["--teach", "TEACH", "--depth", "DEPTH", "--beta", "1,1,1", "--binf", "0.1,0.1,0.1"], "--beta/--binf"),
+    (["--teach", "TEACH", "--depth", "DEPTH", "--water", "I,random"], "'random' cannot be mixed"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, args, msg):
     out = tmp_path / ("o.png" if "--teach" in args else "o")
+    where = {"TEACH": str(SAMPLES / "inair" / "rgb" / "1.png"), "DEPTH": str(SAMPLES / "inair" / "depth" / "1.png")}
+    args = [where.get(a, a) for a in args]
     assert main(["simulate", *args, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert msg in err and len(err.splitlines()) == 1

@@ -3,8 +3,11 @@
 Panels: (a) one in-air scene moved to several distances in several Jerlov water types (the
 simplified model, ULAD-Depth Eq. 1-2); (b) transmission t_c = exp(-beta_c d) per channel against
 distance; (c) the mean attenuation degree AD (ULAD-Depth Eq. 3) of the rendered scene against its
-distance -- it grows with distance, which is the idea behind ULAD-Depth's Fig. 2; (d) AD per
-pixel against true depth for one rendering, with the Spearman rank correlation.
+distance -- beyond the first metre or so it grows with distance, which is the idea behind
+ULAD-Depth's Fig. 2; (d) AD per pixel against true depth for one rendering, with the Spearman rank
+correlation. The depth map's z-depth is used as the distance along every ray (exact on the optical
+axis, a little short towards the corners), beta is the Jerlov type's diffuse attenuation K_d,
+and pixels without depth are shown black and left out of (c) and (d).
 """
 
 from __future__ import annotations
@@ -78,9 +81,9 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
 
     rgb, depth, valid = _scene(rgb_srgb, depth_m)
     waters = [jerlov(w) for w in (waters or DEFAULT_WATERS)]
-    dists = [float(d) for d in (distances_m or DEFAULT_DISTANCES_M)]
-    if not dists or min(dists) <= 0:
-        raise InputError(f"distances must be > 0 m, got {dists}")
+    dists = [float(d) for d in (DEFAULT_DISTANCES_M if distances_m is None else distances_m)]
+    if not dists or not all(np.isfinite(d) and d > 0 for d in dists):
+        raise InputError(f"distances must be finite and > 0 m, got {dists}")
     # keep the figure light: work on at most 240 rows
     step = max(1, int(np.ceil(rgb.shape[0] / 240)))
     J = srgb_to_linear(rgb[::step, ::step])
@@ -89,7 +92,8 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     nw, nd = len(waters), len(dists)
     aspect = J.shape[0] / J.shape[1]
     cell = 2.2  # inches per image column
-    fig = plt.figure(figsize=(cell * (nd + 1), (cell * aspect + 0.3) * nw + 3.6), layout="constrained")
+    width = max(cell * (nd + 1), 12.0)  # the three plots below need room, however few distances
+    fig = plt.figure(figsize=(width, (cell * aspect + 0.3) * nw + 3.6), layout="constrained")
     top, bottom = fig.subfigures(2, 1, height_ratios=[(cell * aspect + 0.3) * nw, 3.6])
     grid = top.subplots(nw, nd + 1, squeeze=False)
     grid[0, 0].imshow(linear_to_srgb(J))
@@ -98,7 +102,7 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
         grid[i, 0].axis("off")
     for i, w in enumerate(waters):
         for j, d in enumerate(dists):
-            I = render(J, _scaled(depth, valid, d), w.beta, w.B_inf)
+            I = np.where(valid[..., None], render(J, _scaled(depth, valid, d), w.beta, w.B_inf), 0.0)
             a = grid[i, j + 1]
             a.imshow(linear_to_srgb(I))
             a.set_xticks([])
@@ -117,8 +121,9 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
             ax_t.plot(r, t[:, c], styles[k % 4], color=col, lw=1.2, label=f"{w.name}" if c == 0 else None)
     ax_t.set_xlabel("distance d (m)")
     ax_t.set_ylabel("t = exp(-beta d)")
-    ax_t.set_title("(b) transmission per channel", fontsize=9)
-    ax_t.legend(fontsize=7, title="colour: channel\nline: type", title_fontsize=7)
+    ax_t.set_title("(b) transmission per channel (beta = Jerlov K_d, 1/m)", fontsize=9)
+    ax_t.legend(fontsize=7, title="colour: channel\nline: type", title_fontsize=7,
+                loc="upper left", bbox_to_anchor=(1.0, 1.0))
 
     dgrid = np.geomspace(0.3, 20, 14)
     for k, w in enumerate(waters):
@@ -128,11 +133,12 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
     ax_ad.set_xscale("log")
     ax_ad.set_xlabel("median scene distance (m)")
     ax_ad.set_ylabel("mean AD")
-    ax_ad.set_title("(c) attenuation degree grows with distance", fontsize=9)
+    ax_ad.set_title("(c) mean attenuation degree vs distance", fontsize=9)
     ax_ad.legend(fontsize=7)
 
     w = waters[min(1, nw - 1)]
-    d = _scaled(depth, valid, dists[min(1, nd - 1)])
+    d_med = dists[min(1, nd - 1)]
+    d = _scaled(depth, valid, d_med)
     ad = attenuation_degree(render(J, d, w.beta, w.B_inf), patch=AD_PATCH)
     # ULAD-Depth's stated limitation (Sec. III-A, Fig. 2): white, black and vivid objects
     odd = extreme_colour(J)
@@ -141,16 +147,17 @@ def teaching_figure(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, water
         if sel.size < 3:
             continue
         rho = float(spearmanr(d.ravel()[sel], ad.ravel()[sel]).statistic)
+        rho_text = "undefined (one depth)" if not np.isfinite(rho) else f"{rho:.2f}"
         sel = sel[:: max(1, sel.size // 3000)]
         ax_sc.scatter(d.ravel()[sel], ad.ravel()[sel], s=2, alpha=0.3, color=colour,
-                      label=f"{label}: Spearman {rho:.2f}")
-    ax_sc.set_xlabel("true depth (m)")
+                      label=f"{label}: Spearman {rho_text}")
+    ax_sc.set_xlabel(f"depth (m; the scene at median {d_med:g} m)")
     ax_sc.set_ylabel("AD per pixel")
     ax_sc.set_title(f"(d) AD vs depth, Jerlov {w.name}", fontsize=9)
     ax_sc.legend(fontsize=7, markerscale=4)
 
-    top.suptitle("(a) the same scene in water: I = J t + B(1 - t), t = exp(-beta d) (ULAD-Depth Eq. 1-2); "
-                 "AD = |(R-G, R-B)| of patch minima (Eq. 3)", fontsize=9)
+    top.suptitle("(a) the same scene in water: I = J t + B(1 - t), t = exp(-beta d) (ULAD-Depth Eq. 1-2), "
+                 "d = z-depth; black: no depth\nAD = |(R-G, R-B)| of patch minima (Eq. 3)", fontsize=9)
     out = Path(out_png)
 
     def write(tmp):
@@ -190,7 +197,7 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
     valid = valid[::step, ::step]
     d = _scaled(depth[::step, ::step], valid, median_m)
     w = jerlov(water)
-    I = render_revised(J, d, w.beta, w.beta_b, w.B_inf)
+    I = np.clip(render_revised(J, d, w.beta, w.beta_b, w.B_inf), 0.0, 1.0)  # what a camera records (clear water can exceed 1)
     depths = [("true depth", d, "metric"), (f"depth + {offset_m:g} m", d + np.float32(offset_m), "metric")]
     if network_depth is not None:
         nd = np.asarray(network_depth, np.float32)[::step, ::step]
@@ -219,12 +226,15 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
             continue
         name, img = item
         img = np.clip(img, 0, 1)
-        psnr = 10 * np.log10(1.0 / max(float(np.mean((img - J) ** 2)), 1e-12))
+        mse = float(np.mean((img - J) ** 2))
+        score = "exact" if mse < 1e-10 else f"PSNR {10 * np.log10(1.0 / mse):.1f} dB"
         a.imshow(linear_to_srgb(img))
-        a.set_title(name if name.startswith("in air") else f"{name}\nPSNR {psnr:.1f} dB", fontsize=8)
-    fig.suptitle("Top: inverting the water with its true coefficients; bottom: coefficients estimated from "
-                 "the image (uwprior.seathru, which assumes the scene's average colour does not change with "
-                 "range)", fontsize=8)
+        a.set_title(name if name.startswith("in air") else f"{name}\n{score}", fontsize=8)
+    beta_b = ", ".join(f"{v:.2f}" for v in w.beta_b)
+    fig.suptitle("Revised model (Akkaynak & Treibitz), Jerlov "
+                 f"{w.name} (backscatter beta_b {beta_b} 1/m). Top: inverting the water with its true "
+                 "coefficients; bottom: coefficients estimated from the image (uwprior.seathru, which "
+                 "assumes the scene's average colour does not change with range)", fontsize=8)
     out = Path(out_png)
     try:
         atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"), overwrite=overwrite)
