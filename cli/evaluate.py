@@ -13,7 +13,7 @@ For every ``--data`` folder (dataset layout of :mod:`uwprior.io`) it writes, und
   sorted by abs_rel, baselines hatched.
 
 Methods: a prior of :data:`uwprior.METHODS`, a baseline of :data:`uwprior.baselines.BASELINES`
-("row", "constant"), "all" (every prior and the baselines; may be combined, e.g. "all,fused"), or
+("row", "constant"), "all" (every prior but ais, whose depth is ulad's, and the baselines; may be combined, e.g. "all,fused"), or
 a network method of :func:`uwdepth.refine.methods.evaluation_methods`. This module only parses
 arguments: the scoring, the tables and the figure are :func:`uwprior.evaluation.evaluate` and its
 :class:`~uwprior.evaluation.Report`. Relative predictions are aligned with ``--align``, metric
@@ -39,7 +39,7 @@ def add_arguments(p) -> None:
                    help="comma-separated priors, baselines (row, constant), network methods and sparse "
                         "completion methods (sparse-spline, sparse-learned, sparse-local, sparse-affine, "
                         "sparse-interp: metric depth from sparse/<stem>.csv; 'sparse' = all of them), "
-                        "or 'all' (every available prior + baselines; default)")
+                        "or 'all' (every prior but ais, whose depth is ulad's, + baselines; default)")
     p.add_argument("--align", choices=ALIGNMENTS, default="lstsq",
                    help="alignment of relative predictions to metres (default lstsq: scale + shift in depth)")
     p.add_argument("--align-metric", choices=ALIGNMENTS + ("same",), default="none",
@@ -81,7 +81,8 @@ def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None =
     {name: source})``, source "prior", "baseline" or "network"
     (:func:`uwdepth.refine.methods.evaluation_methods`).
 
-    "all" = every prior and the baselines, in registry order; it may be combined ("all,fused").
+    "all" = every prior (but ``ais``, whose depth is ``ulad``'s) and the baselines, in registry order;
+    it may be combined ("all,fused").
     ``patch`` and ``smooth`` (None = each prior's default) reach the priors that take them;
     ``fuse_prior`` and ``fuse_cue`` set the fusion methods' prior and cue (None = the default).
     Unknown names raise one :class:`InputError` listing every known name.
@@ -103,7 +104,10 @@ def resolve_methods(spec: str, *, patch: int | None = None, smooth: str | None =
     if "all" in names:
         i = names.index("all")
         rest = names[:i] + names[i + 1:]
-        names = names[:i] + [m for m in physics_names if m not in rest] + names[i + 1:]
+        # as `prior all`: ais is left out, its depth is ULAD's AD map, bit for bit (a twin panel and bar)
+        from .prior import SAME_DEPTH_AS
+
+        names = names[:i] + [m for m in physics_names if m not in rest and m not in SAME_DEPTH_AS] + names[i + 1:]
     if len(set(names)) != len(names):
         raise InputError(f"--methods lists a method twice: {spec}")
     physics = prior_methods([m for m in names if m in physics_names], patch=patch, smooth=smooth)

@@ -161,3 +161,14 @@ def test_torch_beta_maps_equal_numpy_where_both_are_defined():
     brighter = np.all(flat > B[None] + eps, axis=1)
     if brighter.any():
         assert np.all(np.isfinite(got[brighter]))
+
+
+def test_beta_check_counts_a_gray_image_as_no_cue_not_as_obeying():
+    # R = G = B everywhere: every ratio is exactly 0 (equal attenuation), which is no evidence for
+    # the ordering beta_R > beta_G, beta_B
+    rng = np.random.default_rng(0)
+    g = rng.random((48, 64)).astype(np.float32) * 0.8 + 0.1
+    gray = np.repeat(g[..., None], 3, axis=2)
+    d = np.linspace(1, 5, 48 * 64, dtype=np.float32).reshape(48, 64)
+    bc = beta_check(gray, d)
+    assert bc.violation_fraction == 1.0 and bc.violation_map.sum() == bc.dark_index.size

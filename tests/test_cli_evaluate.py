@@ -164,7 +164,8 @@ def test_all_means_available_priors_and_baselines():
     methods, sources = resolve_methods("all")
     names = list(methods)
     assert names[-2:] == ["row", "constant"] and "ulad" in names
-    assert sorted(names[:-2]) == sorted(uwprior.METHODS) and set(sources.values()) == {"prior", "baseline"}
+    assert sorted(names[:-2]) == sorted(m for m in uwprior.METHODS if m != "ais")  # ais: the depth of ulad
+    assert set(sources.values()) == {"prior", "baseline"}
 
 
 @pytest.mark.parametrize("extra, needle", [(["--methods", "row", "--sparse-robustness"], "sparse-* methods"),

@@ -88,8 +88,9 @@ class BetaCheck:
         at every pixel under J = 0; NaN where the ratio is not positive. Only the dark pixels
         satisfy J ~ 0, so only they are counted. Negative = red attenuated more (the prior holds).
     violation_fraction : float
-        Fraction of dark pixels where beta_rg > 0 or beta_rb > 0 (or undefined): the attenuation
-        ordering beta_R > beta_G, beta_B is broken there.
+        Fraction of dark pixels where beta_rg >= 0 or beta_rb >= 0 (or undefined): the attenuation
+        ordering beta_R > beta_G, beta_B is broken there (= 0: red attenuated like green or blue,
+        e.g. a gray image, which carries no colour cue).
     undefined_fraction : float
         Fraction of dark pixels where a ratio is not positive (no J = 0 explanation at all).
     delta_beta : (2,) float
@@ -117,7 +118,7 @@ class BetaCheck:
         m = np.zeros(self.beta_rg.size, bool)
         br = self.beta_rg.ravel()[self.dark_index]
         bb = self.beta_rb.ravel()[self.dark_index]
-        m[self.dark_index] = ~((br <= 0) & (bb <= 0))
+        m[self.dark_index] = ~((br < 0) & (bb < 0))  # NaN (undefined) compares False: a violation
         return m.reshape(self.beta_rg.shape)
 
 
@@ -174,7 +175,7 @@ def beta_check(image: np.ndarray, depth: np.ndarray, *, discard: float = DARK_DI
     beta_rb = maps[:, 1].reshape(depth.shape)
     br, bb = maps[dark, 0], maps[dark, 1]
     ok = np.isfinite(br) & np.isfinite(bb)
-    holds = ok & (br <= 0) & (bb <= 0)
+    holds = ok & (br < 0) & (bb < 0)  # 0 = R attenuated like G or B: no colour cue, not the prior holding
     d = depth.ravel()[dark]
     with np.errstate(divide="ignore", invalid="ignore"):
         pos = ok & (d > 0)

@@ -249,10 +249,11 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
 
             label += f"\nSpearman ρ vs ground truth {spearman(r.depth[valid], gt[valid]):+.2f}"
         im = show(axes.pop(0), r.depth, label, cmap="viridis_r", vmin=lo, vmax=hi)
-        fig.colorbar(im, ax=im.axes, fraction=0.04, label="larger = farther")
-    for i, name in enumerate(("AD (Eq. 3)", "L (CIE-LAB)/100", "Sobel |∇L| (norm.)")):
+        fig.colorbar(im, ax=im.axes, fraction=0.04, label="larger = farther (2-98 % of this map)")
+    for i, (name, note) in enumerate((("AD (Eq. 3)", "higher = farther where the prior holds"),
+                                      ("L (CIE-LAB)/100", "lightness"), ("Sobel |∇L| (norm.)", "edges"))):
         im = show(axes.pop(0), aismap[..., i], f"AIS: {name}", cmap="magma")
-        fig.colorbar(im, ax=im.axes, fraction=0.04)
+        fig.colorbar(im, ax=im.axes, fraction=0.04, label=note)
 
     ax = axes.pop(0)
     bmap = np.full((h, w), np.nan, np.float32)
@@ -262,17 +263,21 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
     big = np.nanmax(np.abs(bmap)) if np.isfinite(bmap).any() else 1.0
     sc = ax.scatter(bc.dark_index % w, bc.dark_index // w, s=4,
                     c=worst[bc.dark_index], cmap="coolwarm", vmin=-big, vmax=big)
-    fig.colorbar(sc, ax=ax, fraction=0.04, label="max(β^{G,R}, β^{B,R}); > 0 violates")
+    fig.colorbar(sc, ax=ax, fraction=0.04, label=r"max($\beta^{G,R}$, $\beta^{B,R}$); >= 0 violates")
     ax.set_title(f"beta check (Eq. 8) vs {check_src}\nviolations {100 * bc.violation_fraction:.1f} % "
                  f"of dark px, depth agreement ρ={bc.depth_agreement:.2f}", fontsize=8)
     if gt is not None:
         lo, hi = depth_range(gt, valid=valid)
-        im = show(axes.pop(0), np.where(valid, gt, np.nan), "ground truth (m)", cmap="viridis_r", vmin=lo, vmax=hi)
+        cmap = plt.get_cmap("viridis_r").with_extremes(bad="black")  # invalid pixels black, as everywhere
+        im = show(axes.pop(0), np.where(valid, gt, np.nan), "ground truth (m; black: invalid)", cmap=cmap,
+                  vmin=lo, vmax=hi)
         fig.colorbar(im, ax=im.axes, fraction=0.04, label="depth (m)")
     for ax in axes:
         ax.axis("off")
+    from_prior = "" if gt is not None else " of a relative prior (no --depth): a bright near object can pose as water"
     fig.suptitle(f"{title}: priors are relative depth (larger = farther); "
-                 f"B = ({', '.join(f'{float(v):.3f}' for v in bc.background)}) from the far 0.1 %", fontsize=10)
+                 f"B = ({', '.join(f'{float(v):.3f}' for v in bc.background)}) from the far 0.1 %{from_prior}",
+                 fontsize=10)
     fig.tight_layout()
     _save(fig, path, plt, dpi=90, overwrite=overwrite)
     return {"violation_fraction": bc.violation_fraction, "check_source": check_src}
