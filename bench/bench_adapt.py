@@ -89,6 +89,10 @@ def main() -> None:
             write_dataset(folder, kind="sequence", n=args.frames, seed=seed, size=(240, 320), scene_kind=kind,
                           mode=args.mode, fish=args.fish, overwrite=True)
         ds = open_dataset(folder)
+        if len(ds.stems) != args.frames or bool(ds.meta.get("moving")) != bool(args.fish):
+            # a folder an earlier run rendered with other options: refused, not scored
+            raise SystemExit(f"{folder}: rendered earlier with {len(ds.stems)} frames"
+                             f" (fish: {bool(ds.meta.get('moving'))}); give another --work folder")
         k = ds.intrinsics
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
         poses = read_poses(ds.root / "poses.txt")

@@ -114,6 +114,9 @@ def main() -> None:
     print(f"# sparse completion on {src}: {len(frames)} frames, metric, no alignment, depth <= {a.max_depth} m")
     rels = {s: predictor(rgb).depth for s, rgb, _, _ in frames}
 
+    if a.tune and not a.synthetic:
+        raise SystemExit("bench_sparse.py: --tune chooses a setting: give it held-out renders "
+                         "(--synthetic DIR), never the real dev frames")
     if a.tune:
         rows = {}
         for sm in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2):

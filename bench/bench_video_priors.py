@@ -61,6 +61,10 @@ def main() -> None:
                     write_dataset(folder, kind="sequence", n=args.frames, seed=seed, size=(240, 320),
                                   scene_kind=kind, mode=mode, overwrite=True)
                 ds = open_dataset(folder)
+                if len(ds.stems) != args.frames:
+                    # a folder an earlier run rendered with other options: refused, not scored
+                    raise SystemExit(f"{folder}: rendered earlier with {len(ds.stems)} frames"
+                                     f"; give another --work folder")
                 water = json.loads((folder / "dataset.json").read_text()).get("water", {}).get("name", "?")
                 score = {m: [] for m in ("fused", *PRIORS)}
                 agree_pp, agree_np = [], []

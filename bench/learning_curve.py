@@ -18,8 +18,13 @@ refine/weights/README.md); a folder without such metadata (flsea_dev, the in-air
 scored whole. The folder names then carry ``[forward: n]``, the frames kept.
 
 An ``--extra`` entry ``A.pt+B.pt`` scores the ensemble of those checkpoints: the mean of their
-relative depths (each a fraction of its own per-image maximum) per image, then aligned as one
-prediction (issue 11: are two training seeds together better than either?).
+relative depths per image (each as its network gives it, in [1e-4, 1]; no per-image
+normalisation), then aligned as one prediction (issue 11: are two training seeds together better
+than either?).
+
+Each folder's label carries the number of frames scored; a last column gives the unweighted mean
+over the synthetic folders (``dataset.json`` medium "synthetic ..."), the number recipes and
+checkpoints are chosen on; flsea_dev is reported, never averaged in.
 
 ``--row-agreement`` also prints, per folder, the mean per-image Spearman rho between each
 network's prediction and the image row (farther = higher in the frame, the row baseline) over
@@ -187,10 +192,28 @@ def main(argv=None) -> int:
         r = evaluate(d, {"row": BaselineMethod("row")}, align="lstsq", max_images=a.max_images,
                      max_depth=a.max_depth, on_invalid="skip")
         base[d] = mean(r, "row", d)
-    label = {d: Path(d).name + (f"[{a.view}: {len(keep[d])}]" if keep.get(d) is not None else "") for d in folders}
-    print("checkpoint step " + " ".join(f"{label[d]}:abs_rel/rho" for d in folders))
-    print("row-baseline - " + " ".join(f"{base[d]['abs_rel']:.3f}/{base[d]['spearman']:.3f}" for d in folders),
-          flush=True)
+    from uwprior.io import open_dataset
+
+    synthetic = []
+    for d in folders:
+        ds = open_dataset(d)
+        if len(ds.stems) > a.max_images:
+            print(f"note: {Path(d).name}: the first {a.max_images} of {len(ds.stems)} frames are scored "
+                  "(--max-images)", flush=True)
+        if str(ds.meta.get("medium", "")).startswith("synthetic"):
+            synthetic.append(d)
+    label = {d: Path(d).name + (f"[{a.view}: {len(keep[d])}]" if keep.get(d) is not None else f"[{base[d]['n']}]")
+             for d in folders}
+    syn_label = f" synthetic-mean[{len(synthetic)} folders, unweighted]:abs_rel/rho" if synthetic else ""
+
+    def syn_mean(sc):
+        if not synthetic:
+            return ""
+        return (f" {np.mean([sc[d]['abs_rel'] for d in synthetic]):.3f}"
+                f"/{np.mean([sc[d]['spearman'] for d in synthetic]):.3f}")
+    print("checkpoint step " + " ".join(f"{label[d]}:abs_rel/rho" for d in folders) + syn_label)
+    print("row-baseline - " + " ".join(f"{base[d]['abs_rel']:.3f}/{base[d]['spearman']:.3f}" for d in folders)
+          + syn_mean(base), flush=True)
     for ck in ckpts:
         nets = [load_model(p)[0].eval() for p in str(ck).split("+")]
         step = "+".join(str(read_checkpoint(p).get("trained", {}).get("steps", "?")) for p in str(ck).split("+"))
@@ -217,7 +240,7 @@ def main(argv=None) -> int:
         rows.append({"checkpoint": str(ck), "step": step, "scores": scores})
         print(f"{ck} {step} " + " ".join(f"{scores[d]['abs_rel']:.3f}/{scores[d]['spearman']:.3f}"
                                         + (f" (row {scores[d]['row_rho']:.3f})" if a.row_agreement else "")
-                                        for d in folders), flush=True)
+                                        for d in folders) + syn_mean(scores), flush=True)
     if a.out:
         Path(a.out).write_text(json.dumps({"baseline_row": base, "checkpoints": rows, "view": a.view,
                                            "command": " ".join(sys.argv)}, indent=1))

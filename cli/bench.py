@@ -99,8 +99,9 @@ def _times_ms(fn, repeat: int) -> tuple[float, float]:
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    times.sort()
-    return 1e3 * times[len(times) // 2], 1e3 * times[0]
+    import statistics
+
+    return 1e3 * statistics.median(times), 1e3 * min(times)
 
 
 def _options(method: str, smooth: str) -> dict:
@@ -227,9 +228,11 @@ def run(args) -> int:
     threads = set_threads(args.threads)
     image, source = bench_image(size, args.image)
     print(f"uwdepth bench: {image.shape[0]}x{image.shape[1]} frame from {source}; "
-          f"{threads} thread(s); median of {args.repeat} runs after warm-up; smooth={args.smooth}")
+          f"{threads} thread(s); median of {args.repeat} runs after warm-up (references: of "
+          f"{max(1, min(args.repeat, 3))}); smooth={args.smooth}")
     print(f"numpy {np.__version__}, numba {numba.__version__}, opencv {cv2.__version__}, "
-          f"python {sys.version.split()[0]}, {os.cpu_count()} CPU(s)")
+          f"python {sys.version.split()[0]}, {os.cpu_count()} CPU(s), load average "
+          + " ".join(f"{v:.2f}" for v in os.getloadavg()))
     rows = measure(image, methods, repeat=args.repeat, reference=not args.no_reference,
                    smooth=args.smooth)
     print(format_table(rows))
