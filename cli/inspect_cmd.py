@@ -9,6 +9,7 @@ its violation fraction; and the ground-truth depth when ``--depth`` is given.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from ._args import positive_float
@@ -86,4 +87,8 @@ def run(args) -> int:
                              title=Path(args.image).name + size, overwrite=args.overwrite)
     print(f"wrote {out}: beta-check violation fraction {info['violation_fraction']:.3f} "
           f"(dark pixels, depth from {info['check_source']})")
+    if gt is not None and info["violation_fraction"] > 0.5:
+        print(f"uwdepth inspect: warning: most dark pixels break the attenuation ordering under {args.depth}: "
+              "either this water breaks the prior, or the depth map is not this image's (another frame "
+              "of the same size is not detected)", file=sys.stderr)
     return 0

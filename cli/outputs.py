@@ -196,6 +196,8 @@ def check_out_folder(out: Path) -> None:
     base = out
     while not base.exists() and base != base.parent:
         base = base.parent
+    if not base.is_dir():
+        raise InputError(f"{out}: cannot be created, {base} is a file (--out names the output folder)")
     if not os.access(base, os.W_OK | os.X_OK):
         where = "" if base == out else f" (cannot create it in {base})"
         raise InputError(f"{out}: not writable{where}")

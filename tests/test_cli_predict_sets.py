@@ -82,3 +82,11 @@ def test_hidden_files_in_a_folder_are_left_out(tmp_path, capsys):
     (src / "._IMG_1.png").write_bytes(b"\x00\x05\x16\x07 AppleDouble")
     assert main(["prior", str(src), "--out", str(tmp_path / "o")]) == 0
     assert not list((tmp_path / "o").glob("._*"))
+
+
+def test_out_under_a_file_is_named_as_such(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    capsys.readouterr()
+    assert _run(IMAGE, "--out", tmp_path / "afile" / "sub") == 2
+    err = capsys.readouterr().err
+    assert "is a file" in err and len(err.strip().splitlines()) == 1

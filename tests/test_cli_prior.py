@@ -128,14 +128,15 @@ def test_inspect_figure(tmp_path, capsys):
     rc, stdout, err = run_cli(capsys, "inspect", UW / "rgb" / "0000.png", "--depth", UW / "depth" / "0000.tif",
                               "--methods", "ulad,ais", "--out", out)
     assert rc == 0, err
-    assert "violation fraction" in stdout
+    assert "violation fraction" in stdout and "warning" not in err
     fig = cv2.imread(str(out))
     assert fig is not None and fig.shape[0] > 300
     rc, _, err = run_cli(capsys, "inspect", UW / "rgb" / "0000.png", "--methods", "ulad", "--out", out)
     assert_one_line_error(rc, err, "--overwrite")
     rc, _, err = run_cli(capsys, "inspect", UW / "rgb" / "0000.png", "--depth", UW / "depth" / "0002.tif",
                          "--methods", "ulad", "--out", tmp_path / "f2.png")
-    assert rc == 0  # same size frames: allowed (a mismatched depth is the user's choice)
+    assert rc == 0  # same size frames: allowed (a mismatched depth is the user's choice) ...
+    assert "warning: most dark pixels break" in err  # ... but the user is told it disagrees
     rc, _, err = run_cli(capsys, "inspect", tmp_path / "nope.png", "--out", tmp_path / "f3.png")
     assert_one_line_error(rc, err, "no such file")
     assert not (tmp_path / "f3.png").exists()

@@ -183,3 +183,9 @@ def test_median_filter_of_gdcp_takes_odd_patches_only():
         transmission_filter(raw, 4)
     np.testing.assert_allclose(transmission_filter(raw, 3),
                                R.median_u8(R.quantize_u8(raw), 3) / 255.0, rtol=1e-6)
+
+
+def test_linear_fit_treats_x_constant_to_rounding_alike_in_kernel_and_reference():
+    x = (0.5 + 1e-7 * np.random.default_rng(3).random((12, 9))).astype(np.float32)
+    img = np.random.default_rng(4).random((12, 9, 3)).astype(np.float32)
+    np.testing.assert_allclose(K.linear_fit_channels(x, img), R.linear_fit_channels(x, img), atol=1e-6)

@@ -327,7 +327,7 @@ def ibla_depth(red_max, mip_diff, sharp, lo, scale, theta_a, theta_b):
 @nb.njit(cache=True, nogil=True, fastmath=_REDUCE)
 def linear_fit_channels(x, img):
     """Least-squares line img[..., c] ~ a_c + b_c x for each channel -> (3, 2) float64 [a, b]
-    (GDCP's intensity-vs-rough-depth fit); b = 0 where x is constant."""
+    (GDCP's intensity-vs-rough-depth fit); b = 0 where x is constant (variance <= 1e-12)."""
     fx = x.reshape(-1)
     f = img.reshape(-1)
     n = fx.size

@@ -177,10 +177,12 @@ def summary_figure(report, path, *, overwrite: bool = False) -> Path:
                        fontsize=10)
     axes[0].invert_yaxis()
     shown = [(s, lab) for s, lab in GROUPS if any(r.get("source") == s for r in report.methods.values())]
-    handles = [plt.Rectangle((0, 0), 1, 1, color=_GROUP_COLOURS[s], alpha=0.55) for s, _ in shown]
+    handles = [plt.Rectangle((0, 0), 1, 1, facecolor=_GROUP_COLOURS[s], alpha=0.55, edgecolor="black",
+                             linewidth=0.5, hatch="//" if s == "baseline" else None) for s, _ in shown]
     fig.legend(handles, [lab for _, lab in shown], loc="outside upper right", ncol=len(shown), fontsize=9)
-    fig.suptitle(f"{report.dataset}, {report.n_images} images: bar = mean over images, dots = each image, "
-                 "dashed = best baseline", fontsize=11, x=0.02, ha="left")
+    aligns = sorted({str(r.get("align")) for r in summary.values()})
+    fig.suptitle(f"{report.dataset}, {report.n_images} images, alignment {' / '.join(aligns)}: bar = mean over "
+                 "images, dots = each image, dashed = best baseline", fontsize=11, x=0.02, ha="left")
     return _save(fig, path, plt, dpi=_DPI, overwrite=overwrite)
 
 
@@ -193,7 +195,7 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
     beta-ratio check (ULAD-Depth Eq. 6-8) at the dark pixels, and the ground truth when given.
 
     ``results``: ``{method: PriorResult}``. The check uses ``gt`` when given, else the ULAD AD
-    depth. Returns ``{"violation_fraction", "check_source"}``.
+    depth. Returns ``{"violation_fraction", "check_source", "depth_agreement"}``.
     """
     import uwprior
 
@@ -280,7 +282,8 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
                  fontsize=10)
     fig.tight_layout()
     _save(fig, path, plt, dpi=90, overwrite=overwrite)
-    return {"violation_fraction": bc.violation_fraction, "check_source": check_src}
+    return {"violation_fraction": bc.violation_fraction, "check_source": check_src,
+            "depth_agreement": bc.depth_agreement}
 
 
 __all__ = ["evaluation_figure", "summary_figure", "inspection_figure", "method_groups", "FIGURE_PERCENTILES",

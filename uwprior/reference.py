@@ -137,7 +137,7 @@ def _stretch_params(*maps):
 def linear_fit_channels(x, img):
     a = np.stack([np.ones(x.size), x.ravel().astype(np.float64)], axis=1)
     y = img.reshape(-1, img.shape[2]).astype(np.float64)
-    if np.ptp(x) <= 0:
+    if np.var(x.astype(np.float64)) <= 1e-12:  # as the kernel: constant to rounding
         return np.stack([y.mean(axis=0), np.zeros(y.shape[1])], axis=1)
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
     return coef.T
