@@ -239,7 +239,9 @@ def main(argv=None) -> int:
                 scores[d]["row_rho"] = float(np.mean([row_agreement(res.depth) for res in seen]))
         rows.append({"checkpoint": str(ck), "step": step, "scores": scores})
         print(f"{ck} {step} " + " ".join(f"{scores[d]['abs_rel']:.3f}/{scores[d]['spearman']:.3f}"
-                                        + (f" (row {scores[d]['row_rho']:.3f})" if a.row_agreement else "")
+                                        + (f" (row {scores[d]['row_rho']:.3f}"
+                                           + (", all frames" if keep.get(d) is not None else "") + ")"
+                                           if a.row_agreement else "")
                                         for d in folders) + syn_mean(scores), flush=True)
     if a.out:
         Path(a.out).write_text(json.dumps({"baseline_row": base, "checkpoints": rows, "view": a.view,
