@@ -191,6 +191,8 @@ class PredictJob(batch.FrameJob):
         return Predictor(self.model, sparse_method=self.sparse_method, flip_tta=self.flip_tta)
 
     def write(self, predictor, frame, *, overwrite: bool) -> None:
+        import numpy as np
+
         from uwprior.errors import InputError
         from uwprior.io import check_min_size, read_rgb
 
@@ -204,6 +206,8 @@ class PredictJob(batch.FrameJob):
         points, csv_name = frame.data if frame.data is not None else (None, None)
         pred = predictor(rgb, sparse=points, name=str(csv_name or f))
         info = {**pred.info, **({"sparse_csv": str(csv_name)} if csv_name else {})}
+        if self.gray == "replicate" and np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 1], rgb[..., 2]):
+            info["input"] = "gray, copied into R, G, B (--gray replicate): no colour, so no attenuation cue"
         lo, hi = o.colour_range(pred.kind, self.vmin, self.vmax)
         o.write_image(Path(self.out), frame.name, o.Rendered(rgb, pred.depth, pred.kind, info, lo, hi,
                                                              intrinsics=self.intrinsics,

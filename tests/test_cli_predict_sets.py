@@ -90,3 +90,12 @@ def test_out_under_a_file_is_named_as_such(tmp_path, capsys):
     assert _run(IMAGE, "--out", tmp_path / "afile" / "sub") == 2
     err = capsys.readouterr().err
     assert "is a file" in err and len(err.strip().splitlines()) == 1
+
+
+def test_gray_replicated_input_is_recorded(tmp_path):
+    g = cv2.cvtColor(cv2.imread(str(IMAGE)), cv2.COLOR_BGR2GRAY)
+    cv2.imwrite(str(tmp_path / "g.png"), g)
+    assert _run(tmp_path / "g.png", "--gray", "replicate", "--out", tmp_path / "o") == 0
+    assert "no colour" in json.loads((tmp_path / "o" / "g_depth.json").read_text())["input"]
+    assert _run(IMAGE, "--gray", "replicate", "--out", tmp_path / "o2") == 0   # a colour image: nothing said
+    assert "input" not in json.loads((tmp_path / "o2" / "0000_depth.json").read_text())
