@@ -57,6 +57,23 @@ def test_dataset_folder_and_plain_folder(tmp_path):
         load_sequences(frames=tmp_path / "plain", intrinsics="80,80,47.5,31.5", stride=3)
 
 
+def test_dataset_intrinsics_follow_frames_resized_after_rendering(tmp_path):
+    # dataset.json states K for 64x96; the frames on disk were halved to 32x48 afterwards
+    frames, K = _write_frames(tmp_path / "seq", n=3)
+    meta = json.loads((tmp_path / "seq" / "dataset.json").read_text())
+    meta["intrinsics"].update(width=96, height=64)
+    (tmp_path / "seq" / "dataset.json").write_text(json.dumps(meta))
+    for f in (tmp_path / "seq" / "rgb").glob("*.png"):
+        save_image(f, cv2.resize(frames[0], (48, 32), interpolation=cv2.INTER_AREA), overwrite=True)
+    seq = load_sequences(frames=tmp_path / "seq")[0]
+    np.testing.assert_allclose(seq.K[0, 0], K[0, 0] / 2)
+    np.testing.assert_allclose(seq.K[0, 2], (K[0, 2] + 0.5) / 2 - 0.5)
+    from uwdepth.cli.outputs import video_camera   # the video path agrees
+
+    Kv, _ = video_camera(tmp_path / "seq", 32, 48)
+    np.testing.assert_allclose(seq.K, Kv)
+
+
 def test_video_reading_and_errors(tmp_path):
     frames, _, _, _ = sc.sequence(6, 64, 96)
     path = tmp_path / "clip.avi"

@@ -42,13 +42,24 @@ def parse_intrinsics(text: str | None) -> np.ndarray:
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
 
 
-def intrinsics_from_meta(meta: dict) -> np.ndarray | None:
-    """K from a ``dataset.json`` ``intrinsics`` entry (``{fx, fy, cx, cy}`` or a 3x3 ``K``), else None."""
+def intrinsics_from_meta(meta: dict, shape: tuple | None = None) -> np.ndarray | None:
+    """K from a ``dataset.json`` ``intrinsics`` entry (``{fx, fy, cx, cy}`` or a 3x3 ``K``), else None.
+
+    ``shape``: the (H, W) of the frames as read. When the entry also gives the ``width`` and
+    ``height`` it was stated for (``uwdepth simulate`` writes them) and the frames have another
+    size (resized after rendering), K is rescaled to them with pixel-centre alignment, as
+    ``predict VIDEO`` does (:func:`uwdepth.refine.ssl.geometry.scale_intrinsics`).
+    """
     k = meta.get("intrinsics") if meta else None
     if not k:
         return None
     if isinstance(k, dict) and all(n in k for n in ("fx", "fy", "cx", "cy")):
-        return parse_intrinsics(f"{k['fx']},{k['fy']},{k['cx']},{k['cy']}")
+        K = parse_intrinsics(f"{k['fx']},{k['fy']},{k['cx']},{k['cy']}")
+        if shape is not None and "width" in k and "height" in k:
+            from .geometry import scale_intrinsics
+
+            K = scale_intrinsics(K, from_size=(float(k["height"]), float(k["width"])), to_size=tuple(shape[:2]))
+        return K
     if isinstance(k, dict) and "K" in k:
         k = k["K"]
     arr = np.asarray(k, dtype=np.float64)
@@ -139,11 +150,11 @@ def _folder_sequence(folder: Path, K: np.ndarray | None, stride: int, max_frames
         files = files[:max_frames]
     if not files:
         raise InputError(f"{img_dir}: folder holds no images ({', '.join(IMAGE_EXTS)})")
-    if K is None:
-        K = intrinsics_from_meta(meta)
-    if K is None and fallback_fov is None:
+    if K is None and intrinsics_from_meta(meta) is None and fallback_fov is None:
         parse_intrinsics(None)
     frames = [read_rgb(p) for p in files]
+    if K is None:
+        K = intrinsics_from_meta(meta, frames[0].shape[:2])
     default = K is None
     if default:
         K = default_intrinsics(*frames[0].shape[:2], fov_deg=fallback_fov)
