@@ -123,3 +123,30 @@ def test_invert_pose_matches_matrix_inverse():
     inv = G.invert_pose(T)
     assert torch.allclose(inv, torch.linalg.inv(T), atol=1e-6)
     assert torch.allclose(inv @ T, torch.eye(4).expand(2, 4, 4), atol=1e-6)
+
+
+def test_warp_with_the_renderers_depth_and_poses_reconstructs_the_target(tmp_path):
+    # across modules: a uwprior.synth sequence (poses.txt camera-to-world, dataset.json K, z-depth)
+    # through the SSL warp with T_t2s = inv(P_s) P_t; the inverted pose must do much worse
+    import json
+
+    from uwprior.io import open_dataset
+    from uwprior.synth import write_dataset
+    from uwprior.synth.camera import invert, read_poses
+
+    root = write_dataset(tmp_path / "s", kind="sequence", n=3, seed=0, size=(120, 160), water="I",
+                         effects="none")
+    ds = open_dataset(root)
+    k = json.loads((root / "dataset.json").read_text())["intrinsics"]
+    K = torch.tensor([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]], dtype=torch.float32)[None]
+    P = read_poses(root / "poses.txt")
+    f = [ds.load(s) for s in ds.stems]
+    img = [torch.from_numpy(np.ascontiguousarray(x.rgb.transpose(2, 0, 1)))[None] for x in f]
+    t, s = 1, 2
+    depth = torch.from_numpy(f[t].depth)[None, None]
+    errs = []
+    for T in (invert(P[s]) @ P[t], invert(P[t]) @ P[s]):
+        out, valid = G.warp(img[s], depth, torch.from_numpy(T.astype(np.float32))[None], K)
+        m = valid & (depth > 0)
+        errs.append(float((out - img[t]).abs().mean(1, keepdim=True)[m].mean()))
+    assert errs[0] < 0.01 and errs[0] < 0.3 * errs[1], errs

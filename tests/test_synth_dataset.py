@@ -190,3 +190,23 @@ def test_srgb_files_are_rounded_once_after_the_encoding(tmp_path):
         for f in sorted((out / "rgb").glob("*.png")):
             codes |= set(np.round(255 * read_rgb(f)).astype(int).ravel().tolist())
         assert codes - twice, kind
+
+
+def test_rgbd_crop_and_mirror_carry_the_rays():
+    # the camera's own ray map passed through the crop/mirror/resize as an image must equal the
+    # rays of the camera returned: a wrong cx after a mirror or crop (e.g. cw - cx) shows here,
+    # where the plane above (which does not depend on x) would not
+    from uwprior.synth.rgbd import _fit
+
+    cam = Camera.from_fov((60, 80), 60)
+    rays = np.ascontiguousarray(cam.rays()[..., :2])
+    rays3 = np.concatenate([rays, np.zeros_like(rays[..., :1])], axis=2).astype(np.float32)
+    rng = np.random.default_rng(7)
+    flips = 0
+    for _ in range(8):
+        img, _, c = _fit(rays3, np.ones((60, 80), np.float32), cam, (24, 32), rng=rng, crop="random")
+        flipped = img[0, 0, 0] > img[0, -1, 0]   # a mirror also mirrors the world: x -> -x
+        flips += int(flipped)
+        np.testing.assert_allclose(-img[..., 0] if flipped else img[..., 0], c.rays()[..., 0], atol=2e-3)
+        np.testing.assert_allclose(img[..., 1], c.rays()[..., 1], atol=2e-3)
+    assert 0 < flips < 8   # mirrored and plain crops among them
