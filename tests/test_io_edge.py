@@ -138,6 +138,19 @@ def test_jpeg_exif_orientation_is_applied(tmp_path):
     assert out[:18].mean() > 0.9 and out[22:].mean() < 0.1
 
 
+def test_exif_turned_jpeg_beside_sensor_oriented_depth_is_explained(tmp_path):
+    from uwprior.io import open_dataset, save_tiff
+
+    raw = (np.random.default_rng(0).random((20, 40, 3)) * 255).astype(np.uint8)
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    (tmp_path / "ds" / "rgb").mkdir(parents=True)
+    Image.fromarray(raw).save(tmp_path / "ds" / "rgb" / "a.jpg", exif=exif.tobytes(), quality=95)
+    save_tiff(tmp_path / "ds" / "depth" / "a.tif", np.ones((20, 40), np.float32))
+    with pytest.raises(InputError, match="EXIF orientation"):
+        open_dataset(tmp_path / "ds").load("a")
+
+
 def test_gray_jpeg_is_still_gray(tmp_path):
     Image.fromarray(np.tile(np.arange(24, dtype=np.uint8) * 10, (20, 1)), "L").save(tmp_path / "g.jpg")
     with pytest.raises(InputError, match="g.jpg: gray image"):

@@ -406,8 +406,12 @@ class Dataset:
         if stem in self.depth_paths:
             depth = read_depth(self.depth_paths[stem], scale=self.depth_scale)
             if depth.shape != rgb.shape[:2]:
+                turned = (depth.shape == rgb.shape[1::-1]
+                          and self.rgb_paths[stem].suffix.lower() in (".jpg", ".jpeg"))
                 raise InputError(
                     f"{self.depth_paths[stem]}: depth shape {depth.shape} != image shape {rgb.shape[:2]}"
+                    + (" (the JPEG is read upright by its EXIF orientation; this depth map seems to be "
+                       "in the sensor's orientation)" if turned else "")
                 )
         sparse = read_sparse(self.sparse_paths[stem]) if stem in self.sparse_paths else None
         return Sample(stem=stem, rgb=rgb, depth=depth, sparse=sparse)
