@@ -41,7 +41,9 @@ def add_arguments(p) -> None:
                         "sparse-interp: metric depth from sparse/<stem>.csv; 'sparse' = all of them), "
                         "or 'all' (every prior but ais, whose depth is ulad's, + baselines; default)")
     p.add_argument("--align", choices=ALIGNMENTS, default="lstsq",
-                   help="alignment of relative predictions to metres (default lstsq: scale + shift in depth)")
+                   help="alignment of relative predictions to metres (default lstsq: scale + shift in depth; "
+                        "lstsq-disp treats each prediction as disparity-like, larger = nearer, which no "
+                        "method of this project is: it is for methods of your own)")
     p.add_argument("--align-metric", choices=ALIGNMENTS + ("same",), default="none",
                    help="alignment of methods that predict metric depth (default none; 'same' = --align)")
     p.add_argument("--sparse-fit", choices=("scale-shift", "scale"), default="scale-shift",
@@ -203,6 +205,9 @@ def run(args) -> int:
     for i, (report, name) in enumerate(zip(reports, names)):
         folder = out / name
         report.write(folder, overwrite=args.overwrite)
+        if not robust:  # an earlier run's robustness files would sit beside results they do not belong to
+            for stale in ("robustness.md", "robustness.json"):
+                (folder / stale).unlink(missing_ok=True)
         flicker = "".join(f"\n{m}: flicker {r['flicker']:.4f} (sequence)" for m, r in report.temporal.get("methods", {}).items())
         print(f"{name}: {report.n_images} images\n{report.mean_table()}\n{flicker.lstrip()}"
               + ("\n" if flicker else "") + f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
@@ -213,7 +218,8 @@ def run(args) -> int:
 
             md = (f"# {name}: sparse completion with fewer / noisier points\n\n"
                   f"{args.sparse_draws} seeded draws per image; metric, no alignment, "
-                  f"max depth {args.max_depth} m\n\n" + robust[i]["markdown"])
+                  + (f"max depth {args.max_depth:g} m" if args.max_depth else "no max depth")
+                  + "\n\n" + robust[i]["markdown"])
             atomic_write(folder / "robustness.md", lambda t: Path(t).write_text(md), overwrite=args.overwrite)
             atomic_write(folder / "robustness.json", lambda t: Path(t).write_text(
                 json.dumps(robust[i]["rows"], indent=1)), overwrite=args.overwrite)

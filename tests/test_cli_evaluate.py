@@ -45,7 +45,7 @@ def test_end_to_end_writes_tables_and_figure(tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 4 and {r["image"] for r in rows} == {"mean", "0000", "0002", "0005"}
     md = (folder / "results.md").read_text()
-    assert "mean over images" in md and "| row |" in md
+    assert "mean over images" in md and "| row (baseline) |" in md
 
     # refuses to overwrite, before computing, leaving the files alone
     before = (folder / "results.json").stat().st_mtime_ns
@@ -182,3 +182,22 @@ def test_sparse_robustness_options_refused_before_scoring(tmp_path, capsys, monk
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "e").exists()
+
+
+def test_report_notes_sequences_without_poses_disparity_alignment_and_stale_robustness(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    assert main(["simulate", "--sequence", "3", "--size", "48x64", "--out", str(seq)]) == 0
+    (seq / "poses.txt").unlink()
+    out = tmp_path / "o"
+    assert main(["evaluate", "--data", str(seq), "--methods", "row", "--out", str(out)]) == 0
+    md = (out / "seq" / "results.md").read_text()
+    assert "No flicker" in md and "poses.txt" in md
+    assert main(["evaluate", "--data", str(SAMPLES), "--methods", "row", "--align", "lstsq-disp",
+                 "--out", str(tmp_path / "d")]) == 0
+    md = (tmp_path / "d" / "underwater" / "results.md").read_text()
+    assert "disparity-like" in md and "deepest ground truth" in md and "inf]" not in md
+    # an earlier run's robustness files do not survive a rerun without --sparse-robustness
+    (tmp_path / "d" / "underwater" / "robustness.md").write_text("old")
+    assert main(["evaluate", "--data", str(SAMPLES), "--methods", "row", "--out", str(tmp_path / "d"),
+                 "--overwrite"]) == 0
+    assert not (tmp_path / "d" / "underwater" / "robustness.md").exists()

@@ -69,7 +69,7 @@ def test_max_images_skip_and_errors(tmp_path):
     tifffile.imwrite(data / "depth" / "0000.tif", np.full((304, 484), 50.0, np.float32))
     rep = evaluate(data, row, max_depth=20.0, on_invalid="skip")
     assert [r["image"] for r in rep.methods["row"]["images"]] == ["0002", "0005"]
-    with pytest.raises(InputError, match="no valid depth pixel up to max_depth 20 m"):
+    with pytest.raises(InputError, match="every valid depth pixel lies beyond max_depth 20 m"):
         evaluate(data, row, max_depth=20.0)
     # one depth everywhere, or a handful of pixels, would score any aligned prediction as perfect
     flat = np.full((304, 484), 3.0, np.float32)

@@ -194,7 +194,11 @@ class Report:
             "- scores: **mean over images of per-image metrics**, on pixels with valid ground truth "
             f"(> 0, finite{', <= %g m' % s['max_depth'] if s['max_depth'] else ''}); "
             f"relative predictions aligned by `{s['align']}`, metric ones by `{s['align_metric']}`; "
-            f"aligned depth clipped to [{s['min_depth']:g}, {s['max_depth'] or 'inf'}] m",
+            f"aligned depth clipped to [{s['min_depth']:g}, "
+            + (f"{s['max_depth']:g}" if s['max_depth'] else
+               "each image's deepest ground truth" if "lstsq-disp" in (s['align'], s['align_metric']) else "inf")
+            + "] m" + ("; `lstsq-disp` takes predictions as disparity-like (larger = nearer; its scale and "
+                       "shift are in 1/m)" if "lstsq-disp" in (s['align'], s['align_metric']) else ""),
             f"- prior options: patch {s.get('patch') or 'default'}, smooth {s.get('smooth') or 'default'} "
             "(default = each prior's own)",
             "- pearson/spearman: correlation of the prediction *before* alignment with ground truth "
@@ -205,7 +209,8 @@ class Report:
             "|---|---|---|" + "---|" * len(heads),
         ]
         for m, r in self.methods.items():
-            lines.append(f"| {m} | {r['kind']} | {r['align']} | "
+            label = f"{m} (baseline)" if r.get("source") == "baseline" else m
+            lines.append(f"| {label} | {r['kind']} | {r['align']} | "
                          + " | ".join(_fmt(r["mean"][k]) for k in METRIC_NAMES) + " |")
         lines += ["", "## Per image", ""]
         for m, r in self.methods.items():
@@ -217,6 +222,8 @@ class Report:
             lines.append("")
         if self.temporal:
             lines += _temporal_markdown(self.temporal)
+        elif s.get("temporal_note"):
+            lines += ["## Temporal consistency", "", s["temporal_note"], ""]
         return "\n".join(lines) + "\n"
 
     def mean_table(self) -> str:
@@ -355,7 +362,11 @@ def _score_image(stem: str, keep_figure: bool) -> dict | None:
         if cfg["on_invalid"] == "skip":
             return None
         beyond = "" if cfg["max_depth"] is None else f" up to max_depth {cfg['max_depth']:g} m"
-        why = (f"no valid depth pixel{beyond} (all 0, NaN or inf)" if n_valid == 0 else
+        deeper = (cfg["max_depth"] is not None and n_valid == 0
+                  and bool((valid_mask(gt) & (gt > cfg["max_depth"])).any()))
+        why = (f"every valid depth pixel lies beyond max_depth {cfg['max_depth']:g} m (nothing to score; "
+               "raise --max-depth or leave this image out)" if deeper else
+               f"no valid depth pixel{beyond} (all 0, NaN or inf)" if n_valid == 0 else
                f"only {n_valid} valid depth pixel(s){beyond}, fewer than {MIN_SCORED_PIXELS}" if not flat else
                f"the valid ground truth is one depth everywhere ({float(values[0]):g}): nothing to rank or align")
         raise InputError(f"{ds.root}/depth/{ds.depth_paths[stem].name}: {why}")
@@ -479,6 +490,9 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     report_settings.update(settings or {})
     report_settings["sparse_fit"] = sparse_fit
     report_settings["aggregation"] = "mean over images of per-image metrics (valid ground-truth pixels only)"
+    if not temporal and str(getattr(ds, "meta", {}).get("kind", "")) == "sequence":
+        report_settings["temporal_note"] = ("No flicker: this sequence folder lacks poses.txt or intrinsics in "
+                                            "dataset.json, which the pose correspondence needs.")
     return Report(dataset=ds.root.resolve().name, root=str(ds.root), n_images=len(per_image),
                   settings=report_settings, methods=_summaries(per_image, methods, sources or {}),
                   command=command, figure_rows=[r for r in per_image if r["figure"] is not None],
