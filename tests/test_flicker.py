@@ -352,3 +352,13 @@ def test_flow_flicker_scores_only_ground_truth_within_max_depth():
     r = sequence_flicker(preds, gts, rgbs=rgbs, kind="metric", max_depth=4.0)
     assert r["correspondence"] == "flow" and r["flicker"] < 0.02
     assert sequence_flicker(preds, gts, rgbs=rgbs, kind="metric")["flicker"] > 0.05
+
+
+def test_pixels_clipped_to_min_depth_do_not_make_the_flicker(seq):
+    # a relative prediction whose sequence fit puts a few pixels below 0: clipped to 1 mm they
+    # would be divided by 1 mm; they are left out, the rest scores as the exact depth does
+    preds = [g.copy() for g in seq["gt"]]
+    for k, p in enumerate(preds):
+        p[5:8, 5:8] = -50.0 * (k + 1)     # far below anything the fit can map above 0
+    r = sequence_flicker(preds, seq["gt"], poses=seq["poses"], K=seq["K"], kind="relative")
+    assert r["flicker"] < 0.1   # with them: > 1 (a clipped pixel beside unclipped ones, / 1 mm)

@@ -659,7 +659,7 @@ def flow_correspondence(rgb_k, rgb_next, *, fb_pixels: float = FLOW_FB_PIXELS, f
     return flow_consistency(f, b, float(fb_pixels))
 
 
-def pair_flicker(depth_k, depth_next, map_x, map_y, valid, *, ratio=None) -> float:
+def pair_flicker(depth_k, depth_next, map_x, map_y, valid, *, ratio=None, floor: float | None = None) -> float:
     """Relative difference between frame k's depth and frame k+1's depth warped into frame k.
 
     ``flicker = mean_p |D~_{k+1}(p) - D_k(p)| / D_k(p)`` over valid pixels with D_k > 0, where
@@ -668,12 +668,15 @@ def pair_flicker(depth_k, depth_next, map_x, map_y, valid, *, ratio=None) -> flo
     ``ratio = z_k / z_{k+1}`` when known (poses), so that a depth map that follows the camera
     motion exactly scores 0. A per-frame scale error s_k gives exactly ``|s_{k+1}/s_k - 1|``.
     Depths in any consistent unit (metres after alignment). NaN when no pixel is valid.
+    ``floor``: pixels at or below it in either map (an alignment's clip to its minimum depth) are
+    left out: divided by a clipped depth of a millimetre, a few of them would be the whole score.
     """
     d = np.asarray(depth_k, dtype=np.float64)
-    wn = _remap(depth_next, map_x, map_y)
-    if ratio is not None:
-        wn = wn * ratio
+    raw = _remap(depth_next, map_x, map_y)
+    wn = raw * ratio if ratio is not None else raw
     m = np.asarray(valid, bool) & np.isfinite(d) & (d > 0) & np.isfinite(wn)
+    if floor is not None:
+        m &= (d > floor) & (raw > floor)
     if not m.any():
         return float("nan")
     return float(np.mean(np.abs(wn[m] - d[m]) / d[m]))
@@ -692,7 +695,8 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
         brought to metres by **one** least-squares scale and shift for the whole sequence (fitted on
         the pooled valid pixels of all frames, gt <= ``max_depth``), clipped to ``[min_depth,
         max_depth]``; a per-frame fit would hide the very scale flicker measured, and a constant map
-        then scores the true depth change between frames, not 0. Metric sequences are used as they
+        then scores the true depth change between frames, not 0; pixels the fit clips to
+        ``min_depth`` are not scored (:func:`pair_flicker`'s ``floor``). Metric sequences are used as they
         are. Without ground truth the depths are used as they are (flicker is scale-invariant, not
         shift-invariant).
     poses, K : optional
@@ -716,6 +720,7 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
     if kind not in ("relative", "metric"):
         raise ValueError(f"kind must be 'relative' or 'metric', got {kind!r}")
     scale, shift = 1.0, 0.0
+    floor = None
     if gts is not None:
         gs = [np.asarray(g, dtype=np.float64) for g in gts]
         if len(gs) != len(ds) or any(g.shape != d.shape for g, d in zip(gs, ds)):
@@ -729,6 +734,7 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
             scale, shift = lstsq_fit(x, y)
             hi = max_depth if max_depth is not None else np.inf
             ds = [np.clip(scale * d + shift, min_depth, hi) for d in ds]
+            floor = min_depth  # pixels the fit put at or below min_depth are clipped, not depth
     if poses is not None:
         if gts is None or K is None:
             raise InputError("flicker with poses needs the ground-truth depth and the intrinsics K")
@@ -752,7 +758,7 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
             ratio = None
             if gts is not None:   # the pixels the alignment was fitted on: valid, <= max_depth
                 valid &= valid_mask(gs[k], None, max_depth)
-        per.append(pair_flicker(ds[k], ds[k + 1], mx, my, valid, ratio=ratio))
+        per.append(pair_flicker(ds[k], ds[k + 1], mx, my, valid, ratio=ratio, floor=floor))
     arr = np.array(per, dtype=np.float64)
     mean = float(np.nanmean(arr)) if np.isfinite(arr).any() else float("nan")
     return {"flicker": mean, "per_pair": [float(v) for v in arr], "n_pairs": int(np.isfinite(arr).sum()),
