@@ -44,6 +44,7 @@ def test_end_to_end_writes_tables_and_figure(tmp_path, capsys):
     with open(folder / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 4 and {r["image"] for r in rows} == {"mean", "0000", "0002", "0005"}
+    assert {r["source"] for r in rows if r["method"] in ("row", "constant")} == {"baseline"}
     md = (folder / "results.md").read_text()
     assert "mean over images" in md and "| row (baseline) |" in md
 

@@ -233,13 +233,16 @@ class Report:
     def to_csv(self) -> str:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["method", "image", "kind", "align", "n_valid", "scale", "shift", *METRIC_NAMES])
+        # source (prior, baseline, network, ...) last, so that older readers' columns keep their places;
+        # the "mean" row's n_valid is the sum over its images
+        w.writerow(["method", "image", "kind", "align", "n_valid", "scale", "shift", *METRIC_NAMES, "source"])
         for m, r in self.methods.items():
+            src = r.get("source", "")
             w.writerow([m, "mean", r["kind"], r["align"], r["n_valid"], "", "",
-                        *(repr(r["mean"][k]) for k in METRIC_NAMES)])
+                        *(repr(r["mean"][k]) for k in METRIC_NAMES), src])
             for row in r["images"]:
                 w.writerow([m, row["image"], r["kind"], r["align"], row["n_valid"], repr(row["scale"]),
-                            repr(row["shift"]), *(repr(row[k]) for k in METRIC_NAMES)])
+                            repr(row["shift"]), *(repr(row[k]) for k in METRIC_NAMES), src])
         return buf.getvalue()
 
     def figure(self, path, *, overwrite: bool = False):
