@@ -113,7 +113,9 @@ def run(args) -> int:
         raise InputError("--resume and --overwrite exclude each other")
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
-    if not args.resume and not args.overwrite and out.is_dir() and any(out.iterdir()):
+    from uwdepth.refine.runs import LOCK
+
+    if not args.resume and not args.overwrite and out.is_dir() and any(p.name != LOCK for p in out.iterdir()):
         raise InputError(f"{out}: holds files already (pass --resume to continue or --overwrite to restart)")
     if args.resume and not (out / "checkpoint.pt").is_file():
         raise InputError(f"{out / 'checkpoint.pt'}: nothing to resume")
@@ -148,6 +150,11 @@ def run(args) -> int:
             print(f"adapt: {s.name}: no intrinsics given; assuming a {DEFAULT_FOV_DEG:g} degree horizontal "
                   f"field of view (fx = fy = {s.K[0, 0]:.1f} px, centred); pass --intrinsics for your camera")
     bar = None if args.quiet else (lambda it, d: tqdm(it, desc=d, unit="seq" if d == "flow" else "frame"))
+    from uwdepth.refine.runs import claim, clear_run_files
+
+    claim(out)  # the inputs are read: from here this run writes the folder, and no other run may
+    if args.overwrite:
+        clear_run_files(out)  # the earlier run's model, checkpoint, log and config (nothing else)
     triplets = TripletSet(seqs, (cfg.height, cfg.width), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
                           photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")),
                           multiple=SIZE_MULTIPLE)

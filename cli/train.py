@@ -139,7 +139,9 @@ def clear_unstarted_run(out: Path) -> bool:
     that the folder does not count as an existing run. Returns whether anything was removed."""
     if not out.is_dir():
         return False
-    names = {p.name for p in out.iterdir()}
+    from uwdepth.refine.runs import LOCK
+
+    names = {p.name for p in out.iterdir()} - {LOCK}
     if not names or not names <= set(PRE_CHECKPOINT_FILES):
         return False
     for n in names:
@@ -232,6 +234,14 @@ def run(args) -> int:
         raise InputError(f"--variant: unknown {args.variant!r}; choose from {', '.join(VARIANTS)}")
     check_inputs(opts)
     rank0 = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 touches the folder
+    if rank0:
+        from uwdepth.refine.runs import claim, clear_run_files
+
+        if out.is_dir():  # before anything is removed: another live run into this folder is refused
+            claim(out)    # (a new folder is claimed when the run creates it, after the checks)
+        if args.overwrite and not args.resume and clear_run_files(out):
+            print(f"uwdepth train: {out}: --overwrite: removed the earlier run's checkpoints and log",
+                  file=sys.stderr)
     if rank0 and not args.resume and not args.overwrite and clear_unstarted_run(out):
         print(f"uwdepth train: {out}: removed options.json/log.jsonl of a run that saved no checkpoint",
               file=sys.stderr)

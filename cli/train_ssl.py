@@ -98,6 +98,11 @@ def run(args) -> int:
                       lambda_c=args.lambda_c, precise_bn=args.precise_bn)
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames)
+    from uwdepth.refine.runs import claim, clear_run_files
+
+    claim(out)  # the inputs are read: from here this run writes the folder, and no other run may
+    if args.overwrite:
+        clear_run_files(out)  # the earlier run's model, checkpoint, log and config (nothing else)
     triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
                           photo_th=cfg.photo_th,
                           progress=None if args.quiet else (lambda s: tqdm(s, desc="flow", unit="seq")))

@@ -87,6 +87,81 @@ def read_checkpoint(path: str | os.PathLike, *, kinds: tuple | None = None) -> d
 
 
 # ----------------------------------------------------------------------------------- run folder
+#: A run folder's lock file: the process id of the run writing there (one writer per folder).
+LOCK = ".uwdepth-run.lock"
+#: The files a run writes at the top of its folder (what ``--overwrite`` clears before starting).
+RUN_FILES = ("*.pt", "log.jsonl", "options.json", "config.json")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def lock_holder(path) -> int | None:
+    """The id of a live process other than this one that holds ``path``'s run lock, else None."""
+    try:
+        pid = int((Path(path) / LOCK).read_text().strip() or 0)
+    except (OSError, ValueError):
+        return None
+    return pid if pid > 0 and pid != os.getpid() and _alive(pid) else None
+
+
+def claim(path) -> None:
+    """Take ``path``'s run lock for this process (released at exit), or refuse in one line when a
+    live run holds it: two runs writing into one folder mix their checkpoints and logs. A lock left
+    by a killed run (its process gone) is taken over."""
+    import atexit
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    lock = path / LOCK
+    for _ in range(3):
+        holder = lock_holder(path)
+        if holder is not None:
+            raise InputError(f"{path}: another run (process {holder}) is writing to this folder; wait "
+                             "for it to end or give another --out")
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            if lock_holder(path) is None:  # stale, or our own: replace it
+                lock.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        atexit.register(_release, lock, os.getpid())
+        return
+    raise InputError(f"{path}: cannot take the run lock {lock}")
+
+
+def _release(lock: Path, pid: int) -> None:
+    try:
+        if int(lock.read_text().strip() or 0) == pid:
+            lock.unlink()
+    except (OSError, ValueError):
+        pass
+
+
+def clear_run_files(path) -> list:
+    """Remove the files an earlier run left at the top of ``path`` (:data:`RUN_FILES`: checkpoints,
+    log, options), for ``--overwrite``: a new run must not sit beside an old one's ``last.pt``,
+    ``epoch_*.pt`` or weight averages. Other files are left alone. Returns the names removed."""
+    path = Path(path)
+    gone = []
+    if path.is_dir():
+        for pattern in RUN_FILES:
+            for f in sorted(path.glob(pattern)):
+                if f.is_file():
+                    f.unlink()
+                    gone.append(f.name)
+    return gone
+
+
 class RunFolder:
     """One training run's folder: ``log.jsonl``, JSON side files and checkpoints.
 
@@ -110,15 +185,24 @@ class RunFolder:
         self.path = Path(path)
         self.resume = resume
         self.resume_file = resume_file
-        if check and not resume and self.path.exists() and any(self.path.iterdir()) and not overwrite:
+        if (check and not resume and self.path.exists() and not overwrite
+                and any(p.name != LOCK for p in self.path.iterdir())):
             raise InputError(f"{self.path}: run folder exists and is not empty (pass --resume to continue "
                              "it or --overwrite to start over)")
         if resume and not (self.path / resume_file).is_file():
             raise InputError(f"{self.path / resume_file}: nothing to resume")
+        # one writer per folder: an existing one is claimed now, a new one when it is created
+        self._claim = check
+        if check and self.path.is_dir():
+            claim(self.path)
+            self._claim = False
         self._log_started = resume
 
     def mkdir(self) -> Path:
         self.path.mkdir(parents=True, exist_ok=True)
+        if self._claim:
+            claim(self.path)
+            self._claim = False
         return self.path
 
     def log(self, record: dict) -> None:

@@ -357,9 +357,9 @@ def _train(opts, rank, world, device, distributed) -> dict:
             _save(out, model, opt, sched, opts, epoch, step, emas)
             if opts.keep_every > 0 and (epoch + 1) % opts.keep_every == 0:
                 import shutil
-                shutil.copyfile(out / "model.pt", out / f"epoch_{epoch + 1:03d}.pt")
+                _copy_atomic(out / "model.pt", out / f"epoch_{epoch + 1:03d}.pt")
                 for d in emas:
-                    shutil.copyfile(out / f"{ema_name(d)}.pt", out / f"epoch_{epoch + 1:03d}_{ema_name(d)}.pt")
+                    _copy_atomic(out / f"{ema_name(d)}.pt", out / f"epoch_{epoch + 1:03d}_{ema_name(d)}.pt")
             run.log(record)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in record.items()), flush=True)
@@ -368,6 +368,15 @@ def _train(opts, rank, world, device, distributed) -> dict:
     if opts.save_rank_weights:
         torch.save(model.state_dict(), out / f"rank{rank}.pt")
     return record
+
+
+def _copy_atomic(src: Path, dst: Path) -> None:
+    """Copy under a temporary name and rename: an interrupted copy leaves no half checkpoint."""
+    import shutil
+
+    from uwprior.io import atomic_write
+
+    atomic_write(dst, lambda tmp: shutil.copyfile(src, tmp), overwrite=True)
 
 
 def _save(out: Path, model, opt, sched, opts, epoch: int, step: int, emas: dict) -> None:
