@@ -156,6 +156,9 @@ def run(args) -> int:
     from uwprior.errors import InputError
     from uwdepth.refine.train import DEFAULT_LR, DEFAULT_WEIGHT_DECAY, TrainOptions, train
 
+    if args.resume and args.overwrite:  # as train-ssl and adapt
+        raise InputError("--resume and --overwrite exclude each other")
+
     data = [d.strip() for item in args.data for d in item.split(",") if d.strip()]
     if not data:
         raise InputError("--data: no folder given")

@@ -314,6 +314,9 @@ def _train(opts, rank, world, device, distributed) -> dict:
     from tqdm import tqdm
 
     last = opts.epochs if opts.stop_after <= 0 else min(opts.epochs, start_epoch + opts.stop_after)
+    if rank == 0 and start_epoch >= opts.epochs:
+        print(f"uwdepth train: {run.path}: nothing to do, the run has done {start_epoch} of --epochs "
+              f"{opts.epochs} (pass a larger --epochs to continue it)", file=sys.stderr)
     for epoch in range(start_epoch, last):
         t0 = time.time()
         sampler.set_epoch(epoch)

@@ -24,7 +24,7 @@ def data(tmp_path_factory):
     return write_tiny_dataset(root / "data", 6), write_tiny_dataset(root / "val", 2, seed=1)
 
 
-def test_train_writes_run_and_resume_matches(data, tmp_path):
+def test_train_writes_run_and_resume_matches(data, tmp_path, capsys):
     train, val = data
     a, b = tmp_path / "a", tmp_path / "b"
     # the attenuation loss picks pixels by rank (a discrete choice that amplifies rounding noise
@@ -55,6 +55,15 @@ def test_train_writes_run_and_resume_matches(data, tmp_path):
     with torch.no_grad():
         diffs = torch.cat([(pa - pb).abs().flatten() for pa, pb in zip(ma.parameters(), mb.parameters())])
     assert float(diffs.mean()) < 1e-4
+    # resuming a finished run does nothing, and says so
+    before = (b / "model.pt").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(["train", "--data", str(train), "--out", str(b), "--epochs", "2", "--resume",
+                 *no_att, *TINY]) == 0
+    assert (b / "model.pt").stat().st_mtime_ns == before and "nothing to do" in capsys.readouterr().err
+    assert main(["train", "--data", str(train), "--out", str(b), "--epochs", "3", "--resume", "--overwrite",
+                 *no_att, *TINY]) == 2
+    assert "exclude each other" in capsys.readouterr().err and (b / "model.pt").stat().st_mtime_ns == before
 
 
 def test_train_refuses_bad_input(data, tmp_path, capsys):
