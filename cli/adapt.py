@@ -11,6 +11,9 @@ larger = farther, like the shipped model; the weights averaged over the last ~10
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from ._args import add_frames_source, nonneg_float, nonneg_int, positive_float, positive_int, size_hw
 
 HELP = "fine-tune the shipped network on your own video, self-supervised (no ground truth)"
@@ -101,6 +104,16 @@ def add_arguments(p) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _dataset_kind(root) -> str | None:
+    """The ``kind`` a frame folder's ``dataset.json`` states (``uwdepth simulate``), or None."""
+    import json
+
+    try:
+        return json.loads((Path(root) / "dataset.json").read_text()).get("kind")
+    except (OSError, ValueError, AttributeError, TypeError):
+        return None
+
+
 def run(args) -> int:
     import time
     from pathlib import Path
@@ -140,12 +153,21 @@ def run(args) -> int:
                       geometry_parallax=args.geometry_parallax, geometry_far=args.geometry_far,
                       geometry_flow=args.geometry_flow, geometry_mode=args.geometry_mode, average=args.average)
     base = load_base(cfg.base)  # a bad --base fails before the frames are read
+    if args.resume:  # a broken checkpoint fails now, not after the flow and the priors
+        from uwdepth.refine.runs import read_checkpoint
+
+        read_checkpoint(out / "checkpoint.pt")
     if cfg.height is None:
         h, w = (int(v) for v in base.config.input_size)
         cfg = replace(cfg, height=h, width=w)  # checked like --size
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames, fallback_fov=DEFAULT_FOV_DEG)
     for s in seqs:
+        kind = _dataset_kind(s.root)
+        if kind is not None and kind != "sequence":
+            print(f"adapt: warning: {s.name}: its dataset.json says kind {kind!r}: independent views, not "
+                  "consecutive frames of a video; the flow and pose terms assume a moving camera",
+                  file=sys.stderr)
         if s.default_K:
             print(f"adapt: {s.name}: no intrinsics given; assuming a {DEFAULT_FOV_DEG:g} degree horizontal "
                   f"field of view (fx = fy = {s.K[0, 0]:.1f} px, centred); pass --intrinsics for your camera")

@@ -305,3 +305,21 @@ def test_missing_or_unreadable_input(tmp_path, capsys):
     err = _one_line_error(capsys, main(["adapt", "--video", str(bad), "--out", str(tmp_path / "r")]))
     assert "clip.mp4" in err
     assert not (tmp_path / "r" / "model.pt").exists()
+
+
+def test_cli_adapt_broken_checkpoint_fails_before_the_work_and_unrelated_views_are_flagged(seq, tmp_path, capsys,
+                                                                                           monkeypatch):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(b"PK\x03\x04 cut")
+    import uwdepth.refine.ssl.data as ssl_data
+
+    def no_flow(*a, **kw):
+        raise AssertionError("the flow was computed before the checkpoint was read")
+    monkeypatch.setattr(ssl_data, "TripletSet", no_flow)
+    capsys.readouterr()
+    err = _one_line_error(capsys, main(["adapt", "--frames", str(seq), "--out", str(out), "--resume", "--quiet"]))
+    assert "checkpoint.pt" in err
+    from uwdepth.cli.adapt import _dataset_kind
+
+    assert _dataset_kind(seq) == "sequence" and _dataset_kind(tmp_path) is None
