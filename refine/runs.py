@@ -121,6 +121,11 @@ def claim(path) -> None:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     lock = path / LOCK
+    try:
+        if int(lock.read_text().strip() or 0) == os.getpid():
+            return  # this process holds it already (the command claims before the run folder does)
+    except (OSError, ValueError):
+        pass
     for _ in range(3):
         holder = lock_holder(path)
         if holder is not None:
@@ -129,7 +134,7 @@ def claim(path) -> None:
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            if lock_holder(path) is None:  # stale, or our own: replace it
+            if lock_holder(path) is None:  # stale: replace it
                 lock.unlink(missing_ok=True)
             continue
         with os.fdopen(fd, "w") as f:
