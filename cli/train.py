@@ -105,6 +105,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--stop-after", type=nonneg_int, default=0, metavar="N",
                    help="run at most N epochs now, then stop as if killed (continue with --resume)")
+    p.add_argument("--time-limit", type=positive_float, default=None, metavar="MIN",
+                   help="start no epoch that would end more than MIN minutes after the start (judged by "
+                        "the slowest epoch so far; the first always runs); continue with --resume")
     p.add_argument("--keep-every", type=nonneg_int, default=0, metavar="N",
                    help="also keep RUN/epoch_<e>.pt every N epochs (learning curves; default 0: only the last)")
     p.add_argument("--save-rank-weights", action="store_true",
@@ -230,7 +233,8 @@ def run(args) -> int:
                         resume=args.resume, overwrite=args.overwrite,
                         progress=not args.no_progress, save_rank_weights=args.save_rank_weights,
                         stop_after=args.stop_after, keep_every=args.keep_every, low_res=low_res,
-                        ema=ema, camera_aug=args.camera_aug, roll=roll)
+                        ema=ema, camera_aug=args.camera_aug, roll=roll,
+                        time_limit=0.0 if args.time_limit is None else args.time_limit)
     from uwdepth.refine.config import VARIANTS
 
     if args.variant not in VARIANTS:

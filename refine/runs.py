@@ -217,6 +217,38 @@ class RunFolder:
             f.write(json.dumps(record) + "\n")
         self._log_started = True
 
+    def resume_log(self, key: str, upto: int, *, missing: dict | None = None) -> int:
+        """Make ``log.jsonl`` agree with the checkpoint a resume starts from.
+
+        A kill can leave the log ahead of the checkpoint (lines of steps the resumed run will do
+        again, and a half-written last line) or behind it (a kill between the checkpoint and its
+        log line). Lines whose ``key`` is above ``upto`` and unreadable lines are dropped;
+        ``missing`` (the checkpoint's own record, its ``key`` = ``upto``) is appended when the log
+        does not reach ``upto``. The file is rewritten atomically. Returns the lines dropped.
+        """
+        from uwprior.io import atomic_write
+
+        path = self.path / "log.jsonl"
+        lines = path.read_text().splitlines() if path.is_file() else []
+        kept, reached = [], None
+        for line in lines:
+            try:
+                rec = json.loads(line)
+                k = int(rec[key])
+            except (ValueError, KeyError, TypeError):
+                continue
+            if k <= upto:
+                kept.append(json.dumps(rec))
+                reached = k if reached is None else max(reached, k)
+        dropped = len(lines) - len(kept)
+        if missing is not None and (reached is None or reached < upto):
+            kept.append(json.dumps(missing))
+        if dropped or len(kept) > len(lines) - dropped:
+            text = "".join(s + "\n" for s in kept)
+            self.mkdir()
+            atomic_write(path, lambda tmp: Path(tmp).write_text(text), overwrite=True)
+        return dropped
+
     def save_json(self, name: str, obj) -> Path:
         from uwprior.io import save_json
 

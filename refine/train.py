@@ -9,7 +9,9 @@
   validation metrics after least-squares alignment), ``last.pt`` (everything needed to resume)
   and ``model.pt`` (weights + config only: the file to ship or pass to ``--model``), both
   rewritten atomically after every epoch. ``--resume`` continues from ``last.pt`` after a kill
-  (at the start of the epoch that was interrupted).
+  (at the start of the epoch that was interrupted), on the same ``--data`` (compared as absolute
+  folders, ``options.json`` ``data_resolved``); ``last.pt`` keeps its epoch's log line, so a line
+  a kill lost between the checkpoint and the log is restored (and lines past it dropped).
 * Seeded: the model init, the sample order (per epoch) and every augmentation draw derive from
   ``seed``; a resumed run gives the same weights as an uninterrupted one up to floating-point
   rounding (CPU kernels are not bit-reproducible between processes, and the attenuation loss's
@@ -71,7 +73,11 @@ class TrainOptions:
     training sample also gets the camera's degradations (blur, JPEG; :class:`Augment` ``camera``;
     0 = off, the shipped recipe). ``roll`` = ``(p, degrees)``: with probability p a training
     sample is rolled about the optical axis by an angle uniform in +-degrees (:class:`Augment`
-    ``roll``; ``(0, 0)`` = off, the shipped recipe).
+    ``roll``; ``(0, 0)`` = off, the shipped recipe). ``time_limit`` > 0 (minutes of wall time
+    from the start of this invocation): start no epoch that would end after it, judged by the
+    slowest epoch of this invocation so far (training, validation and saving); the first epoch
+    always runs, so a limit shorter than one epoch is exceeded by it. The run stops as
+    ``stop_after`` does (continue with ``resume``).
     """
 
     data: list
@@ -101,6 +107,7 @@ class TrainOptions:
     ema: tuple = ()
     camera_aug: float = 0.0
     roll: tuple = (0.0, 0.0)
+    time_limit: float = 0.0
 
     def model_config(self) -> ModelConfig:
         return config_for(self.variant, **self.model)
@@ -204,18 +211,31 @@ RESUME_FIXED = ("lr", "weight_decay", "warmup", "steps_per_epoch", "loss_weights
 
 def resume_changes(options_json: Path, opts: "TrainOptions") -> list:
     """``"name: before -> now"`` for each :data:`RESUME_FIXED` option that differs from the run's
-    ``options.json`` (options a run of an older version did not record are not compared)."""
+    ``options.json``, and ``--data`` as absolute folders (options a run of an older version did not
+    record are not compared)."""
     import json
 
     if not Path(options_json).is_file():
         return []
     try:
-        before = json.loads(Path(options_json).read_text())["options"]
+        stored = json.loads(Path(options_json).read_text())
+        before = stored["options"]
     except (OSError, ValueError, KeyError, TypeError):
         return []
     now = json.loads(json.dumps(asdict(opts)))  # tuples as lists, as they were stored
-    return [f"--{k.replace('_', '-')}: {before[k]!r} -> {now[k]!r}" for k in RESUME_FIXED
-            if k in before and before[k] != now[k]]
+    changed = [f"--{k.replace('_', '-')}: {before[k]!r} -> {now[k]!r}" for k in RESUME_FIXED
+               if k in before and before[k] != now[k]]
+    data = stored.get("data_resolved")  # absolute: the paths as typed depend on the folder run from
+    if data is not None and data != resolved_data(opts.data):
+        changed.append(f"--data: {','.join(map(str, before.get('data', data)))} -> "
+                       f"{','.join(map(str, opts.data))} (other folders, or another order)")
+    return changed
+
+
+def resolved_data(folders) -> list:
+    """The training folders as absolute paths (``options.json`` ``data_resolved``): what a resumed
+    run's ``--data`` is compared with, whatever folder it is started from."""
+    return [str(Path(d).resolve()) for d in folders]
 
 
 def make_loader(dataset, sampler, *, batch: int, workers: int) -> DataLoader:
@@ -228,6 +248,7 @@ def make_loader(dataset, sampler, *, batch: int, workers: int) -> DataLoader:
 
 
 def _train(opts, rank, world, device, distributed) -> dict:
+    t_start = time.time()
     if opts.batch < 1 or opts.epochs < 1:
         raise InputError("--batch and --epochs must be >= 1")
     unknown = set(opts.loss_weights) - set(ALL_LOSS_WEIGHTS)
@@ -305,8 +326,11 @@ def _train(opts, rank, world, device, distributed) -> dict:
             model, device_ids=[device.index] if device.type == "cuda" else None)
     if rank == 0:
         run.mkdir()
+        if state is not None:  # the log as the checkpoint left it (a kill can leave it behind)
+            run.resume_log("epoch", start_epoch, missing=state["train"].get("record"))
         if state is None:
-            run.save_json("options.json", {"options": asdict(opts), "model": cfg.to_dict(),
+            run.save_json("options.json", {"options": asdict(opts), "data_resolved": resolved_data(opts.data),
+                                           "model": cfg.to_dict(),
                                            "world_size": world, "parameters": count_parameters(model),
                                            "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])})
     weights = {**ALL_LOSS_WEIGHTS, **opts.loss_weights}
@@ -317,8 +341,20 @@ def _train(opts, rank, world, device, distributed) -> dict:
     if rank == 0 and start_epoch >= opts.epochs:
         print(f"uwdepth train: {run.path}: nothing to do, the run has done {start_epoch} of --epochs "
               f"{opts.epochs} (pass a larger --epochs to continue it)", file=sys.stderr)
+    slowest = 0.0  # seconds of the slowest epoch of this invocation (--time-limit)
     for epoch in range(start_epoch, last):
         t0 = time.time()
+        stop = opts.time_limit > 0 and epoch > start_epoch and t0 - t_start + slowest > 60.0 * opts.time_limit
+        if distributed and opts.time_limit > 0:  # rank 0's clock decides for all: no rank waits alone
+            flag = torch.tensor([int(stop)], device=device)
+            dist.broadcast(flag, 0)
+            stop = bool(flag.item())
+        if stop:
+            if rank == 0:
+                print(f"uwdepth train: {run.path}: --time-limit {opts.time_limit:g} min: stopped after epoch "
+                      f"{epoch} of {opts.epochs} ({(t0 - t_start) / 60:.1f} min; the next epoch would take "
+                      f"about {slowest / 60:.1f} min); continue with --resume", file=sys.stderr, flush=True)
+            break
         sampler.set_epoch(epoch)
         train_ds.set_epoch(epoch)
         if epoch < low_epochs:  # progressive resizing: the early epochs on smaller crops
@@ -357,7 +393,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
             if opts.val is not None:
                 model.eval()
                 record.update({f"val_{k}": v for k, v in validate(model, opts.val, max_images=opts.val_max).items()})
-            _save(out, model, opt, sched, opts, epoch, step, emas)
+            _save(out, model, opt, sched, opts, epoch, step, emas, record)
             if opts.keep_every > 0 and (epoch + 1) % opts.keep_every == 0:
                 import shutil
                 _copy_atomic(out / "model.pt", out / f"epoch_{epoch + 1:03d}.pt")
@@ -368,6 +404,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
                            for k, v in record.items()), flush=True)
         if distributed:
             dist.barrier()
+        slowest = max(slowest, time.time() - t0)
     if opts.save_rank_weights:
         torch.save(model.state_dict(), out / f"rank{rank}.pt")
     return record
@@ -382,9 +419,10 @@ def _copy_atomic(src: Path, dst: Path) -> None:
     atomic_write(dst, lambda tmp: shutil.copyfile(src, tmp), overwrite=True)
 
 
-def _save(out: Path, model, opt, sched, opts, epoch: int, step: int, emas: dict) -> None:
+def _save(out: Path, model, opt, sched, opts, epoch: int, step: int, emas: dict, record: dict) -> None:
+    # ``record``: this epoch's log line, kept so that a resume can restore a line a kill lost
     train_state = {"epoch": epoch, "step": step, "batch": opts.batch, "seed": opts.seed,
-                   "torch_rng": torch.get_rng_state()}
+                   "torch_rng": torch.get_rng_state(), "record": dict(record)}
     save_checkpoint(out / "last.pt", model, extra={"optimizer": opt.state_dict(),
                                                   "scheduler": sched.state_dict(),
                                                   "train": train_state,

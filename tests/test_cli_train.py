@@ -269,3 +269,54 @@ def test_train_ema_files_and_resume(data, tmp_path, capsys):
         err = capsys.readouterr().err
         assert "--ema" in err and "Traceback" not in err
     assert not (tmp_path / "bad").exists()
+
+
+def test_train_resume_refuses_other_data_and_mends_the_log(data, tmp_path, capsys, monkeypatch):
+    """--resume with other --data folders is refused (compared as absolute paths, so the same
+    folders typed from another working folder are accepted); a log line lost to a kill between
+    the checkpoint and the log (and a half-written line) is mended from the checkpoint."""
+    train, val = data
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "3", "--stop-after", "1",
+                 *TINY]) == 0
+    capsys.readouterr()
+    assert main(["train", "--data", f"{train},{val}", "--out", str(out), "--epochs", "3", "--resume",
+                 *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "--data" in err and "other folders" in err and len(err.strip().splitlines()) == 1
+    # the same folder as a relative path from another working folder is the same data
+    monkeypatch.chdir(train.parent)
+    (out / "log.jsonl").write_text("")  # as a kill after last.pt, before its log line
+    with open(out / "log.jsonl", "a") as f:
+        f.write('{"epoch": 2, "step"')  # and a half-written line of a later epoch
+    assert main(["train", "--data", train.name, "--out", str(out), "--epochs", "3", "--stop-after", "1",
+                 "--resume", *TINY]) == 0
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log] == [1, 2]
+    assert "train_loss" in log[0] and log[0]["step"] == 3
+
+
+def test_train_time_limit_stops_between_epochs(data, tmp_path, capsys, monkeypatch):
+    """--time-limit starts no epoch that would end after the limit (the first always runs);
+    the stop is a checkpoint a --resume continues."""
+    import time as time_mod
+
+    import uwdepth.refine.train as train_mod
+
+    clock = {"t": 1000.0}
+
+    def fake_time():  # every call advances 20 s: an epoch takes several calls, so > 1 minute
+        clock["t"] += 20.0
+        return clock["t"]
+
+    monkeypatch.setattr(train_mod.time, "time", fake_time)
+    train, _ = data
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "5", "--time-limit", "1.5",
+                 *TINY]) == 0
+    err = capsys.readouterr().err
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert 1 <= len(log) < 5 and "--time-limit 1.5 min: stopped after epoch" in err and "--resume" in err
+    monkeypatch.setattr(train_mod.time, "time", time_mod.time)
+    assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "5", "--resume", *TINY]) == 0
+    assert [json.loads(x)["epoch"] for x in (out / "log.jsonl").read_text().splitlines()] == [1, 2, 3, 4, 5]

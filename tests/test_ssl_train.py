@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -61,7 +63,12 @@ def test_resume_equals_uninterrupted_run(triplets, tmp_path, extra):
     train(triplets, _cfg(steps=4, **extra), tmp_path / "straight", progress=False)
     train(triplets, _cfg(steps=4, **extra), tmp_path / "split", progress=False, time_limit_s=0.0)
     assert torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)["step"] == 1
+    log = tmp_path / "split" / "log.jsonl"
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1]  # the stop is logged
+    with open(log, "a") as f:  # a step logged after the checkpoint, then a kill mid-line
+        f.write('{"step": 3, "loss": 1.0}\n{"step": 4, "lo')
     train(triplets, _cfg(steps=4, **extra), tmp_path / "split", progress=False, resume=True)
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 4]
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
     assert a["step"] == b["step"] == 4

@@ -676,6 +676,7 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
         step = int(ck["adapt"]["step"])
         if average is not None:
             average.load_state_dict(ck["average_state"])
+        run.resume_log("step", step)  # lines of steps after the checkpoint are done again
     run.save_json("config.json", cfg.to_dict())
     pose_net.train()
     bar = None
@@ -723,6 +724,8 @@ def adapt(triplets, cfg: AdaptConfig, out_dir: str | Path, *, resume: bool = Fal
             if log is not None:
                 log(last)
             stop = time_limit_s is not None and time.time() - t0 > time_limit_s
+            if stop and not (step % 10 == 0 or step == cfg.steps):
+                run.log(last)  # the step a --time-limit stopped at is in the log
             if step % cfg.save_every == 0 or step == cfg.steps or stop:
                 save("checkpoint.pt", True)
             if stop:

@@ -429,6 +429,7 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
         optimizer.load_state_dict(ck["optim_state"])
         torch.set_rng_state(ck["torch_rng"])
         step = int(ck["step"])
+        run.resume_log("step", step)  # lines of steps after the checkpoint are done again
     run.save_json("config.json", cfg.to_dict())
     depth_net.train()
     pose_net.train()
@@ -469,6 +470,8 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
 
                 hook(step, SSLDepth(precise_bn(depth_net, triplets, cfg), cfg))
             stop = time_limit_s is not None and time.time() - t0 > time_limit_s
+            if stop and not (step % 10 == 0 or step == cfg.steps):
+                run.log(last)  # the step a --time-limit stopped at is in the log
             if step % cfg.save_every == 0 or step == cfg.steps or stop:
                 run.save("checkpoint.pt", checkpoint_dict(depth_net, pose_net, optimizer, cfg, step, full=True))
             if stop:
