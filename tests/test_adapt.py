@@ -234,6 +234,20 @@ def test_model_holds_the_weight_average_and_checkpoint_the_last_step(data, tmp_p
         AdaptConfig(average=1.0)
 
 
+def test_time_limit_stop_is_logged_and_resume_mends_the_log(data, tmp_path):
+    """The step a time limit stops at is in log.jsonl (lines are written every 10 steps); lines
+    logged after the checkpoint a resume starts from (and a half line) are dropped, not repeated."""
+    out = tmp_path / "run"
+    cfg = _cfg(steps=3, pose_warmup=0, lr_warmup=1)
+    assert adapt(data.triplets, cfg, out, progress=False, data=data, time_limit_s=0.0)["step"] == 1
+    log = out / "log.jsonl"
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1]
+    with open(log, "a") as f:
+        f.write('{"step": 2, "loss": 1.0}\n{"step": 3, "lo')
+    adapt(data.triplets, cfg, out, resume=True, progress=False, data=data)
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 3]
+
+
 def test_cli_adapt_predict_resume(seq, tmp_path, capsys):
     out = tmp_path / "run"
     args = ["adapt", "--frames", str(seq), "--out", str(out), "--size", "64x96", "--steps", "3",
