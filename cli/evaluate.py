@@ -4,7 +4,9 @@ For every ``--data`` folder (dataset layout of :mod:`uwprior.io`) it writes, und
 ``OUT/<folder name>/``:
 
 * ``results.md``, ``results.csv``, ``results.json``: per method the **mean over images of the
-  per-image metrics** (not pooled over all pixels) and one row per image;
+  per-image metrics** (not pooled over all pixels) and one row per image; with ``--skip-invalid``,
+  the images left out (too little valid ground truth) and why, in ``results.md`` and under
+  ``"skipped"`` in ``results.json`` (the means and ``n_images`` count the scored images only);
 * ``figure.png``: one block per image: RGB, ground truth and each method's aligned depth, grouped
   (priors / baselines / networks / fusion) and wrapped to at most 2 400 px wide, all in metres with
   one colour range per image (the ground truth's 2-98th percentile; near = yellow, far = dark
@@ -52,6 +54,10 @@ def add_arguments(p) -> None:
                    help="score only ground truth <= M metres and clip predictions to M")
     p.add_argument("--min-depth", type=float, default=None, metavar="M",
                    help="clip aligned predictions to >= M metres (default 0.001)")
+    p.add_argument("--skip-invalid", action="store_true",
+                   help="leave out images with too little valid ground truth (no valid pixel, fewer than "
+                        "16, all beyond --max-depth, or one depth everywhere) and list them, with why, in "
+                        "results.md / results.json; by default such an image is an error")
     p.add_argument("--patch", type=int, default=None,
                    help="patch size for the priors that take one (default: each prior's own)")
     p.add_argument("--smooth", "--refine", dest="smooth", choices=("none", "guided", "fast"), default=None,
@@ -135,6 +141,8 @@ def _command(args) -> str:
     parts += ["--methods", args.methods, "--align", args.align, "--align-metric", args.align_metric]
     if args.align == "sparse" or args.align_metric == "sparse":
         parts += ["--sparse-fit", args.sparse_fit]
+    if args.skip_invalid:
+        parts.append("--skip-invalid")
     for flag, v in (("--max-depth", args.max_depth), ("--min-depth", args.min_depth), ("--patch", args.patch),
                     ("--smooth", args.smooth), ("--fuse-prior", args.fuse_prior),
                     ("--fuse-cue", args.fuse_cue)):
@@ -185,10 +193,11 @@ def run(args) -> int:
     check_out_folder(out)  # a folder this user can write (or create), before any scoring
     check_writable([out / n / f for n in names for f in REPORT_FILES], overwrite=args.overwrite)
     command = _command(args)
+    on_invalid = "skip" if args.skip_invalid else "error"
     # score every folder before writing any file: a bad image in the second folder leaves no output
     reports = [evaluate(ds, methods, align=args.align, align_metric=align_metric, max_depth=args.max_depth,
                         min_depth=min_depth, sparse_fit=args.sparse_fit, figure_rows=args.figure_rows,
-                        workers=args.workers, progress=True, sources=sources,
+                        on_invalid=on_invalid, workers=args.workers, progress=True, sources=sources,
                         settings={"patch": args.patch, "smooth": args.smooth,
                                   "fuse_prior": args.fuse_prior, "fuse_cue": args.fuse_cue},
                         command=command)
@@ -198,7 +207,8 @@ def run(args) -> int:
         from uwprior.evaluation import sparse_robustness
 
         sparse = {m: methods[m] for m in completion}
-        robust = [sparse_robustness(ds, sparse, draws=args.sparse_draws, max_depth=args.max_depth)
+        robust = [sparse_robustness(ds, sparse, draws=args.sparse_draws, max_depth=args.max_depth,
+                                    on_invalid=on_invalid)
                   for ds in datasets]
         check_writable([out / n / f for n in names for f in ("robustness.md", "robustness.json")],
                        overwrite=args.overwrite)
@@ -209,7 +219,10 @@ def run(args) -> int:
             for stale in ("robustness.md", "robustness.json"):
                 (folder / stale).unlink(missing_ok=True)
         flicker = "".join(f"\n{m}: flicker {r['flicker']:.4f} (sequence)" for m, r in report.temporal.get("methods", {}).items())
-        print(f"{name}: {report.n_images} images\n{report.mean_table()}\n{flicker.lstrip()}"
+        scored = f"{report.n_images} image{'s' if report.n_images != 1 else ''} scored"
+        if report.skipped:
+            scored += f", {len(report.skipped)} skipped: {report.skipped_text(3)} (all in results.md)"
+        print(f"{name}: {scored}\n{report.mean_table()}\n{flicker.lstrip()}"
               + ("\n" if flicker else "") + f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
         if robust:
             import json

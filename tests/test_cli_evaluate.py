@@ -202,3 +202,27 @@ def test_report_notes_sequences_without_poses_disparity_alignment_and_stale_robu
     assert main(["evaluate", "--data", str(SAMPLES), "--methods", "row", "--out", str(tmp_path / "d"),
                  "--overwrite"]) == 0
     assert not (tmp_path / "d" / "underwater" / "robustness.md").exists()
+
+
+def test_skip_invalid_lists_the_skipped_images_in_every_report(tmp_path, capsys):
+    import tifffile
+
+    data = _copy_samples(tmp_path)
+    tifffile.imwrite(data / "depth" / "0002.tif", np.full((304, 484), np.nan, np.float32))
+    out = tmp_path / "o"
+    rc = main(["evaluate", "--data", str(data), "--methods", "row", "--out", str(out)])
+    assert "--skip-invalid" in _one_line_error(capsys, rc)  # the error says how to go on
+    assert main(["evaluate", "--data", str(data), "--methods", "row", "--skip-invalid", "--out", str(out)]) == 0
+    why = "no valid depth pixel, all 0, NaN or inf"
+    assert f"data: 2 images scored, 1 skipped: 0002 ({why})" in capsys.readouterr().out
+    doc = json.loads((out / "data" / "results.json").read_text())
+    assert doc["skipped"] == [{"image": "0002", "reason": why}] and doc["n_images"] == 2
+    assert "--skip-invalid" in doc["command"]
+    row = doc["methods"]["row"]
+    assert [r["image"] for r in row["images"]] == ["0000", "0005"] and row["n_images"] == 2
+    assert row["mean"]["abs_rel"] == pytest.approx(np.mean([r["abs_rel"] for r in row["images"]]))
+    md = (out / "data" / "results.md").read_text()
+    assert "(2 images scored, 1 skipped)" in md and f"- 1 image skipped: 0002 ({why}); not scored" in md
+    assert "| image | n_valid | scale | shift | abs_rel ↓ | sq_rel (m) ↓ | rmse (m) ↓ |" in md
+    with open(out / "data" / "results.csv") as f:
+        assert [r["image"] for r in csv.DictReader(f)] == ["mean", "0000", "0005"]

@@ -107,3 +107,61 @@ def test_training_validation_is_the_evaluation_library():
     got = validate(model, str(SAMPLES), max_images=2)
     want = evaluate(SAMPLES, {"m": model.infer}, align="lstsq", max_images=2).mean("m")
     assert got == {k: want[k] for k in VAL_METRICS} | {"n": 2}
+
+
+def test_skipped_images_are_listed_with_why_and_left_out_of_the_means(tmp_path):
+    import shutil
+
+    import tifffile
+
+    data = tmp_path / "d"
+    shutil.copytree(SAMPLES, data)
+    tifffile.imwrite(data / "depth" / "0000.tif", np.zeros((304, 484), np.float32))
+    tifffile.imwrite(data / "depth" / "0002.tif", np.full((304, 484), 50.0, np.float32))
+    row = prior_methods(["row"])
+    rep = evaluate(data, row, max_depth=20.0, on_invalid="skip")
+    assert rep.skipped == [{"image": "0000", "reason": "no valid depth pixel up to max_depth 20 m, all 0, NaN or inf"},
+                           {"image": "0002", "reason": "every valid depth pixel lies beyond max_depth 20 m"}]
+    # the means and the counts are over the one image scored
+    alone = evaluate(SAMPLES, row, max_depth=20.0)
+    assert rep.n_images == 1 and rep.methods["row"]["n_images"] == 1
+    assert rep.mean("row") == {k: alone.methods["row"]["images"][2][k] for k in rep.mean("row")}
+    doc = json.loads(rep.to_json())
+    assert doc["skipped"] == rep.skipped and doc["n_images"] == 1 and doc["settings"]["on_invalid"] == "skip"
+    md = rep.to_markdown()
+    assert ("(1 image scored, 2 skipped)" in md and "- 2 images skipped: 0000 (no valid depth pixel up to max_depth "
+            "20 m, all 0, NaN or inf), 0002 (every valid depth pixel lies beyond max_depth 20 m); not scored, so "
+            "every mean is over the 1 image scored" in md)
+    assert [r["image"] for r in csv.DictReader(io.StringIO(rep.to_csv()))] == ["mean", "0005"]  # format unchanged
+    # nothing skipped: an empty list, and the count of scored images stated
+    assert json.loads(alone.to_json())["skipped"] == [] and "(3 images scored)" in alone.to_markdown()
+    assert "skipped" not in alone.to_markdown()
+    # the sparse robustness protocol skips (and names) the same images
+    from uwprior.evaluation import CompletionMethod, sparse_robustness
+
+    rob = sparse_robustness(data, {"interp": CompletionMethod("interp")}, counts=(10,), draws=1, max_depth=20.0,
+                            on_invalid="skip")
+    assert rob["skipped"] == rep.skipped and rob["n_images"] == 1
+    assert "1 image scored; 2 images skipped: 0000 (" in rob["markdown"]
+    # the error names the way to skip; every image skipped is one line naming them
+    with pytest.raises(InputError, match="--skip-invalid"):
+        evaluate(data, row, max_depth=20.0)
+    tifffile.imwrite(data / "depth" / "0005.tif", np.full((304, 484), 3.0, np.float32))
+    with pytest.raises(InputError, match=r"no image with valid depth to score; skipped 0000 \(.*\), 0002 \(.*\), "
+                                         r"0005 \(the valid ground truth is one depth everywhere, 3 m"):
+        evaluate(data, row, max_depth=20.0, on_invalid="skip")
+
+
+def test_per_image_tables_carry_units_and_direction():
+    methods = {"truth": Truth(SAMPLES, "metric"), **prior_methods(["row"])}
+    md = evaluate(SAMPLES, methods, align="lstsq").to_markdown()
+    heads = ("abs_rel ↓ | sq_rel (m) ↓ | rmse (m) ↓ | rmse_log ↓ | log10 ↓ | silog ↓ | a1 ↑ | a2 ↑ | "
+             "a3 ↑ | pearson ↑ | si_mse ↓ | spearman ↑ |")
+    assert md.count("| method | kind | align | " + heads) == 1
+    assert md.count("| image | n_valid | scale | shift | " + heads) == 2  # the same headers as the summary
+    # --align none leaves a relative prediction in its own units: its errors are not metres
+    md = evaluate(SAMPLES, methods, align="none").to_markdown()
+    truth, row = md.split("### truth")[1].split("### row")
+    assert "| rmse (m) ↓ |" in truth and "| rmse (pred. units) ↓ |" in row and "| sq_rel (pred. units) ↓ |" in row
+    assert "| rmse (m / pred. units) ↓ |" in md.split("## Per image")[0]
+    assert "prediction's own units for row" in md

@@ -362,3 +362,26 @@ def test_pixels_clipped_to_min_depth_do_not_make_the_flicker(seq):
         p[5:8, 5:8] = -50.0 * (k + 1)     # far below anything the fit can map above 0
     r = sequence_flicker(preds, seq["gt"], poses=seq["poses"], K=seq["K"], kind="relative")
     assert r["flicker"] < 0.1   # with them: > 1 (a clipped pixel beside unclipped ones, / 1 mm)
+
+
+def test_evaluate_sequence_with_a_skipped_frame_says_its_pairs_span_the_gap(tmp_path):
+    """A frame left out (no valid depth, on_invalid="skip") joins its neighbours into one pair over
+    a longer baseline: the temporal note says so, and the pair count drops by one."""
+    from uwdepth.cli.main import main
+    from uwprior.evaluation import evaluate, prior_methods
+    from uwprior.io import open_dataset
+
+    data = tmp_path / "seq"
+    assert main(["simulate", "--sequence", "4", "--size", "48x64", "--seed", "9", "--effects", "none",
+                 "--out", str(data)]) == 0
+    full = evaluate(str(data), prior_methods(["row"]), progress=False)
+    assert full.temporal["methods"]["row"]["n_pairs"] == 3 and "skipped frame" not in full.temporal["note"]
+    ds = open_dataset(str(data))
+    path = ds.depth_paths[ds.stems[1]]
+    import tifffile
+
+    tifffile.imwrite(path, np.zeros_like(tifffile.imread(path)))
+    rep = evaluate(str(data), prior_methods(["row"]), on_invalid="skip", progress=False)
+    assert [r["image"] for r in rep.skipped] == [ds.stems[1]] and rep.n_images == 3
+    assert rep.temporal["methods"]["row"]["n_pairs"] == 2
+    assert "1 of 2 pairs span a skipped frame" in rep.temporal["note"]

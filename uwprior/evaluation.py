@@ -154,10 +154,12 @@ def prior_methods(names, **options) -> dict:
 class Report:
     """Scores of several methods on one dataset folder.
 
-    ``methods``: per method ``{"source", "kind", "align", "n_images", "n_valid", "mean": {metric:
-    value}, "images": [per-image rows]}`` in the order given; ``settings``: how it was scored;
-    ``figure_rows``: the images kept for :meth:`figure` (RGB, ground truth and each method's aligned
-    depth, downsampled to :data:`FIGURE_PANEL`).
+    ``n_images``: the images scored (every mean is over these); ``skipped``: the images left out
+    by ``on_invalid="skip"``, ``[{"image": stem, "reason": str}]`` in stem order; ``methods``: per
+    method ``{"source", "kind", "align", "n_images", "n_valid", "mean": {metric: value}, "images":
+    [per-image rows]}`` in the order given; ``settings``: how it was scored; ``figure_rows``: the
+    images kept for :meth:`figure` (RGB, ground truth and each method's aligned depth, downsampled
+    to :data:`FIGURE_PANEL`).
     """
 
     dataset: str
@@ -169,6 +171,12 @@ class Report:
     figure_rows: list = field(default_factory=list, repr=False)
     #: sequence folders (``poses.txt``): :func:`sequence_temporal`'s result, else empty
     temporal: dict = field(default_factory=dict)
+    #: images not scored (``on_invalid="skip"``): ``{"image", "reason"}`` each
+    skipped: list = field(default_factory=list)
+
+    def skipped_text(self, limit: int | None = None) -> str:
+        """The skipped images as ``"name (reason), ..."`` (at most ``limit`` named); "" when none."""
+        return skipped_text(self.skipped, limit)
 
     def mean(self, method: str) -> dict:
         """Metric name -> mean over images for one method."""
@@ -176,7 +184,8 @@ class Report:
 
     def to_dict(self) -> dict:
         out = {"dataset": self.dataset, "root": self.root, "n_images": self.n_images,
-               "command": self.command, "settings": self.settings, "methods": self.methods}
+               "skipped": self.skipped, "command": self.command, "settings": self.settings,
+               "methods": self.methods}
         if self.temporal:
             out["temporal"] = self.temporal
         return out
@@ -186,11 +195,16 @@ class Report:
 
     def to_markdown(self) -> str:
         s = self.settings
-        arrow = {-1: "↓", 1: "↑"}
-        heads = [f"{k}{' (m)' if k in ('rmse', 'sq_rel') else ''} {arrow[BETTER[k]]}" for k in METRIC_NAMES]
+        # rmse and sq_rel are in metres unless a relative prediction was left unaligned (--align none)
+        raw = [m for m, r in self.methods.items() if not _in_metres(r, s)]
+        unit = "m" if not raw else "pred. units" if len(raw) == len(self.methods) else "m / pred. units"
+        n_skip = len(self.skipped)
         lines = [
             f"# Evaluation: {self.dataset}", "",
-            f"- data: `{self.root}` ({self.n_images} images); command: `{self.command}`",
+            f"- data: `{self.root}` ({_images(self.n_images)} scored" + (f", {n_skip} skipped" if n_skip else "")
+            + f"); command: `{self.command}`",
+            *([f"- {_images(n_skip)} skipped: {self.skipped_text()}; not scored, so every mean is over the "
+               f"{_images(self.n_images)} scored"] if n_skip else []),
             "- scores: **mean over images of per-image metrics**, on pixels with valid ground truth "
             f"(> 0, finite{', <= %g m' % s['max_depth'] if s['max_depth'] else ''}); "
             f"relative predictions aligned by `{s['align']}`, metric ones by `{s['align_metric']}`; "
@@ -203,10 +217,14 @@ class Report:
             "(default = each prior's own)",
             "- pearson/spearman: correlation of the prediction *before* alignment with ground truth "
             "(an inverted method scores < 0; a constant one 0); silog = 10 sqrt(mean d² - 0.85 mean(d)²), "
-            "si_mse = 0.5 var(d), d = ln pred - ln gt (see `uwprior.metrics`)", "",
+            "si_mse = 0.5 var(d), d = ln pred - ln gt (see `uwprior.metrics`); ↓ lower is better, "
+            "↑ higher is better",
+            *([f"- rmse, sq_rel: metres, but in the prediction's own units for {', '.join(raw)} (relative "
+               "predictions, which `--align none` leaves unaligned)"] if raw and len(raw) < len(self.methods)
+              else []), "",
             "## Mean over images", "",
-            "| method | kind | align | " + " | ".join(heads) + " |",
-            "|---|---|---|" + "---|" * len(heads),
+            "| method | kind | align | " + " | ".join(_heads(unit)) + " |",
+            "|---|---|---|" + "---|" * len(METRIC_NAMES),
         ]
         for m, r in self.methods.items():
             label = f"{m} (baseline)" if r.get("source") == "baseline" else m
@@ -214,7 +232,8 @@ class Report:
                          + " | ".join(_fmt(r["mean"][k]) for k in METRIC_NAMES) + " |")
         lines += ["", "## Per image", ""]
         for m, r in self.methods.items():
-            lines += [f"### {m}", "", "| image | n_valid | scale | shift | " + " | ".join(METRIC_NAMES) + " |",
+            heads = _heads("m" if _in_metres(r, s) else "pred. units")
+            lines += [f"### {m}", "", "| image | n_valid | scale | shift | " + " | ".join(heads) + " |",
                       "|---|---|---|---|" + "---|" * len(METRIC_NAMES)]
             for row in r["images"]:
                 lines.append(f"| {row['image']} | {row['n_valid']} | {row['scale']:.4g} | {row['shift']:.4g} | "
@@ -273,6 +292,29 @@ class Report:
         return paths
 
 
+def _heads(unit: str) -> list:
+    """Table headers of :data:`METRIC_NAMES`: the unit of the errors in depth and which way is better."""
+    arrow = {-1: "↓", 1: "↑"}
+    return [f"{k}{f' ({unit})' if k in ('rmse', 'sq_rel') else ''} {arrow[BETTER[k]]}" for k in METRIC_NAMES]
+
+
+def _in_metres(summary: dict, settings: dict) -> bool:
+    """Whether a method's scored depth is in metres: metric predictions, and relative ones aligned
+    to the ground truth (every alignment but "none" maps them to metres)."""
+    return not ("relative" in summary["kind"].split("/") and settings["align"] == "none")
+
+
+def _images(n: int) -> str:
+    return f"{n} image{'s' if n != 1 else ''}"
+
+
+def skipped_text(skipped: list, limit: int | None = None) -> str:
+    """``[{"image", "reason"}]`` as ``"name (reason), ..."``, at most ``limit`` named (then "and N more")."""
+    shown = skipped if limit is None else skipped[:limit]
+    text = ", ".join(f"{r['image']} ({r['reason']})" for r in shown)
+    return text + (f", and {len(skipped) - len(shown)} more" if len(shown) < len(skipped) else "")
+
+
 def _temporal_markdown(t: dict) -> list:
     lines = ["## Temporal consistency (sequence)", "",
              f"- {t['note']}", f"- ground truth itself scores {_fmt(t['ground_truth'])} (interpolation floor)", "",
@@ -305,6 +347,10 @@ def sequence_temporal(ds, per_image: list, methods: dict, *, max_depth, min_dept
                    "poses; occluded and moving pixels dropped) times the true depth change z_k / z_{k+1}; "
                    "relative predictions get ONE least-squares scale and shift for the whole sequence "
                    "(so per-frame scale changes count; a constant map does not score 0)"}
+    steps = np.diff([index[r["stem"]] for r in per_image])
+    if (steps > 1).any():  # frames skipped (on_invalid="skip"): their neighbours are paired across the gap
+        out["note"] += (f"; {int((steps > 1).sum())} of {len(steps)} pairs span a skipped frame (the poses "
+                        "still give the correspondence, over a longer baseline)")
     out["ground_truth"] = sequence_flicker(gts, gts, poses=P, K=K, kind="metric", max_depth=max_depth)["flicker"]
     for name in methods:
         depths = [r["methods"][name]["_depth"] for r in per_image]
@@ -348,9 +394,10 @@ def _panel(a, shape, *, rgb: bool = False):
 MIN_SCORED_PIXELS = 16
 
 
-def _score_image(stem: str, keep_figure: bool) -> dict | None:
+def _score_image(stem: str, keep_figure: bool) -> dict:
     """All methods on one image: per-method metrics (+ figure panels when ``keep_figure``).
-    ``None`` when the image has no valid depth and ``config["on_invalid"] == "skip"``."""
+    ``{"stem", "skipped": reason}`` when the image has too little valid depth to score and
+    ``config["on_invalid"] == "skip"`` (else :class:`InputError`)."""
     from .metrics import evaluate_depth, valid_mask
 
     cfg, ds = _STATE["config"], _STATE["dataset"]
@@ -362,17 +409,21 @@ def _score_image(stem: str, keep_figure: bool) -> dict | None:
     if n_valid < MIN_SCORED_PIXELS or flat:
         # too few pixels, or one depth everywhere: an aligned prediction scores (near) perfect
         # whatever it is, which would flatter every method in the mean
-        if cfg["on_invalid"] == "skip":
-            return None
         beyond = "" if cfg["max_depth"] is None else f" up to max_depth {cfg['max_depth']:g} m"
         deeper = (cfg["max_depth"] is not None and n_valid == 0
                   and bool((valid_mask(gt) & (gt > cfg["max_depth"])).any()))
-        why = (f"every valid depth pixel lies beyond max_depth {cfg['max_depth']:g} m (nothing to score; "
-               "raise --max-depth or leave this image out)" if deeper else
-               f"no valid depth pixel{beyond} (all 0, NaN or inf)" if n_valid == 0 else
-               f"only {n_valid} valid depth pixel(s){beyond}, fewer than {MIN_SCORED_PIXELS}" if not flat else
-               f"the valid ground truth is one depth everywhere ({float(values[0]):g}): nothing to rank or align")
-        raise InputError(f"{ds.root}/depth/{ds.depth_paths[stem].name}: {why}")
+        # the reason (listed in the report when skipped) holds no parentheses: it is shown as "name (reason)"
+        why, hint = ((f"every valid depth pixel lies beyond max_depth {cfg['max_depth']:g} m",
+                      " (nothing to score; raise --max-depth or leave this image out)") if deeper else
+                     (f"no valid depth pixel{beyond}, all 0, NaN or inf", "") if n_valid == 0 else
+                     (f"only {n_valid} valid depth pixel{'s' if n_valid != 1 else ''}{beyond}, fewer than "
+                      f"{MIN_SCORED_PIXELS}", "") if not flat else
+                     (f"the valid ground truth is one depth everywhere, {float(values[0]):g} m: nothing to "
+                      "rank or align", ""))
+        if cfg["on_invalid"] == "skip":
+            return {"stem": stem, "skipped": why}
+        raise InputError(f"{ds.root}/depth/{ds.depth_paths[stem].name}: {why}{hint}; "
+                         "--skip-invalid (on_invalid='skip') scores the other images and lists this one")
     out = {"stem": stem, "methods": {}, "figure": None}
     panels = {}
     for name, fn in _STATE["methods"].items():
@@ -446,7 +497,8 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     on_invalid : str
         An image without enough valid depth to score (fewer than :data:`MIN_SCORED_PIXELS` pixels
         that are finite, > 0 and, with ``max_depth``, no farther; or one depth on all of them):
-        ``"error"`` (:class:`InputError`) or ``"skip"``.
+        ``"error"`` (:class:`InputError`) or ``"skip"`` (left out of every mean and listed, with
+        the reason, in :attr:`Report.skipped`).
     workers : int
         Processes over images (spawned; ``methods`` must then be picklable).
     sources : dict, optional
@@ -481,9 +533,10 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     config["keep_depth"] = (ds.root / "poses.txt").is_file()
     tasks = [(s, j in shown) for j, s in enumerate(stems)]
     results = _run(str(ds.root), methods, config, tasks, workers=workers, progress=progress)
-    per_image = [results[s] for s in stems if results[s] is not None]
+    per_image = [results[s] for s in stems if "skipped" not in results[s]]
+    skipped = [{"image": s, "reason": results[s]["skipped"]} for s in stems if "skipped" in results[s]]
     if not per_image:
-        raise InputError(f"{ds.root}: no image with valid depth to score")
+        raise InputError(f"{ds.root}: no image with valid depth to score; skipped {skipped_text(skipped, 3)}")
     temporal = (sequence_temporal(ds, per_image, methods, max_depth=max_depth, min_depth=min_depth)
                 if config["keep_depth"] else {})
     for r in per_image:
@@ -492,6 +545,7 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     report_settings = {k: config[k] for k in ("align", "align_metric", "max_depth", "min_depth")}
     report_settings.update(settings or {})
     report_settings["sparse_fit"] = sparse_fit
+    report_settings["on_invalid"] = on_invalid
     report_settings["aggregation"] = "mean over images of per-image metrics (valid ground-truth pixels only)"
     if not temporal and str(getattr(ds, "meta", {}).get("kind", "")) == "sequence":
         report_settings["temporal_note"] = ("No flicker: this sequence folder lacks poses.txt or intrinsics in "
@@ -499,7 +553,7 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     return Report(dataset=ds.root.resolve().name, root=str(ds.root), n_images=len(per_image),
                   settings=report_settings, methods=_summaries(per_image, methods, sources or {}),
                   command=command, figure_rows=[r for r in per_image if r["figure"] is not None],
-                  temporal=temporal)
+                  temporal=temporal, skipped=skipped)
 
 
 def _run(root: str, methods: dict, config: dict, tasks: list, *, workers: int, progress: bool) -> dict:
@@ -543,14 +597,16 @@ ROBUSTNESS_NOISE = 0.05
 
 
 def sparse_robustness(dataset, methods: dict, *, counts=ROBUSTNESS_COUNTS, noise: float = ROBUSTNESS_NOISE,
-                      draws: int = 3, max_depth: float | None = 10.0, progress: bool = False) -> dict:
+                      draws: int = 3, max_depth: float | None = 10.0, on_invalid: str = "error",
+                      progress: bool = False) -> dict:
     """Completion methods with fewer and noisier points: mean metrics over images and draws.
 
     ``methods``: ``{name: fn}`` of completion methods (``uses_sparse`` and a ``variant(subset=,
     noise=, seed=)`` copy, e.g. :class:`CompletionMethod`). For every count, ``draws`` seeded random
     subsets per image; then all points with ``noise`` multiplicative range noise. Scored as metric
-    depth with no alignment. Returns ``{"rows": [{"method", "points", "noise", "abs_rel", "rmse",
-    "a1", "n_draws"}], "markdown": str}``.
+    depth with no alignment; ``on_invalid`` as for :func:`evaluate`. Returns ``{"rows": [{"method",
+    "points", "noise", "abs_rel", "rmse", "a1", "n_draws"}], "markdown": str, "n_images": int,
+    "skipped": [{"image", "reason"}]}`` (the markdown names the skipped images).
     """
     rows = []
     cases = [(k, 0.0) for k in counts] + [(None, noise)]
@@ -558,7 +614,7 @@ def sparse_robustness(dataset, methods: dict, *, counts=ROBUSTNESS_COUNTS, noise
     variants = {f"{name}#{ci}#{d}": fn.variant(subset=k, noise=nz, seed=d)
                 for ci, (k, nz) in enumerate(cases) for name, fn in methods.items() for d in range(draws)}
     rep = evaluate(dataset, variants, align="none", align_metric="none", max_depth=max_depth,
-                   progress=progress)
+                   on_invalid=on_invalid, progress=progress)
     for ci, (k, nz) in enumerate(cases):
         for name in methods:
             means = [rep.methods[f"{name}#{ci}#{d}"]["mean"] for d in range(draws)]
@@ -568,4 +624,6 @@ def sparse_robustness(dataset, methods: dict, *, counts=ROBUSTNESS_COUNTS, noise
     lines = ["| method | points | range noise | abs_rel | rmse (m) | a1 |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['method']} | {r['points']} | {100 * r['noise']:.0f} % | {r['abs_rel']:.4f} | "
               f"{r['rmse']:.3f} | {r['a1']:.3f} |" for r in rows]
-    return {"rows": rows, "markdown": "\n".join(lines) + "\n"}
+    if rep.skipped:
+        lines += ["", f"{_images(rep.n_images)} scored; {_images(len(rep.skipped))} skipped: {rep.skipped_text()}"]
+    return {"rows": rows, "markdown": "\n".join(lines) + "\n", "n_images": rep.n_images, "skipped": rep.skipped}
