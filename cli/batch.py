@@ -22,9 +22,12 @@ input when it was read, ``outputs`` (paths relative to ``<out>``), ``status`` (`
 returned some: its one-line warnings), ``seconds`` (time spent on the frame,
 not counting the worker's set-up), ``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
 command writes it, one line per finished frame, flushed at once, so a killed run keeps the
-records of what it finished. The file is only appended to: the **last** record of an input is its
-state (:func:`read_manifest`). It is created with the first frame written, so a run that wrote
-nothing leaves nothing behind.
+records of what it finished. On Ctrl-C the frames in flight end their set and are recorded too
+before the command exits (status 130): with ``--threads`` and with ``--workers N``, whose worker
+processes never see the terminal's SIGINT and each end the frame they are on. (On Dask only the
+results already taken are; ``--skip-existing`` still skips the others whose outputs exist.) The
+file is only appended to: the **last** record of an input is its state (:func:`read_manifest`).
+It is created with the first frame written, so a run that wrote nothing leaves nothing behind.
 
 ``--skip-existing`` skips a frame whose outputs all exist, unless the manifest's last record of it
 was ``done`` with another size or mtime than the input has now (the input changed: done again).
@@ -35,10 +38,12 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -343,11 +348,14 @@ def in_flight(threads: int) -> tuple[int, int]:
     return frames, max(1, n // frames)
 
 
-def _in_process(job, tasks, threads: int = 1):
+def _in_process(job, tasks, threads: int = 1, leftover: list | None = None):
     """:func:`run_frame` over ``tasks`` in this process, in order: one after another, or with
     ``threads > 1`` that many frames at once in threads sharing the loaded state (for work that
     releases the GIL: torch, OpenCV, ``nogil`` Numba kernels). The first frame runs alone, so
-    that lazy set-up (imports, compiled kernels, the network's inference copy) happens once."""
+    that lazy set-up (imports, compiled kernels, the network's inference copy) happens once.
+
+    On Ctrl-C (raised here, or thrown in at a ``yield`` by :func:`run_job`) the frames in flight
+    finish their set, their records go into ``leftover``, and the interrupt goes on."""
     it = iter(tasks)
     if threads <= 1:
         for frame, overwrite in it:
@@ -361,15 +369,26 @@ def _in_process(job, tasks, threads: int = 1):
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(threads, thread_name_prefix=f"uwdepth-{job.command}") as ex:
-        pending: deque = deque()
+        pending: deque = deque()  # a future leaves it once its record is handed over
         try:
             for frame, overwrite in it:
                 pending.append(ex.submit(run_frame, job, frame, overwrite))
                 if len(pending) >= _window(threads):
-                    yield pending.popleft().result()
+                    rec = pending[0].result()
+                    pending.popleft()
+                    yield rec
             while pending:
-                yield pending.popleft().result()
-        finally:  # Ctrl-C or a stop: frames not started are dropped, started ones finish their set
+                rec = pending[0].result()
+                pending.popleft()
+                yield rec
+        except KeyboardInterrupt:  # frames not started are dropped, started ones finish their set
+            for fut in pending:
+                fut.cancel()
+            ex.shutdown(wait=True)
+            if leftover is not None:
+                leftover += [fut.result() for fut in pending if not fut.cancelled()]
+            raise
+        finally:  # a stop (--fail-fast): frames not started are dropped, started ones finish their set
             for fut in pending:
                 fut.cancel()
 
@@ -392,11 +411,53 @@ def chunks(tasks: list, n: int) -> list[list]:
 
 
 def run_frames(job: FrameJob, chunk: list) -> list[dict]:
-    """:func:`run_frame` over ``(frame, overwrite)`` pairs: one task of the pool or of Dask."""
-    return [run_frame(job, frame, ow) for frame, ow in chunk]
+    """:func:`run_frame` over ``(frame, overwrite)`` pairs: one task of the pool or of Dask. In a
+    pool worker whose pool is stopping (Ctrl-C), the frames not started yet are left out."""
+    recs = []
+    for frame, ow in chunk:
+        if _STOP is not None and _STOP.is_set():
+            break
+        recs.append(run_frame(job, frame, ow))
+    return recs
 
 
-def _pool(job, tasks, n: int):
+#: in a pool worker: the pool's stop event (set by the parent on Ctrl-C)
+_STOP = None
+
+
+def _pool_worker_start(stop) -> None:
+    """Set-up of a pool worker: Ctrl-C is the parent's to handle (it sets ``stop``, and the worker
+    ends the frame it is on), so a worker is never cut off mid-frame by the terminal's SIGINT."""
+    global _STOP
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _STOP = stop
+
+
+@contextmanager
+def _sigint_held():
+    """SIGINT blocked in this thread meanwhile. A worker process started here inherits the blocked
+    signal (across exec), so the terminal's Ctrl-C, sent to the whole process group, cannot stop
+    it while it starts up, before :func:`_pool_worker_start`; a Ctrl-C that arrives meanwhile is
+    raised here on leaving."""
+    if not hasattr(signal, "pthread_sigmask"):  # Windows
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _pool(job, tasks, n: int, leftover: list):
+    """:func:`run_frames` over ``tasks`` in a local pool of ``n`` spawned processes, in chunks
+    (:func:`chunks`); the records come in the order the chunks finish.
+
+    A worker that dies fails only its own frame (see below). On Ctrl-C (raised here, or thrown in at
+    a ``yield`` by :func:`run_job`) every worker ends the frame it is on (workers never see SIGINT
+    themselves: :func:`_pool_worker_start`, :func:`_sigint_held`) and starts no other; the records
+    of the frames done meanwhile go into ``leftover``, and the interrupt goes on.
+    """
     import multiprocessing
     from collections import deque
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -405,9 +466,12 @@ def _pool(job, tasks, n: int):
     todo = deque(chunks(tasks, n))
     again: deque = deque()  # frames a dead pool took with it: run again, one at a time
     ctx = multiprocessing.get_context("spawn")
+    stop = ctx.Event()
     while todo or again:
-        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_pool_worker_start,
+                                   initargs=(stop,))
         pending: dict = {}  # future -> (chunk, is a retry)
+        ready: deque = deque()  # records arrived, not handed over yet
         lost: list = []
         broken = False
         try:
@@ -417,23 +481,42 @@ def _pool(job, tasks, n: int):
                     if not src or len(pending) >= (_window(n) if src is todo else 1):
                         break
                     try:
-                        pending[pool.submit(run_frames, job, src[0])] = (src[0], src is again)
+                        with _sigint_held():  # submit starts the worker processes
+                            pending[pool.submit(run_frames, job, src[0])] = (src[0], src is again)
+                            src.popleft()
                     except BrokenProcessPool:
                         broken = True
                         break
-                    src.popleft()
                 if not pending:
                     break
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     chunk, retry = pending.pop(fut)
                     try:
-                        recs = fut.result()
+                        ready += fut.result()
                     except BrokenProcessPool:
                         broken = True
                         lost += [(frame, ow, retry) for frame, ow in chunk]
-                        continue
-                    yield from recs
+                while ready:
+                    yield ready.popleft()
+        except KeyboardInterrupt:
+            stop.set()
+            pool.shutdown(wait=True, cancel_futures=True)
+            for fut, (chunk, retry) in pending.items():
+                if fut.cancelled() or not fut.done():
+                    continue
+                if fut.exception() is None:
+                    ready += fut.result()
+                elif isinstance(fut.exception(), BrokenProcessPool):
+                    lost += [(frame, ow, retry) for frame, ow in chunk]
+            pending.clear()
+            for frame, ow, _ in lost:
+                _remove_temporaries(job, frame)
+                rec = _died(job, frame, ow, "a worker process died while this frame was in flight")
+                if rec["status"] == "done":
+                    ready.append(rec)
+            leftover += ready
+            raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         # A pool whose worker died is unusable, and the executor also cancels every task it had
@@ -628,6 +711,7 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
     out = Path(job.out)
     by_path = {f.path: f for f, _ in tasks}
     manifest = Manifest(out, datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    leftover: list = []  # on Ctrl-C: the records of the frames that finished as the scheduler stopped
     n = min(workers, len(tasks), os.cpu_count() or 1)
     if client is not None:
         results = _dask(job, tasks, client)
@@ -636,26 +720,42 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
         if dash and progress:
             print(f"uwdepth {job.command}: Dask dashboard: {dash}", file=sys.stderr)
     elif n > 1:
-        results = _pool(job, tasks, n)
+        results = _pool(job, tasks, n, leftover)
     else:
-        results = _in_process(job, tasks, max(1, min(threads, len(tasks))))
+        results = _in_process(job, tasks, max(1, min(threads, len(tasks))), leftover)
+
+    def take(rec: dict, bar) -> bool:
+        """Record one frame (manifest, warnings, counts); False where the run stops (--fail-fast)."""
+        manifest.add(rec)
+        for w in rec.get("warnings", ()):
+            print(f"uwdepth {job.command}: warning: {w}", file=sys.stderr)
+        summary.warnings += len(rec.get("warnings", ()))
+        if rec["status"] == "done":
+            summary.done += 1
+            kind = job.kind(by_path[rec["input"]])
+            summary.kinds[kind] = summary.kinds.get(kind, 0) + 1
+        else:
+            summary.failed.append(rec)
+            if fail_fast:
+                summary.stopped = "--fail-fast"
+                return False
+        bar.update()
+        return True
+
     try:
         with FolderProgress(job.command, len(tasks), disable=not progress or len(tasks) < 2) as bar:
-            for rec in results:
-                manifest.add(rec)
-                for w in rec.get("warnings", ()):
-                    print(f"uwdepth {job.command}: warning: {w}", file=sys.stderr)
-                summary.warnings += len(rec.get("warnings", ()))
-                if rec["status"] == "done":
-                    summary.done += 1
-                    kind = job.kind(by_path[rec["input"]])
-                    summary.kinds[kind] = summary.kinds.get(kind, 0) + 1
-                else:
-                    summary.failed.append(rec)
-                    if fail_fast:
-                        summary.stopped = "--fail-fast"
+            try:
+                for rec in results:
+                    if not take(rec, bar):
                         break
-                bar.update()
+            except KeyboardInterrupt:
+                try:  # where it came here, not from the scheduler's wait, the scheduler stops now
+                    results.throw(KeyboardInterrupt())
+                except KeyboardInterrupt:
+                    pass
+                for rec in leftover:
+                    take(rec, bar)
+                raise
     except SetupError as exc:
         raise InputError(str(exc)) from None
     except Exception as exc:  # the scheduler lost, a connection closed, ...

@@ -1,14 +1,18 @@
-"""Issue 14 regressions that need a real process: Ctrl-C (SIGINT) during ``predict VIDEO``, and
-native stderr (FFmpeg's log) around the one-line error for a file that is not a video."""
+"""Issue 14 regressions that need a real process: Ctrl-C (SIGINT) during ``predict VIDEO``, during
+folder runs (threads, and the ``--workers`` pool), and native stderr (FFmpeg's log) around the
+one-line error for a file that is not a video."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from conftest import SAMPLES
 
@@ -18,11 +22,29 @@ CHILD = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_ha
          "from uwdepth.cli.main import main; sys.exit(main(sys.argv[1:]))")
 
 
-def _cli(*args):
+def _cli(*args, **popen):
     # without the defaults an in-process test's main() put into this process's environment
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OPENCV_FFMPEG_LOGLEVEL")}
     return subprocess.Popen([sys.executable, "-c", CHILD, *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                            stderr=subprocess.PIPE, text=True, env=env, **popen)
+
+
+def _folder(path, n):
+    path.mkdir()
+    rgb = cv2.imread(str(SAMPLES / "underwater" / "rgb" / "0000.png"))
+    for i in range(n):
+        cv2.imwrite(str(path / f"f{i:03d}.png"), np.roll(rgb, 3 * i, axis=1))
+    return path
+
+
+def _manifest_done(out):
+    """The names of the images whose last manifest record is ``done``."""
+    last = {}
+    path = out / "manifest.jsonl"
+    for line in path.read_text().splitlines() if path.exists() else []:
+        rec = json.loads(line)
+        last[rec["input"]] = rec["status"]
+    return {Path(k).stem for k, v in last.items() if v == "done"}
 
 
 def test_sigint_during_predict_video_keeps_a_partial_file(tmp_path):
@@ -48,12 +70,9 @@ def test_sigint_during_predict_video_keeps_a_partial_file(tmp_path):
 
 def test_sigint_during_threaded_folder_predict_leaves_whole_sets(tmp_path):
     """Ctrl-C while two frames run at once (``--threads 2``): exit 130, one line, and every image
-    has all of its outputs or none of them; no temporary files are left."""
-    src = tmp_path / "in"
-    src.mkdir()
-    rgb = cv2.imread(str(SAMPLES / "underwater" / "rgb" / "0000.png"))
-    for i in range(200):
-        cv2.imwrite(str(src / f"f{i:03d}.png"), np.roll(rgb, 3 * i, axis=1))
+    has all of its outputs or none of them; no temporary files are left; every image written has
+    its manifest record (the frames that finished as the threads stopped had none)."""
+    src = _folder(tmp_path / "in", 200)
     out = tmp_path / "o"
     proc = _cli("predict", src, "--out", out, "--no-progress", "--threads", "2")
     t0 = time.time()
@@ -67,6 +86,34 @@ def test_sigint_during_threaded_folder_predict_leaves_whole_sets(tmp_path):
     assert 3 <= len(done) < 200
     assert {p.name for p in out.iterdir() if p.name != "manifest.jsonl"} == {
         f"{s}_depth.{e}" for s in done for e in ("npy", "png", "json")}
+    assert _manifest_done(out) == done
+
+
+@pytest.mark.parametrize("to", ["command", "group"])
+def test_sigint_during_pool_run_records_every_finished_image(tmp_path, to):
+    """Ctrl-C during ``prior --workers 2``, sent to the command alone or, as a terminal does, to its
+    whole process group (the workers too): exit 130, no traceback, every image has all of its
+    outputs or none, and every image written has its ``done`` record in the manifest (the frames
+    that finished as the pool stopped had none)."""
+    src = _folder(tmp_path / "in", 100)
+    out = tmp_path / "o"
+    proc = _cli("prior", src, "--out", out, "--method", "ulad", "--workers", "2", start_new_session=True)
+    t0 = time.time()
+    while len(list(out.glob("*_ulad.json"))) < 3 and proc.poll() is None and time.time() - t0 < 120:
+        time.sleep(0.02)
+    if to == "group":
+        os.killpg(proc.pid, signal.SIGINT)
+    else:
+        proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().endswith("interrupted"), err
+    done = {p.name[:-len("_ulad.json")] for p in out.glob("*_ulad.json")}
+    assert 3 <= len(done) < 100
+    assert {p.name for p in out.iterdir() if p.name != "manifest.jsonl"} == {
+        f"{s}_ulad.{e}" for s in done for e in ("npy", "png", "json")}
+    assert _manifest_done(out) == done
+    assert f"interrupted after {len(done)} of 100 image(s)" in err
 
 
 def test_not_a_video_gives_one_line_without_ffmpeg_noise(tmp_path):
