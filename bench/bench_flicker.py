@@ -1,7 +1,7 @@
 """Flicker and accuracy of per-frame vs temporally consistent network depth on sequences (prints numbers).
 
     uwdepth simulate --sequence 40 --sequences 3 --seed 500 --fish --out SEQS
-    python bench/bench_flicker.py SEQS/seq_0000 SEQS/seq_0001 SEQS/seq_0002 [--smooth 0.5] [--threads 2]
+    python bench/bench_flicker.py SEQS/seq_0000 SEQS/seq_0001 SEQS/seq_0002 [--smooth 0.5] [--threads 2] [--repeat 3]
 
 For each sequence folder (``rgb/``, ``depth/``, ``poses.txt``, intrinsics in ``dataset.json``)
 the shipped network (``uwdepth predict``'s default model) predicts every frame; the variants are
@@ -20,16 +20,50 @@ least-squares scale + shift per sequence fitted to ground truth <= 20 m, then me
 consecutive pairs of |D~_{k+1} - D_k| / D_k); ``flow flicker`` = the same through DIS flow (no
 poses, no ground-truth alignment, true depth change included); ``rho`` = mean over frames of
 Pearson's r of the prediction *before* alignment with ground truth <= 20 m.
+
+Times (ms per frame of the network, and of each variant on top of it): a warm-up on the first
+frames of the first sequence, not timed, runs the network and every variant first (torch's
+first-call costs, the prior maps' Numba kernels, OpenCV's flow); then each is timed ``--repeat``
+times (default 3) and the median is printed with [min-max]; the scores are those of the first
+repeat's outputs. The machine's load average is printed before and after: on a shared machine,
+compare only times taken at similar load.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import time
 
 import numpy as np
 
 MAX_DEPTH = 20.0
+#: frames of the first sequence the warm-up runs through
+WARMUP_FRAMES = 3
+
+
+def _timed(fn, repeat: int):
+    """``(result of the first call, seconds of each call)`` of ``repeat`` calls of ``fn``."""
+    first, secs = None, []
+    for i in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        secs.append(time.perf_counter() - t0)
+        if i == 0:
+            first = out
+    return first, secs
+
+
+def _ms(secs, frames: int) -> str:
+    """Median ms per frame of ``secs`` over ``frames`` frames, with [min-max]."""
+    ms = [1000 * t / frames for t in secs]
+    return f"{statistics.median(ms):.0f} ms/frame [{min(ms):.0f}-{max(ms):.0f}]"
+
+
+def _load() -> str:
+    a = os.getloadavg()
+    return f"{a[0]:.2f} / {a[1]:.2f}"
 
 
 def main() -> None:
@@ -48,7 +82,12 @@ def main() -> None:
                     help="move warped depth by the camera motion (PnP on the flow, uwprior.temporal.warp_depth): "
                          "intrinsics from dataset.json, or a default of --fov degrees; none = flow-only warp")
     ap.add_argument("--fov", type=float, default=60.0, help="--camera default: horizontal field of view (deg)")
+    ap.add_argument("--repeat", "--repeats", dest="repeat", type=int, default=3,
+                    help="timed runs of the network and of each variant; the median is printed (default 3)")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat must be >= 1")
+    load0 = _load()
     import torch
 
     torch.set_num_threads(args.threads)
@@ -63,7 +102,25 @@ def main() -> None:
     radius = WINDOW_RADIUS if args.window is None else args.window
     agree = WINDOW_AGREE if args.agree is None else args.agree
     rows = {n: [] for n in names}
-    for folder in args.sequences:
+    leaks = {k: v for k, v in (("leak", args.leak), ("leak_shift", args.leak_shift)) if v is not None}
+
+    def network(rgbs):
+        return [predictor(rgb).depth for rgb in rgbs]
+
+    def consistent(rgbs, raw, cam, **kw):
+        vd = VideoDepth(**kw, **leaks, K=cam)
+        return [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
+
+    def windowed(rgbs, raw, cam):
+        vd, win = VideoDepth(**leaks, K=cam, smooth=args.window_smooth), TemporalWindow(radius, agree=agree, K=cam)
+        smoothed = []
+        for rgb, d in zip(rgbs, raw):
+            depth = vd(rgb, d)
+            smoothed += [o for _, o in win.push(vd.last_gray, depth, vd.last_flows)]
+        return smoothed + [o for _, o in win.flush()]
+
+    print(f"load average before {load0} (1 / 5 min); times: median of {args.repeat} repeat(s) [min-max]")
+    for i, folder in enumerate(args.sequences):
         ds = open_dataset(folder)
         poses = read_poses(ds.root / "poses.txt")
         k = ds.intrinsics
@@ -72,27 +129,23 @@ def main() -> None:
         from uwprior.temporal import default_camera
         cam = {"none": None, "dataset": K, "default": default_camera(*samples[0].rgb.shape[:2], args.fov)}[args.camera]
         rgbs, gts = [s.rgb for s in samples], [s.depth for s in samples]
-        t0 = time.perf_counter()
-        raw = [predictor(rgb).depth for rgb in rgbs]
-        t_net = time.perf_counter() - t0
-        out = {"per-frame": raw, "truth": gts, "constant": [np.ones_like(g) for g in gts]}
-        leaks = {k: v for k, v in (("leak", args.leak), ("leak_shift", args.leak_shift)) if v is not None}
-        for name, kw in (("consistent", {}), ("consistent+smooth", {"smooth": args.smooth})):
-            vd = VideoDepth(**kw, **leaks, K=cam)
+        if i == 0:  # first calls: torch, the prior maps' Numba kernels, OpenCV's flow
             t0 = time.perf_counter()
-            out[name] = [vd(rgb, d) for rgb, d in zip(rgbs, raw)]
-            ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
-            print(f"{ds.root.name}: {name}: {ms:.0f} ms/frame on top of the network's "
-                  f"{1000 * t_net / len(rgbs):.0f} ms/frame")
-        vd, win = VideoDepth(**leaks, K=cam, smooth=args.window_smooth), TemporalWindow(radius, agree=agree, K=cam)
-        t0 = time.perf_counter()
-        smoothed = []
-        for rgb, d in zip(rgbs, raw):
-            depth = vd(rgb, d)
-            smoothed += [o for _, o in win.push(vd.last_gray, depth, vd.last_flows)]
-        out["consistent+window"] = smoothed + [o for _, o in win.flush()]
-        ms = 1000 * (time.perf_counter() - t0) / len(rgbs)
-        print(f"{ds.root.name}: consistent+window (radius {radius}, agree {agree:g}): {ms:.0f} ms/frame "
+            few = rgbs[:WARMUP_FRAMES]
+            warm = network(few)
+            consistent(few, warm, cam)
+            consistent(few, warm, cam, smooth=args.smooth)
+            windowed(few, warm, cam)
+            print(f"warm-up (not timed): the network and every variant on {len(few)} frame(s) of "
+                  f"{ds.root.name}, {time.perf_counter() - t0:.1f} s")
+        raw, t_net = _timed(lambda: network(rgbs), args.repeat)
+        out = {"per-frame": raw, "truth": gts, "constant": [np.ones_like(g) for g in gts]}
+        for name, kw in (("consistent", {}), ("consistent+smooth", {"smooth": args.smooth})):
+            out[name], secs = _timed(lambda: consistent(rgbs, raw, cam, **kw), args.repeat)
+            print(f"{ds.root.name}: {name}: {_ms(secs, len(rgbs))} on top of the network's "
+                  f"{_ms(t_net, len(rgbs))}")
+        out["consistent+window"], secs = _timed(lambda: windowed(rgbs, raw, cam), args.repeat)
+        print(f"{ds.root.name}: consistent+window (radius {radius}, agree {agree:g}): {_ms(secs, len(rgbs))} "
               "on top of the network")
         for name in names:
             fl = sequence_flicker(out[name], gts, poses=poses, K=K, max_depth=MAX_DEPTH)
@@ -111,6 +164,7 @@ def main() -> None:
         a = np.array(rows[name]).mean(0)
         print(f"{name}: flicker x{a[0] / base[0]:.2f} of per-frame, rho {a[2] - base[2]:+.3f}; "
               f"target (flicker <= 0.5x, rho no worse) {'met' if a[0] <= 0.5 * base[0] and a[2] >= base[2] - 1e-3 else 'NOT met'}")
+    print(f"load average after {_load()} (1 / 5 min)")
 
 
 if __name__ == "__main__":
