@@ -210,3 +210,34 @@ def test_an_outliers_neighbours_are_taken_back():
         res = C.complete(pts, (h, w), **kw)
         assert res.info["n_outliers"] == 1, kw["method"]
         assert len(res.points) == len(pts) - 1 and not np.any(np.all(res.points == pts[10], axis=1))
+
+
+@pytest.mark.parametrize("layout", ["row", "column", "diagonal", "three"])
+def test_collinear_points_give_a_sane_map(layout):
+    """Points on one line (a laser line, dots side by side) do not determine a plane: the
+    bordered spline system is singular, and scipy's inverse only warns and returns garbage (the
+    map sat at the extrapolation clamp, 'local' gave inf and 0). Along the line the fit follows
+    the ranges, across it it stays level; 'local' with the true map returns the truth."""
+    h, w = 60, 80
+    rr, cc = np.mgrid[0:h, 0:w].astype(np.float64)
+    k = np.arange(8)
+    if layout == "row":
+        r, c = np.full(8, 30.0), 5.0 + 10 * k
+    elif layout == "column":
+        r, c = 4.0 + 7 * k, np.full(8, 40.0)
+    elif layout == "diagonal":
+        r, c = 5.0 + 7 * k, 6.0 + 9 * k
+    else:  # the fewest points completion takes, in a row
+        r, c = np.full(3, 50.0), np.array([10.0, 20.0, 70.0])
+    # true depth varies along the line only (level across it)
+    u = np.array([r[-1] - r[0], c[-1] - c[0]])
+    u /= np.linalg.norm(u)
+    truth = 2.0 + 0.02 * ((rr - r[0]) * u[0] + (cc - c[0]) * u[1])
+    pts = np.column_stack([r, c, truth[r.astype(int), c.astype(int)]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", category=Warning)  # no ill-conditioned-matrix warning either
+        for method in ("spline", "local"):
+            out = C.complete(pts, (h, w), relative=truth, method=method).depth
+            assert np.isfinite(out).all() and out.min() > 0, method
+            err = np.abs(out / truth - 1)
+            assert err.max() < 0.03, (layout, method, float(err.max()))

@@ -208,24 +208,56 @@ class _Spline:
         return k @ self.weights + self.poly[0] + q[:, :1] * self.poly[1] + q[:, 1:2] * self.poly[2]
 
 
-def _system_inverse(xy: np.ndarray, smoothing: float) -> np.ndarray:
-    """A^-1 of the bordered smoothing-spline system [[K + s I, P], [P^T, 0]], P = [1, x, y]."""
+#: points whose spread across their principal line is below this (normalised units) are collinear
+COLLINEAR_TOL = 1e-6
+
+
+def _poly_basis(xy: np.ndarray) -> np.ndarray:
+    """``B`` (3, k): the spline's polynomial part is ``[1, x, y] @ B @ c``. k = 3 (a plane) for
+    points that span the plane; k = 2 (constant + slope along the line, constant across it) for
+    collinear points, e.g. a laser line, where a plane is not determined and the bordered system
+    is singular; k = 1 (a constant) for a single point or points at one place."""
+    centre = xy.mean(0)
+    _, sv, vt = np.linalg.svd(xy - centre, full_matrices=False)
+    sv = np.concatenate([sv, np.zeros(2 - len(sv))])
+    if sv[0] <= COLLINEAR_TOL * np.sqrt(len(xy)):
+        return np.array([[1.0], [0.0], [0.0]])
+    if sv[1] > COLLINEAR_TOL * np.sqrt(len(xy)):
+        return np.eye(3)
+    u = vt[0]  # the line's direction: t = (xy - centre) . u
+    return np.array([[1.0, -float(centre @ u)], [0.0, u[0]], [0.0, u[1]]])
+
+
+def _system_inverse(xy: np.ndarray, smoothing: float) -> tuple[np.ndarray, np.ndarray]:
+    """A^-1 of the bordered smoothing-spline system [[K + s I, P], [P^T, 0]], P = [1, x, y] B,
+    and the basis ``B`` (:func:`_poly_basis`; the system is singular when P has a dependent
+    column, so such a column is never in it)."""
     import scipy.linalg
 
     n = len(xy)
-    a = np.zeros((n + 3, n + 3))
+    basis = _poly_basis(xy)
+    k = basis.shape[1]
+    a = np.zeros((n + k, n + k))
     a[:n, :n] = _tps_kernel(_sqdist(xy, xy)) + smoothing * np.eye(n)
-    p = np.column_stack([np.ones(n), xy])
+    p = np.column_stack([np.ones(n), xy]) @ basis
     a[:n, n:] = p
     a[n:, :n] = p.T
+    import warnings
+
     try:
-        return scipy.linalg.inv(a, check_finite=False)
-    except (np.linalg.LinAlgError, ValueError):   # e.g. collinear points: least-squares solution
-        return np.linalg.pinv(a)
+        with warnings.catch_warnings():  # judged below: scipy only warns on a singular matrix
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+            ainv = scipy.linalg.inv(a, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):
+        ainv = None
+    if ainv is None or not np.isfinite(ainv).all() or np.abs(ainv @ a - np.eye(n + k)).max() > 1e-3:
+        ainv = np.linalg.pinv(a)  # still singular (e.g. interpolation through repeated points)
+    return ainv, basis
 
 
-def _solve(ainv: np.ndarray, xy: np.ndarray, values: np.ndarray) -> _Spline:
-    """Weights, plane and leave-one-out residuals of the spline with system inverse ``ainv``.
+def _solve(ainv: np.ndarray, xy: np.ndarray, values: np.ndarray, basis: np.ndarray) -> _Spline:
+    """Weights, plane and leave-one-out residuals of the spline with system inverse ``ainv``
+    (built with the polynomial ``basis``).
     The fitted values are v - s w and the leave-one-out residual is w_i / (A^-1)_ii (Wahba 1990):
     exact, no refits; also for smoothing = 0 (interpolation), where (A^-1)_ii < 0."""
     n = len(xy)
@@ -234,13 +266,14 @@ def _solve(ainv: np.ndarray, xy: np.ndarray, values: np.ndarray) -> _Spline:
     diag = np.diag(ainv)[:n, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         loo = np.where(np.abs(diag) > 1e-300, w / diag, 0.0)
-    return _Spline(xy, w, sol[n:], loo)
+    return _Spline(xy, w, basis @ sol[n:], loo)
 
 
 def _fit_spline(xy: np.ndarray, values: np.ndarray, smoothing: float) -> _Spline:
     """Smoothing TPS through (xy, values), values (N, k): minimises
     sum (f(x_i) - v_i)^2 + smoothing * J(f) (Wahba 1990), as the bordered linear system."""
-    return _solve(_system_inverse(xy, smoothing), xy, values)
+    ainv, basis = _system_inverse(xy, smoothing)
+    return _solve(ainv, xy, values, basis)
 
 
 def _drop_points(ainv: np.ndarray, drop: np.ndarray) -> np.ndarray:
@@ -266,8 +299,8 @@ def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float,
     points) and the kept mask."""
     combine = (lambda loo: np.eye(loo.shape[1])[0]) if combine is None else combine
     keep = np.ones(len(xy), bool)
-    ainv = _system_inverse(xy, smoothing)
-    sp = _solve(ainv, xy, values)
+    ainv, basis = _system_inverse(xy, smoothing)
+    sp = _solve(ainv, xy, values, basis)
     for _ in range(2):
         if keep.sum() <= MIN_POINTS + 1:
             break
@@ -275,9 +308,12 @@ def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float,
         bad = np.abs(e) > max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
         if not bad.any() or keep.sum() - bad.sum() < MIN_POINTS:
             break
+        rest = np.flatnonzero(keep)[~bad]
+        if _poly_basis(xy[rest]).shape[1] < basis.shape[1]:
+            break  # the points left would be collinear: the downdate cannot drop the plane term
         ainv = _drop_points(ainv, np.flatnonzero(bad))
         keep[np.flatnonzero(keep)[bad]] = False
-        sp = _solve(ainv, xy[keep], values[keep])
+        sp = _solve(ainv, xy[keep], values[keep], basis)
     if not keep.all():
         c = combine(sp.loo)
         e = sp.loo @ c
@@ -406,10 +442,21 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
     if method in ("affine", "local") and relative is None:
         raise InputError(f"completion method {method!r} needs a relative depth map")
     pts, info = prepare_points(points, shape, name=name)
+    out = _complete(pts, info, relative, shape, method=method, base=base, smoothing=smoothing, step=step,
+                    weight=weight, name=name)
+    bad = ~(np.isfinite(out.depth) & (out.depth > 0))
+    if bad.any():  # never a silently broken map (kept as a guard: no known input reaches it)
+        raise InputError(f"{name}: completion {method!r} gave no usable depth at {int(bad.sum())} of "
+                         f"{bad.size} pixels (points at {len(pts)} place(s) too few or degenerate for it); "
+                         "the method 'interp' needs no more")
+    return out
+
+
+def _complete(pts, info, relative, shape, *, method, base, smoothing, step, weight, name) -> Completion:
+    """:func:`complete` on validated points (its body; the caller checks the result)."""
     h, w = shape
     scale = float(max(h, w))
     ld = np.log(pts[:, 2])
-
     if method == "interp":
         return Completion(_interp(pts, shape).astype(np.float32), method, info, pts)
     if method == "affine":
@@ -417,7 +464,7 @@ def complete(points, shape: tuple | None = None, relative=None, *, method: str =
         if fit.get("unusable"):
             warnings.warn(f"{name}: the points contradict the relative map's depth order (fitted "
                           f"scale {fit['scale']:.3g}); 'affine' falls back to their median range",
-                          stacklevel=2)
+                          stacklevel=3)
         return Completion(aff.astype(np.float32), method, {**info, "affine": fit}, pts)
 
     sub = _subsample(len(pts), SPLINE_MAX_POINTS)
