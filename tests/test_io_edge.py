@@ -91,12 +91,17 @@ def test_float16_tiff_reads_without_opencv_log(tmp_path, capfd):
     assert cv2.utils.logging.getLogLevel() == level  # OpenCV's log level restored
 
 
-def test_planar_rgb_tiff_is_transposed(tmp_path):
-    planar = np.random.default_rng(1).random((3, 20, 24)).astype(np.float16)
+@pytest.mark.parametrize("dtype", [np.float16, np.uint8, np.uint16, np.float32])
+def test_planar_rgb_tiff_is_transposed(tmp_path, dtype):
+    """Planar (PlanarConfiguration 2) TIFFs: OpenCV refuses float16 but decodes 16-bit and float32
+    ones wrongly without a word; every one is read right."""
+    planar = np.random.default_rng(1).random((3, 120, 170))
+    scale = {np.uint8: 255, np.uint16: 65535}.get(dtype, 1)
+    planar = (planar * scale).astype(dtype) if scale > 1 else planar.astype(dtype)
     tifffile.imwrite(tmp_path / "p.tif", planar, photometric="rgb", planarconfig="separate")
     out = read_rgb(tmp_path / "p.tif")
-    assert out.shape == (20, 24, 3)
-    np.testing.assert_allclose(out, planar.transpose(1, 2, 0).astype(np.float32), atol=1e-6)
+    assert out.shape == (120, 170, 3)
+    np.testing.assert_allclose(out, planar.transpose(1, 2, 0).astype(np.float32) / scale, atol=1e-6)
 
 
 def test_two_channel_tiff_gives_its_real_shape(tmp_path):

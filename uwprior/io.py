@@ -135,22 +135,25 @@ def _read_tiff(path: Path) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def _tiff_samples(path: Path) -> int:
-    """Samples per pixel of a TIFF's first page (1 when tifffile cannot tell)."""
+def _tiff_layout(path: Path) -> tuple[int, bool]:
+    """Samples per pixel of a TIFF's first page and whether they are stored as separate planes
+    (PlanarConfiguration 2); ``(1, False)`` when tifffile cannot tell."""
     import tifffile
 
     try:
         with tifffile.TiffFile(str(path)) as tif:
-            return int(tif.pages[0].samplesperpixel)
+            page = tif.pages[0]
+            return int(page.samplesperpixel), int(page.planarconfig) == 2
     except Exception:
-        return 1
+        return 1, False
 
 
 def _imread_unchanged(path: Path) -> np.ndarray:
     """Decode an image file as stored (RGB(A) order, bit depth kept).
 
     JPEG is decoded with its EXIF orientation applied; other formats keep alpha and 16 bits.
-    OpenCV reads TIFFs first (quietly); tifffile reads those it cannot and those with more than
+    OpenCV reads TIFFs first (quietly); tifffile reads planar ones (OpenCV decodes 16-bit and
+    float planar TIFFs wrongly, without an error), those OpenCV cannot, and those with more than
     one sample that OpenCV would read as gray.
     """
     if not path.exists():
@@ -163,8 +166,12 @@ def _imread_unchanged(path: Path) -> np.ndarray:
         flags = cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH  # keeps gray as one channel
     else:
         flags = cv2.IMREAD_UNCHANGED
+    if is_tiff:
+        samples, planar = _tiff_layout(path)
+        if planar and samples > 1:
+            return _read_tiff(path)
     arr = _decode(data, flags, quiet=is_tiff)
-    if is_tiff and (arr is None or (arr.ndim == 2 and _tiff_samples(path) > 1)):
+    if is_tiff and (arr is None or (arr.ndim == 2 and samples > 1)):
         # OpenCV's libtiff reads LZW/Deflate and float TIFFs; tifffile covers the rest, and gives
         # the real shape of a 2-channel TIFF (OpenCV would keep only the first channel).
         return _read_tiff(path)
