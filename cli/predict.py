@@ -190,11 +190,11 @@ class PredictJob(batch.FrameJob):
         set_torch_threads(self.threads)
         return Predictor(self.model, sparse_method=self.sparse_method, flip_tta=self.flip_tta)
 
-    def write(self, predictor, frame, *, overwrite: bool) -> None:
+    def write(self, predictor, frame, *, overwrite: bool) -> list:
         import numpy as np
 
         from uwprior.errors import InputError
-        from uwprior.io import check_min_size, read_rgb
+        from uwprior.io import check_min_size, colourless, colourless_note, read_rgb
 
         from . import outputs as o
 
@@ -208,11 +208,16 @@ class PredictJob(batch.FrameJob):
         info = {**pred.info, **({"sparse_csv": str(csv_name)} if csv_name else {})}
         if self.gray == "replicate" and np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 1], rgb[..., 2]):
             info["input"] = "gray, copied into R, G, B (--gray replicate): no colour, so no attenuation cue"
+        notes = []
+        if "input" not in info and colourless(rgb):
+            notes.append(colourless_note(str(f), network=True))
+            info["input"] = "R = G = B (a gray image stored as colour): no colour, so no attenuation cue"
         lo, hi = o.colour_range(pred.kind, self.vmin, self.vmax)
         o.write_image(Path(self.out), frame.name, o.Rendered(rgb, pred.depth, pred.kind, info, lo, hi,
                                                              intrinsics=self.intrinsics,
                                                              ply_stride=self.ply_stride),
                       overwrite=overwrite)
+        return notes
 
 
 def run(args) -> int:

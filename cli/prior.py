@@ -82,17 +82,20 @@ def prior_meta(path: str, res, lo: float, hi: float) -> dict:
 
 
 def process_image(path: str, outputs: list[Path], methods, patch: int | None, gray: str,
-                  overwrite: bool) -> None:
-    """Compute every method for one image and write ``outputs`` (``.npy``, ``.png`` per method)."""
+                  overwrite: bool) -> list:
+    """Compute every method for one image and write ``outputs`` (``.npy``, ``.png``, ``.json`` per
+    method); returns one-line warnings (a gray image stored as colour)."""
     import uwprior
     from uwprior.errors import InputError
-    from uwprior.io import atomic_write_set, check_min_size, image_writer, json_writer, npy_writer, read_rgb
+    from uwprior.io import (atomic_write_set, check_min_size, colourless, colourless_note, image_writer, json_writer,
+                            npy_writer, read_rgb)
     from uwprior.viz import depth_png, depth_range
 
     rgb = read_rgb(path, gray=gray)
     check_min_size(rgb, name=path)
     if float(rgb.max() - rgb.min()) < 1e-6:
         raise InputError(f"{path}: image is constant (all black or saturated); no prior can read depth from it")
+    notes = [colourless_note(path)] if gray != "replicate" and colourless(rgb) else []
     items = []
     for m, (npy, png, meta) in zip(methods, _groups(outputs)):
         opts = {} if patch is None or m in ("rmi",) else {"patch": patch}
@@ -104,8 +107,10 @@ def process_image(path: str, outputs: list[Path], methods, patch: int | None, gr
         lo, hi = depth_range(depth)
         items += [(npy, npy_writer(depth.astype("float32"))),
                   (png, image_writer(depth_png(depth, vmin=lo, vmax=hi, label=f"{m}\nrelative\ndepth"), ".png")),
-                  (meta, json_writer(prior_meta(path, res, lo, hi)))]
+                  (meta, json_writer({**prior_meta(path, res, lo, hi),
+                                      **({"warnings": notes} if notes else {})}))]
     atomic_write_set(items, overwrite=overwrite)  # all of this image's files, or none
+    return notes
 
 
 def _groups(paths: list) -> list:
@@ -126,8 +131,8 @@ class PriorJob(batch.FrameJob):
     def outputs(self, frame) -> list[Path]:
         return _outputs(Path(self.out), frame.name, self.methods)
 
-    def write(self, state, frame, *, overwrite: bool) -> None:
-        process_image(frame.path, self.outputs(frame), self.methods, self.patch, self.gray, overwrite)
+    def write(self, state, frame, *, overwrite: bool) -> list:
+        return process_image(frame.path, self.outputs(frame), self.methods, self.patch, self.gray, overwrite)
 
 
 def run(args) -> int:

@@ -3,9 +3,11 @@ between inputs, sparse CSV folders with ``--recursive``, hidden files."""
 
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from uwdepth.cli.main import main
 
@@ -99,3 +101,24 @@ def test_gray_replicated_input_is_recorded(tmp_path):
     assert "no colour" in json.loads((tmp_path / "o" / "g_depth.json").read_text())["input"]
     assert _run(IMAGE, "--gray", "replicate", "--out", tmp_path / "o2") == 0   # a colour image: nothing said
     assert "input" not in json.loads((tmp_path / "o2" / "0000_depth.json").read_text())
+
+
+@pytest.mark.parametrize("ext", [".png", ".jpg"])
+def test_gray_stored_as_colour_is_warned_about(tmp_path, capsys, ext):
+    """A gray image saved as RGB (R = G = B; JPEG chroma noise aside) passes the gray check but
+    carries no attenuation cue: predict and prior say so in one warning line, the JSON and the
+    manifest; a colour image gets no warning."""
+    g = cv2.cvtColor(cv2.imread(str(IMAGE)), cv2.COLOR_BGR2GRAY)
+    cv2.imwrite(str(tmp_path / f"g{ext}"), cv2.merge([g, g, g]))
+    capsys.readouterr()
+    assert _run(tmp_path / f"g{ext}", IMAGE, "--out", tmp_path / "o") == 0
+    err = capsys.readouterr().err
+    assert err.count("R, G and B are equal") == 1 and "g" + ext in err and "Traceback" not in err
+    assert "no attenuation cue" in json.loads((tmp_path / "o" / "g_depth.json").read_text())["input"]
+    assert "input" not in json.loads((tmp_path / "o" / "0000_depth.json").read_text())
+    recs = [json.loads(x) for x in (tmp_path / "o" / "manifest.jsonl").read_text().splitlines()]
+    assert [bool(r.get("warnings")) for r in sorted(recs, key=lambda r: r["input"])] == [
+        Path(r["input"]).stem == "g" for r in sorted(recs, key=lambda r: r["input"])]
+    assert main(["prior", str(tmp_path / f"g{ext}"), "--method", "ulad", "--out", str(tmp_path / "p")]) == 0
+    assert "R, G and B are equal" in capsys.readouterr().err
+    assert json.loads((tmp_path / "p" / "g_ulad.json").read_text())["warnings"]

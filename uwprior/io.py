@@ -222,6 +222,24 @@ def read_rgb(path: str | os.PathLike, *, gray: str = "error") -> np.ndarray:
     return as_float_rgb(arr, gray=gray, name=str(path))
 
 
+#: an image whose R, G, B differ by less than this (in [0, 1]) at 99 % of its pixels has no colour
+COLOURLESS_SPREAD = 2.0 / 255.0
+
+
+def colourless(rgb: np.ndarray) -> bool:
+    """Whether an RGB image is gray stored as colour (R = G = B up to 2 codes at 99 % of pixels, so
+    that JPEG chroma noise does not count as colour). The physics priors read depth from how water
+    attenuates the channels apart: such an image carries no such cue."""
+    spread = rgb.max(axis=2) - rgb.min(axis=2)
+    return float(np.percentile(spread, 99)) < COLOURLESS_SPREAD
+
+
+def colourless_note(name: str, *, network: bool = False) -> str:
+    """The one-line warning for a :func:`colourless` image (``network``: said of the network's depth)."""
+    return (f"{name}: R, G and B are equal (a gray image stored as colour): the physics priors read depth from "
+            "colour and have no cue here" + ("; the network has only the image's appearance" if network else ""))
+
+
 def check_min_size(image: np.ndarray, *, name: str = "image") -> None:
     """Refuse images with a side below :data:`MIN_SIDE` (the same bound for every command)."""
     h, w = np.shape(image)[:2]
