@@ -242,3 +242,21 @@ def test_evaluate_refuses_bad_input():
         M.evaluate_depth(np.ones_like(g), g, align="bogus")
     with pytest.raises(InputError, match="valid mask"):
         M.evaluate_depth(np.ones_like(g), g, valid=np.ones((2, 2), bool))
+
+
+def test_a_map_of_another_aspect_is_refused_not_stretched():
+    """resize_to (evaluate_depth's and complete's resize) refuses a transposed map, which it
+    stretched before (the ground truth scored against its own transpose: abs_rel 0.33); another
+    resolution of about the same frame is resized as before."""
+    from uwprior.completion import complete
+    from uwprior.metrics import resize_to
+
+    rng = np.random.default_rng(0)
+    gt = 1.0 + rng.random((48, 64))
+    with pytest.raises(InputError, match="transposed"):
+        M.evaluate_depth(gt.T.copy(), gt)
+    pts = np.array([[5.0, 5.0, 1.2], [40.0, 10.0, 1.5], [20.0, 60.0, 1.8], [30.0, 30.0, 1.4]])
+    with pytest.raises(InputError, match="aspect"):
+        complete(pts, (48, 64), relative=gt.T.copy(), method="local")
+    assert resize_to(gt, (333, 517)).shape == (333, 517)  # 0.75 -> 0.64: the same kind of frame
+    assert M.evaluate_depth(resize_to(gt, (24, 32)), gt)["abs_rel"] < 0.2

@@ -456,13 +456,28 @@ def valid_mask(gt: np.ndarray, valid=None, max_depth: float | None = None) -> np
     return m
 
 
+#: a map resized to another frame may differ from it in aspect ratio by at most this factor
+MAX_ASPECT_CHANGE = 1.5
+
+
 def resize_to(pred: np.ndarray, shape: tuple) -> np.ndarray:
-    """Bilinear resize of an HxW map to ``shape`` (pixel-centre aligned, like ``cv2.resize``)."""
+    """Bilinear resize of an HxW map to ``shape`` (pixel-centre aligned, like ``cv2.resize``).
+
+    A map whose aspect ratio differs from ``shape``'s by more than :data:`MAX_ASPECT_CHANGE`
+    (e.g. a transposed W x H map) is refused (:class:`InputError`): it is another frame's map,
+    and stretching it would score or fit the wrong pixels without a word."""
     import cv2
 
     pred = np.asarray(pred, dtype=np.float32)
     if pred.shape == tuple(shape):
         return pred
+    if pred.ndim == 2 and min(pred.shape) > 0 and min(shape) > 0:
+        change = (pred.shape[0] / pred.shape[1]) / (shape[0] / shape[1])
+        if max(change, 1.0 / change) > MAX_ASPECT_CHANGE:
+            transposed = " (transposed?)" if tuple(pred.shape) == (shape[1], shape[0]) else ""
+            raise InputError(f"a {pred.shape[0]}x{pred.shape[1]} map cannot be resized to a {shape[0]}x{shape[1]} "
+                             f"frame{transposed}: the aspect ratios differ by {max(change, 1 / change):.2f}x "
+                             "(rows x columns; is it the map of another image?)")
     return cv2.resize(pred, (int(shape[1]), int(shape[0])), interpolation=cv2.INTER_LINEAR)
 
 
@@ -477,7 +492,8 @@ def evaluate_depth(pred, gt, *, align: str = "lstsq", valid=None, max_depth: flo
     pred : ndarray
         HxW prediction, relative depth (larger = farther) unless ``align="none"`` (metric metres)
         or ``"lstsq-disp"`` (disparity-like). Another resolution than ``gt`` is resized bilinearly
-        to ``gt``'s shape first; sparse coordinates refer to ``gt``'s frame.
+        to ``gt``'s shape first (:func:`resize_to`: a map of another aspect ratio, e.g. a
+        transposed one, is refused); sparse coordinates refer to ``gt``'s frame.
     gt : ndarray
         HxW ground-truth depth in metres; invalid pixels 0, NaN or inf.
     align : str
