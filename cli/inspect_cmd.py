@@ -35,13 +35,15 @@ def add_arguments(p) -> None:
 PANEL_MAX_SIDE = 640
 
 
-def at_figure_size(rgb, depth=None):
+def at_figure_size(rgb, depth=None, *, min_side: int = 1):
     """Downscale an image (area average) and its depth (nearest: invalid zeros stay invalid) to
-    at most :data:`PANEL_MAX_SIDE` pixels on the long side; smaller images are returned as is."""
+    at most :data:`PANEL_MAX_SIDE` pixels on the long side, but the short side no smaller than
+    ``min_side`` (the priors' patch: a long strip stays wide enough for it); smaller images are
+    returned as is."""
     import cv2
 
     h, w = rgb.shape[:2]
-    f = PANEL_MAX_SIDE / max(h, w)
+    f = max(PANEL_MAX_SIDE / max(h, w), min_side / min(h, w))
     if f >= 1:
         return rgb, depth
     size = (max(1, round(w * f)), max(1, round(h * f)))
@@ -75,7 +77,7 @@ def run(args) -> int:
         if gt.shape != rgb.shape[:2]:
             raise InputError(f"{args.depth}: depth shape {gt.shape} != image shape {rgb.shape[:2]}")
     full = rgb.shape[:2]
-    rgb, gt = at_figure_size(rgb, gt)  # a 6000x8000 photo needs no more pixels than its panel
+    rgb, gt = at_figure_size(rgb, gt, min_side=max(args.patch, 1))  # a 6000x8000 photo needs no more pixels than its panel
     if gt is not None:
         valid = valid_mask(gt)
         if not valid.any():

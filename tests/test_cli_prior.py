@@ -147,3 +147,17 @@ def main_json(tmp_path, capsys):
     rc, _, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "udcp", "--out", tmp_path / "u")
     assert rc == 0, err
     return (tmp_path / "u" / "0000_udcp.json").read_text()
+
+
+def test_inspect_a_long_strip_keeps_the_patch_inside(tmp_path, capsys):
+    """inspect shrinks big images to its panel size; a 30x2000 strip used to shrink to 10 rows,
+    below the 15-pixel patch, and was refused with a size the user never gave. Now its short side
+    stays at the patch; a strip below the patch is refused with its own size, width x height."""
+    img = cv2.imread(str(UW / "rgb" / "0000.png"))
+    strip = cv2.resize(img, (2000, 30), interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(tmp_path / "strip.png"), strip)
+    rc, out, err = run_cli(capsys, "inspect", tmp_path / "strip.png", "--out", tmp_path / "s.png")
+    assert rc == 0 and (tmp_path / "s.png").stat().st_size > 0, err
+    cv2.imwrite(str(tmp_path / "thin.png"), cv2.resize(img, (400, 18), interpolation=cv2.INTER_AREA))
+    rc, out, err = run_cli(capsys, "inspect", tmp_path / "thin.png", "--patch", "21", "--out", tmp_path / "t.png")
+    assert_one_line_error(rc, err, "400x18 (width x height) is smaller than the 21x21 patch")

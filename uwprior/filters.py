@@ -20,7 +20,7 @@ def _check_patch(image: np.ndarray, patch: int) -> int:
         raise InputError(f"patch must be a positive odd integer, got {patch}")
     h, w = image.shape[:2]
     if h < patch or w < patch:
-        raise InputError(f"image {h}x{w} is smaller than the {patch}x{patch} patch")
+        raise InputError(f"image {w}x{h} (width x height) is smaller than the {patch}x{patch} patch")
     return patch
 
 

@@ -244,7 +244,7 @@ def check_min_size(image: np.ndarray, *, name: str = "image") -> None:
     """Refuse images with a side below :data:`MIN_SIDE` (the same bound for every command)."""
     h, w = np.shape(image)[:2]
     if h < MIN_SIDE or w < MIN_SIDE:
-        raise InputError(f"{name}: image {w}x{h} is smaller than the minimum {MIN_SIDE}x{MIN_SIDE} pixels")
+        raise InputError(f"{name}: image {w}x{h} (width x height) is smaller than the minimum {MIN_SIDE}x{MIN_SIDE} pixels")
 
 
 def _check_scale(scale, name: str) -> float:
