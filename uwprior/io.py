@@ -508,8 +508,48 @@ def open_dataset(root: str | os.PathLike, *, require_depth: bool = True) -> Data
                    sparse_paths=sparse)
 
 
+#: frame rates written to an output video: a rate the container reports outside this range (0,
+#: NaN, a 90 kHz clock rate) is replaced by :data:`DEFAULT_FPS` (OpenCV's writers refuse >= 65536)
+FPS_RANGE = (0.1, 1000.0)
+DEFAULT_FPS = 10.0
+#: a frame count above this is not a count (a streamed file reports -9.2e16 or garbage)
+MAX_FRAME_COUNT = 10_000_000
+
+
+def video_timing(cap) -> tuple[float, int | None, str | None]:
+    """``(fps, frames, note)`` of an opened ``cv2.VideoCapture``-like reader: its frame rate, or
+    :data:`DEFAULT_FPS` when it reports none or an implausible one (``note`` then says so), and
+    its frame count, or ``None`` when unknown (streamed files report <= 0 or garbage)."""
+    import math
+
+    raw = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    fps, note = raw, None
+    if not (math.isfinite(raw) and FPS_RANGE[0] <= raw <= FPS_RANGE[1]):
+        fps = DEFAULT_FPS
+        note = (f"the video reports {raw:g} frames per second (none, or not a frame rate): the output "
+                f"is written at {DEFAULT_FPS:g}")
+    n = cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0
+    n = int(n) if math.isfinite(n) else 0
+    return fps, (n if 0 < n <= MAX_FRAME_COUNT else None), note
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key of a file name in natural order: runs of digits compare as numbers, so
+    ``frame_2`` comes before ``frame_10`` (a plain sort puts it after); ties by the name itself."""
+    import re
+
+    parts = re.split(r"(\d+)", name)
+    return tuple((0, int(t)) if k % 2 else (1, t.lower()) for k, t in enumerate(parts)), name
+
+
+def is_hidden(path: str | os.PathLike) -> bool:
+    """A dot-file (``.DS_Store``, macOS ``._0001.png`` resource forks): never an input frame."""
+    return Path(path).name.startswith(".")
+
+
 def list_images(inputs: Iterable[str | os.PathLike], *, allow_video: bool = False) -> list[Path]:
-    """Expand files and folders into a sorted list of image (and optionally video) files.
+    """Expand files and folders into a list of image (and optionally video) files, each folder's
+    in natural name order (:func:`natural_key`), dot-files left out.
 
     Raises :class:`InputError` for a missing path, an unsupported file or an empty result.
     """
@@ -518,7 +558,8 @@ def list_images(inputs: Iterable[str | os.PathLike], *, allow_video: bool = Fals
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in exts)
+            found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in exts and not is_hidden(q)),
+                           key=lambda q: natural_key(q.name))
             if not found:
                 raise InputError(f"{p}: folder holds no images ({', '.join(exts)})")
             out.extend(found)
