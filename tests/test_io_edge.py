@@ -166,3 +166,14 @@ def test_gray_jpeg_is_still_gray(tmp_path):
 def test_sparse_csv_with_utf8_bom(tmp_path):
     (tmp_path / "s.csv").write_bytes("\ufeffrow,col,depth_m\r\n1,2,3.5\r\n".encode("utf-8"))
     np.testing.assert_array_equal(read_sparse(tmp_path / "s.csv"), [[1, 2, 3.5]])
+
+
+def test_big_endian_arrays_are_read_as_their_values():
+    """A big-endian uint16 array (raw and FITS readers give them) holds the same values: it was
+    refused as an 'unsupported dtype'."""
+    from uwprior.io import as_float_rgb
+
+    native = np.random.default_rng(3).integers(0, 65535, (8, 9, 3), dtype=np.uint16)
+    np.testing.assert_array_equal(as_float_rgb(native.astype(">u2")), as_float_rgb(native))
+    f = native.astype(np.float32) / 65535
+    np.testing.assert_array_equal(as_float_rgb(f.astype(">f4")), as_float_rgb(f))

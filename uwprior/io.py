@@ -71,6 +71,8 @@ def as_float_rgb(image: np.ndarray, *, gray: str = "error", name: str = "image")
         image = image[..., :3]
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise InputError(f"{name}: empty image, shape {image.shape}")
+    if not image.dtype.isnative:  # e.g. big-endian uint16 from a FITS or raw reader: the same values
+        image = image.astype(image.dtype.newbyteorder("="))
     if image.dtype == np.uint8:
         out = image.astype(np.float32) / np.float32(255.0)
     elif image.dtype == np.uint16:
