@@ -227,3 +227,19 @@ def test_parser_refuses_with_exit_2(cmd, data, value):
         build_parser().parse_args([cmd, *REQUIRED[cmd], f"{opt}={value}"])
     except SystemExit as exc:
         assert exc.code == 2
+
+
+def test_every_prior_clips_values_just_outside_the_unit_range_as_estimate_does():
+    """Float images up to 1e-3 outside [0, 1] (rounding) are accepted; each prior called directly
+    gives the map of the clipped image, as uwprior.estimate (through as_float_rgb) does."""
+    import uwprior
+    from uwprior import get_method
+
+    rng = np.random.default_rng(5)
+    img = rng.uniform(0.0, 1.0, (40, 48, 3)).astype(np.float32)
+    img[0, 0] = [1.0009, -0.0009, 0.5]
+    clipped = np.clip(img, 0.0, 1.0)
+    for m in uwprior.METHODS:
+        a = get_method(m)(img).depth
+        b = get_method(m)(clipped).depth
+        np.testing.assert_array_equal(a, b, err_msg=m)

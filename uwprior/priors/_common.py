@@ -25,6 +25,8 @@ def prepare(image: np.ndarray, patch: int | None = None) -> np.ndarray:
             raise InputError("image: image contains NaN or inf")
         if lo < -1e-3 or hi > 1.0 + 1e-3:
             raise InputError(f"image: float image must lie in [0, 1], got [{lo:.3g}, {hi:.3g}]")
+        if lo < 0.0 or hi > 1.0:  # rounding just outside [0, 1]: clipped, as as_float_rgb does
+            img = np.clip(img, 0.0, 1.0)
     if patch is not None:
         check_patch(img, patch)
     return check_contrast(img)
