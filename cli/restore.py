@@ -8,8 +8,12 @@ Writes per image ``<stem>_restored.png`` (8-bit sRGB; ``--format png16|tiff16`` 
 was clipped) and ``<stem>_restore_figure.png`` (input, depth, backscatter, illuminant, output).
 A video gives ``<stem>_restored.mp4`` (8-bit sRGB) and ``<stem>_restore.json``; its depth comes
 from the network, or from ``--depth DIR`` holding ``<index>.tif/.npy/.png`` per frame (index from 0,
-six digits, as ``uwdepth predict --frames`` names them); with ``--per-survey`` (metric depth) one set
-of coefficients is fitted over up to :data:`SURVEY_FRAMES` frames spread over the video.
+six digits, as ``uwdepth predict --frames`` names them; metres unless the ``DIR.json`` beside the
+folder, which predict writes, says relative; a map for every frame is checked before any work);
+with ``--per-survey`` (metric depth) one set of coefficients is fitted over up to
+:data:`SURVEY_FRAMES` frames spread over the video (a streamed file that does not record its
+length is counted first). A constant frame (all black or saturated) is written as read, named in
+one warning and listed in the JSON; an fps the output cannot carry is replaced and noted.
 See :mod:`uwprior.seathru` for the method and what scale and offset of the depth do.
 
 Images go through the archive layer (:mod:`uwdepth.cli.batch`, :class:`RestoreJob`): ``--workers
@@ -166,15 +170,35 @@ def metric_from_sparse(depth, points, *, name: str = "sparse points"):
                        **res.info}
 
 
+def _json_kind(meta: Path) -> str | None:
+    """The ``kind`` (``metric`` / ``relative``) a ``_depth.json`` records, or None (no such file,
+    not the JSON predict writes, no kind)."""
+    if not meta.is_file():
+        return None
+    try:
+        doc = json.loads(meta.read_bytes())
+    except ValueError:  # JSONDecodeError and UnicodeDecodeError: not the JSON predict writes
+        return None
+    kind = doc.get("kind") if isinstance(doc, dict) else None
+    return kind if kind in ("metric", "relative") else None
+
+
+def _folder_depth_kind(folder: Path) -> str | None:
+    """The depth kind that the ``<folder>.json`` beside a depth folder records, or None.
+
+    ``uwdepth predict VIDEO --frames`` writes its per-frame maps into ``<stem>_depth/`` and says
+    what they are (relative, for the network alone) in ``<stem>_depth.json`` beside that folder.
+    """
+    folder = Path(folder).resolve()
+    return _json_kind(folder.with_name(folder.name + ".json")) if folder.name else None
+
+
 def _depth_kind_of(path: Path):
-    meta = path.with_name(path.name.replace("_depth.npy", "_depth.json"))
-    if path.name.endswith("_depth.npy") and meta.is_file():
-        try:
-            doc = json.loads(meta.read_bytes())
-        except ValueError:  # JSONDecodeError and UnicodeDecodeError: not the JSON predict writes
-            return None
-        return doc.get("kind") if isinstance(doc, dict) else None
-    return None
+    """The depth kind recorded for one depth map: the ``<stem>_depth.json`` of a
+    ``<stem>_depth.npy``, else the JSON beside its folder (:func:`_folder_depth_kind`), or None."""
+    kind = _json_kind(path.with_name(path.name.replace("_depth.npy", "_depth.json"))) \
+        if path.name.endswith("_depth.npy") else None
+    return kind or _folder_depth_kind(path.parent)
 
 
 # ------------------------------------------------------------------------------- figure
@@ -216,15 +240,51 @@ def _outputs(out: Path, stem: str, fmt: str, figure: bool) -> list:
 
 
 # -------------------------------------------------------------------------------- video
+def _frame_depth_path(depth_dir: Path, index: int) -> Path | None:
+    """The depth map of frame ``index`` (from 0) in ``depth_dir`` (``<index:06d>.tif/.tiff/.npy/.png``,
+    as ``uwdepth predict --frames`` names them), or None."""
+    return next((p for p in (depth_dir / f"{index:06d}{e}" for e in DEPTH_EXTS) if p.is_file()), None)
+
+
 def _frame_depth(depth_dir: Path, index: int, scale):
     from uwprior.errors import InputError
     from uwprior.io import read_depth
 
-    for e in DEPTH_EXTS:
-        p = depth_dir / f"{index:06d}{e}"
-        if p.is_file():
-            return read_depth(p, scale=scale)
-    raise InputError(f"{depth_dir}: no depth map for frame {index} (expected {index:06d}.tif/.npy/.png)")
+    p = _frame_depth_path(depth_dir, index)
+    if p is None:
+        raise InputError(f"{depth_dir}: no depth map for frame {index} (expected {index:06d}.tif/.npy/.png)")
+    return read_depth(p, scale=scale)
+
+
+def _count_frames(path: Path) -> int:
+    """The number of frames of a video that does not record it (a streamed file), by reading it once."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    try:
+        while cap.isOpened() and cap.grab():
+            n += 1
+    finally:
+        cap.release()
+    return n
+
+
+def _is_constant(rgb) -> bool:
+    """Whether a frame is one colour (all black or saturated): :func:`uwprior.seathru.seathru`
+    refuses it, there is nothing to restore."""
+    return float(rgb.max() - rgb.min()) < 1e-6
+
+
+def _ranges(indices: list) -> str:
+    """Sorted frame indices as short text: ``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
+    runs = []
+    for i in indices:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
 def _frames(path: Path):
@@ -253,9 +313,33 @@ def _frames(path: Path):
 
 
 def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bool) -> int:
-    """Restore every frame of a video into ``<stem>_restored.mp4`` and ``<stem>_restore.json``
-    (the video written under a temporary name; both renamed into place as one set when complete).
-    Returns the number of warnings printed."""
+    """Restore every frame of a video into ``<stem>_restored.mp4`` and ``<stem>_restore.json``.
+
+    The video is written under a temporary name; both files are renamed into place as one set
+    when complete. What can be checked before any work is: a ``--depth DIR`` must hold a map for
+    every frame (when the frame count is known, or counted for a streamed file). A constant frame
+    (all black or saturated: nothing to restore) is written as read, listed in the JSON and named
+    in one warning. A frame rate the output cannot carry (none, NaN, a 90 kHz clock) is replaced
+    (:func:`uwprior.io.video_timing`) and noted.
+
+    Parameters
+    ----------
+    path, out : Path
+        The video; the output folder.
+    args : argparse.Namespace
+        The ``restore`` options.
+    predictor : uwdepth.refine.infer.Predictor or None
+        The network, when the depth does not come from ``--depth``.
+    gain_cap : float
+        Largest gain per pixel.
+    show : bool
+        Whether to show a progress bar.
+
+    Returns
+    -------
+    int
+        The number of warnings printed.
+    """
     import os
 
     import cv2
@@ -264,7 +348,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
 
     from uwprior import seathru as st
     from uwprior.errors import InputError
-    from uwprior.io import atomic_write_set, json_writer, read_dataset_json
+    from uwprior.io import atomic_write_set, json_writer, read_dataset_json, video_timing
 
     depth_dir = Path(args.depth) if args.depth else None
     if depth_dir is not None and not depth_dir.is_dir():
@@ -273,7 +357,16 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
     if depth_dir is not None and scale is None:
         meta = depth_dir.resolve() / "dataset.json"
         scale = read_dataset_json(meta).get("depth_scale") if meta.is_file() else None
-    kind = args.depth_kind or ("metric" if depth_dir is not None else "relative")
+    depth_info = {"source": str(depth_dir) if depth_dir else f"network {predictor.path.name}"}
+    if args.depth_kind:
+        kind = args.depth_kind
+    elif depth_dir is not None:
+        kind = _folder_depth_kind(depth_dir)
+        if kind:  # e.g. the relative depth of uwdepth predict VIDEO --frames
+            depth_info["kind_from"] = str(depth_dir.resolve().with_name(depth_dir.resolve().name + ".json"))
+        kind = kind or "metric"
+    else:
+        kind = "relative"
     enc = "srgb" if args.encoding == "auto" else args.encoding
 
     def depth_of(i, rgb):
@@ -283,20 +376,41 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
         return d
 
     probe = cv2.VideoCapture(str(path))
-    total = int(probe.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    fps = float(probe.get(cv2.CAP_PROP_FPS) or 0) or 10.0
+    fps, expected, fps_note = video_timing(probe)  # expected: None when the file does not say
     probe.release()
+    total, count_note = expected, None
+    if expected is None:
+        count_note = "the video does not record its frame count (a streamed file)"
+        uses = [u for u, on in (("the --per-survey spread", args.per_survey),
+                                ("the --depth check", depth_dir is not None)) if on]
+        if uses:
+            total = _count_frames(path)
+            count_note += f"; counted by reading it once ({total} frames) for " + " and ".join(uses)
+    if depth_dir is not None and total:  # before any work: a map for every frame
+        missing = [i for i in range(total) if _frame_depth_path(depth_dir, i) is None]
+        if missing and expected is not None:
+            # a truncated file has fewer frames than it says (predict wrote maps for those it read)
+            total = min(total, _count_frames(path))
+            missing = [i for i in missing if i < total]
+        if missing:
+            raise InputError(f"{depth_dir}: {total - len(missing)} depth maps for the {total} frames of "
+                             f"{path.name}: none for frame(s) {_ranges(missing)} (expected "
+                             f"{missing[0]:06d}.tif/.npy/.png, frames numbered from 0)")
     coefficients = None
     known = {}  # depth of the frames the survey fit used (at most SURVEY_FRAMES), not read again
     if args.per_survey:
-        stride = max(1, total // SURVEY_FRAMES) if total > 0 else 1
+        picks = set(np.linspace(0, total - 1, min(total, SURVEY_FRAMES)).round().astype(int).tolist()) \
+            if total else set(range(SURVEY_FRAMES))  # evenly spread (total 0: unreadable, refused below)
         lins = []
         for i, rgb in _frames(path):
-            if i % stride == 0:
+            if i in picks and not _is_constant(rgb):
                 known[i] = depth_of(i, rgb)
                 lins.append(st.linearize(rgb, enc))
-                if len(lins) == SURVEY_FRAMES:
-                    break
+            if i >= max(picks):
+                break
+        if not lins:
+            raise InputError(f"{path}: every frame the --per-survey fit would use is constant "
+                             "(all black or saturated): nothing to fit")
         coefficients = st.fit(lins, list(known.values()), depth_kind="metric", attenuation=args.attenuation,
                               offset=args.offset)
         del lins
@@ -306,38 +420,62 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
     final = out / f"{path.stem}_restored.mp4"
     tmp = out / f".{path.stem}_restored.tmp.mp4"
     writer, n, warned, first, done = None, 0, 0, None, False
+    passed = []  # constant frames, written as read
     try:
         for i, rgb in tqdm(_frames(path), desc=path.name, unit="frame", disable=not show):
-            d = known.pop(i) if i in known else depth_of(i, rgb)
-            res = st.seathru(st.linearize(rgb, enc), d, encoding="linear", depth_kind=kind,
-                             attenuation=args.attenuation, offset=args.offset,
-                             white_balance_method=args.white_balance, gain_cap=gain_cap,
-                             denoise=args.denoise, coefficients=coefficients)
-            frame = np.clip(np.round(st.encode(res.output, "srgb") * 255), 0, 255).astype(np.uint8)
+            if _is_constant(rgb):
+                passed.append(i)
+                frame = np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8)
+                res = None
+            else:
+                d = known.pop(i) if i in known else depth_of(i, rgb)
+                try:
+                    res = st.seathru(st.linearize(rgb, enc), d, encoding="linear", depth_kind=kind,
+                                     attenuation=args.attenuation, offset=args.offset,
+                                     white_balance_method=args.white_balance, gain_cap=gain_cap,
+                                     denoise=args.denoise, coefficients=coefficients)
+                except InputError as exc:
+                    raise InputError(f"{path} frame {i}: {exc}") from None
+                frame = np.clip(np.round(st.encode(res.output, "srgb") * 255), 0, 255).astype(np.uint8)
+                if first is None:
+                    first = res
             if writer is None:
                 writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                          (frame.shape[1], frame.shape[0]))
                 if not writer.isOpened():
-                    raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
-                first = res
+                    raise InputError(f"{final}: cannot create the output video (mp4v at {fps:g} fps, "
+                                     f"{frame.shape[1]}x{frame.shape[0]})")
             writer.write(np.ascontiguousarray(frame[..., ::-1]))
-            for w in res.stats["warnings"]:
+            for w in res.stats["warnings"] if res is not None else ():
                 print(f"uwdepth restore: warning: {path.name} frame {i}: {w}", file=sys.stderr)
                 warned += 1
             n += 1
         writer.release()
         writer = None
-        early = total > 0 and n < total
+        if first is None:
+            raise InputError(f"{path}: every frame is constant (all black or saturated): nothing to restore")
+        notes = [fps_note] if fps_note else []
+        if passed:
+            notes.append(f"{len(passed)} constant frame(s) (all black or saturated) written as read, "
+                         f"not restored: frame(s) {_ranges(passed)}")
+        for note in notes:
+            print(f"uwdepth restore: warning: {path.name}: {note}", file=sys.stderr)
+            warned += 1
+        early = expected is not None and n < expected
         if early:  # as predict does: the frames that could be read are written, and the user is told
-            print(f"uwdepth restore: warning: {path.name}: the video ended early ({n} of {total} frames "
+            print(f"uwdepth restore: warning: {path.name}: the video ended early ({n} of {expected} frames "
                   "readable; the file may be truncated)", file=sys.stderr)
             warned += 1
-        meta = {"video": str(path), "frames": n, "expected_frames": total, "ended_early": early,
-                "depth": {"kind": kind, "source": str(depth_dir) if depth_dir else f"network {predictor.path.name}"},
+        meta = {"video": str(path), "frames": n, "expected_frames": expected, "ended_early": early,
+                **({"frame_count_note": count_note} if count_note else {}),
+                "fps": fps, **({"fps_note": fps_note} if fps_note else {}),
+                "depth": {"kind": kind, **depth_info},
                 "per_survey": bool(args.per_survey), "input_encoding": enc, "output": "mp4, 8-bit sRGB",
+                "unrestored_frames": passed,
+                "unrestored_note": "constant frames (all black or saturated): nothing to restore, written as read",
                 "coefficients": (coefficients or first.coefficients).to_dict(),
-                "coefficients_note": "one set for every frame" if args.per_survey else "of the first frame; "
-                                     "every frame was fitted on its own", "warnings_printed": warned}
+                "coefficients_note": "one set for every frame" if args.per_survey else "of the first restored "
+                                     "frame; every frame was fitted on its own", "warnings_printed": warned}
         # the video and its JSON as one set: both appear, or neither (--skip-existing reaches here
         # only when not every output exists: the set is written anew)
         atomic_write_set([(final, lambda t: os.replace(tmp, t)),
@@ -637,10 +775,14 @@ def run(args) -> int:
     sparse = _sparse_files(args.sparse, pairs)
     if args.per_survey:
         kinds = {args.depth_kind} if args.depth_kind else set()
-        if not sparse and (not args.depth or "relative" in kinds
-                           or any(_depth_kind_of(p) == "relative" for p in depth_files.values())):
+        kinds |= {_depth_kind_of(p) for p in depth_files.values()}
+        if videos and args.depth:  # a folder of per-frame maps: its kind is in the JSON beside it
+            kinds.add(_folder_depth_kind(Path(args.depth)))
+        if not sparse and (not args.depth or "relative" in kinds):
             raise InputError("--per-survey needs metric depth (--depth in metres, or --sparse): relative "
-                             "maps differ in scale from frame to frame")
+                             "maps differ in scale from frame to frame"
+                             + (f" ({Path(args.depth)}.json says the depth is relative)"
+                                if videos and args.depth and not args.depth_kind else ""))
     out = Path(args.out).absolute()
     check_out_folder(out)
     show = not args.no_progress

@@ -205,3 +205,176 @@ def test_restore_recursive_does_not_give_one_depth_map_to_same_stem_images(tmp_p
     for sub in ("d1", "d2"):                          # mirrored depth maps: each image its own
         save_tiff(tmp_path / "depth" / sub / "a.tif", d)
     assert main([*args, "--out", str(tmp_path / "o2")]) == 0
+
+
+def _patch_avi(vid, *, rate=None, length=None):
+    """Rewrite an MJPG AVI's header as some cameras and streams write it: ``rate`` frames per
+    second (a 90 kHz clock and beyond), or ``length`` frames (0: the count is not recorded)."""
+    import struct
+
+    b = bytearray(vid.read_bytes())
+    i, j = b.find(b"avih"), b.find(b"strh")
+    if rate is not None:
+        b[i + 8:i + 12] = struct.pack("<I", 1)            # microseconds per frame
+        b[j + 28:j + 36] = struct.pack("<II", 1, rate)    # dwScale, dwRate
+    if length is not None:
+        b[i + 24:i + 28] = struct.pack("<I", length)      # dwTotalFrames
+        b[j + 40:j + 44] = struct.pack("<I", length)      # dwLength
+    vid.write_bytes(bytes(b))
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "error" in err and "Traceback" not in err, err
+    return err
+
+
+def test_restore_video_depth_folder_kind_from_the_json_beside_it(tmp_path, capsys):
+    """``predict VIDEO --frames`` writes ``<stem>_depth/`` and, beside it, ``<stem>_depth.json``
+    saying the maps are relative: restore takes them as relative (not metres) and refuses
+    --per-survey on them, before any work."""
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "p" / "dive_depth"
+    write_dive_video(vid, depth_dir, 3, 64, 96)
+    (tmp_path / "p" / "dive_depth.json").write_text(json.dumps({"kind": "relative", "frames": 3}))
+    out = tmp_path / "v"
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear", "--out", str(out),
+                 "--no-progress"]) == 0
+    meta = json.loads((out / "dive_restore.json").read_text())
+    assert meta["depth"]["kind"] == "relative" and meta["depth"]["kind_from"].endswith("dive_depth.json")
+    assert meta["coefficients"]["coefficient_unit"] != "1/m"
+    capsys.readouterr()
+    assert main(["restore", str(vid), "--depth", str(depth_dir) + "/", "--per-survey", "--encoding", "linear",
+                 "--out", str(tmp_path / "w"), "--no-progress"]) == 2
+    err = _one_error(capsys)
+    assert "--per-survey needs metric depth" in err and "dive_depth.json says the depth is relative" in err
+    assert not (tmp_path / "w").exists()
+
+
+def test_restore_video_fps_out_of_range_is_replaced_and_noted(tmp_path, capsys):
+    """A frame rate the mp4 writer refuses (>= 65536, here 4e9 as a broken header says) is
+    replaced by 10 fps, with a warning and a note in the JSON (it failed after the first frame,
+    blaming the encoder)."""
+    import cv2
+
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    write_dive_video(vid, depth_dir, 2, 64, 96)
+    _patch_avi(vid, rate=4_000_000_000)
+    assert cv2.VideoCapture(str(vid)).get(cv2.CAP_PROP_FPS) >= 65536
+    out = tmp_path / "v"
+    capsys.readouterr()
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear", "--out", str(out),
+                 "--no-progress"]) == 0
+    assert "frames per second" in capsys.readouterr().err
+    meta = json.loads((out / "dive_restore.json").read_text())
+    assert meta["fps"] == 10.0 and "frames per second" in meta["fps_note"] and meta["frames"] == 2
+    assert cv2.VideoCapture(str(out / "dive_restored.mp4")).get(cv2.CAP_PROP_FPS) == 10.0
+
+
+def test_restore_video_unknown_frame_count(tmp_path, monkeypatch, capsys):
+    """A video that does not record its frame count (a streamed file): --per-survey counts the
+    frames first and fits on frames spread over the whole video (it took the first ones), the
+    JSON says so (no garbage count), and a short --depth folder is refused before any work."""
+    from uwdepth.cli import restore as cli_restore
+    from uwprior import seathru as st
+
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    write_dive_video(vid, depth_dir, 4, 64, 96)
+    _patch_avi(vid, length=0)
+    monkeypatch.setattr(cli_restore, "SURVEY_FRAMES", 2)
+    read = []
+    real = cli_restore._frame_depth
+    monkeypatch.setattr(cli_restore, "_frame_depth", lambda d, i, s: read.append(i) or real(d, i, s))
+    out = tmp_path / "v"
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--per-survey", "--encoding", "linear",
+                 "--out", str(out), "--no-progress"]) == 0
+    assert read[:2] == [0, 3]                      # the fit's frames: first and last, not 0 and 1
+    meta = json.loads((out / "dive_restore.json").read_text())
+    assert meta["frames"] == 4 and meta["expected_frames"] is None and not meta["ended_early"]
+    assert "counted" in meta["frame_count_note"]
+    (depth_dir / "000003.tif").unlink()
+    calls = []
+    monkeypatch.setattr(st, "seathru", lambda *a, **k: calls.append(1))
+    capsys.readouterr()
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear",
+                 "--out", str(tmp_path / "w"), "--no-progress"]) == 2
+    assert "none for frame(s) 3" in _one_error(capsys) and calls == []
+    assert not (tmp_path / "w").exists()
+
+
+def test_restore_video_short_depth_folder_refused_before_any_work(tmp_path, monkeypatch, capsys):
+    """Fewer depth maps than the video has frames: one line naming the missing frames, before any
+    frame is restored (it failed at the first missing one, after restoring the others)."""
+    from uwprior import seathru as st
+
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    write_dive_video(vid, depth_dir, 4, 64, 96)
+    for i in (2, 3):
+        (depth_dir / f"{i:06d}.tif").unlink()
+    calls = []
+    monkeypatch.setattr(st, "seathru", lambda *a, **k: calls.append(1))
+    capsys.readouterr()
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear",
+                 "--out", str(tmp_path / "w"), "--no-progress"]) == 2
+    err = _one_error(capsys)
+    assert "2 depth maps for the 4 frames" in err and "frame(s) 2-3" in err and calls == []
+    assert not (tmp_path / "w").exists()
+    monkeypatch.undo()
+    # a truncated video says more frames than it has: maps for the readable ones are enough
+    # (what predict writes for it), restored with the ended-early warning
+    import cv2
+
+    long_vid, long_dir = tmp_path / "long.avi", tmp_path / "long_depth"
+    write_dive_video(long_vid, long_dir, 8, 64, 96)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(long_vid.read_bytes()[: long_vid.stat().st_size // 2])
+    cap, readable = cv2.VideoCapture(str(cut)), 0
+    while cap.read()[0]:
+        readable += 1
+    cap.release()
+    assert 0 < readable < 8
+    for i in range(readable, 8):
+        (long_dir / f"{i:06d}.tif").unlink()
+    assert main(["restore", str(cut), "--depth", str(long_dir), "--encoding", "linear",
+                 "--out", str(tmp_path / "c"), "--no-progress"]) == 0
+    meta = json.loads((tmp_path / "c" / "cut_restore.json").read_text())
+    assert meta["ended_early"] and meta["frames"] == readable
+
+
+def test_restore_video_constant_frame_passed_through(tmp_path, capsys):
+    """A black frame inside the video is written as read, named in one warning and listed in
+    the JSON (it aborted the whole video without naming file or frame); the --per-survey fit
+    leaves it out. A video of black frames only is refused in one line, nothing written."""
+    import cv2
+
+    src, depth_dir = tmp_path / "src.avi", tmp_path / "depth"
+    write_dive_video(src, depth_dir, 5, 64, 96)
+    cap, vid = cv2.VideoCapture(str(src)), tmp_path / "dive.avi"
+    vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (96, 64))
+    for i in range(5):
+        frame = cap.read()[1]
+        vw.write(np.zeros_like(frame) if i == 2 else frame)
+    vw.release()
+    cap.release()
+    for extra in ([], ["--per-survey"]):
+        out = tmp_path / f"v{len(extra)}"
+        capsys.readouterr()
+        assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear", *extra,
+                     "--out", str(out), "--no-progress"]) == 0, extra
+        warn = [ln for ln in capsys.readouterr().err.splitlines() if "constant" in ln]
+        assert len(warn) == 1 and "dive.avi" in warn[0] and "frame(s) 2" in warn[0], warn
+        meta = json.loads((out / "dive_restore.json").read_text())
+        assert meta["frames"] == 5 and meta["unrestored_frames"] == [2]
+        cap = cv2.VideoCapture(str(out / "dive_restored.mp4"))
+        frames = [cap.read()[1] for _ in range(5)]
+        cap.release()
+        assert frames[2].max() < 10 and frames[1].max() > 50
+    black = tmp_path / "black.avi"
+    vw = cv2.VideoWriter(str(black), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (96, 64))
+    for _ in range(2):
+        vw.write(np.zeros((64, 96, 3), np.uint8))
+    vw.release()
+    capsys.readouterr()
+    assert main(["restore", str(black), "--depth", str(depth_dir), "--encoding", "linear",
+                 "--out", str(tmp_path / "b"), "--no-progress"]) == 2
+    assert "every frame is constant" in _one_error(capsys)
+    assert not (tmp_path / "b").exists()
