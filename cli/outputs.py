@@ -19,9 +19,14 @@ Per image ``<stem>`` (written as a set: all files of an image appear together, o
     What the numbers mean: kind, unit, colour range, model, sparse fit.
 
 A video ``<stem>`` gives ``<stem>_depth.mp4`` (colourised frames, the same fixed range in every
-frame, so no flicker), ``<stem>_depth.json`` and, with ``--frames``, ``<stem>_depth/<frame>.npy``.
-An interrupted video is kept as ``<stem>_depth.partial.mp4`` (and ``<stem>_depth.partial/``),
-never under the final name; a later complete run removes them.
+frame, so no flicker; padded to even sizes by repeating the last row / column),
+``<stem>_depth.json``, ``<stem>_consistency.png`` and, with ``--frames``,
+``<stem>_depth/<index>.npy`` (``000000.npy`` on, in input order). Its relative depth is >= 1e-4
+in the first frame's scale, so later frames can exceed 1 (the JSON's ``depth_range``). For a
+``--sequence`` folder (frames in natural order: ``frame_2`` before ``frame_10``) the JSON's
+``frame_names[index]`` is the input file of frame ``index``. An interrupted video is kept as
+``<stem>_depth.partial.mp4`` (and ``<stem>_depth.partial/``), never under the final name; a later
+complete run removes them.
 
 To add an output format, add one :class:`OutputSpec` to :data:`IMAGE_OUTPUTS`.
 """
@@ -31,6 +36,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -102,8 +108,10 @@ def depth_meta(kind: str, vmin: float, vmax: float, info: dict, *, video: bool =
     """The ``_depth.json`` record: what the numbers in the other files mean (``video``: of a
     depth video, one relative scale for all its frames; ``frames_npy``: with a frame folder)."""
     metric = kind == "metric"
-    scale = "one scale for the whole video, the first frame's" if video else "per-image scale"
-    meta = {"kind": kind, "unit": "m" if metric else f"relative (larger = farther, [1e-4, 1], {scale})"}
+    rel = ("relative (larger = farther, >= 1e-4, one scale for the whole video, the first frame's: "
+           "later frames can exceed 1, see depth_range)" if video else
+           "relative (larger = farther, [1e-4, 1], per-image scale)")
+    meta = {"kind": kind, "unit": "m" if metric else rel}
     if not video:
         meta["npy"] = "float32 HxW depth along the optical axis (not disparity)"
     elif frames_npy:
@@ -121,7 +129,8 @@ def _json(r: Rendered):
                           + (f" ({over} pixels beyond it hold 65535)" if over else ""))
     if r.intrinsics is not None:
         fx, fy, cx, cy = r.intrinsics
-        meta["ply"] = {"points": "metres in the camera frame: x right, y down, z forward (the depth)",
+        unit = "metres" if r.kind == "metric" else "relative depth units (those of the npy; not metres)"
+        meta["ply"] = {"points": f"{unit} in the camera frame: x right, y down, z forward (the depth)",
                        "intrinsics_px": {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
                        "stride_px": int(r.ply_stride)}
     return json_writer(meta)
@@ -294,6 +303,12 @@ def make_folder(out: Path) -> list[Path]:
 
 
 # ------------------------------------------------------------------------------------ video
+#: a decoded video frame whose R, G, B differ by less than this many codes at 99 % of its pixels
+#: is gray (decoders' YUV -> BGR rounding leaves a gray mp4v clip 3 codes apart everywhere, where
+#: :data:`uwprior.io.COLOURLESS_SPREAD`, for images, allows 2); colour footage is ~90 apart
+VIDEO_COLOURLESS_CODES = 6
+
+
 def video_paths(out: Path, stem: str, *, frames_npy: bool) -> list[Path]:
     """The outputs of one video (the frame folder only with ``--frames``)."""
     return ([out / f"{stem}_depth.mp4", out / f"{stem}_depth.json", out / f"{stem}_consistency.png"]
@@ -305,18 +320,28 @@ def video_stem(path: Path) -> str:
     return path.name if path.is_dir() else path.stem
 
 
+#: names of ``predict``'s own image outputs, left out of a ``--sequence`` folder that is also ``--out``
+_OWN_OUTPUTS = ("_depth.png", "_depth_mm.png", "_consistency.png")
+
+
 class FolderFrames:
     """A folder of frames read like ``cv2.VideoCapture`` (``predict --sequence DIR``): the images of
-    ``DIR/rgb/`` if there is one (a dataset folder), else of ``DIR``, in name order; ``read()``
-    gives (ok, BGR uint8 frame) as OpenCV does. Frames of another size than the first are refused,
-    gray frames unless ``gray="replicate"`` (``--gray``, as for single images)."""
+    ``DIR/rgb/`` if there is one (a dataset folder), else of ``DIR``, in natural name order
+    (``frame_2`` before ``frame_10``; dot-files left out: :func:`uwprior.io.list_images`);
+    ``read()`` gives (ok, BGR uint8 frame) as OpenCV does. Frames of another size than the first
+    are refused, gray frames unless ``gray="replicate"`` (``--gray``, as for single images). When
+    the folder is ``exclude`` (the ``--out`` folder), ``predict``'s own outputs in it
+    (``*_depth.png``, ``*_depth_mm.png``, ``*_consistency.png``) are not frames."""
 
-    def __init__(self, folder: Path, *, gray: str = "error"):
+    def __init__(self, folder: Path, *, gray: str = "error", exclude: Path | None = None):
         from uwprior.io import list_images
 
         folder = Path(folder)
         src = folder / "rgb" if (folder / "rgb").is_dir() else folder
-        self.paths = sorted(list_images([src]), key=lambda q: q.name)
+        paths = list_images([src])
+        if exclude is not None and src.resolve() == Path(exclude).resolve():
+            paths = [p for p in paths if not p.name.endswith(_OWN_OUTPUTS)]
+        self.paths = paths
         self._i, self._shape, self._gray = 0, None, gray
 
     def isOpened(self) -> bool:  # noqa: N802 (the cv2.VideoCapture name)
@@ -325,7 +350,11 @@ class FolderFrames:
     def get(self, prop) -> float:
         import cv2
 
-        return float(len(self.paths)) if prop == cv2.CAP_PROP_FRAME_COUNT else 0.0
+        from uwprior.io import DEFAULT_FPS
+
+        if prop == cv2.CAP_PROP_FRAME_COUNT:
+            return float(len(self.paths))
+        return DEFAULT_FPS if prop == cv2.CAP_PROP_FPS else 0.0
 
     def read(self):
         from uwprior.io import read_rgb
@@ -384,6 +413,64 @@ def video_camera(path: Path, height: int, width: int, intrinsics=None) -> tuple:
     return default_camera(height, width, DEFAULT_VIDEO_FOV_DEG), f"default ({DEFAULT_VIDEO_FOV_DEG:g} deg horizontal)"
 
 
+#: a video frame whose values span at most this many codes is constant (black, white, a lens cap)
+CONSTANT_CODES = 2
+
+
+def _leftovers(out: Path, stem: str) -> list[Path]:
+    """The hidden temporaries of video ``stem`` that a killed run (SIGKILL, the OOM killer, a
+    power loss) left in ``out``: the frames so far, the figure, the set writer's temporaries."""
+    import glob
+
+    s, rnd = glob.escape(stem), "?" * 8  # tempfile.mkstemp's random part
+    pats = (f".{s}_depth.tmp.mp4", f".{s}_depth.tmp", f".{s}_consistency.tmp.png",
+            f"..{s}_consistency.tmp.{rnd}.tmp.png", f".{s}_depth.{rnd}.tmp.mp4",
+            f".{s}_depth.{rnd}.tmp.json", f".{s}_consistency.{rnd}.tmp.png")
+    return [Path(q) for pat in pats for q in glob.glob(os.path.join(glob.escape(str(out)), pat))]
+
+
+def _even(vis: np.ndarray) -> np.ndarray:
+    """``vis`` padded to an even height and width by repeating its last row / column: mp4v (4:2:0
+    chroma) takes even sizes only, and OpenCV's writer would drop the odd row or column."""
+    import cv2
+
+    h, w = vis.shape[:2]
+    return cv2.copyMakeBorder(vis, 0, h % 2, 0, w % 2, cv2.BORDER_REPLICATE) if h % 2 or w % 2 else vis
+
+
+def _gray_frame(frame: np.ndarray) -> bool:
+    """Whether a decoded BGR uint8 frame is gray (:data:`VIDEO_COLOURLESS_CODES`; every 4th pixel)."""
+    f = frame[::4, ::4]
+    return float(np.percentile(f.max(axis=2) - f.min(axis=2), 99)) < VIDEO_COLOURLESS_CODES
+
+
+def _frame_list(idx: list) -> str:
+    return ", ".join(map(str, idx[:10])) + (f", ... ({len(idx)} in all)" if len(idx) > 10 else "")
+
+
+@contextmanager
+def _sigint_deferred():
+    """A Ctrl-C meanwhile is held back and raised (KeyboardInterrupt) on leaving, for short steps
+    that must not be cut in two. Python's handler is swapped (it always runs in the main thread):
+    blocking SIGINT in this thread, as :func:`uwdepth.cli.batch._sigint_held` does for worker
+    processes, does not hold it here, as the kernel then hands it to another thread (torch's,
+    tqdm's) and Python raises it in the main thread all the same."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got = []
+    old = signal.signal(signal.SIGINT, lambda *_: got.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if got and old is not signal.SIG_IGN:
+        raise KeyboardInterrupt
+
+
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
                 progress: bool = True, temporal_smooth: float = 0.0, temporal_window: int = 2,
@@ -400,21 +487,30 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     every flow-warped depth is also moved by the camera's motion between the two frames (PnP on
     the flow and the depth, :func:`uwprior.temporal.warp_depth`; camera from :func:`video_camera`).
 
-    Frames go to a temporary file. At the end of the input (also an early end: a truncated or
-    partly undecodable file) it is renamed to ``<stem>_depth.mp4`` together with
-    ``<stem>_depth.json``. On Ctrl-C or an error the frames written so far are kept as
-    ``<stem>_depth.partial.mp4`` (a line on stderr says so), never under the final name, so a
-    rerun is not blocked by a truncated file.
+    ``<stem>_depth.json`` also records the range the written depth spans (``depth_range``: the
+    chain floors at 1e-4 but later frames may exceed 1), the fps (an implausible one replaced,
+    :func:`uwprior.io.video_timing`, with ``fps_note``), ``constant_frames`` (black or saturated
+    frames, whose depth says nothing of the scene; warned about once), a gray video (R = G = B,
+    ``input``; warned about once) and, for a folder, ``frame_names``: the input file of each frame
+    (``<stem>_depth/<index>.npy`` is ``frame_names[index]``).
+
+    Frames go to temporary files (a killed run's leftovers of this stem are removed first). At the
+    end of the input (also an early end: a truncated or partly undecodable file) they are renamed
+    to ``<stem>_depth.mp4`` together with ``<stem>_depth.json`` and the figure (rendered before,
+    the renames with Ctrl-C held). On Ctrl-C (a second one included) or an error the frames
+    written so far are kept as ``<stem>_depth.partial.mp4`` (a line on stderr says so), never under
+    the final name, so a rerun is not blocked by a truncated file. With ``overwrite`` an earlier
+    ``<stem>_depth/`` that this run does not write (no ``frames_npy``) is removed.
     """
     import cv2
     from tqdm import tqdm
 
-    from uwprior.io import as_float_rgb, atomic_write_set, check_min_size, json_writer, npy_writer
+    from uwprior.io import (as_float_rgb, atomic_write_set, check_min_size, colourless_note, json_writer,
+                            npy_writer, video_timing)
+    from uwprior.temporal import TemporalWindow, VideoDepth, consistency_figure
     from uwprior.viz import depth_png
 
-    from uwprior.temporal import TemporalWindow, VideoDepth, consistency_figure
-
-    cap = FolderFrames(path, gray=gray) if path.is_dir() else cv2.VideoCapture(str(path))
+    cap = FolderFrames(path, gray=gray, exclude=out) if path.is_dir() else cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"{path}: no frames in the folder" if path.is_dir() else
                          f"{path}: cannot open video (corrupt, not a video, or unsupported codec)")
@@ -427,8 +523,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     except InputError:
         cap.release()
         raise
-    expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or 10.0
+    fps, expected, fps_note = video_timing(cap)
     stem = video_stem(path)
     if motion not in TEMPORAL_MOTIONS:
         raise InputError(f"--temporal-motion {motion!r}: choose from {', '.join(TEMPORAL_MOTIONS)}")
@@ -437,34 +532,46 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     temporal = VideoDepth(smooth=temporal_smooth, K=cam)
     window = TemporalWindow(temporal_window, K=cam) if temporal_window > 0 else None
     final, meta_path = out / f"{stem}_depth.mp4", out / f"{stem}_depth.json"
-    frame_dir = out / f"{stem}_depth"
+    figure, frame_dir = out / f"{stem}_consistency.png", out / f"{stem}_depth"
     made = make_folder(out)
+    for old in _leftovers(out, stem):  # start fresh: a killed run's frames must not leak into this one
+        shutil.rmtree(old) if old.is_dir() else old.unlink()
     tmp = out / f".{stem}_depth.tmp.mp4"
     tmp_frames = out / f".{stem}_depth.tmp"
+    fig_tmp = out / f".{stem}_consistency.tmp.png"
     lo, hi = colour_range("relative", vmin, vmax)
     writer = None
-    n = 0  # frames read
-    written = 0
+    n = written = 0  # frames read, frames written
     error = None
-    bar = tqdm(total=expected or None, desc=path.name, unit="frame", disable=not progress)
+    finished = False  # the set is in place
+    constant, gray_frames = [], 0
+    span = [np.inf, -np.inf]  # of the written depth
+    bar = tqdm(total=expected, desc=path.name, unit="frame", disable=not progress)
 
     def emit(depth):
         nonlocal writer, written
-        vis = depth_png(depth, vmin=lo, vmax=hi)
+        vis = _even(depth_png(depth, vmin=lo, vmax=hi))
         if writer is None:
-            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                                     (vis.shape[1], vis.shape[0]))
-            if not writer.isOpened():
-                raise InputError(f"{final}: cannot create the output video (no mp4v encoder)")
-        writer.write(np.ascontiguousarray(vis[..., ::-1]))
-        if frames_npy:
-            tmp_frames.mkdir(exist_ok=True)
-            npy_writer(depth)(str(tmp_frames / f"{written:06d}.npy"))
-        written += 1
+            w = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (vis.shape[1], vis.shape[0]))
+            if not w.isOpened():
+                raise InputError(f"{final}: cannot create the output video (mp4v, "
+                                 f"{vis.shape[1]}x{vis.shape[0]} at {fps:g} fps)")
+            writer = w
+        with _sigint_deferred():  # the video and the frame folder keep the same frames on Ctrl-C
+            writer.write(np.ascontiguousarray(vis[..., ::-1]))
+            if frames_npy:
+                tmp_frames.mkdir(exist_ok=True)
+                npy_writer(depth)(str(tmp_frames / f"{written:06d}.npy"))
+            written += 1
+        span[:] = min(span[0], float(depth.min())), max(span[1], float(depth.max()))
 
     try:
         while ok:
             rgb = as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
+            if int(frame.max()) - int(frame.min()) <= CONSTANT_CODES:
+                constant.append(n)
+            elif _gray_frame(frame):
+                gray_frames += 1
             pred = predictor(rgb)
             depth = temporal(rgb, pred.depth)
             if window is None:
@@ -485,7 +592,17 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 rec.update(wrec)
         bar.close()
         writer.release()
-        early = (expected > 0 and n < expected) or error is not None
+        early = (expected is not None and n < expected) or error is not None
+        replicated = path.is_dir() and gray == "replicate"
+        is_gray = 0 < gray_frames == n - len(constant)
+        notes = {**({"fps_note": fps_note} if fps_note else {}),
+                 **({"constant_frames": constant,
+                     "constant_note": "these frames are constant (all black or saturated): their depth "
+                                      "says nothing of the scene"} if constant else {}),
+                 **({"input": "gray, copied into R, G, B (--gray replicate): no colour, so no attenuation cue"
+                     if replicated else "R = G = B in every frame (gray footage stored as colour): no "
+                     "colour, so no attenuation cue"} if is_gray else {}),
+                 **({"frame_names": [p.name for p in cap.paths[:n]]} if path.is_dir() else {})}
         meta = depth_meta("relative", lo, hi, video=True, frames_npy=frames_npy, info={**pred.info, "frames": n,
                                                "expected_frames": expected, "fps": fps,
                                                "ended_early": early, **temporal.summary(),
@@ -494,34 +611,49 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                                                **({"camera": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2],
                                                               "cy": K[1, 2], "from": k_source}}
                                                   if cam is not None else {}),
+                                               "depth_range": [span[0], span[1]],
                                                "temporal_note": "one scale and offset for the video: "
-                                               "every frame in the first frame's relative scale"})
-        items = [(final, lambda t: os.replace(tmp, t)), (meta_path, json_writer(meta)),
-                 (out / f"{stem}_consistency.png",
-                  lambda t: consistency_figure(temporal.records, t, title=path.name, overwrite=True))]
-        atomic_write_set(items, overwrite=overwrite)
-        if frames_npy:
-            _replace_dir(tmp_frames, frame_dir)
-        for stale in (out / f"{stem}_depth.partial.mp4", out / f"{stem}_depth.partial"):
-            if stale.is_dir():  # an earlier interrupted run's frames, now superseded
-                shutil.rmtree(stale)
-            elif stale.exists():
-                stale.unlink()
+                                               "every frame in the first frame's relative scale", **notes})
+        consistency_figure(temporal.records, fig_tmp, title=path.name, overwrite=True)
+        with _sigint_deferred():  # renames and removals only (fast): a Ctrl-C meanwhile waits for them
+            atomic_write_set([(meta_path, json_writer(meta)), (figure, lambda t: os.replace(fig_tmp, t)),
+                              (final, lambda t: os.replace(tmp, t))], overwrite=overwrite)
+            finished = True
+            if frames_npy:
+                _replace_dir(tmp_frames, frame_dir)
+            elif overwrite and frame_dir.is_dir():  # an earlier --frames run's: not this depth
+                shutil.rmtree(frame_dir)
+            for stale in (out / f"{stem}_depth.partial.mp4", out / f"{stem}_depth.partial"):
+                if stale.is_dir():  # an earlier interrupted run's frames, now superseded
+                    shutil.rmtree(stale)
+                elif stale.exists():
+                    stale.unlink()
     except BaseException as exc:
         bar.close()
         cap.release()
+        if finished:  # every output is in place; a Ctrl-C held during the renames goes on
+            raise
         if window is not None and writer is not None:
             try:  # the frames the window still holds back: finish them with the neighbours read so far
                 for _, d in window.flush():
                     emit(d)
-            except Exception:
+            except BaseException:  # noqa: BLE001 (also a second Ctrl-C: keep what is written)
                 pass
-        if writer is not None:
-            writer.release()
-        _keep_partial(tmp, tmp_frames, out / f"{stem}_depth.partial", written, expected, final, exc)
-        _remove_if_empty(made)
+        with _sigint_deferred():  # a further Ctrl-C cannot cut keeping the frames short
+            if writer is not None:
+                writer.release()
+            (tmp_frames / f"{written:06d}.npy").unlink(missing_ok=True)  # one cut short by an error
+            fig_tmp.unlink(missing_ok=True)
+            _keep_partial(tmp, tmp_frames, out / f"{stem}_depth.partial", written, expected, final, exc)
+            _remove_if_empty(made)
         raise
     cap.release()
+    if constant:
+        which = f"frame {constant[0]} is" if len(constant) == 1 else f"frames {_frame_list(constant)} are"
+        print(f"uwdepth predict: warning: {path}: {which} constant (all black or saturated): their depth "
+              f"says nothing of the scene (listed in {meta_path.name})", file=sys.stderr)
+    if is_gray and not replicated:
+        print(f"uwdepth predict: warning: {colourless_note(f'{path} (every frame)', network=True)}", file=sys.stderr)
     return {"frames": n, "expected": expected, "ended_early": early, "video": str(final),
             "error": error}
 
@@ -532,7 +664,7 @@ def _replace_dir(src: Path, dst: Path) -> None:
     os.replace(src, dst)
 
 
-def _keep_partial(tmp: Path, tmp_frames: Path, partial: Path, n: int, expected: int, final: Path,
+def _keep_partial(tmp: Path, tmp_frames: Path, partial: Path, n: int, expected: int | None, final: Path,
                   exc: BaseException) -> None:
     why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "stopped by an error"
     video = partial.with_name(partial.name + ".mp4")

@@ -30,22 +30,37 @@ TEMPORAL_SMOOTH = 0.3
 #: ``--temporal-window`` default: radius of :class:`uwprior.temporal.TemporalWindow` (its
 #: WINDOW_RADIUS; kept here as a literal so that ``--help`` does not import the library)
 WINDOW_RADIUS = 2
+#: the largest ``--temporal-window``: the window's flows grow with R squared in time and memory
+#: (R = 12 took 41 s and +58 MB against 21 s at R = 2 on 30 frames of 120x160, so several GB at
+#: 1080p), and flow between frames 2R apart is rarely right
+MAX_WINDOW_RADIUS = 10
 #: what ``--sparse-missing`` may say to do with an image that has no ``<stem>.csv``
 SPARSE_MISSING = ("error", "relative")
+
+
+def window_radius(text: str) -> int:
+    """``--temporal-window``: an integer in 0..:data:`MAX_WINDOW_RADIUS`."""
+    import argparse
+
+    value = nonneg_int(text)
+    if value > MAX_WINDOW_RADIUS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_WINDOW_RADIUS} (frames k-R..k+R; cost and memory "
+                                         f"grow with R squared), got {text}")
+    return value
 
 
 def add_arguments(p) -> None:
     p.add_argument("inputs", nargs="*", metavar="IMAGE|DIR|VIDEO")
     p.add_argument("--sequence", action="append", default=[], metavar="DIR",
-                   help="a folder of frames (or a dataset folder's rgb/) as one video, frames in name "
-                        "order: written like a video, <DIR name>_depth.mp4 (repeatable)")
+                   help="a folder of frames (or a dataset folder's rgb/) as one video, frames in natural "
+                        "name order (frame_2 before frame_10): written like a video, <DIR name>_depth.mp4 (repeatable)")
     p.add_argument("--temporal-smooth", type=float, nargs="?", const=TEMPORAL_SMOOTH, default=0.0,
                    metavar="W", help="videos and --sequence: blend each frame's depth with the previous "
                         "depth warped by optical flow (DIS, forward-backward checked), weight W in [0, 1) "
                         f"(default off; the flag alone: {TEMPORAL_SMOOTH:g})")
-    p.add_argument("--temporal-window", type=nonneg_int, default=WINDOW_RADIUS, metavar="R",
+    p.add_argument("--temporal-window", type=window_radius, default=WINDOW_RADIUS, metavar="R",
                    help="videos and --sequence: each written frame is the flow-guided mean of frames "
-                        f"k-R..k+R (default {WINDOW_RADIUS}; 0 = off; see README, Video)")
+                        f"k-R..k+R (default {WINDOW_RADIUS}; 0 = off; at most {MAX_WINDOW_RADIUS}; see README, Video)")
     p.add_argument("--temporal-motion", choices=("camera", "flow"), default="camera",
                    help="videos and --sequence: move each flow-warped depth by the camera's motion "
                         "between the frames, found from the flow (PnP; camera from --intrinsics, the "
@@ -81,7 +96,8 @@ def add_arguments(p) -> None:
     p.add_argument("--vmax", type=finite_float, default=None,
                    help=f"colour range end (default {RELATIVE_RANGE[1]:g} relative, "
                         f"{METRIC_RANGE[1]:g} m metric)")
-    p.add_argument("--frames", action="store_true", help="video: also save every frame's .npy")
+    p.add_argument("--frames", action="store_true",
+                   help="video: also save every frame's .npy as <stem>_depth/<index>.npy (000000.npy on)")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
     p.add_argument("--flip-tta", action="store_true",
@@ -138,6 +154,25 @@ def resolve_sparse(spec: str | None, images: list, *, missing: str = "error", na
                          "images lack one); their depth would be relative among metric outputs "
                          "(pass --sparse-missing relative to write them anyway)")
     return found
+
+
+def _check_video_names(inputs: list) -> None:
+    """Refuse two video files named on the command line that share a stem (their outputs would
+    collide), before :func:`uwdepth.cli.batch.collect_inputs` suggests ``--recursive``, which takes
+    no videos."""
+    from uwprior.errors import InputError
+    from uwprior.io import VIDEO_EXTS
+
+    seen: dict = {}
+    for v in map(Path, inputs):
+        if v.suffix.lower() not in VIDEO_EXTS or not v.is_file():
+            continue
+        if v.stem in seen:
+            if seen[v.stem].resolve() == v.resolve():
+                raise InputError(f"{v}: the same video is named twice")
+            raise InputError(f"{seen[v.stem]} and {v} share the output name {v.stem!r}; their outputs would "
+                             "collide (rename one, or run them into different --out folders)")
+        seen[v.stem] = v
 
 
 def _check_colour_range(kinds: set, vmin, vmax) -> None:
@@ -236,9 +271,10 @@ def run(args) -> int:
     for d in args.sequence:
         if not Path(d).is_dir():
             raise InputError(f"--sequence {d}: not a folder")
-        if not o.FolderFrames(Path(d)).isOpened():
+        if not o.FolderFrames(Path(d), exclude=out).isOpened():
             raise InputError(f"--sequence {d}: the folder holds no images")
         seqs.append(Path(d))
+    _check_video_names(args.inputs)
     found = (batch.collect_inputs(args.inputs, recursive=args.recursive, allow_video=True, exclude=out)
              if args.inputs else [])
     names = {f: name for f, name in found}
@@ -251,6 +287,8 @@ def run(args) -> int:
         raise InputError("--ply needs --intrinsics fx,fy,cx,cy")
     if args.ply and not images:
         raise InputError("--ply: point clouds are written for images only, and every input is a video")
+    if args.sparse and videos and not images:
+        raise InputError("--sparse: videos and --sequence folders take no sparse points (only images do)")
     csv = resolve_sparse(args.sparse, images, missing=args.sparse_missing, names=names)
     sparse = {img: read_sparse(c) for img, c in csv.items() if c is not None}
     colour_kinds = {"metric" if f in sparse else "relative" for f in images} | ({"relative"} if videos else set())
@@ -273,6 +311,9 @@ def run(args) -> int:
         print(f"uwdepth predict: warning: {f}: only part of its outputs exist; writing them again",
               file=sys.stderr)
     for v in videos:
+        if args.sparse:
+            print(f"uwdepth predict: warning: {v}: videos take no sparse points (--sparse applies to "
+                  "images); written as relative depth", file=sys.stderr)
         if args.ply:
             print(f"uwdepth predict: warning: {v}: no point cloud for a video (--ply applies to "
                   "images; --intrinsics is the video's camera for --temporal-motion)", file=sys.stderr)
