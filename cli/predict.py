@@ -247,12 +247,36 @@ class PredictJob(batch.FrameJob):
         if "input" not in info and colourless(rgb):
             notes.append(colourless_note(str(f), network=True))
             info["input"] = "R = G = B (a gray image stored as colour): no colour, so no attenuation cue"
+        if self.intrinsics is not None:
+            note = intrinsics_note(self.intrinsics, rgb.shape[:2], str(f))
+            if note:
+                notes.append(note)
         lo, hi = o.colour_range(pred.kind, self.vmin, self.vmax)
         o.write_image(Path(self.out), frame.name, o.Rendered(rgb, pred.depth, pred.kind, info, lo, hi,
                                                              intrinsics=self.intrinsics,
                                                              ply_stride=self.ply_stride),
                       overwrite=overwrite)
         return notes
+
+
+def intrinsics_note(intrinsics, shape: tuple, name: str) -> str | None:
+    """A one-line warning when ``fx, fy, cx, cy`` do not fit an image of ``shape`` (H, W): the
+    principal point outside the image (cx and cy swapped, the easy mistake with a portrait
+    image, or intrinsics of another resolution), or a horizontal field of view outside 5-170
+    degrees. None when they fit."""
+    import math
+
+    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
+    h, w = shape
+    if not (0 <= cx <= w and 0 <= cy <= h):
+        swapped = " (cx and cy swapped?)" if 0 <= cy <= w and 0 <= cx <= h else ""
+        return (f"{name}: --intrinsics principal point ({cx:g}, {cy:g}) lies outside the {w}x{h} "
+                f"(width x height) image{swapped}: the point cloud will be skewed")
+    fov = math.degrees(2 * math.atan(w / (2 * abs(fx)))) if fx else 180.0
+    if not 5.0 <= fov <= 170.0:
+        return (f"{name}: --intrinsics fx {fx:g} gives a {fov:.1f} degree horizontal field of view on a "
+                f"{w}-pixel-wide image: intrinsics of another resolution?")
+    return None
 
 
 def run(args) -> int:

@@ -122,3 +122,17 @@ def test_gray_stored_as_colour_is_warned_about(tmp_path, capsys, ext):
     assert main(["prior", str(tmp_path / f"g{ext}"), "--method", "ulad", "--out", str(tmp_path / "p")]) == 0
     assert "R, G and B are equal" in capsys.readouterr().err
     assert json.loads((tmp_path / "p" / "g_ulad.json").read_text())["warnings"]
+
+
+def test_intrinsics_that_do_not_fit_the_image_are_warned_about(tmp_path, capsys):
+    """--intrinsics with the principal point outside the image (cx and cy swapped: the sample is
+    484 wide, 304 high) or a focal length of another resolution: one warning line, the run goes on;
+    intrinsics that fit say nothing."""
+    capsys.readouterr()
+    assert _run(IMAGE, "--intrinsics", "400,400,152,400", "--out", tmp_path / "a") == 0
+    err = capsys.readouterr().err
+    assert "principal point (152, 400) lies outside" in err and "swapped" in err
+    assert _run(IMAGE, "--intrinsics", "20,20,242,152", "--out", tmp_path / "b") == 0
+    assert "field of view" in capsys.readouterr().err
+    assert _run(IMAGE, "--intrinsics", "400,400,242,152", "--out", tmp_path / "c") == 0
+    assert "warning" not in capsys.readouterr().err
