@@ -161,7 +161,8 @@ def run(args) -> int:
         h, w = (int(v) for v in base.config.input_size)
         cfg = replace(cfg, height=h, width=w)  # checked like --size
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
-                          stride=args.stride, max_frames=args.max_frames, fallback_fov=DEFAULT_FOV_DEG)
+                          stride=args.stride, max_frames=args.max_frames, fallback_fov=DEFAULT_FOV_DEG,
+                          size=(cfg.height, cfg.width))  # each frame shrunk as read: memory follows the size
     for s in seqs:
         kind = _dataset_kind(s.root)
         if kind is not None and kind != "sequence":

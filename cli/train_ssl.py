@@ -97,7 +97,8 @@ def run(args) -> int:
                       init_encoder=args.init_encoder, lambda_s=args.lambda_s,
                       lambda_c=args.lambda_c, precise_bn=args.precise_bn)
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
-                          stride=args.stride, max_frames=args.max_frames)
+                          stride=args.stride, max_frames=args.max_frames,
+                          size=(h, w))  # each frame shrunk as read: memory follows the training size
     from uwdepth.refine.runs import claim, clear_run_files
 
     claim(out)  # the inputs are read: from here this run writes the folder, and no other run may

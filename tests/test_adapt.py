@@ -337,3 +337,38 @@ def test_cli_adapt_broken_checkpoint_fails_before_the_work_and_unrelated_views_a
     from uwdepth.cli.adapt import _dataset_kind
 
     assert _dataset_kind(seq) == "sequence" and _dataset_kind(tmp_path) is None
+
+
+def test_cli_adapt_refuses_frames_below_the_minimum_size(tmp_path, capsys):
+    # predict refuses a 16x12 video; adapt used to train on it
+    import cv2
+
+    tiny = tmp_path / "tiny.avi"
+    vw = cv2.VideoWriter(str(tiny), cv2.VideoWriter_fourcc(*"MJPG"), 10, (16, 12))
+    for i in range(4):
+        vw.write(np.full((12, 16, 3), 40 * (i + 1), np.uint8))
+    vw.release()
+    err = _one_line_error(capsys, main(["adapt", "--video", str(tiny), "--out", str(tmp_path / "r"), "--size", "64x96",
+                                        "--steps", "1", "--batch-size", "1", "--pose-warmup", "1", "--quiet"]))
+    assert "16x12" in err and "smaller than the minimum" in err
+    assert not (tmp_path / "r" / "model.pt").exists()
+
+
+def test_cli_adapt_holds_frames_at_its_size_and_checks_intrinsics(seq, tmp_path, capsys, monkeypatch):
+    err = _one_line_error(capsys, main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r"),
+                                        "--intrinsics", "100,100,-5000,60", "--size", "64x96", "--steps", "1",
+                                        "--batch-size", "1", "--pose-warmup", "1", "--quiet"]))
+    assert "principal point" in err and "outside the 96x64 (width x height) frame" in err
+    import uwdepth.refine.ssl.data as ssl_data
+
+    got = []
+
+    def stub(seqs, size, **kw):  # stop before the flow: only what was read matters here
+        got.append(seqs)
+        raise InputError("stopped before the flow")
+    monkeypatch.setattr(ssl_data, "TripletSet", stub)
+    main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r2"), "--size", "32x48",
+          "--intrinsics", "1e9,1e9,47.5,31.5", "--quiet"])
+    assert {f.shape for f in got[0][0].frames} == {(32, 48, 3)} and got[0][0].orig_size == SIZE
+    warned = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
+    assert len(warned) == 1 and "field of view" in warned[0]

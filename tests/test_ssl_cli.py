@@ -90,3 +90,42 @@ def test_train_ssl_init_encoder(frames_dir, tmp_path, capsys):
     capsys.readouterr()
     err = _one_line_error(capsys, main(base + ["--out", str(tmp_path / "s"), "--init-encoder", str(tmp_path / "no.pt")]))
     assert "no such refine checkpoint" in err
+
+
+def _stop_at_triplets(monkeypatch):
+    """Replace TripletSet by a stub that records the sequences it gets and stops the run (exit 2)."""
+    import uwdepth.refine.ssl.data as ssl_data
+    from uwprior.errors import InputError
+
+    got = []
+
+    def stub(seqs, size, **kw):
+        got.append((size, seqs))
+        raise InputError("stopped before the flow")
+    monkeypatch.setattr(ssl_data, "TripletSet", stub)
+    return got
+
+
+def test_frames_are_held_at_the_training_size(frames_dir, tmp_path, capsys, monkeypatch):
+    # the 64x96 frames are shrunk to --size 32x64 as they are read (not kept at full size until the flow)
+    folder, intr = frames_dir
+    got = _stop_at_triplets(monkeypatch)
+    main(["train-ssl", "--frames", str(folder), "--intrinsics", intr, "--out", str(tmp_path / "r"),
+          "--size", "32x64", "--quiet"])
+    (size, seqs), = got
+    assert size == (32, 64) and {f.shape for f in seqs[0].frames} == {(32, 64, 3)}
+    assert seqs[0].orig_size == (64, 96)
+
+
+def test_implausible_intrinsics(frames_dir, tmp_path, capsys, monkeypatch):
+    folder, _ = frames_dir
+    err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", "100,100,-5000,60",
+                                        "--out", str(tmp_path / "r"), "--size", "64x96", "--steps", "1",
+                                        "--batch-size", "1", "--quiet"]))
+    assert "principal point" in err and "outside the 96x64 (width x height) frame" in err
+    assert not (tmp_path / "r").exists()
+    _stop_at_triplets(monkeypatch)
+    main(["train-ssl", "--frames", str(folder), "--intrinsics", "1e9,1e9,47.5,31.5", "--out", str(tmp_path / "r"),
+          "--quiet"])
+    warned = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
+    assert len(warned) == 1 and "field of view" in warned[0] and "uwdepth train-ssl: warning:" in warned[0]

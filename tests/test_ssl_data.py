@@ -82,9 +82,12 @@ def test_video_reading_and_errors(tmp_path):
     for f in frames:
         vw.write(cv2.cvtColor((f * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
     vw.release()
-    got = read_video(path, stride=2)
-    assert len(got) == 3 and got[0].shape == (64, 96, 3) and got[0].dtype == np.float32
+    got, shape = read_video(path, stride=2)
+    assert len(got) == 3 and got[0].shape == (64, 96, 3) and got[0].dtype == np.float32 and shape == (64, 96)
     assert np.abs(got[1] - frames[2]).mean() < 0.05
+    small, shape = read_video(path, stride=2, size=(32, 48))  # shrunk as read; the video's own size kept
+    assert [f.shape for f in small] == [(32, 48, 3)] * 3 and shape == (64, 96)
+    np.testing.assert_allclose(small[1], cv2.resize(got[1], (48, 32), interpolation=cv2.INTER_AREA), atol=1e-6)
     with pytest.raises(InputError, match="intrinsics are required"):
         load_sequences(video=path)
     broken = tmp_path / "broken.mp4"
@@ -116,3 +119,94 @@ def test_triplet_set(tmp_path):
     assert b["mask"].float().mean() > 0.5
     with pytest.raises(InputError, match="multiples of 32"):
         TripletSet(seqs, (30, 64))
+
+
+def test_frames_shrunk_as_read_give_the_same_triplets(tmp_path):
+    # frames are resized to the training size as they are read (a 1080p clip held at full size as
+    # float32 needs ~25 MB a frame); K stays at the files' size, and the triplets are those of before
+    _, K = _write_frames(tmp_path / "seq", n=3)
+    full = load_sequences(frames=tmp_path / "seq")
+    small = load_sequences(frames=tmp_path / "seq", size=(32, 64))
+    assert [f.shape for f in small[0].frames] == [(32, 64, 3)] * 3 and small[0].orig_size == (64, 96)
+    np.testing.assert_allclose(small[0].K, K)
+    a, b = TripletSet(full, (32, 64)), TripletSet(small, (32, 64))
+    torch.testing.assert_close(a.K[0], b.K[0])
+    torch.testing.assert_close(a.raw[0], b.raw[0])
+    torch.testing.assert_close(a.flow[0], b.flow[0])
+    # --intrinsics (stated at the files' size) are scaled the same way
+    plain = tmp_path / "seq" / "rgb"
+    a = TripletSet(load_sequences(frames=plain, intrinsics="80,80,47.5,31.5"), (32, 64))
+    b = TripletSet(load_sequences(frames=plain, intrinsics="80,80,47.5,31.5", size=(32, 64)), (32, 64))
+    torch.testing.assert_close(a.K[0], b.K[0])
+    np.testing.assert_allclose(b.K[0][0].tolist(), [80 * 64 / 96, 0, (47.5 + 0.5) * 64 / 96 - 0.5], rtol=1e-6)
+
+
+def test_dataset_intrinsics_of_frames_resized_after_rendering_and_as_read(tmp_path):
+    # dataset.json states K for 64x96, the files are 32x48, training at 32x64: K goes 64x96 -> 32x48 -> 32x64
+    frames, K = _write_frames(tmp_path / "seq", n=3)
+    meta = json.loads((tmp_path / "seq" / "dataset.json").read_text())
+    meta["intrinsics"].update(width=96, height=64)
+    (tmp_path / "seq" / "dataset.json").write_text(json.dumps(meta))
+    for f in (tmp_path / "seq" / "rgb").glob("*.png"):
+        save_image(f, cv2.resize(frames[0], (48, 32), interpolation=cv2.INTER_AREA), overwrite=True)
+    seq = load_sequences(frames=tmp_path / "seq", size=(32, 64))[0]
+    assert seq.orig_size == (32, 48)
+    np.testing.assert_allclose(seq.K, load_sequences(frames=tmp_path / "seq")[0].K)
+    fx = K[0, 0] / 2 * 64 / 48
+    assert TripletSet([seq], (32, 64)).K[0][0, 0].item() == pytest.approx(fx, rel=1e-6)
+
+
+def test_frame_folder_in_natural_order(tmp_path):
+    # frame_0 ... frame_11 unpadded: a plain sort gives frame_0, frame_1, frame_10, frame_11, frame_2, ...
+    imgs = [np.full((16, 24, 3), (i + 1) / 20, np.float32) for i in range(12)]
+    for i, im in enumerate(imgs):
+        save_image(tmp_path / "f" / f"frame_{i}.png", im)
+    seq = load_sequences(frames=tmp_path / "f", intrinsics="20,20,11.5,7.5")[0]
+    assert seq.stems == [f"frame_{i}" for i in range(12)]
+    for got, want in zip(seq.frames, imgs):
+        np.testing.assert_allclose(got, want, atol=1 / 255)
+    for name in ("s10", "s2"):  # dataset folders too
+        _write_frames(tmp_path / "d" / name, n=3)
+    assert [s.name for s in load_sequences(frames=tmp_path / "d")] == ["s2", "s10"]
+
+
+def test_dot_files_are_not_frames(tmp_path):
+    _write_frames(tmp_path / "seq", n=3)
+    (tmp_path / "seq" / "rgb" / "._0001.png").write_bytes(b"\x00\x05\x16\x07 AppleDouble")  # macOS resource fork
+    (tmp_path / "seq" / "rgb" / ".hidden.png").write_bytes(b"")
+    seq = load_sequences(frames=tmp_path / "seq")[0]
+    assert seq.stems == ["0000", "0001", "0002"]
+
+
+def test_frames_below_the_minimum_size_are_refused(tmp_path):
+    for i in range(3):
+        save_image(tmp_path / "tiny" / f"{i:04d}.png", np.full((12, 16, 3), 0.1 * (i + 1), np.float32))
+    with pytest.raises(InputError, match="16x12 .* smaller than the minimum"):
+        load_sequences(frames=tmp_path / "tiny", intrinsics="20,20,7.5,5.5")
+    save_image(tmp_path / "tiny" / "0001.png", np.full((16, 20, 3), 0.5, np.float32), overwrite=True)
+    save_image(tmp_path / "tiny" / "0000.png", np.full((16, 24, 3), 0.5, np.float32), overwrite=True)
+    with pytest.raises(InputError, match="0001.png: frame size 20x16 differs from the first frame's 24x16"):
+        load_sequences(frames=tmp_path / "tiny", intrinsics="20,20,7.5,5.5", size=(32, 32))
+
+
+def test_implausible_intrinsics(tmp_path, recwarn):
+    _write_frames(tmp_path / "plain", n=3, dataset=False)  # 64x96
+    for bad in ("100,100,-5000,60", "100,100,47.5,65", "100,100,97,31.5", "100,100,-1,31.5"):
+        with pytest.raises(InputError, match=r"principal point .* outside the 96x64 \(width x height\) frame"):
+            load_sequences(frames=tmp_path / "plain", intrinsics=bad)
+    with pytest.raises(InputError, match="swapped"):
+        load_sequences(frames=tmp_path / "plain", intrinsics="100,100,31.5,80")
+    for narrow_or_wide in ("1e9,1e9,47.5,31.5", "1e-6,1e-6,47.5,31.5", "80,2000,47.5,31.5"):
+        with pytest.warns(UserWarning, match="field of view"):
+            assert load_sequences(frames=tmp_path / "plain", intrinsics=narrow_or_wide)
+    recwarn.clear()
+    load_sequences(frames=tmp_path / "plain", intrinsics="80,80,47.5,31.5")
+    load_sequences(frames=tmp_path / "plain", intrinsics="20,20,0,63")  # ~135 x 116 degrees, corner: plausible
+    assert not [w for w in recwarn if "field of view" in str(w.message)]
+    # a dataset.json's intrinsics are checked too, and the message names the file
+    _write_frames(tmp_path / "seq", n=3)
+    meta = json.loads((tmp_path / "seq" / "dataset.json").read_text())
+    meta["intrinsics"]["cx"] = 500.0
+    (tmp_path / "seq" / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="dataset.json: principal point"):
+        load_sequences(frames=tmp_path / "seq")

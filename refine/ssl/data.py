@@ -1,9 +1,10 @@
 """Frames, intrinsics and training triplets for self-supervised depth from monocular video.
 
-Sources: a video file, a folder of frames, a dataset folder (``rgb/`` + ``dataset.json`` with
-intrinsics), or a folder of such dataset folders (one sequence each). Frames are subsampled by a
-stride, resized to the training size, and grouped into triplets (previous, target, next) that
-never cross a sequence boundary. Everything the loss needs that does not depend on the networks
+Sources: a video file, a folder of frames (natural name order, dot-files left out), a dataset
+folder (``rgb/`` + ``dataset.json`` with intrinsics), or a folder of such dataset folders (one
+sequence each). Frames are subsampled by a stride, resized to the training size as they are read
+(memory follows the training size, not the video's), and grouped into triplets (previous,
+target, next) that never cross a sequence boundary. Everything the loss needs that does not depend on the networks
 is computed once here: the CLAHE-enhanced frames (Yang et al. 2022, Sec. 3.2), the forward and backward
 optical flow between target and each source, and the occlusion mask M (Eq. 3).
 """
@@ -11,6 +12,7 @@ optical flow between target and each source, and the occlusion mask M (Eq. 3).
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +21,7 @@ import numpy as np
 import torch
 
 from uwprior.errors import InputError
-from uwprior.io import IMAGE_EXTS, read_rgb
+from uwprior.io import IMAGE_EXTS, check_min_size, is_hidden, natural_key, read_rgb
 
 from .flow import flow_pair
 from .geometry import scale_intrinsics
@@ -29,6 +31,10 @@ from .losses import occlusion_mask
 #: an 8x8 tile grid; Yang et al. 2022 names CLAHE but not its parameters.
 CLAHE_CLIP = 2.0
 CLAHE_TILES = 8
+#: a camera whose horizontal or vertical field of view (degrees) lies outside this range is warned
+#: about: underwater lenses span roughly 30-150 degrees; beyond this the intrinsics are most likely
+#: not in pixels at the original frame size
+FOV_RANGE_DEG = (5.0, 170.0)
 
 
 def parse_intrinsics(text: str | None) -> np.ndarray:
@@ -85,41 +91,105 @@ def enhance(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(lab, cv2.COLOR_LAB2RGB).astype(np.float32) / np.float32(255.0)
 
 
-def _resize(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    h, w = size
-    if rgb.shape[:2] == (h, w):
+def check_intrinsics(K: np.ndarray, shape: tuple[int, int], *, name: str) -> None:
+    """Refuse a principal point outside the frame; warn about an implausible field of view.
+
+    Parameters
+    ----------
+    K : ndarray
+        3x3 pinhole intrinsics in pixels, for frames of ``shape``.
+    shape : (H, W)
+        Frame size K is stated for.
+    name : str
+        Where K came from (``--intrinsics``, a ``dataset.json``), for the messages.
+
+    Raises
+    ------
+    InputError
+        When (cx, cy) lies outside the frame, [0, W] x [0, H] (the bounds ``uwdepth predict``
+        warns with).
+    """
+    h, w = shape
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    if not (0 <= cx <= w and 0 <= cy <= h):
+        swapped = " (cx and cy swapped?)" if 0 <= cy <= w and 0 <= cx <= h else ""
+        raise InputError(f"{name}: principal point cx, cy = {cx:g}, {cy:g} lies outside the {w}x{h} (width x "
+                         f"height) frame{swapped}; give fx,fy,cx,cy in pixels at the original frame size")
+    fov = [float(np.degrees(2.0 * np.arctan(n / (2.0 * abs(f))))) for n, f in ((w, fx), (h, fy))]
+    if not all(FOV_RANGE_DEG[0] <= v <= FOV_RANGE_DEG[1] for v in fov):
+        warnings.warn(f"{name}: fx, fy = {fx:g}, {fy:g} px give a {fov[0]:.3g} x {fov[1]:.3g} degree field of "
+                      f"view at {w}x{h}, outside {FOV_RANGE_DEG[0]:g}-{FOV_RANGE_DEG[1]:g}: check they are in "
+                      "pixels at the original frame size (the view-synthesis loss may mean nothing)", stacklevel=2)
+
+
+def _resize(rgb: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+    """``rgb`` resized to ``size`` (H, W) by area averaging; unchanged when already that size or None."""
+    if size is None or rgb.shape[:2] == tuple(size):
         return rgb
+    h, w = size
     return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
 
 
-def read_video(path: str | Path, *, stride: int = 1, max_frames: int | None = None) -> list[np.ndarray]:
-    """Every ``stride``-th frame of a video as float32 HxWx3 RGB [0, 1]."""
+def read_video(path: str | Path, *, stride: int = 1, max_frames: int | None = None,
+               size: tuple[int, int] | None = None) -> tuple[list[np.ndarray], tuple[int, int]]:
+    """Every ``stride``-th frame of a video, resized as it is read.
+
+    Parameters
+    ----------
+    path : path
+        The video file.
+    stride : int
+        Keep every ``stride``-th decoded frame.
+    max_frames : int, optional
+        Stop after this many kept frames.
+    size : (H, W), optional
+        Resize each kept frame to this size as it is read (None: keep the video's size), so only
+        one frame at the video's own size is ever held.
+
+    Returns
+    -------
+    frames : list of ndarray
+        float32 HxWx3 RGB [0, 1], at ``size`` when given.
+    shape : (H, W)
+        The video's own frame size (what intrinsics are stated for).
+
+    Raises
+    ------
+    InputError
+        For a missing or undecodable file and frames below the minimum size.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such video file")
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"{path}: cannot open video (unsupported codec or not a video)")
-    frames, i = [], 0
+    frames, shape, i = [], None, 0
     try:
         while max_frames is None or len(frames) < max_frames:
             ok, bgr = cap.read()
             if not ok:
                 break
             if i % stride == 0:
-                frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / np.float32(255.0))
+                if shape is None:
+                    check_min_size(bgr, name=str(path))
+                    shape = bgr.shape[:2]
+                rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / np.float32(255.0)
+                frames.append(_resize(rgb, size))
             i += 1
     finally:
         cap.release()
     if not frames:
         raise InputError(f"{path}: no frames could be decoded")
-    return frames
+    return frames, shape
 
 
 @dataclass
 class Sequence:
-    """One monocular sequence: frames (float32 HxWx3 RGB [0, 1], original size) and K (3x3, pixels).
+    """One monocular sequence: frames (float32 HxWx3 RGB [0, 1]) and K (3x3, pixels).
 
+    ``orig_size``: the (H, W) the frames had in the files, which K is stated for, when they were
+    resized as read (``load_sequences(size=...)``); None: K is for the frames' own size.
     ``default_K``: K is :func:`default_intrinsics` (no calibration was given)."""
 
     name: str
@@ -128,14 +198,34 @@ class Sequence:
     stems: list | None = None
     root: Path | None = None
     default_K: bool = False
+    orig_size: tuple | None = None
 
 
 def _image_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
+    """A folder's image files in natural name order (``frame_2`` before ``frame_10``), dot-files
+    (macOS ``._0001.png``) left out."""
+    found = (p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS and not is_hidden(p))
+    return sorted(found, key=lambda p: natural_key(p.name))
+
+
+def _read_frames(files: list[Path], size: tuple[int, int] | None) -> tuple[list[np.ndarray], tuple[int, int]]:
+    """Image files as float32 HxWx3 RGB, each resized to ``size`` as read; also their own (H, W)."""
+    frames, shape = [], None
+    for p in files:
+        rgb = read_rgb(p)
+        if shape is None:
+            check_min_size(rgb, name=str(p))
+            shape = rgb.shape[:2]
+        elif rgb.shape[:2] != shape:
+            raise InputError(f"{p}: frame size {rgb.shape[1]}x{rgb.shape[0]} differs from the first frame's "
+                             f"{shape[1]}x{shape[0]} (width x height)")
+        frames.append(_resize(rgb, size))
+    return frames, shape
 
 
 def _folder_sequence(folder: Path, K: np.ndarray | None, stride: int, max_frames: int | None,
-                     name: str, fallback_fov: float | None = None) -> Sequence:
+                     name: str, fallback_fov: float | None = None,
+                     size: tuple[int, int] | None = None) -> Sequence:
     meta = {}
     img_dir = folder
     if (folder / "rgb").is_dir():
@@ -152,18 +242,22 @@ def _folder_sequence(folder: Path, K: np.ndarray | None, stride: int, max_frames
         raise InputError(f"{img_dir}: folder holds no images ({', '.join(IMAGE_EXTS)})")
     if K is None and intrinsics_from_meta(meta) is None and fallback_fov is None:
         parse_intrinsics(None)
-    frames = [read_rgb(p) for p in files]
+    frames, shape = _read_frames(files, size)
     if K is None:
-        K = intrinsics_from_meta(meta, frames[0].shape[:2])
+        K = intrinsics_from_meta(meta, shape)
+        if K is not None:
+            check_intrinsics(K, shape, name=str(folder / "dataset.json"))
     default = K is None
     if default:
-        K = default_intrinsics(*frames[0].shape[:2], fov_deg=fallback_fov)
-    return Sequence(name=name, frames=frames, K=K, stems=[p.stem for p in files], root=folder, default_K=default)
+        K = default_intrinsics(*shape, fov_deg=fallback_fov)
+    return Sequence(name=name, frames=frames, K=K, stems=[p.stem for p in files], root=folder, default_K=default,
+                    orig_size=shape if size is not None else None)
 
 
 def load_sequences(*, video: str | Path | None = None, frames: str | Path | None = None,
                    intrinsics: str | None = None, stride: int = 1,
-                   max_frames: int | None = None, fallback_fov: float | None = None) -> list[Sequence]:
+                   max_frames: int | None = None, fallback_fov: float | None = None,
+                   size: tuple[int, int] | None = None) -> list[Sequence]:
     """Read the training input given on the command line.
 
     Parameters
@@ -183,6 +277,17 @@ def load_sequences(*, video: str | Path | None = None, frames: str | Path | None
     fallback_fov : float, optional
         Horizontal field of view (degrees) of :func:`default_intrinsics`, used where neither
         ``intrinsics`` nor a ``dataset.json`` gives K (None: such input is refused).
+    size : (H, W), optional
+        The training size: each frame is resized to it as it is read, so memory is bounded by it
+        and not by the frames' own size (None: keep that size). K stays at the frames' own size,
+        which ``Sequence.orig_size`` records; :class:`TripletSet` scales it.
+
+    Raises
+    ------
+    InputError
+        For missing or unreadable input, frames below 16x16 or of mixed sizes, fewer than 3 frames,
+        missing intrinsics, or a principal point outside the frame (an implausible field of view
+        is only warned about).
     """
     if (video is None) == (frames is None):
         raise InputError("give exactly one of --video FILE or --frames DIR")
@@ -192,26 +297,27 @@ def load_sequences(*, video: str | Path | None = None, frames: str | Path | None
     if video is not None:
         if K is None and fallback_fov is None:
             parse_intrinsics(None)
-        video_frames = read_video(video, stride=stride, max_frames=max_frames)
+        video_frames, shape = read_video(video, stride=stride, max_frames=max_frames, size=size)
         default = K is None
         if default:
-            K = default_intrinsics(*video_frames[0].shape[:2], fov_deg=fallback_fov)
-        seqs = [Sequence(name=Path(video).stem, frames=video_frames, K=K, default_K=default)]
+            K = default_intrinsics(*shape, fov_deg=fallback_fov)
+        seqs = [Sequence(name=Path(video).stem, frames=video_frames, K=K, default_K=default,
+                         orig_size=shape if size is not None else None)]
     else:
         root = Path(frames)
         if not root.is_dir():
             raise InputError(f"{root}: no such folder")
-        subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "rgb").is_dir())
+        subs = sorted((p for p in root.iterdir() if p.is_dir() and not is_hidden(p) and (p / "rgb").is_dir()),
+                      key=lambda p: natural_key(p.name))
         if (root / "rgb").is_dir() or not subs:
-            seqs = [_folder_sequence(root, K, stride, max_frames, root.name, fallback_fov)]
+            seqs = [_folder_sequence(root, K, stride, max_frames, root.name, fallback_fov, size)]
         else:
-            seqs = [_folder_sequence(p, K, stride, max_frames, p.name, fallback_fov) for p in subs]
+            seqs = [_folder_sequence(p, K, stride, max_frames, p.name, fallback_fov, size) for p in subs]
     for s in seqs:
         if len(s.frames) < 3:
             raise InputError(f"{s.name}: {len(s.frames)} frame(s) after --stride {stride}; need at least 3")
-        shapes = {f.shape for f in s.frames}
-        if len(shapes) != 1:
-            raise InputError(f"{s.name}: frames differ in size ({sorted(shapes)[:3]})")
+        if intrinsics is not None:
+            check_intrinsics(s.K, s.orig_size or s.frames[0].shape[:2], name=f"--intrinsics {intrinsics}")
     return seqs
 
 
@@ -225,6 +331,8 @@ class TripletSet:
     Parameters
     ----------
     sequences : list of Sequence
+        Frames of any size (``load_sequences(size=size)`` has them at ``size`` already); K is
+        scaled from ``orig_size`` (else the frames' size) to ``size``.
     size : (H, W)
         Training size, multiples of ``multiple`` (32 for :class:`uwdepth.refine.ssl.nets.DepthNet`;
         ``uwdepth adapt`` passes 8, what the supervised network needs), each >= 32.
@@ -252,7 +360,7 @@ class TripletSet:
         self.flow, self.mask = [], []
         it = progress(sequences) if progress is not None else sequences
         for si, seq in enumerate(it):
-            h0, w0 = seq.frames[0].shape[:2]
+            h0, w0 = seq.orig_size or seq.frames[0].shape[:2]
             K = scale_intrinsics(np.asarray(seq.K, np.float64), from_size=(h0, w0), to_size=(h, w))
             raw = [_resize(f, (h, w)) for f in seq.frames]
             enh = [enhance(f) for f in raw]
