@@ -260,23 +260,13 @@ class PredictJob(batch.FrameJob):
 
 
 def intrinsics_note(intrinsics, shape: tuple, name: str) -> str | None:
-    """A one-line warning when ``fx, fy, cx, cy`` do not fit an image of ``shape`` (H, W): the
-    principal point outside the image (cx and cy swapped, the easy mistake with a portrait
-    image, or intrinsics of another resolution), or a horizontal field of view outside 5-170
-    degrees. None when they fit."""
-    import math
+    """A one-line warning when ``fx, fy, cx, cy`` do not fit an image of ``shape`` (H, W)
+    (:func:`uwprior.io.intrinsics_problem`: principal point outside, implausible field of view);
+    None when they fit."""
+    from uwprior.io import intrinsics_problem
 
-    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
-    h, w = shape
-    if not (0 <= cx <= w and 0 <= cy <= h):
-        swapped = " (cx and cy swapped?)" if 0 <= cy <= w and 0 <= cx <= h else ""
-        return (f"{name}: --intrinsics principal point ({cx:g}, {cy:g}) lies outside the {w}x{h} "
-                f"(width x height) image{swapped}: the point cloud will be skewed")
-    fov = math.degrees(2 * math.atan(w / (2 * abs(fx)))) if fx else 180.0
-    if not 5.0 <= fov <= 170.0:
-        return (f"{name}: --intrinsics fx {fx:g} gives a {fov:.1f} degree horizontal field of view on a "
-                f"{w}-pixel-wide image: intrinsics of another resolution?")
-    return None
+    problem = intrinsics_problem(*(float(v) for v in intrinsics[:4]), shape)
+    return None if problem is None else f"{name}: --intrinsics {problem[1]}: the point cloud will be skewed"
 
 
 def run(args) -> int:

@@ -131,7 +131,7 @@ def test_intrinsics_that_do_not_fit_the_image_are_warned_about(tmp_path, capsys)
     capsys.readouterr()
     assert _run(IMAGE, "--intrinsics", "400,400,152,400", "--out", tmp_path / "a") == 0
     err = capsys.readouterr().err
-    assert "principal point (152, 400) lies outside" in err and "swapped" in err
+    assert "principal point cx, cy = 152, 400 lies outside" in err and "swapped" in err
     assert _run(IMAGE, "--intrinsics", "20,20,242,152", "--out", tmp_path / "b") == 0
     assert "field of view" in capsys.readouterr().err
     assert _run(IMAGE, "--intrinsics", "400,400,242,152", "--out", tmp_path / "c") == 0

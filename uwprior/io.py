@@ -535,6 +535,34 @@ def video_timing(cap) -> tuple[float, int | None, str | None]:
     return fps, (n if 0 < n <= MAX_FRAME_COUNT else None), note
 
 
+#: a pinhole field of view (degrees, horizontal and vertical) outside this is not a camera's:
+#: underwater lenses span roughly 30-150 degrees; beyond this the intrinsics are most likely not in
+#: pixels at the frames' size
+FOV_RANGE_DEG = (5.0, 170.0)
+
+
+def intrinsics_problem(fx: float, fy: float, cx: float, cy: float, shape: tuple) -> tuple[str, str] | None:
+    """What is wrong with pinhole intrinsics (pixels) for frames of ``shape`` (H, W), or None.
+
+    ``("outside", text)``: the principal point lies outside [0, W] x [0, H] (cx and cy swapped,
+    the easy mistake with a portrait image, or intrinsics of another resolution); ``("fov",
+    text)``: a horizontal or vertical field of view outside :data:`FOV_RANGE_DEG`. ``text`` is
+    the part of a one-line message after the caller's name for the intrinsics."""
+    import math
+
+    h, w = shape
+    if not (0 <= cx <= w and 0 <= cy <= h):
+        swapped = " (cx and cy swapped?)" if 0 <= cy <= w and 0 <= cx <= h else ""
+        return "outside", (f"principal point cx, cy = {cx:g}, {cy:g} lies outside the {w}x{h} (width x height) "
+                           f"frame{swapped}")
+    fov = [math.degrees(2.0 * math.atan(n / (2.0 * abs(f)))) if f else 180.0 for n, f in ((w, fx), (h, fy))]
+    if not all(FOV_RANGE_DEG[0] <= v <= FOV_RANGE_DEG[1] for v in fov):
+        return "fov", (f"fx, fy = {fx:g}, {fy:g} px give a {fov[0]:.3g} x {fov[1]:.3g} degree field of view at "
+                       f"{w}x{h}, outside {FOV_RANGE_DEG[0]:g}-{FOV_RANGE_DEG[1]:g} (intrinsics of another "
+                       "resolution?)")
+    return None
+
+
 def natural_key(name: str) -> tuple:
     """Sort key of a file name in natural order: runs of digits compare as numbers, so
     ``frame_2`` comes before ``frame_10`` (a plain sort puts it after); ties by the name itself."""

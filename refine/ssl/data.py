@@ -31,10 +31,6 @@ from .losses import occlusion_mask
 #: an 8x8 tile grid; Yang et al. 2022 names CLAHE but not its parameters.
 CLAHE_CLIP = 2.0
 CLAHE_TILES = 8
-#: a camera whose horizontal or vertical field of view (degrees) lies outside this range is warned
-#: about: underwater lenses span roughly 30-150 degrees; beyond this the intrinsics are most likely
-#: not in pixels at the original frame size
-FOV_RANGE_DEG = (5.0, 170.0)
 
 
 def parse_intrinsics(text: str | None) -> np.ndarray:
@@ -92,7 +88,8 @@ def enhance(rgb: np.ndarray) -> np.ndarray:
 
 
 def check_intrinsics(K: np.ndarray, shape: tuple[int, int], *, name: str) -> None:
-    """Refuse a principal point outside the frame; warn about an implausible field of view.
+    """Refuse a principal point outside the frame; warn about an implausible field of view
+    (:func:`uwprior.io.intrinsics_problem`).
 
     Parameters
     ----------
@@ -106,20 +103,17 @@ def check_intrinsics(K: np.ndarray, shape: tuple[int, int], *, name: str) -> Non
     Raises
     ------
     InputError
-        When (cx, cy) lies outside the frame, [0, W] x [0, H] (the bounds ``uwdepth predict``
-        warns with).
+        When (cx, cy) lies outside the frame, [0, W] x [0, H].
     """
-    h, w = shape
-    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    if not (0 <= cx <= w and 0 <= cy <= h):
-        swapped = " (cx and cy swapped?)" if 0 <= cy <= w and 0 <= cx <= h else ""
-        raise InputError(f"{name}: principal point cx, cy = {cx:g}, {cy:g} lies outside the {w}x{h} (width x "
-                         f"height) frame{swapped}; give fx,fy,cx,cy in pixels at the original frame size")
-    fov = [float(np.degrees(2.0 * np.arctan(n / (2.0 * abs(f))))) for n, f in ((w, fx), (h, fy))]
-    if not all(FOV_RANGE_DEG[0] <= v <= FOV_RANGE_DEG[1] for v in fov):
-        warnings.warn(f"{name}: fx, fy = {fx:g}, {fy:g} px give a {fov[0]:.3g} x {fov[1]:.3g} degree field of "
-                      f"view at {w}x{h}, outside {FOV_RANGE_DEG[0]:g}-{FOV_RANGE_DEG[1]:g}: check they are in "
-                      "pixels at the original frame size (the view-synthesis loss may mean nothing)", stacklevel=2)
+    from uwprior.io import intrinsics_problem
+
+    problem = intrinsics_problem(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), shape)
+    if problem is None:
+        return
+    kind, text = problem
+    if kind == "outside":
+        raise InputError(f"{name}: {text}; give fx,fy,cx,cy in pixels at the original frame size")
+    warnings.warn(f"{name}: {text}: the view-synthesis loss may mean nothing", stacklevel=2)
 
 
 def _resize(rgb: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
