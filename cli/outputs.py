@@ -440,8 +440,9 @@ def _even(vis: np.ndarray) -> np.ndarray:
 
 def _gray_frame(frame: np.ndarray) -> bool:
     """Whether a decoded BGR uint8 frame is gray (:data:`VIDEO_COLOURLESS_CODES`; every 4th pixel)."""
-    f = frame[::4, ::4]
-    return float(np.percentile(f.max(axis=2) - f.min(axis=2), 99)) < VIDEO_COLOURLESS_CODES
+    from uwprior.io import colourless
+
+    return colourless(frame[::4, ::4], spread=VIDEO_COLOURLESS_CODES)
 
 
 def _frame_list(idx: list) -> str:

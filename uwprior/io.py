@@ -228,12 +228,13 @@ def read_rgb(path: str | os.PathLike, *, gray: str = "error") -> np.ndarray:
 COLOURLESS_SPREAD = 2.0 / 255.0
 
 
-def colourless(rgb: np.ndarray) -> bool:
-    """Whether an RGB image is gray stored as colour (R = G = B up to 2 codes at 99 % of pixels, so
-    that JPEG chroma noise does not count as colour). The physics priors read depth from how water
-    attenuates the channels apart: such an image carries no such cue."""
-    spread = rgb.max(axis=2) - rgb.min(axis=2)
-    return float(np.percentile(spread, 99)) < COLOURLESS_SPREAD
+def colourless(rgb: np.ndarray, *, spread: float = COLOURLESS_SPREAD) -> bool:
+    """Whether an RGB image is gray stored as colour (R, G, B within ``spread``, in the image's
+    own units, at 99 % of pixels: by default 2 codes of 8 bits on [0, 1], so that JPEG chroma
+    noise does not count as colour). The physics priors read depth from how water attenuates
+    the channels apart: such an image carries no such cue."""
+    d = rgb.max(axis=2) - rgb.min(axis=2)
+    return float(np.percentile(d, 99)) < spread
 
 
 def colourless_note(name: str, *, network: bool = False) -> str:
