@@ -57,14 +57,21 @@ def test_dataset_folder_and_plain_folder(tmp_path):
         load_sequences(frames=tmp_path / "plain", intrinsics="80,80,47.5,31.5", stride=3)
 
 
+def _halved_after_rendering(seq):
+    """A 3-frame sequence whose dataset.json states K for 64x96 while its files were halved to
+    32x48 afterwards; returns that K."""
+    frames, K = _write_frames(seq, n=3)
+    meta = json.loads((seq / "dataset.json").read_text())
+    meta["intrinsics"].update(width=96, height=64)
+    (seq / "dataset.json").write_text(json.dumps(meta))
+    for f in (seq / "rgb").glob("*.png"):
+        save_image(f, cv2.resize(frames[0], (48, 32), interpolation=cv2.INTER_AREA), overwrite=True)
+    return K
+
+
 def test_dataset_intrinsics_follow_frames_resized_after_rendering(tmp_path):
     # dataset.json states K for 64x96; the frames on disk were halved to 32x48 afterwards
-    frames, K = _write_frames(tmp_path / "seq", n=3)
-    meta = json.loads((tmp_path / "seq" / "dataset.json").read_text())
-    meta["intrinsics"].update(width=96, height=64)
-    (tmp_path / "seq" / "dataset.json").write_text(json.dumps(meta))
-    for f in (tmp_path / "seq" / "rgb").glob("*.png"):
-        save_image(f, cv2.resize(frames[0], (48, 32), interpolation=cv2.INTER_AREA), overwrite=True)
+    K = _halved_after_rendering(tmp_path / "seq")
     seq = load_sequences(frames=tmp_path / "seq")[0]
     np.testing.assert_allclose(seq.K[0, 0], K[0, 0] / 2)
     np.testing.assert_allclose(seq.K[0, 2], (K[0, 2] + 0.5) / 2 - 0.5)
@@ -143,12 +150,7 @@ def test_frames_shrunk_as_read_give_the_same_triplets(tmp_path):
 
 def test_dataset_intrinsics_of_frames_resized_after_rendering_and_as_read(tmp_path):
     # dataset.json states K for 64x96, the files are 32x48, training at 32x64: K goes 64x96 -> 32x48 -> 32x64
-    frames, K = _write_frames(tmp_path / "seq", n=3)
-    meta = json.loads((tmp_path / "seq" / "dataset.json").read_text())
-    meta["intrinsics"].update(width=96, height=64)
-    (tmp_path / "seq" / "dataset.json").write_text(json.dumps(meta))
-    for f in (tmp_path / "seq" / "rgb").glob("*.png"):
-        save_image(f, cv2.resize(frames[0], (48, 32), interpolation=cv2.INTER_AREA), overwrite=True)
+    K = _halved_after_rendering(tmp_path / "seq")
     seq = load_sequences(frames=tmp_path / "seq", size=(32, 64))[0]
     assert seq.orig_size == (32, 48)
     np.testing.assert_allclose(seq.K, load_sequences(frames=tmp_path / "seq")[0].K)
