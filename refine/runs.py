@@ -241,9 +241,10 @@ class RunFolder:
                 kept.append(json.dumps(rec))
                 reached = k if reached is None else max(reached, k)
         dropped = len(lines) - len(kept)
-        if missing is not None and (reached is None or reached < upto):
+        restore = missing is not None and (reached is None or reached < upto)
+        if restore:
             kept.append(json.dumps(missing))
-        if dropped or len(kept) > len(lines) - dropped:
+        if dropped or restore:
             text = "".join(s + "\n" for s in kept)
             self.mkdir()
             atomic_write(path, lambda tmp: Path(tmp).write_text(text), overwrite=True)
