@@ -177,12 +177,7 @@ def collect_inputs(inputs: Iterable[str | os.PathLike], *, recursive: bool = Fal
             if not imgs:
                 raise InputError(f"{p}: folder tree holds no images ({', '.join(IMAGE_EXTS)})")
             found += [(q, q.relative_to(p).with_suffix("").as_posix()) for q in imgs]
-        elif p.is_dir():   # hidden files (macOS ._name, editors' .name) as in recursive scans
-            imgs = [q for q in list_images([p], allow_video=allow_video) if not q.name.startswith(".")]
-            if not imgs:
-                raise InputError(f"{p}: folder holds no images ({', '.join(IMAGE_EXTS)}) besides hidden files")
-            found += [(q, q.stem) for q in imgs]
-        else:
+        else:  # list_images leaves out hidden files (macOS ._name, editors' .name), as recursive scans do
             found += [(q, q.stem) for q in list_images([p], allow_video=allow_video)]
     seen: dict[str, Path] = {}
     for path, name in found:
