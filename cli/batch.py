@@ -182,7 +182,8 @@ def collect_inputs(inputs: Iterable[str | os.PathLike], *, recursive: bool = Fal
     seen: dict[str, Path] = {}
     for path, name in found:
         if name in seen:
-            hint = ("rename one" if recursive else
+            same_folder = seen[name].parent.resolve() == path.parent.resolve()  # a.png beside a.mp4
+            hint = ("rename one" if recursive or same_folder else
                     "name their common parent folder with --recursive, which mirrors subfolders, or rename one")
             raise InputError(f"{seen[name]} and {path} share the output name {name!r}; their outputs "
                              f"would collide ({hint})")

@@ -67,6 +67,11 @@ def test_collect_inputs_mirrors_trees_and_reads_lists(tmp_path):
     assert [name for _, name in batch.collect_inputs([lst])] == ["d1/f01", "d2/cam/f00", "d1/f00"]
     with pytest.raises(InputError, match="share the output name 'f00'"):
         batch.collect_inputs([tmp_path / "arc" / "d1", tmp_path / "arc" / "d2" / "cam"])
+    with pytest.raises(InputError, match="would collide \\(name their common parent folder with --recursive"):
+        batch.collect_inputs([tmp_path / "arc" / "d1", tmp_path / "arc" / "d2" / "cam"])
+    (tmp_path / "arc" / "d1" / "f00.jpg").write_bytes((tmp_path / "arc" / "d1" / "f00.png").read_bytes())
+    with pytest.raises(InputError, match=r"share the output name 'f00'.*\(rename one\)$"):  # one folder:
+        batch.collect_inputs([tmp_path / "arc" / "d1"])  # --recursive would not help
     lst.write_text("d1/f01.png\nd1/nope.png\n")
     with pytest.raises(InputError, match="line 2: d1/nope.png: no such file"):
         batch.collect_inputs([lst])
