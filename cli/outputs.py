@@ -475,7 +475,7 @@ def _sigint_deferred():
 def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
                 vmax: float | None = None, frames_npy: bool = False, overwrite: bool = False,
                 progress: bool = True, temporal_smooth: float = 0.0, temporal_window: int = 2,
-                gray: str = "error", motion: str = "camera", intrinsics=None) -> dict:
+                gray: str = "error", motion: str = "camera", intrinsics=None, fps: float | None = None) -> dict:
     """Depth video of a video file (or of a folder of frames, :class:`FolderFrames`, whose gray
     frames follow ``gray``).
 
@@ -495,8 +495,12 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     ``input``; warned about once) and, for a folder, ``frame_names``: the input file of each frame
     (``<stem>_depth/<index>.npy`` is ``frame_names[index]``).
 
-    Frames go to temporary files (a killed run's leftovers of this stem are removed first). At the
-    end of the input (also an early end: a truncated or partly undecodable file) they are renamed
+    ``fps`` (``--fps``) is the written video's frame rate; without it a video's own (an implausible one
+    replaced by :data:`uwprior.io.DEFAULT_FPS`), and for a folder of frames, which has none,
+    :data:`uwprior.io.DEFAULT_FPS`; both with ``fps_note`` in the JSON and a warning on stderr.
+
+    Frames go to temporary files (a killed run's leftovers of this stem are removed first). At
+    the end of the input (also an early end: a truncated or partly undecodable file) they are renamed
     to ``<stem>_depth.mp4`` together with ``<stem>_depth.json`` and the figure (rendered before,
     the renames with Ctrl-C held). On Ctrl-C (a second one included) or an error the frames
     written so far are kept as ``<stem>_depth.partial.mp4`` (a line on stderr says so), never under
@@ -524,7 +528,13 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     except InputError:
         cap.release()
         raise
+    chosen_fps = fps
     fps, expected, fps_note = video_timing(cap)
+    if chosen_fps is not None:  # --fps: the user's rate, whatever the input reports
+        fps, fps_note = float(chosen_fps), None
+    elif path.is_dir():
+        fps_note = (f"a folder of frames has no frame rate: the output is written at {fps:g} frames per "
+                    "second (--fps F to choose)")
     stem = video_stem(path)
     if motion not in TEMPORAL_MOTIONS:
         raise InputError(f"--temporal-motion {motion!r}: choose from {', '.join(TEMPORAL_MOTIONS)}")
@@ -649,6 +659,8 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
             _remove_if_empty(made)
         raise
     cap.release()
+    if fps_note:
+        print(f"uwdepth predict: note: {path}: {fps_note}", file=sys.stderr)
     if constant:
         which = f"frame {constant[0]} is" if len(constant) == 1 else f"frames {_frame_list(constant)} are"
         print(f"uwdepth predict: warning: {path}: {which} constant (all black or saturated): their depth "

@@ -34,6 +34,11 @@ WINDOW_RADIUS = 2
 #: (R = 12 took 41 s and +58 MB against 21 s at R = 2 on 30 frames of 120x160, so several GB at
 #: 1080p), and flow between frames 2R apart is rarely right
 MAX_WINDOW_RADIUS = 10
+#: a written depth video's frame rate when the input has none (:data:`uwprior.io.DEFAULT_FPS`), and
+#: the range ``--fps`` accepts (:data:`uwprior.io.FPS_RANGE`); literals, so that ``--help`` does not
+#: import the library (a test checks they agree)
+DEFAULT_FPS = 10.0
+FPS_RANGE = (0.1, 1000.0)
 #: what ``--sparse-missing`` may say to do with an image that has no ``<stem>.csv``
 SPARSE_MISSING = ("error", "relative")
 
@@ -49,6 +54,21 @@ def window_radius(text: str) -> int:
     return value
 
 
+def frame_rate(text: str) -> float:
+    """``--fps``: a frame rate in :data:`uwprior.io.FPS_RANGE`."""
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and FPS_RANGE[0] <= value <= FPS_RANGE[1]):
+        raise argparse.ArgumentTypeError(f"a frame rate of {FPS_RANGE[0]:g}-{FPS_RANGE[1]:g} frames per second, "
+                                         f"got {text}")
+    return value
+
+
 def add_arguments(p) -> None:
     p.add_argument("inputs", nargs="*", metavar="IMAGE|DIR|VIDEO")
     p.add_argument("--sequence", action="append", default=[], metavar="DIR",
@@ -61,6 +81,9 @@ def add_arguments(p) -> None:
     p.add_argument("--temporal-window", type=window_radius, default=WINDOW_RADIUS, metavar="R",
                    help="videos and --sequence: each written frame is the flow-guided mean of frames "
                         f"k-R..k+R (default {WINDOW_RADIUS}; 0 = off; at most {MAX_WINDOW_RADIUS}; see README, Video)")
+    p.add_argument("--fps", type=frame_rate, default=None, metavar="F",
+                   help="frame rate of the written depth videos (default: the video's own; a --sequence "
+                        f"folder has none: {DEFAULT_FPS:g})")
     p.add_argument("--temporal-motion", choices=("camera", "flow"), default="camera",
                    help="videos and --sequence: move each flow-warped depth by the camera's motion "
                         "between the frames, found from the flow (PnP; camera from --intrinsics, the "
@@ -370,7 +393,7 @@ def run(args) -> int:
                             overwrite=plan.todo[v], progress=not args.no_progress,
                             temporal_smooth=args.temporal_smooth,
                             temporal_window=args.temporal_window, gray=args.gray,
-                            motion=args.temporal_motion, intrinsics=intr)
+                            motion=args.temporal_motion, intrinsics=intr, fps=args.fps)
         if res["ended_early"]:
             print(f"uwdepth predict: warning: {v} ended early after {res['frames']} of "
                   f"{res['expected'] or '?'} frames; the {res['frames']} frames are in {res['video']}",

@@ -190,6 +190,43 @@ def test_implausible_fps_and_unknown_frame_count(tmp_path, capsys, monkeypatch):
     assert _count(out / "clip_depth.mp4")[0] == 3
 
 
+def test_sequence_frame_rate_is_noted_and_fps_chooses_it(tmp_path, capsys):
+    """A folder of frames has no frame rate: written at the default, said in the JSON and on
+    stderr; ``--fps`` sets the rate of sequences and videos alike (no note); a bad one is refused."""
+    from uwprior.io import DEFAULT_FPS
+
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for i, f in enumerate(_frames(3)):
+        cv2.imwrite(str(seq / f"{i}.png"), f)
+    capsys.readouterr()
+    assert _run("--sequence", seq, "--out", tmp_path / "a", "--temporal-window", 0) == 0
+    meta = json.loads((tmp_path / "a" / "seq_depth.json").read_text())
+    assert meta["fps"] == DEFAULT_FPS and "no frame rate" in meta["fps_note"] and "--fps" in meta["fps_note"]
+    err = capsys.readouterr().err
+    assert "no frame rate" in err and f"{DEFAULT_FPS:g} frames per second" in err
+    cap = cv2.VideoCapture(str(tmp_path / "a" / "seq_depth.mp4"))
+    assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(DEFAULT_FPS)
+    vid = _video(tmp_path / "clip.avi", _frames(3), fps=5.0)
+    assert _run("--sequence", seq, vid, "--out", tmp_path / "b", "--temporal-window", 0, "--fps", 24) == 0
+    assert "frame rate" not in capsys.readouterr().err
+    for stem in ("seq", "clip"):
+        meta = json.loads((tmp_path / "b" / f"{stem}_depth.json").read_text())
+        assert meta["fps"] == 24 and "fps_note" not in meta
+        assert cv2.VideoCapture(str(tmp_path / "b" / f"{stem}_depth.mp4")).get(cv2.CAP_PROP_FPS) == pytest.approx(24)
+    for bad in ("0", "-5", "nan", "abc", "5000"):
+        assert _run("--sequence", seq, "--out", tmp_path / "c", "--fps", bad) == 2
+        assert "--fps" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
+
+
+def test_predict_fps_literals_match_the_library():
+    from uwdepth.cli import predict
+    from uwprior import io
+
+    assert predict.DEFAULT_FPS == io.DEFAULT_FPS and predict.FPS_RANGE == io.FPS_RANGE
+
+
 def test_constant_and_gray_frames_are_warned_about_once(tmp_path, capsys):
     g = [cv2.cvtColor(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR) for f in _frames(5)]
     g[2][:] = 0  # a black frame
