@@ -140,7 +140,7 @@ def run(args) -> int:
 
     from uwdepth.refine.ssl.adapt import (GEOMETRY_MIN_VIDEO_COVER, SIZE_MULTIPLE, AdaptConfig, AdaptData, adapt,
                                           load_base)
-    from uwdepth.refine.ssl.data import TripletSet, load_sequences
+    from uwdepth.refine.ssl.data import TripletSet, check_memory, load_sequences
 
     torch.set_num_threads(args.threads)
     h, w = args.size if args.size is not None else (None, None)
@@ -172,6 +172,9 @@ def run(args) -> int:
         if s.default_K:
             print(f"adapt: {s.name}: no intrinsics given; assuming a {DEFAULT_FOV_DEG:g} degree horizontal "
                   f"field of view (fx = fy = {s.K[0, 0]:.1f} px, centred); pass --intrinsics for your camera")
+    n_frames = sum(len(s.frames) for s in seqs)
+    check_memory(n_frames, (cfg.height, cfg.width),  # and the priors, reference depth, targets
+                 extra_bytes_per_pixel=4 * (base.config.prior_channels + 1) + (8 if cfg.geometry > 0 else 0))
     bar = None if args.quiet else (lambda it, d: tqdm(it, desc=d, unit="seq" if d == "flow" else "frame"))
     from uwdepth.refine.runs import claim, clear_run_files
 
@@ -189,7 +192,6 @@ def run(args) -> int:
         used = "" if cover >= GEOMETRY_MIN_VIDEO_COVER else (
             f": below {GEOMETRY_MIN_VIDEO_COVER:.0%}, too little to trust; no geometry term for this video")
         print(f"adapt: {seqs[si].name}: the two-view geometry determines {cover:.0%} of its frames' pixels{used}")
-    n_frames = sum(len(s.frames) for s in seqs)
     print(f"adapt: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at "
           f"{cfg.height}x{cfg.width}; start {cfg.base}, keep-close {cfg.keep_close:g}")
     limit = None  # the whole command counts: flow, priors and the optimisation

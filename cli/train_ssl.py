@@ -74,7 +74,7 @@ def run(args) -> int:
     import torch
     from tqdm import tqdm
 
-    from uwdepth.refine.ssl.data import TripletSet, load_sequences
+    from uwdepth.refine.ssl.data import TripletSet, check_memory, load_sequences
     from uwdepth.refine.ssl.nets import DepthNetConfig, ModelConfig, PoseNetConfig
     from uwdepth.refine.ssl.train import TrainConfig, refine_encoder_width, train
 
@@ -99,6 +99,8 @@ def run(args) -> int:
     seqs = load_sequences(video=args.video, frames=args.frames, intrinsics=args.intrinsics,
                           stride=args.stride, max_frames=args.max_frames,
                           size=(h, w))  # each frame shrunk as read: memory follows the training size
+    n_frames = sum(len(s.frames) for s in seqs)
+    check_memory(n_frames, (h, w))
     from uwdepth.refine.runs import claim, clear_run_files
 
     claim(out)  # the inputs are read: from here this run writes the folder, and no other run may
@@ -107,7 +109,6 @@ def run(args) -> int:
     triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
                           photo_th=cfg.photo_th,
                           progress=None if args.quiet else (lambda s: tqdm(s, desc="flow", unit="seq")))
-    n_frames = sum(len(s.frames) for s in seqs)
     print(f"train-ssl: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at {h}x{w}")
     res = train(triplets, cfg, out, resume=args.resume, progress=not args.quiet,
                 time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit)

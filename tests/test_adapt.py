@@ -372,3 +372,44 @@ def test_cli_adapt_holds_frames_at_its_size_and_checks_intrinsics(seq, tmp_path,
     assert {f.shape for f in got[0][0].frames} == {(32, 48, 3)} and got[0][0].orig_size == SIZE
     warned = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
     assert len(warned) == 1 and "field of view" in warned[0]
+
+
+def test_cli_adapt_refuses_frames_that_would_not_fit_in_memory(seq, tmp_path, capsys, monkeypatch):
+    """Before the flow (minutes on a long video) and before the run folder is claimed: one line
+    with the estimate, what is available and what to do."""
+    import uwdepth.refine.ssl.data as ssl_data
+    from uwdepth.refine.ssl.data import FRAME_BYTES_PER_PIXEL, TRIPLET_BYTES_PER_PIXEL, check_memory
+
+    px = SIZE[0] * SIZE[1]
+    monkeypatch.setattr(ssl_data, "available_memory", lambda: (1 << 30) + 6 * px * 30)  # the reserve + too little
+    got = []
+    monkeypatch.setattr(ssl_data, "TripletSet", lambda *a, **k: got.append(a) or (_ for _ in ()).throw(
+        InputError("stopped before the flow")))
+    err = _one_line_error(capsys, main(["adapt", "--frames", str(seq), "--out", str(tmp_path / "r"),
+                                        "--size", "64x96", "--quiet"]))
+    assert err.startswith("uwdepth adapt: error: 6 frames at 64x96 need about")
+    assert "and the networks about 1.0 GB: more than the 1.0 GB available" in err and "--stride N or --max-frames N" in err and "--size" in err
+    assert not got and not (tmp_path / "r").exists()
+    # the estimate: the triplets' bytes and the caller's extra per pixel, the loaded frames counted as had
+    monkeypatch.setattr(ssl_data, "available_memory", lambda: 1 << 40)
+    assert check_memory(6, SIZE, extra_bytes_per_pixel=16) == 6 * px * (TRIPLET_BYTES_PER_PIXEL + 16)
+    need = 10 * px * TRIPLET_BYTES_PER_PIXEL
+    monkeypatch.setattr(ssl_data, "available_memory", lambda: need - 10 * px * FRAME_BYTES_PER_PIXEL + (1 << 30))
+    assert check_memory(10, SIZE) == need  # just fits
+    monkeypatch.setattr(ssl_data, "available_memory", lambda: need - 10 * px * FRAME_BYTES_PER_PIXEL + (1 << 30) - 1)
+    with pytest.raises(InputError, match="^10 frames at 64x96"):
+        check_memory(10, SIZE)
+    monkeypatch.setattr(ssl_data, "available_memory", lambda: None)  # unknown: not refused
+    assert check_memory(10**6, (4000, 6000)) > 0
+
+
+def test_available_memory_reads_the_system():
+    import sys
+
+    from uwdepth.refine.ssl.data import available_memory
+
+    got = available_memory()
+    if sys.platform.startswith("linux"):
+        assert isinstance(got, int) and got > 0
+    else:
+        assert got is None or got > 0

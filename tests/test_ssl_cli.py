@@ -129,3 +129,15 @@ def test_implausible_intrinsics(frames_dir, tmp_path, capsys, monkeypatch):
           "--quiet"])
     warned = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
     assert len(warned) == 1 and "field of view" in warned[0] and "uwdepth train-ssl: warning:" in warned[0]
+
+
+def test_frames_that_would_not_fit_in_memory_are_refused(frames_dir, tmp_path, capsys, monkeypatch):
+    import uwdepth.refine.ssl.data as ssl_data
+
+    folder, intr = frames_dir
+    got = _stop_at_triplets(monkeypatch)
+    monkeypatch.setattr(ssl_data, "available_memory", lambda: 1 << 20)
+    err = _one_line_error(capsys, main(["train-ssl", "--frames", str(folder), "--intrinsics", intr,
+                                        "--out", str(tmp_path / "r"), "--size", "64x96", "--quiet"]))
+    assert err.startswith("uwdepth train-ssl: error: 4 frames at 64x96 need about") and "--max-frames" in err
+    assert not got and not (tmp_path / "r").exists()

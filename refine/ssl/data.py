@@ -319,6 +319,73 @@ def _to_tensor(img: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
 
 
+#: bytes per pixel of one frame that the loaded frames (float32 RGB at the training size) hold
+FRAME_BYTES_PER_PIXEL = 12
+#: bytes per pixel of one frame that :class:`TripletSet` holds, the loaded frames included: the
+#: frames, raw and CLAHE copies (3 x 12), two flows (16), two masks (2), plus allocator overhead;
+#: ``/usr/bin/time -f %M uwdepth adapt --frames DIR --steps 1 --max-frames N`` on 240x320 frames
+#: grew 5.9 MB a frame from N = 10 to 38 (77 B/px, of which the adaptation's own priors and
+#: reference depth are 16) and 6.3 MB with ``--geometry 10``
+TRIPLET_BYTES_PER_PIXEL = 64
+
+
+def available_memory() -> int | None:
+    """Bytes of memory the system can give without swapping (``MemAvailable`` of
+    ``/proc/meminfo``), or None where that is not known (not Linux)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _size_text(n: float) -> str:
+    return f"{n / 2**30:.1f} GB" if n >= 2**30 else f"{n / 2**20:.0f} MB"
+
+
+def check_memory(n_frames: int, size: tuple[int, int], *, extra_bytes_per_pixel: int = 0,
+                 reserve: int = 1 << 30) -> int:
+    """Refuse, before the flow is computed, frames whose precomputed triplets would not fit.
+
+    Parameters
+    ----------
+    n_frames : int
+        Frames loaded (:func:`load_sequences`; they are in memory already).
+    size : (H, W)
+        Training size.
+    extra_bytes_per_pixel : int
+        What the caller stores per frame besides :class:`TripletSet` (``uwdepth adapt``: priors,
+        reference depth, triangulated targets).
+    reserve : int
+        Bytes left for the networks, optimiser and activations (about 1.1 GB measured for
+        ``uwdepth adapt`` at batch 4, 240x320).
+
+    Returns
+    -------
+    int
+        The estimate, bytes (the frames' data only).
+
+    Raises
+    ------
+    InputError
+        With the estimate, what is available and what to do, when the estimate exceeds the
+        available memory (:func:`available_memory`) plus the frames already loaded, less ``reserve``.
+    """
+    px = int(size[0]) * int(size[1])
+    need = n_frames * px * (TRIPLET_BYTES_PER_PIXEL + extra_bytes_per_pixel)
+    avail = available_memory()
+    if avail is not None and need > avail + n_frames * px * FRAME_BYTES_PER_PIXEL - reserve:
+        per = need / max(n_frames, 1) / 2**20
+        raise InputError(f"{n_frames} frames at {size[0]}x{size[1]} need about {_size_text(need)} of memory "
+                         f"({per:.1f} MB a frame) and the networks about {_size_text(reserve)}: more than the "
+                         f"{_size_text(avail)} available: keep fewer "
+                         "frames with --stride N or --max-frames N, or a smaller --size")
+    return need
+
+
 class TripletSet:
     """Training triplets (previous, target, next) with precomputed enhancement, flow and masks.
 
