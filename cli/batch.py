@@ -22,9 +22,11 @@ input when it was read, ``outputs`` (paths relative to ``<out>``), ``status`` (`
 returned some: its one-line warnings), ``seconds`` (time spent on the frame,
 not counting the worker's set-up), ``worker`` (host:pid) and ``run`` (UTC start time of the run). Only the process that runs the
 command writes it, one line per finished frame, flushed at once, so a killed run keeps the
-records of what it finished. On Ctrl-C the frames in flight end their set and are recorded too
-before the command exits (status 130): with ``--threads`` and with ``--workers N``, whose worker
-processes never see the terminal's SIGINT and each end the frame they are on. (On Dask only the
+records of what it finished. When a run stops early (Ctrl-C: status 130; ``--fail-fast`` after
+a frame failed; a worker that cannot set up), the frames in flight end their set and are
+recorded too before the command exits: with ``--threads``, with ``--workers N``, whose worker
+processes never see the terminal's SIGINT and each end the frame they are on, and on Dask, whose
+workers end the frame they are on and start no other of the run. (On Dask after Ctrl-C only the
 results already taken are; ``--skip-existing`` still skips the others whose outputs exist.) The
 file is only appended to: the **last** record of an input is its state (:func:`read_manifest`).
 It is created with the first frame written, so a run that wrote nothing leaves nothing behind.
@@ -350,8 +352,9 @@ def _in_process(job, tasks, threads: int = 1, leftover: list | None = None):
     releases the GIL: torch, OpenCV, ``nogil`` Numba kernels). The first frame runs alone, so
     that lazy set-up (imports, compiled kernels, the network's inference copy) happens once.
 
-    On Ctrl-C (raised here, or thrown in at a ``yield`` by :func:`run_job`) the frames in flight
-    finish their set, their records go into ``leftover``, and the interrupt goes on."""
+    When the run stops early (Ctrl-C, raised here or thrown in at a ``yield`` by :func:`run_job`;
+    ``--fail-fast``, which closes this generator at a ``yield``) the frames in flight finish their
+    set, their records go into ``leftover``, and the stop goes on."""
     it = iter(tasks)
     if threads <= 1:
         for frame, overwrite in it:
@@ -377,16 +380,14 @@ def _in_process(job, tasks, threads: int = 1, leftover: list | None = None):
                 rec = pending[0].result()
                 pending.popleft()
                 yield rec
-        except KeyboardInterrupt:  # frames not started are dropped, started ones finish their set
+        except BaseException:  # frames not started are dropped, started ones finish their set
             for fut in pending:
                 fut.cancel()
             ex.shutdown(wait=True)
-            if leftover is not None:
-                leftover += [fut.result() for fut in pending if not fut.cancelled()]
+            if leftover is not None:  # their outputs are written: they must be in the manifest
+                leftover += [fut.result() for fut in pending
+                             if not fut.cancelled() and fut.exception() is None]
             raise
-        finally:  # a stop (--fail-fast): frames not started are dropped, started ones finish their set
-            for fut in pending:
-                fut.cancel()
 
 
 def _window(n: int) -> int:
@@ -406,19 +407,27 @@ def chunks(tasks: list, n: int) -> list[list]:
     return [tasks[i:i + k] for i in range(0, len(tasks), k)]
 
 
-def run_frames(job: FrameJob, chunk: list) -> list[dict]:
-    """:func:`run_frame` over ``(frame, overwrite)`` pairs: one task of the pool or of Dask. In a
-    pool worker whose pool is stopping (Ctrl-C), the frames not started yet are left out."""
+def run_frames(job: FrameJob, chunk: list, run: str | None = None) -> list[dict]:
+    """:func:`run_frame` over ``(frame, overwrite)`` pairs: one task of the pool or of Dask. The
+    frames not started yet are left out in a pool worker whose pool is stopping, and on a Dask
+    worker told that the run ``run`` stops (:func:`_stop_run`)."""
     recs = []
     for frame, ow in chunk:
-        if _STOP is not None and _STOP.is_set():
+        if (_STOP is not None and _STOP.is_set()) or run in _STOPPED_RUNS:
             break
         recs.append(run_frame(job, frame, ow))
     return recs
 
 
-#: in a pool worker: the pool's stop event (set by the parent on Ctrl-C)
+#: in a pool worker: the pool's stop event (set by the parent when the run stops early)
 _STOP = None
+#: on a Dask worker: the runs that stop early (a worker may outlive many runs: a token each)
+_STOPPED_RUNS: set = set()
+
+
+def _stop_run(run: str) -> None:
+    """Run on every Dask worker (``Client.run``): start no other frame of the run ``run``."""
+    _STOPPED_RUNS.add(run)
 
 
 def _pool_worker_start(stop) -> None:
@@ -449,10 +458,12 @@ def _pool(job, tasks, n: int, leftover: list):
     """:func:`run_frames` over ``tasks`` in a local pool of ``n`` spawned processes, in chunks
     (:func:`chunks`); the records come in the order the chunks finish.
 
-    A worker that dies fails only its own frame (see below). On Ctrl-C (raised here, or thrown in at
-    a ``yield`` by :func:`run_job`) every worker ends the frame it is on (workers never see SIGINT
-    themselves: :func:`_pool_worker_start`, :func:`_sigint_held`) and starts no other; the records
-    of the frames done meanwhile go into ``leftover``, and the interrupt goes on.
+    A worker that dies fails only its own frame (see below). When the run stops early (Ctrl-C, raised
+    here or thrown in at a ``yield`` by :func:`run_job`; ``--fail-fast``, which closes this generator
+    at a ``yield``; a worker that cannot set up) every worker ends the frame it is on (workers never
+    see SIGINT themselves: :func:`_pool_worker_start`, :func:`_sigint_held`) and starts no other;
+    the records of the frames done meanwhile, and of those that had arrived but were not handed
+    over yet, go into ``leftover``, and the stop goes on.
     """
     import multiprocessing
     from collections import deque
@@ -495,7 +506,7 @@ def _pool(job, tasks, n: int, leftover: list):
                         lost += [(frame, ow, retry) for frame, ow in chunk]
                 while ready:
                     yield ready.popleft()
-        except KeyboardInterrupt:
+        except BaseException:  # whatever stops the run: the frames written must all be recorded
             stop.set()
             pool.shutdown(wait=True, cancel_futures=True)
             for fut, (chunk, retry) in pending.items():
@@ -592,32 +603,60 @@ def close_client(client) -> None:
         cluster.close()
 
 
-def _dask(job, tasks, client):
-    from distributed import KilledWorker, as_completed
+def _dask(job, tasks, client, leftover: list):
+    """:func:`run_frames` over ``tasks`` on the Dask cluster of ``client``, in chunks; the records
+    come in the order the chunks finish.
+
+    When the run stops early by ``--fail-fast`` (which closes this generator at a ``yield``) or
+    because a worker cannot set up, the workers are told to start no other frame of this run
+    (:func:`_stop_run`) and the tasks in flight are waited for: a task Dask cancels while it runs
+    still writes its frames, so its records are taken, and go into ``leftover`` with those that had
+    arrived but were not handed over yet. On Ctrl-C the tasks in flight are only cancelled.
+    """
+    import uuid
+    from collections import deque
+
+    from distributed import KilledWorker, as_completed, wait
 
     n = max(1, sum(client.nthreads().values()))
     todo = iter(chunks(tasks, n))
+    run = uuid.uuid4().hex
     pending: dict = {}
     ac = as_completed()
 
     def submit(k):
         for chunk in _take(todo, k):
-            fut = client.submit(run_frames, job, chunk, pure=False)
+            fut = client.submit(run_frames, job, chunk, run, pure=False)
             pending[fut.key] = (fut, chunk)
             ac.add(fut)
 
+    def records(fut, chunk) -> list[dict]:
+        try:
+            return fut.result()
+        except KilledWorker:
+            return [_died(job, frame, ow, "the Dask worker died while processing this frame, on "
+                                          "every try (killed, out of memory, or a crash in native "
+                                          "code)") for frame, ow in chunk]
+
     submit(_window(n))
+    ready: deque = deque()  # records arrived, not handed over yet
     try:
         for fut in ac:
             _, chunk = pending.pop(fut.key)
-            try:
-                recs = fut.result()
-            except KilledWorker:
-                recs = [_died(job, frame, ow, "the Dask worker died while processing this frame, on "
-                                              "every try (killed, out of memory, or a crash in native "
-                                              "code)") for frame, ow in chunk]
-            yield from recs
+            ready += records(fut, chunk)
+            while ready:
+                yield ready.popleft()
             submit(1)
+    except (GeneratorExit, SetupError):
+        client.run(_stop_run, run, on_error="ignore")
+        wait([f for f, _ in pending.values()])
+        for fut, chunk in pending.values():
+            try:
+                ready += records(fut, chunk)
+            except Exception:  # cancelled, or failed to set up: no frame of it was written
+                pass
+        leftover += ready
+        raise
     finally:
         client.cancel([f for f, _ in pending.values()])
 
@@ -707,10 +746,10 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
     out = Path(job.out)
     by_path = {f.path: f for f, _ in tasks}
     manifest = Manifest(out, datetime.now(timezone.utc).isoformat(timespec="seconds"))
-    leftover: list = []  # on Ctrl-C: the records of the frames that finished as the scheduler stopped
+    leftover: list = []  # on an early stop: the records of the frames that finished as the scheduler stopped
     n = min(workers, len(tasks), os.cpu_count() or 1)
     if client is not None:
-        results = _dask(job, tasks, client)
+        results = _dask(job, tasks, client, leftover)
         has_dashboard = "dashboard" in client.scheduler_info().get("services", {})
         dash = client.dashboard_link if has_dashboard and not address_is_local(scheduler) else None
         if dash and progress:
@@ -749,9 +788,13 @@ def run_job(job: FrameJob, frames: list[Frame], *, overwrite: bool = False, skip
                     results.throw(KeyboardInterrupt())
                 except KeyboardInterrupt:
                     pass
+                raise
+            finally:
+                # however the loop ended (--fail-fast, Ctrl-C, an error), the scheduler has stopped or
+                # stops now, and the frames that finished meanwhile, written, are recorded too
+                results.close()
                 for rec in leftover:
                     take(rec, bar)
-                raise
     except SetupError as exc:
         raise InputError(str(exc)) from None
     except Exception as exc:  # the scheduler lost, a connection closed, ...

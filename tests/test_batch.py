@@ -194,6 +194,53 @@ def test_fail_fast_stops_at_the_first_failure(tmp_path, capsys):
     assert sorted(_files(out)) == ["f00_mip.json", "f00_mip.npy", "f00_mip.png"]
 
 
+def _written_and_recorded(out, ext="mip"):
+    """``(written, recorded)``: the frames whose outputs are on disk (each a whole set, no
+    temporary file beside them), and those whose last manifest record is ``done``."""
+    files = _files(out)
+    written = {name.rsplit("_", 1)[0] for name in files}
+    assert sorted(files) == sorted(f"{s}_{ext}.{e}" for s in written for e in ("json", "npy", "png"))
+    recorded = {os.path.basename(k)[:-len(".png")] for k, r in batch.read_manifest(out).items()
+                if r["status"] == "done"}
+    return written, recorded
+
+
+@pytest.mark.parametrize("where", ["pool", "dask"])
+def test_fail_fast_records_every_frame_written_while_stopping(tmp_path, capsys, cluster, where):
+    """``--fail-fast`` with 2 workers, the first frame bad: the frames the workers had in hand
+    (the rest of its task, the other worker's) finish as the run stops; each one written has its
+    ``done`` record (they had none), and the exit status and the one error line are as before."""
+    src = _frames(tmp_path / "in", 20)
+    (src / "f00.png").write_bytes(b"not an image")
+    out = tmp_path / "o"
+    opts = ["--workers", "2"] if where == "pool" else ["--scheduler", cluster]
+    assert main(["prior", str(src), "--method", "mip", "--out", str(out), "--fail-fast"] + opts) == 2
+    cap = capsys.readouterr()
+    errors = [ln for ln in cap.err.splitlines() if ": error: " in ln]
+    assert len(errors) == 1 and "f00.png" in errors[0] and "Traceback" not in cap.err
+    written, recorded = _written_and_recorded(out)
+    assert written and recorded == written, (sorted(written), sorted(recorded))
+    assert batch.read_manifest(out)[str(src / "f00.png")]["status"] == "failed"
+    left = 19 - len(written)  # none where the bad frame's task came back last
+    assert (f"{len(written)} done, 0 skipped (outputs exist), 1 failed"
+            + (f", {left} not started (--fail-fast)" if left else "")) in cap.out
+
+
+def test_fail_fast_with_threads_records_the_frames_in_flight(tmp_path):
+    """``run_job(threads=3, fail_fast=True)``: the frames running in the other threads when one
+    fails end their set and are recorded."""
+    src = _frames(tmp_path / "in", 12)
+    (src / "f01.png").write_bytes(b"not an image")
+    out = tmp_path / "o"
+    frames = [batch.Frame(str(p), p.stem) for p in sorted(src.iterdir())]
+    job = TimingPriorJob(str(out), ("mip",), log=str(tmp_path / "t.log"))
+    s = batch.run_job(job, frames, progress=False, threads=3, fail_fast=True)
+    assert s.stopped == "--fail-fast" and [r["input"] for r in s.failed] == [str(src / "f01.png")]
+    written, recorded = _written_and_recorded(out)
+    assert len(written) > 1 and recorded == written, (sorted(written), sorted(recorded))
+    assert s.done == len(written)
+
+
 def test_all_frames_failing_leave_no_folder(tmp_path, capsys):
     src = _frames(tmp_path / "in", 2)
     for p in src.iterdir():
