@@ -510,8 +510,8 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     import cv2
     from tqdm import tqdm
 
-    from uwprior.io import (as_float_rgb, atomic_write_set, check_min_size, colourless_note, json_writer,
-                            npy_writer, video_timing)
+    from uwprior.io import (as_float_rgb, atomic_write_set, check_min_size, colourless_note, is_constant,
+                            json_writer, npy_writer, video_timing)
     from uwprior.temporal import TemporalWindow, VideoDepth, consistency_figure
     from uwprior.viz import depth_png
 
@@ -579,7 +579,7 @@ def write_video(path: Path, out: Path, predictor, *, vmin: float | None = None,
     try:
         while ok:
             rgb = as_float_rgb(frame[..., ::-1], name=f"{path} frame {n}")
-            if int(frame.max()) - int(frame.min()) <= CONSTANT_CODES:
+            if is_constant(frame, spread=CONSTANT_CODES + 1):  # at most CONSTANT_CODES codes apart
                 constant.append(n)
             elif _gray_frame(frame):
                 gray_frames += 1

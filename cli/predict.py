@@ -252,14 +252,14 @@ class PredictJob(batch.FrameJob):
         import numpy as np
 
         from uwprior.errors import InputError
-        from uwprior.io import check_min_size, colourless, colourless_note, read_rgb
+        from uwprior.io import check_min_size, colourless, colourless_note, is_constant, read_rgb
 
         from . import outputs as o
 
         f = frame.path
         rgb = read_rgb(f, gray=self.gray)
         check_min_size(rgb, name=str(f))
-        if float(rgb.max() - rgb.min()) < 1e-6:
+        if is_constant(rgb):
             raise InputError(f"{f}: image is constant (all black or saturated); no depth to read")
         points, csv_name = frame.data if frame.data is not None else (None, None)
         pred = predictor(rgb, sparse=points, name=str(csv_name or f))

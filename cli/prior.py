@@ -87,13 +87,13 @@ def process_image(path: str, outputs: list[Path], methods, patch: int | None, gr
     method); returns one-line warnings (a gray image stored as colour)."""
     import uwprior
     from uwprior.errors import InputError
-    from uwprior.io import (atomic_write_set, check_min_size, colourless, colourless_note, image_writer, json_writer,
-                            npy_writer, read_rgb)
+    from uwprior.io import (atomic_write_set, check_min_size, colourless, colourless_note, image_writer,
+                            is_constant, json_writer, npy_writer, read_rgb)
     from uwprior.viz import depth_png, depth_range
 
     rgb = read_rgb(path, gray=gray)
     check_min_size(rgb, name=path)
-    if float(rgb.max() - rgb.min()) < 1e-6:
+    if is_constant(rgb):
         raise InputError(f"{path}: image is constant (all black or saturated); no prior can read depth from it")
     notes = [colourless_note(path)] if gray != "replicate" and colourless(rgb) else []
     items = []

@@ -194,3 +194,19 @@ def test_check_contrast_is_the_one_constant_image_check():
     for value, needle in ((0.0, "all black"), (1.0, "saturated"), (0.4, "one colour")):
         with pytest.raises(InputError, match=needle):
             check_contrast(np.full((6, 7, 3), value, np.float32), name="x.png")
+
+
+def test_is_constant_in_the_images_own_units():
+    from uwprior.io import is_constant
+
+    assert is_constant(np.zeros((4, 5, 3), np.float32)) and is_constant(np.full((4, 5, 3), 0.5))
+    red = np.zeros((4, 5, 3), np.float32)
+    red[..., 0] = 1.0
+    assert not is_constant(red)  # one colour that is not grey has a spread
+    near = np.full((4, 5, 3), 0.3, np.float32)
+    near[0, 0, 0] += 1e-3
+    assert not is_constant(near)
+    # a decoded 8-bit frame in codes, as predict judges video frames: at most 2 codes apart is constant
+    frame = np.full((4, 5, 3), 100, np.uint8)
+    frame[0, 0, 0] = 102
+    assert is_constant(frame, spread=3) and not is_constant(frame.astype(np.uint16) * 2, spread=3)

@@ -109,6 +109,19 @@ def check_contrast(image: np.ndarray, *, name: str = "image") -> np.ndarray:
     raise InputError(f"{name} is one colour everywhere: no contrast, no depth cue")
 
 
+#: an image whose values span less than this (on [0, 1]) is constant: all black, saturated, one grey
+CONSTANT_SPREAD = 1e-6
+
+
+def is_constant(image: np.ndarray, *, spread: float = CONSTANT_SPREAD) -> bool:
+    """Whether an image's values (all channels together) span less than ``spread``, in the
+    image's own units: by default nothing at all on [0, 1] (all black, saturated, one grey; what
+    :func:`uwprior.seathru.seathru` refuses, and ``predict`` / ``prior`` refuse for an image);
+    a decoded 8-bit video frame is judged in codes (``predict`` takes one of at most 2 codes).
+    Unlike :func:`check_contrast`, one colour that is not grey (R != G) is not constant."""
+    return float(image.max() - image.min()) < spread
+
+
 def _decode(data: np.ndarray, flags: int, *, quiet: bool) -> np.ndarray | None:
     """``cv2.imdecode``, None when it fails; ``quiet`` silences OpenCV's own error log meanwhile."""
     if not data.size:

@@ -72,7 +72,7 @@ from scipy import ndimage, optimize, sparse
 from scipy.sparse import linalg as sparse_linalg
 
 from .errors import InputError
-from .io import as_float_rgb, check_depth
+from .io import as_float_rgb, check_depth, is_constant
 from .colour import linear_to_srgb, srgb_to_linear
 from .water import JERLOV_TYPES, jerlov
 
@@ -269,7 +269,7 @@ def _prepare(image, depth, valid):
         raise InputError(f"valid mask {v.shape} and depth {depth.shape} differ in size")
     if v.mean() < 0.05:
         raise InputError(f"depth has {100 * v.mean():.1f} % valid (> 0) pixels; need at least 5 %")
-    if float(image.max() - image.min()) < 1e-6:
+    if is_constant(image):
         raise InputError("image is constant (all black or saturated): nothing to restore")
     return image, depth, v
 
