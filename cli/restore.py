@@ -9,7 +9,9 @@ was clipped) and ``<stem>_restore_figure.png`` (input, depth, backscatter, illum
 A video gives ``<stem>_restored.mp4`` (8-bit sRGB) and ``<stem>_restore.json``; its depth comes
 from the network, or from ``--depth DIR`` holding ``<index>.tif/.npy/.png`` per frame (index from 0,
 six digits, as ``uwdepth predict --frames`` names them; metres unless the ``DIR.json`` beside the
-folder, which predict writes, says relative; a map for every frame is checked before any work);
+folder, which predict writes, says relative; a map for every frame, and none past the last (the
+folder of another, longer video), is checked before any work; only a truncated copy of the video
+the maps were made for leaves some unused, named in its ended-early warning and the JSON);
 with ``--per-survey`` (metric depth) one set of coefficients is fitted over up to
 :data:`SURVEY_FRAMES` frames spread over the video (a streamed file that does not record its
 length is counted first). A constant frame (all black or saturated) is written as read, named in
@@ -19,7 +21,9 @@ See :mod:`uwprior.seathru` for the method and what scale and offset of the depth
 Images go through the archive layer (:mod:`uwdepth.cli.batch`, :class:`RestoreJob`): ``--workers
 N`` / ``--scheduler``, ``<out>/manifest.jsonl``, ``--skip-existing``, ``--fail-fast``,
 ``--recursive`` (outputs, and the ``--depth`` / ``--sparse`` folders, mirror the tree: ``d3/0001``
-is restored with ``DEPTH/d3/0001.tif``, else ``DEPTH/0001.tif``) and list files. ``--per-survey``
+is restored with ``DEPTH/d3/0001.tif``, else ``DEPTH/0001.tif``) and list files. A ``--depth``
+folder of ``uwdepth predict --sequence DIR --frames`` (numbered maps, ``frame_names`` in the
+``DIR.json`` beside it) gives each image the map its frame name is listed with. ``--per-survey``
 fits its coefficients here, once, over every input (also those ``--skip-existing`` will skip, so a
 resumed survey keeps the coefficients of its first run), and gives them to every worker; a depth
 that fit had to compute (network, ``--sparse``) is kept on disk in a temporary folder under
@@ -116,6 +120,9 @@ def _depth_files(spec: str, images: list) -> dict:
         return {images[0][0]: p}
     if not p.is_dir():
         raise InputError(f"{p}: no such depth file or folder")
+    names = _folder_frame_names(p)
+    if names is not None:  # predict --sequence DIR --frames: maps numbered by frame, named in the JSON
+        return _sequence_depth_files(p, names, images)
     found = {}
     patterns = [f"{{}}{e}" for e in DEPTH_EXTS] + ["{}_depth.npy"]
     shared = _shared_stems(images)
@@ -126,6 +133,33 @@ def _depth_files(spec: str, images: list) -> dict:
             raise InputError(f"{p}: no depth map for '{name}' (expected {name}.tif/.npy/.png"
                              + (f"; several inputs are named {img.stem}, so {img.stem}.* is not used)"
                                 if img.stem in shared else ")"))
+        found[img] = hit
+    return found
+
+
+def _sequence_depth_files(folder: Path, names: list, images: list) -> dict:
+    """``{image: depth path}`` for ``(path, name)`` pairs from the folder ``uwdepth predict
+    --sequence DIR --frames`` writes: its maps are numbered by frame (``000000.npy`` on) and
+    ``frame_names[i]`` in the JSON beside it is the image of map ``i``, so frames named
+    ``000001.png`` on (as ffmpeg numbers them) are given maps 0, 1, ..., not their namesakes."""
+    from collections import Counter
+
+    from uwprior.errors import InputError
+
+    meta = f"{folder.resolve().name}.json"
+    index = {}
+    for i, n in enumerate(names):
+        index.setdefault(n, i)
+    twice = {n for n, k in Counter(img.name for img, _ in images).items() if k > 1}
+    found = {}
+    for img, name in images:
+        i = index.get(img.name)
+        hit = _frame_depth_path(folder, i) if i is not None and img.name not in twice else None
+        if hit is None:
+            why = (f"several inputs are named {img.name}; {meta} names frames by file name only"
+                   if img.name in twice else f"{meta} lists no frame {img.name}" if i is None else
+                   f"{meta} names it frame {i}: expected {i:06d}.tif/.npy/.png")
+            raise InputError(f"{folder}: no depth map for '{name}' ({why})")
         found[img] = hit
     return found
 
@@ -170,17 +204,37 @@ def metric_from_sparse(depth, points, *, name: str = "sparse points"):
                        **res.info}
 
 
-def _json_kind(meta: Path) -> str | None:
-    """The ``kind`` (``metric`` / ``relative``) a ``_depth.json`` records, or None (no such file,
-    not the JSON predict writes, no kind)."""
+def _read_json(meta: Path) -> dict:
+    """The JSON object in ``meta`` (a ``_depth.json`` predict writes), or {} (no such file, not
+    the JSON predict writes)."""
     if not meta.is_file():
-        return None
+        return {}
     try:
         doc = json.loads(meta.read_bytes())
     except ValueError:  # JSONDecodeError and UnicodeDecodeError: not the JSON predict writes
-        return None
-    kind = doc.get("kind") if isinstance(doc, dict) else None
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _json_kind(meta: Path) -> str | None:
+    """The ``kind`` (``metric`` / ``relative``) a ``_depth.json`` records, or None (no such file,
+    not the JSON predict writes, no kind)."""
+    kind = _read_json(meta).get("kind")
     return kind if kind in ("metric", "relative") else None
+
+
+def _folder_json(folder: Path) -> Path | None:
+    """The ``<folder>.json`` beside a depth folder (None for a root)."""
+    folder = Path(folder).resolve()
+    return folder.with_name(folder.name + ".json") if folder.name else None
+
+
+def _folder_frame_names(folder: Path) -> list | None:
+    """The ``frame_names`` (the image of each numbered map) that the ``<folder>.json`` beside a
+    depth folder records, as ``uwdepth predict --sequence DIR --frames`` writes it, or None."""
+    meta = _folder_json(folder)
+    names = _read_json(meta).get("frame_names") if meta is not None else None
+    return names if isinstance(names, list) and all(isinstance(n, str) for n in names) else None
 
 
 def _folder_depth_kind(folder: Path) -> str | None:
@@ -189,8 +243,8 @@ def _folder_depth_kind(folder: Path) -> str | None:
     ``uwdepth predict VIDEO --frames`` writes its per-frame maps into ``<stem>_depth/`` and says
     what they are (relative, for the network alone) in ``<stem>_depth.json`` beside that folder.
     """
-    folder = Path(folder).resolve()
-    return _json_kind(folder.with_name(folder.name + ".json")) if folder.name else None
+    meta = _folder_json(folder)
+    return _json_kind(meta) if meta is not None else None
 
 
 def _depth_kind_of(path: Path):
@@ -246,6 +300,17 @@ def _frame_depth_path(depth_dir: Path, index: int) -> Path | None:
     return next((p for p in (depth_dir / f"{index:06d}{e}" for e in DEPTH_EXTS) if p.is_file()), None)
 
 
+def _frame_depth_indices(depth_dir: Path) -> set:
+    """The frame indices that have a depth map in ``depth_dir`` (the names
+    :func:`_frame_depth_path` reads: ``000012.tif`` is frame 12); other files are not counted."""
+    found = set()
+    for p in depth_dir.iterdir():
+        s = p.stem
+        if p.suffix in DEPTH_EXTS and s.isascii() and s.isdigit() and f"{int(s):06d}" == s and p.is_file():
+            found.add(int(s))
+    return found
+
+
 def _frame_depth(depth_dir: Path, index: int, scale):
     from uwprior.errors import InputError
     from uwprior.io import read_depth
@@ -257,7 +322,8 @@ def _frame_depth(depth_dir: Path, index: int, scale):
 
 
 def _count_frames(path: Path) -> int:
-    """The number of frames of a video that does not record it (a streamed file), by reading it once."""
+    """The number of frames of a video, by reading it once (a streamed file does not record it, a
+    truncated one records more); a decode failure mid-stream ends it there, as in :func:`_frames`."""
     import cv2
 
     cap = cv2.VideoCapture(str(path))
@@ -265,15 +331,11 @@ def _count_frames(path: Path) -> int:
     try:
         while cap.isOpened() and cap.grab():
             n += 1
+    except cv2.error:
+        pass
     finally:
         cap.release()
     return n
-
-
-def _is_constant(rgb) -> bool:
-    """Whether a frame is one colour (all black or saturated): :func:`uwprior.seathru.seathru`
-    refuses it, there is nothing to restore."""
-    return float(rgb.max() - rgb.min()) < 1e-6
 
 
 def _ranges(indices: list) -> str:
@@ -299,7 +361,10 @@ def _frames(path: Path):
     try:
         n = 0
         while True:
-            ok, frame = cap.read()
+            try:
+                ok, frame = cap.read()
+            except cv2.error:  # a decode failure mid-stream ends the video here, as for predict
+                break
             if not ok or frame is None:
                 break
             if n == 0:
@@ -317,7 +382,10 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
 
     The video is written under a temporary name; both files are renamed into place as one set
     when complete. What can be checked before any work is: a ``--depth DIR`` must hold a map for
-    every frame (when the frame count is known, or counted for a streamed file). A constant frame
+    every frame and none past the last (when the frame count is known, or counted for a streamed
+    file; counted too when the maps disagree with a header's count), except that the maps of a
+    truncated file's lost frames (below the count its header records) are left unused, named in
+    the ended-early warning and listed in the JSON (``depth.unused_maps``). A constant frame
     (all black or saturated: nothing to restore) is written as read, listed in the JSON and named
     in one warning. A frame rate the output cannot carry (none, NaN, a 90 kHz clock) is replaced
     (:func:`uwprior.io.video_timing`) and noted.
@@ -348,7 +416,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
 
     from uwprior import seathru as st
     from uwprior.errors import InputError
-    from uwprior.io import atomic_write_set, json_writer, read_dataset_json, video_timing
+    from uwprior.io import atomic_write_set, is_constant, json_writer, read_dataset_json, video_timing
 
     depth_dir = Path(args.depth) if args.depth else None
     if depth_dir is not None and not depth_dir.is_dir():
@@ -386,16 +454,29 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
         if uses:
             total = _count_frames(path)
             count_note += f"; counted by reading it once ({total} frames) for " + " and ".join(uses)
-    if depth_dir is not None and total:  # before any work: a map for every frame
-        missing = [i for i in range(total) if _frame_depth_path(depth_dir, i) is None]
-        if missing and expected is not None:
-            # a truncated file has fewer frames than it says (predict wrote maps for those it read)
-            total = min(total, _count_frames(path))
-            missing = [i for i in missing if i < total]
+    have = set()  # the frames with a depth map in depth_dir
+    if depth_dir is not None and total:  # before any work: a map for every frame, none past the last
+        have = _frame_depth_indices(depth_dir)
+        missing = [i for i in range(total) if i not in have]
+        extra = sorted(i for i in have if i >= total)
+        if (missing or extra) and expected is not None:
+            # the count a header records can be off: a truncated file says more frames than it has
+            # (predict wrote maps for those it read), an estimate can say fewer; count them
+            total = _count_frames(path)
+            missing = [i for i in range(total) if i not in have]
+            extra = sorted(i for i in have if i >= total)
         if missing:
             raise InputError(f"{depth_dir}: {total - len(missing)} depth maps for the {total} frames of "
                              f"{path.name}: none for frame(s) {_ranges(missing)} (expected "
                              f"{missing[0]:06d}.tif/.npy/.png, frames numbered from 0)")
+        # maps past the last frame: a truncated copy of the video they were made for keeps its
+        # header's count (they are its lost frames, warned about at the end); else another video's
+        if extra and not (expected is not None and total < expected and extra[-1] < expected):
+            frames = f"the {total} frames" if expected is None or total >= expected else \
+                f"the {total} readable frames (of {expected} it records)"
+            raise InputError(f"{depth_dir}: {len(have)} depth maps for {frames} of {path.name}: maps for "
+                             f"frame(s) {_ranges(extra)} have no frame in it (the depth folder of another, "
+                             "longer video? give the folder made for this one)")
     coefficients = None
     known = {}  # depth of the frames the survey fit used (at most SURVEY_FRAMES), not read again
     if args.per_survey:
@@ -403,7 +484,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
             if total else set(range(SURVEY_FRAMES))  # evenly spread (total 0: unreadable, refused below)
         lins = []
         for i, rgb in _frames(path):
-            if i in picks and not _is_constant(rgb):
+            if i in picks and not is_constant(rgb):
                 known[i] = depth_of(i, rgb)
                 lins.append(st.linearize(rgb, enc))
             if i >= max(picks):
@@ -423,7 +504,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
     passed = []  # constant frames, written as read
     try:
         for i, rgb in tqdm(_frames(path), desc=path.name, unit="frame", disable=not show):
-            if _is_constant(rgb):
+            if is_constant(rgb):
                 passed.append(i)
                 frame = np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8)
                 res = None
@@ -462,9 +543,15 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
             print(f"uwdepth restore: warning: {path.name}: {note}", file=sys.stderr)
             warned += 1
         early = expected is not None and n < expected
+        unused = sorted(i for i in have if i >= n)  # depth maps of frames the file lost
+        if unused:
+            depth_info["unused_maps"] = unused
         if early:  # as predict does: the frames that could be read are written, and the user is told
             print(f"uwdepth restore: warning: {path.name}: the video ended early ({n} of {expected} frames "
-                  "readable; the file may be truncated)", file=sys.stderr)
+                  "readable; the file may be truncated)"
+                  + (f"; the depth maps of frame(s) {_ranges(unused)} in {depth_dir} were not used (taken "
+                     "to be of the frames it lost: frame i was given map i)" if unused else ""),
+                  file=sys.stderr)
             warned += 1
         meta = {"video": str(path), "frames": n, "expected_frames": expected, "ended_early": early,
                 **({"frame_count_note": count_note} if count_note else {}),

@@ -160,8 +160,13 @@ def test_restore_video_edge_cases(tmp_path, capsys):
     for i in range(3):
         vw.write(np.full((8, 8, 3), 60 * i + 40, np.uint8))
     vw.release()
+    tiny_depth = tmp_path / "tiny_depth"  # a map per frame (more maps than frames are refused first)
+    tiny_depth.mkdir()
+    for i in range(3):
+        (tiny_depth / f"{i:06d}.tif").write_bytes((depth_dir / f"{i:06d}.tif").read_bytes())
     capsys.readouterr()
-    assert main(["restore", str(tiny), "--out", str(tmp_path / "t"), *args]) == 2
+    assert main(["restore", str(tiny), "--out", str(tmp_path / "t"), "--depth", str(tiny_depth),
+                 "--encoding", "linear", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "smaller than the minimum" in err and len(err.strip().splitlines()) == 1
 
@@ -373,8 +378,136 @@ def test_restore_video_constant_frame_passed_through(tmp_path, capsys):
     for _ in range(2):
         vw.write(np.zeros((64, 96, 3), np.uint8))
     vw.release()
+    for i in (2, 3, 4):  # a map per frame of black.avi (more maps than frames are refused first)
+        (depth_dir / f"{i:06d}.tif").unlink()
     capsys.readouterr()
     assert main(["restore", str(black), "--depth", str(depth_dir), "--encoding", "linear",
                  "--out", str(tmp_path / "b"), "--no-progress"]) == 2
     assert "every frame is constant" in _one_error(capsys)
     assert not (tmp_path / "b").exists()
+
+
+def test_restore_video_longer_depth_folder_refused_before_any_work(tmp_path, monkeypatch, capsys):
+    """More depth maps than the video has frames (the folder of another, longer video) is one line
+    naming the maps with no frame, before any work, also for a file that does not record its
+    length (it was accepted, the first maps given to this video's frames). A truncated copy of
+    the video the maps were made for is restored, its lost frames' maps named in the ended-early
+    warning and the JSON; maps past the count its header records are still refused."""
+    import shutil
+
+    from uwprior import seathru as st
+
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    write_dive_video(vid, depth_dir, 3, 64, 96)
+    write_dive_video(tmp_path / "long.avi", tmp_path / "long_depth", 8, 64, 96)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes((tmp_path / "long.avi").read_bytes()[: (tmp_path / "long.avi").stat().st_size // 2])
+    streamed = tmp_path / "streamed.avi"
+    shutil.copy(vid, streamed)
+    _patch_avi(streamed, length=0)
+    calls = []
+    monkeypatch.setattr(st, "seathru", lambda *a, **k: calls.append(1))
+    args = ["--depth", str(tmp_path / "long_depth"), "--encoding", "linear", "--no-progress"]
+    for v in (vid, streamed):
+        capsys.readouterr()
+        assert main(["restore", str(v), "--out", str(tmp_path / "w"), *args]) == 2, v
+        err = _one_error(capsys)
+        assert f"8 depth maps for the 3 frames of {v.name}" in err and "frame(s) 3-7" in err, err
+        assert calls == [] and not (tmp_path / "w").exists()
+    monkeypatch.undo()
+    under = tmp_path / "under.avi"  # a header that says fewer frames than the file has: counted
+    shutil.copy(vid, under)
+    _patch_avi(under, length=2)
+    assert main(["restore", str(under), "--depth", str(depth_dir), "--encoding", "linear", "--no-progress",
+                 "--out", str(tmp_path / "u")]) == 0
+    assert json.loads((tmp_path / "u" / "under_restore.json").read_text())["frames"] == 3
+    capsys.readouterr()
+    assert main(["restore", str(cut), "--out", str(tmp_path / "c"), *args]) == 0
+    meta = json.loads((tmp_path / "c" / "cut_restore.json").read_text())
+    n = meta["frames"]
+    assert meta["ended_early"] and 0 < n < 8 and meta["depth"]["unused_maps"] == list(range(n, 8))
+    warn = [ln for ln in capsys.readouterr().err.splitlines() if "ended early" in ln]
+    assert len(warn) == 1 and f"depth maps of frame(s) {n}-7" in warn[0] and "were not used" in warn[0], warn
+    for i in (8, 9):
+        shutil.copy(tmp_path / "long_depth" / "000000.tif", tmp_path / "long_depth" / f"{i:06d}.tif")
+    assert main(["restore", str(cut), "--out", str(tmp_path / "d"), *args]) == 2
+    err = _one_error(capsys)
+    assert f"10 depth maps for the {n} readable frames (of 8 it records)" in err and f"frame(s) {n}-9" in err
+    assert not (tmp_path / "d").exists()
+
+
+def test_restore_video_decode_error_mid_stream_ends_it_there(tmp_path, monkeypatch, capsys):
+    """A decode failure mid-stream (cv2.error) ends the video there, as predict's read does (which
+    then writes maps for the frames before it, and ended_early in its JSON): the frames before it
+    are restored with the ended-early warning (it was a traceback)."""
+    import cv2
+
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "dive_depth"
+    write_dive_video(vid, depth_dir, 4, 64, 96)
+    for i in (2, 3):  # predict's read failed at frame 2: it wrote maps 0 and 1
+        (depth_dir / f"{i:06d}.tif").unlink()
+    (tmp_path / "dive_depth.json").write_text(json.dumps({"kind": "metric", "frames": 2, "expected_frames": 4,
+                                                          "ended_early": True}))
+    real = cv2.VideoCapture
+
+    class Failing:  # frame 2 of dive.avi cannot be decoded
+        def __init__(self, name):
+            self._cap, self._n = real(name), 0
+
+        def _next(self, step):
+            if self._n == 2:
+                raise cv2.error("decode failed")
+            self._n += 1
+            return step()
+
+        def read(self):
+            return self._next(self._cap.read)
+
+        def grab(self):
+            return self._next(self._cap.grab)
+
+        def __getattr__(self, name):
+            return getattr(self._cap, name)
+
+    monkeypatch.setattr(cv2, "VideoCapture", Failing)
+    capsys.readouterr()
+    assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear",
+                 "--out", str(tmp_path / "v"), "--no-progress"]) == 0
+    assert "ended early (2 of 4 frames readable" in capsys.readouterr().err
+    meta = json.loads((tmp_path / "v" / "dive_restore.json").read_text())
+    assert meta["frames"] == 2 and meta["ended_early"] and "unused_maps" not in meta["depth"]
+
+
+def test_restore_sequence_depth_folder_by_frame_names(tmp_path, capsys):
+    """A --depth folder of ``predict --sequence DIR --frames`` numbers its maps by frame and lists
+    each frame's file in ``frame_names`` of the JSON beside it: frames named from 000001.png (as
+    ffmpeg numbers them) get maps 0, 1, 2, ... (each got its namesake, the next frame's depth,
+    silently); an image the JSON does not list is one line."""
+    from uwprior.formation import render_revised
+
+    w3 = jerlov("1C")
+    seq, depth_dir = tmp_path / "seq", tmp_path / "p" / "seq_depth"
+    depth_dir.mkdir(parents=True)
+    names = []
+    for i in range(4):
+        d = smooth_depth(48, 64, near=1.0, far=9.0, seed=i)
+        I = render_revised(textured_radiance(48, 64, seed=i, dark_every=6), d, w3.beta, w3.beta_b, w3.B_inf)
+        names.append(f"{i + 1:06d}.png")
+        save_image(seq / names[-1], I)
+        save_tiff(depth_dir / f"{i:06d}.tif", d)
+    # the folder's sequence had one frame more (restoring some of a sequence's frames is fine)
+    save_tiff(depth_dir / "000004.tif", smooth_depth(48, 64, near=1.0, far=9.0, seed=4))
+    (tmp_path / "p" / "seq_depth.json").write_text(json.dumps({"kind": "metric", "frames": 5,
+                                                               "frame_names": names + ["000005.png"]}))
+    out = tmp_path / "o"
+    assert main(["restore", str(seq), "--depth", str(depth_dir), "--encoding", "linear", "--no-figure",
+                 "--out", str(out), "--no-progress"]) == 0
+    for i, name in enumerate(names):
+        meta = json.loads((out / f"{name[:-4]}_restore.json").read_text())
+        assert meta["depth"]["source"].endswith(f"{i:06d}.tif"), (name, meta["depth"]["source"])
+    save_image(seq / "extra.png", np.full((48, 64, 3), 0.5, np.float32))
+    capsys.readouterr()
+    assert main(["restore", str(seq / "extra.png"), "--depth", str(depth_dir), "--out", str(tmp_path / "x"),
+                 "--no-progress"]) == 2
+    assert "seq_depth.json lists no frame extra.png" in _one_error(capsys)
+    assert not (tmp_path / "x").exists()
