@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch
+from .outputs import CONSTANT_CODES
 
 HELP = "colour restoration from depth (Sea-thru style): remove backscatter and attenuation"
 
@@ -349,6 +350,11 @@ def _ranges(indices: list) -> str:
     return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
+#: a decoded video frame whose values span at most ``CONSTANT_CODES`` 8-bit codes is constant (as
+#: ``predict VIDEO`` judges frames, :data:`uwdepth.cli.outputs.CONSTANT_CODES`): nothing to restore
+FRAME_SPREAD = (CONSTANT_CODES + 0.5) / 255.0
+
+
 def _frames(path: Path):
     import cv2
 
@@ -484,7 +490,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
             if total else set(range(SURVEY_FRAMES))  # evenly spread (total 0: unreadable, refused below)
         lins = []
         for i, rgb in _frames(path):
-            if i in picks and not is_constant(rgb):
+            if i in picks and not is_constant(rgb, spread=FRAME_SPREAD):
                 known[i] = depth_of(i, rgb)
                 lins.append(st.linearize(rgb, enc))
             if i >= max(picks):
@@ -504,7 +510,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
     passed = []  # constant frames, written as read
     try:
         for i, rgb in tqdm(_frames(path), desc=path.name, unit="frame", disable=not show):
-            if is_constant(rgb):
+            if is_constant(rgb, spread=FRAME_SPREAD):
                 passed.append(i)
                 frame = np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8)
                 res = None

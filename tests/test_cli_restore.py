@@ -355,9 +355,11 @@ def test_restore_video_constant_frame_passed_through(tmp_path, capsys):
     write_dive_video(src, depth_dir, 5, 64, 96)
     cap, vid = cv2.VideoCapture(str(src)), tmp_path / "dive.avi"
     vw = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (96, 64))
+    near_black = np.full((64, 96, 3), 1, np.uint8)  # decodes to 0-2 codes: constant, as predict says
+    near_black[:32] = 2
     for i in range(5):
         frame = cap.read()[1]
-        vw.write(np.zeros_like(frame) if i == 2 else frame)
+        vw.write(np.zeros_like(frame) if i == 2 else near_black if i == 3 else frame)
     vw.release()
     cap.release()
     for extra in ([], ["--per-survey"]):
@@ -366,9 +368,9 @@ def test_restore_video_constant_frame_passed_through(tmp_path, capsys):
         assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear", *extra,
                      "--out", str(out), "--no-progress"]) == 0, extra
         warn = [ln for ln in capsys.readouterr().err.splitlines() if "constant" in ln]
-        assert len(warn) == 1 and "dive.avi" in warn[0] and "frame(s) 2" in warn[0], warn
+        assert len(warn) == 1 and "dive.avi" in warn[0] and "frame(s) 2-3" in warn[0], warn
         meta = json.loads((out / "dive_restore.json").read_text())
-        assert meta["frames"] == 5 and meta["unrestored_frames"] == [2]
+        assert meta["frames"] == 5 and meta["unrestored_frames"] == [2, 3]
         cap = cv2.VideoCapture(str(out / "dive_restored.mp4"))
         frames = [cap.read()[1] for _ in range(5)]
         cap.release()
