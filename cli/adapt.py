@@ -184,6 +184,8 @@ def run(args) -> int:
     triplets = TripletSet(seqs, (cfg.height, cfg.width), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
                           photo_th=cfg.photo_th, progress=None if bar is None else (lambda s: bar(s, "flow")),
                           multiple=SIZE_MULTIPLE)
+    for s in seqs:  # the triplets hold their own copy of every frame: not kept twice
+        s.frames = []
     data = AdaptData(triplets, base, progress=None if bar is None else (lambda s: bar(s, "prior")),
                      geometry_gap=cfg.geometry_gap if cfg.geometry > 0 else None,
                      geometry_parallax=cfg.geometry_parallax, geometry_far=cfg.geometry_far,

@@ -109,6 +109,8 @@ def run(args) -> int:
     triplets = TripletSet(seqs, (h, w), flow_method=cfg.flow_method, flow_th=cfg.flow_th,
                           photo_th=cfg.photo_th,
                           progress=None if args.quiet else (lambda s: tqdm(s, desc="flow", unit="seq")))
+    for s in seqs:  # the triplets hold their own copy of every frame: not kept twice
+        s.frames = []
     print(f"train-ssl: {len(seqs)} sequence(s), {n_frames} frames, {len(triplets)} triplets at {h}x{w}")
     res = train(triplets, cfg, out, resume=args.resume, progress=not args.quiet,
                 time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit)

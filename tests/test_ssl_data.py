@@ -124,6 +124,12 @@ def test_triplet_set(tmp_path):
     assert b["flow"].shape == (2, 2, 2, 32, 64) and b["mask"].dtype == torch.bool
     assert torch.allclose(b["K"][0, 0, 0], torch.tensor(seqs[0].K[0, 0] * 64 / 96, dtype=torch.float32))
     assert b["mask"].float().mean() > 0.5
+    # the enhanced frames are held as 8-bit codes: what a batch gives is enhance()'s float32 exactly
+    assert ts.enh[0].dtype == torch.uint8 and b["enh"].dtype == torch.float32
+    for k, (si, t) in enumerate([ts.index[0], ts.index[2]]):
+        for j in range(3):
+            raw = ts.raw[si][t - 1 + j].numpy().transpose(1, 2, 0)
+            assert torch.equal(b["enh"][k, j], torch.from_numpy(enhance(raw).transpose(2, 0, 1).copy()))
     with pytest.raises(InputError, match="multiples of 32"):
         TripletSet(seqs, (30, 64))
 

@@ -321,12 +321,13 @@ def _to_tensor(img: np.ndarray) -> torch.Tensor:
 
 #: bytes per pixel of one frame that the loaded frames (float32 RGB at the training size) hold
 FRAME_BYTES_PER_PIXEL = 12
-#: bytes per pixel of one frame that :class:`TripletSet` holds, the loaded frames included: the
-#: frames, raw and CLAHE copies (3 x 12), two flows (16), two masks (2), plus allocator overhead;
-#: ``/usr/bin/time -f %M uwdepth adapt --frames DIR --steps 1 --max-frames N`` on 240x320 frames
-#: grew 5.9 MB a frame from N = 10 to 38 (77 B/px, of which the adaptation's own priors and
-#: reference depth are 16) and 6.3 MB with ``--geometry 10``
-TRIPLET_BYTES_PER_PIXEL = 64
+#: bytes per pixel of one frame that building a :class:`TripletSet` holds at its peak, with some
+#: margin: the loaded frames and the raw copy (2 x 12), the CLAHE frames as 8-bit codes (3), two
+#: flows (16), two masks (2); ``/usr/bin/time -f %M uwdepth adapt --frames DIR --steps 1
+#: --max-frames N`` on 240x320 frames grew 4.4 MB a frame from N = 10 to 38 (57 B/px, of which
+#: the adaptation's own priors and reference depth are 16) and 4.6 MB with ``--geometry 10``
+#: (5.9 and 6.3 MB with float32 CLAHE frames and the loaded frames kept after the build)
+TRIPLET_BYTES_PER_PIXEL = 48
 
 
 def available_memory() -> int | None:
@@ -426,7 +427,8 @@ class TripletSet:
             raw = [_resize(f, (h, w)) for f in seq.frames]
             enh = [enhance(f) for f in raw]
             self.raw.append(torch.stack([_to_tensor(f) for f in raw]))
-            self.enh.append(torch.stack([_to_tensor(f) for f in enh]))
+            # held as the 8-bit codes CLAHE gives (exact: enhance is u8 / 255), a quarter of float32
+            self.enh.append(torch.stack([_to_tensor(np.round(f * 255.0).astype(np.uint8)) for f in enh]))
             self.K.append(torch.from_numpy(K.astype(np.float32)))
             n = len(raw)
             for t in range(1, n - 1):
@@ -435,7 +437,7 @@ class TripletSet:
                     fw, bw = flow_pair(enh[t], enh[s], method=flow_method)
                     fw_t = torch.from_numpy(fw.transpose(2, 0, 1))[None]
                     bw_t = torch.from_numpy(bw.transpose(2, 0, 1))[None]
-                    m = occlusion_mask(self.enh[si][t][None], self.enh[si][s][None], fw_t, bw_t,
+                    m = occlusion_mask(self._enh(si, t, t + 1), self._enh(si, s, s + 1), fw_t, bw_t,
                                        flow_th=flow_th, photo_th=photo_th)
                     flows.append(fw_t[0])
                     masks.append(m[0])
@@ -443,12 +445,16 @@ class TripletSet:
                 self.flow.append(torch.stack(flows))
                 self.mask.append(torch.stack(masks))
 
+    def _enh(self, si: int, start: int, stop: int) -> torch.Tensor:
+        """Enhanced frames ``start:stop`` of sequence ``si``, float32 [0, 1] (:func:`enhance`'s values)."""
+        return self.enh[si][start:stop].to(torch.float32) / 255.0
+
     def __len__(self) -> int:
         return len(self.index)
 
     def __getitem__(self, i: int) -> dict:
         si, t = self.index[i]
-        return {"raw": self.raw[si][t - 1:t + 2], "enh": self.enh[si][t - 1:t + 2],
+        return {"raw": self.raw[si][t - 1:t + 2], "enh": self._enh(si, t - 1, t + 2),
                 "flow": self.flow[i], "mask": self.mask[i], "K": self.K[si]}
 
     def batch(self, indices) -> dict:
