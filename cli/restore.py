@@ -54,8 +54,8 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, help="output folder")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--depth", metavar="FILE|DIR",
-                     help="range map for one image, or a folder of <stem>.tif/.npy/.png "
-                          "(or <stem>_depth.npy from uwdepth predict)")
+                     help="depth map (z-depth, or range along the rays; see --intrinsics) for one image, or a "
+                          "folder of <stem>.tif/.npy/.png (or <stem>_depth.npy from uwdepth predict)")
     src.add_argument("--model", metavar="PATH", default=None,
                      help="depth from this network checkpoint (default without --depth: the shipped model)")
     p.add_argument("--depth-scale", type=float, default=None,
@@ -65,7 +65,12 @@ def add_arguments(p) -> None:
                         "metric for --depth unless its <stem>_depth.json says relative, relative for the "
                         "network without --sparse")
     p.add_argument("--sparse", metavar="CSV|DIR", default=None,
-                   help="known ranges row,col,depth_m: scale and shift of the depth fitted to them (metric)")
+                   help="known depths row,col,depth_m (z-depth): scale and shift of the depth fitted to them (metric)")
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
+                   help="pinhole intrinsics in pixels of the inputs: metric z-depth (distance along the "
+                        "optical axis, what predict, simulate and FLSea write) becomes the range along each "
+                        "pixel's ray that the model needs (default: a dataset folder's intrinsics, "
+                        "dataset.json or meta/<stem>.json; else the z-depth is used as range, as the JSON says)")
     p.add_argument("--per-survey", action="store_true",
                    help="fit one set of coefficients over all inputs (needs metric depth), no colour seams")
     p.add_argument("--encoding", choices=("auto", "srgb", "linear"), default="auto",
@@ -93,6 +98,48 @@ def _dataset_json(folder: Path) -> dict:
 
     meta = folder.resolve().parent / "dataset.json"
     return read_dataset_json(meta) if meta.is_file() else {}
+
+
+def _pinhole(image: Path, shape: tuple, intrinsics) -> tuple | None:
+    """``((fx, fy, cx, cy), source)`` in pixels of ``image`` (shape (H, W)), or None: ``intrinsics``
+    (``--intrinsics``), else those of the dataset folder the image is in (``<root>/rgb/<image>``;
+    ``dataset.json``'s ``intrinsics``, else ``meta/<stem>.json``'s, as ``uwdepth simulate`` writes
+    them), scaled to the image's size when their ``width`` / ``height`` differ."""
+    from uwprior.io import read_dataset_json
+
+    if intrinsics is not None:
+        return tuple(float(v) for v in intrinsics), "--intrinsics"
+    image = Path(image)
+    if image.parent.name != "rgb":
+        return None
+    root = image.parent.parent  # as the user named it (it goes into the JSON)
+    for meta in (root / "dataset.json", root / "meta" / f"{image.stem}.json"):
+        k = read_dataset_json(meta).get("intrinsics") if meta.is_file() else None
+        if isinstance(k, dict) and all(isinstance(k.get(n), (int, float)) for n in ("fx", "fy", "cx", "cy")):
+            h, w = shape
+            sx, sy = w / float(k.get("width") or w), h / float(k.get("height") or h)
+            return ((k["fx"] * sx, k["fy"] * sy, (k["cx"] + 0.5) * sx - 0.5, (k["cy"] + 0.5) * sy - 0.5),
+                    str(meta))
+    return None
+
+
+def as_range(depth, kind: str, camera: tuple | None) -> tuple:
+    """``(depth for the model, note)``: metric z-depth made the range along each pixel's ray
+    (:func:`uwprior.seathru.range_from_z`) when ``camera`` (from :func:`_pinhole`) is known;
+    otherwise, and for relative depth (whose zero is unknown, so no ray factor applies to it), the
+    depth as given, and the note says so."""
+    from uwprior.seathru import range_from_z
+
+    if kind == "metric" and camera is not None:
+        (fx, fy, cx, cy), source = camera
+        return range_from_z(depth, fx, fy, cx, cy), (f"metric z-depth made range along each pixel's ray with "
+                                                     f"the intrinsics of {source} (fx, fy, cx, cy = "
+                                                     f"{fx:.6g}, {fy:.6g}, {cx:.6g}, {cy:.6g} px)")
+    if kind == "metric":
+        return depth, ("used as the range along each ray as given (no intrinsics: if it is z-depth, pass "
+                       "--intrinsics; corners at a 60 degree field of view are 1.2x farther along their ray)")
+    return depth, ("relative: used as range with its offset fitted (its zero is unknown, so the ray lengths "
+                   "of --intrinsics are not applied)")
 
 
 def _candidates(folder: Path, name: str, stem: str, patterns, *, shared: bool = False) -> list:
@@ -383,7 +430,7 @@ def _frames(path: Path):
         cap.release()
 
 
-def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bool) -> int:
+def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bool, intrinsics=None) -> int:
     """Restore every frame of a video into ``<stem>_restored.mp4`` and ``<stem>_restore.json``.
 
     The video is written under a temporary name; both files are renamed into place as one set
@@ -447,6 +494,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
         d = _frame_depth(depth_dir, i, scale) if depth_dir is not None else predictor(rgb).depth
         if d.shape != rgb.shape[:2]:
             raise InputError(f"{path} frame {i}: depth {d.shape} and frame {rgb.shape[:2]} differ in size")
+        d, depth_info["as_range"] = as_range(d, kind, None if intrinsics is None else (intrinsics, "--intrinsics"))
         return d
 
     probe = cv2.VideoCapture(str(path))
@@ -658,6 +706,7 @@ class RestoreJob(batch.FrameJob):
     denoise: bool = False
     depth_kind: str | None = None
     depth_scale: float | None = None
+    intrinsics: tuple | None = None
     coefficients: str | None = None
     depth_cache: str | None = None
     command = "restore"
@@ -744,6 +793,7 @@ class RestoreJob(batch.FrameJob):
         if dp is None and self.depth_kind:
             kind = self.depth_kind
         info["kind"] = kind
+        depth, info["as_range"] = as_range(depth, kind, _pinhole(f, rgb.shape[:2], self.intrinsics))
         return rgb, st.linearize(rgb, enc), depth, kind, enc, info
 
     def write(self, predictor, frame, *, overwrite: bool) -> list:
@@ -844,7 +894,7 @@ def run(args) -> int:
 
     from uwprior import seathru as st
     from uwprior.errors import InputError
-    from uwprior.io import VIDEO_EXTS, check_writable
+    from uwprior.io import VIDEO_EXTS, check_writable, parse_intrinsics
 
     from .outputs import check_out_folder
 
@@ -863,6 +913,7 @@ def run(args) -> int:
         raise InputError(f"--gain-cap must be >= 1, got {gain_cap}")
     if args.depth_scale is not None and not args.depth_scale > 0:
         raise InputError(f"--depth-scale must be > 0, got {args.depth_scale}")
+    intrinsics = parse_intrinsics(args.intrinsics) if args.intrinsics else None
     pairs = [(f, names[f]) for f in images]
     depth_files = _depth_files(args.depth, pairs) if args.depth and images else {}
     sparse = _sparse_files(args.sparse, pairs)
@@ -892,7 +943,7 @@ def run(args) -> int:
                      fmt=args.format, figure=not args.no_figure, encoding=args.encoding,
                      white_balance=args.white_balance, attenuation=args.attenuation, offset=args.offset,
                      gain_cap=gain_cap, denoise=args.denoise, depth_kind=args.depth_kind,
-                     depth_scale=args.depth_scale)
+                     depth_scale=args.depth_scale, intrinsics=intrinsics)
     frames = [batch.Frame(str(f.absolute()), names[f],
                           (str(f), str(depth_files[f]) if f in depth_files else None, sparse.get(f)))
               for f in images]
@@ -907,7 +958,7 @@ def run(args) -> int:
         set_torch_threads(args.threads)
         predictor = Predictor(args.model)
     if videos:
-        warned = _run_video(videos[0], out, args, predictor, gain_cap, show)
+        warned = _run_video(videos[0], out, args, predictor, gain_cap, show, intrinsics)
         print(f"restored {videos[0]} into {Path(args.out) / (videos[0].stem + '_restored.mp4')}"
               + (f" ({warned} warning(s))" if warned else ""))
         return 0

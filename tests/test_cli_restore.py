@@ -513,3 +513,49 @@ def test_restore_sequence_depth_folder_by_frame_names(tmp_path, capsys):
                  "--no-progress"]) == 2
     assert "seq_depth.json lists no frame extra.png" in _one_error(capsys)
     assert not (tmp_path / "x").exists()
+
+
+def test_restore_makes_z_depth_range_with_the_intrinsics(tmp_path, capsys):
+    """The model needs range along each ray; depth maps hold z-depth. A dataset folder's
+    intrinsics (meta/<stem>.json, as simulate writes them per frame) or --intrinsics convert it
+    (the JSON says which, and its median is the range's); without them the depth is used as
+    given, and relative depth is never converted (its zero is unknown); both said in the JSON."""
+    data = _folder(tmp_path / "data", n=1)
+    (data / "meta").mkdir()
+    (data / "meta" / "f0.json").write_text(json.dumps({"intrinsics": {"fx": 40.0, "fy": 40.0, "cx": 47.5, "cy": 35.5,
+                                                                      "width": 96, "height": 72}}))
+    z = cv2.imread(str(data / "depth" / "f0.tif"), cv2.IMREAD_UNCHANGED)
+
+    def restored(out, *extra, image=data / "rgb"):
+        assert main(["restore", str(image), "--depth", str(data / "depth"), "--out", str(tmp_path / out),
+                     "--no-progress", "--no-figure", *extra]) == 0
+        return json.loads((tmp_path / out / "f0_restore.json").read_text())["depth"]
+
+    d = restored("meta")
+    assert "made range along each pixel's ray" in d["as_range"] and "f0.json" in d["as_range"]
+    from uwprior.seathru import range_from_z
+
+    assert d["median"] == pytest.approx(float(np.median(range_from_z(z, 40.0, 40.0, 47.5, 35.5))), rel=1e-3)
+    assert d["median"] > 1.05 * float(np.median(z))
+    d = restored("given", "--intrinsics", "80,80,47.5,35.5")  # --intrinsics wins over the folder's
+    assert "--intrinsics" in d["as_range"] and "80, 80, 47.5, 35.5 px" in d["as_range"]
+    (data / "meta" / "f0.json").unlink()
+    d = restored("none")
+    assert "as given (no intrinsics" in d["as_range"] and d["median"] == pytest.approx(float(np.median(z)), rel=1e-3)
+    d = restored("rel", "--depth-kind", "relative", "--intrinsics", "80,80,47.5,35.5")
+    assert d["as_range"].startswith("relative") and d["median"] == pytest.approx(float(np.median(z)), rel=1e-3)
+    capsys.readouterr()
+    assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(tmp_path / "bad"),
+                 "--intrinsics", "80,80,47.5", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--intrinsics" in err and not (tmp_path / "bad").exists()
+
+
+def test_restore_video_intrinsics_make_range(tmp_path):
+    vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
+    write_dive_video(vid, depth_dir, 3, 64, 96)
+    for intr, want in ((None, "as given"), ("60,60,47.5,31.5", "made range")):
+        out = tmp_path / f"v{intr is None}"
+        assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear", "--out", str(out),
+                     "--no-progress", *(["--intrinsics", intr] if intr else [])]) == 0
+        assert want in json.loads((out / "dive_restore.json").read_text())["depth"]["as_range"]

@@ -259,3 +259,21 @@ def test_tied_dark_residual_recovers_the_backscatter():
     noisy = pts + np.where(z > 1.5, 1.0, 0.0)[:, None] * np.random.default_rng(0).normal(0, 0.01, pts.shape)
     bs = st.fit_backscatter(z, noisy, attenuation=att)
     assert (bs.uncertainty(1.9) > 5 * bs.uncertainty(0.3)).all()
+
+
+def test_range_from_z_matches_the_renderers_range():
+    """The renderer ray-casts range along each ray (uwprior.synth); z-depth times the ray factor
+    of the intrinsics it records gives it back, with open water (0) left at 0."""
+    from uwprior.synth.procedural import render_procedural
+
+    v = render_procedural(5, (60, 80), effects="none")
+    k = v["meta"]["intrinsics"]
+    r = st.range_from_z(v["depth"], k["fx"], k["fy"], k["cx"], k["cy"])
+    valid = v["depth"] > 0
+    assert valid.mean() > 0.3 and np.all(r[~valid] == v["depth"][~valid])
+    np.testing.assert_allclose(r[valid], v["range"][valid], rtol=1e-5)
+    assert (r[valid] / v["depth"][valid]).max() > 1.1  # the corners are farther along their rays
+    # the optical axis: range = z
+    z = np.full((3, 5), 2.0, np.float32)
+    assert st.range_from_z(z, 10.0, 10.0, 2.0, 1.0)[1, 2] == 2.0
+    assert st.range_from_z(z, 10.0, 10.0, 2.0, 1.0)[0, 0] == pytest.approx(2.0 * np.sqrt(1 + 0.04 + 0.01))

@@ -274,6 +274,25 @@ def _prepare(image, depth, valid):
     return image, depth, v
 
 
+def range_from_z(z: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Range along each pixel's ray from z-depth (distance along the optical axis).
+
+    The revised model's attenuation and backscatter grow with the distance light travels, the
+    range ``r`` along the line of sight (Akkaynak & Treibitz 2018, Eq. 3; Sea-thru, Eq. 2); depth maps (``uwdepth
+    predict``, ``uwdepth simulate``, FLSea) hold z-depth. ``r = z * |(x, y, 1)|`` with ``x = (j -
+    cx) / fx``, ``y = (i - cy) / fy`` (pinhole intrinsics in pixels of this map; pixel (row i, col
+    j) centred at (u, v) = (j, i)); at a 60 degree horizontal field of view the corners of a 4:3
+    frame are 1.2x farther along their rays than their z-depth. Invalid pixels (<= 0) stay as
+    they are. Float32 HxW.
+    """
+    z = np.asarray(z, np.float32)
+    h, w = z.shape
+    x = (np.arange(w, dtype=np.float64) - cx) / fx
+    y = (np.arange(h, dtype=np.float64) - cy) / fy
+    per_z = np.sqrt(1.0 + x[None, :] ** 2 + y[:, None] ** 2).astype(np.float32)
+    return np.where(z > 0, z * per_z, z).astype(np.float32)
+
+
 def depth_span(depth: np.ndarray, valid: np.ndarray) -> float:
     """Relative range span (p95 - p5) / median of the valid depth (0 = flat)."""
     p5, med, p95 = np.percentile(depth[valid], [5, 50, 95])
