@@ -100,6 +100,17 @@ def _dataset_json(folder: Path) -> dict:
     return read_dataset_json(meta) if meta.is_file() else {}
 
 
+#: what the ``clipping`` numbers of ``<stem>_restore.json`` are (:func:`uwprior.seathru.restore`)
+CLIPPING_NOTE = ("fractions of pixels, per channel (R, G, B): clipped_low, direct signal below 0 (I below the "
+                 "backscatter); gain_capped, gain exp(beta_D z) capped at gain_cap; clipped_high, above 1 after "
+                 "white balance; filled_fraction: pixels without valid depth (<= 0), given the nearest valid "
+                 "pixel's; exposure_scale: the factor (<= 1) that keeps the 99th percentile at most 1")
+
+
+def _depth_unit(kind: str) -> str:
+    return "m" if kind == "metric" else "relative (no unit; larger = farther)"
+
+
 def _pinhole(image: Path, shape: tuple, intrinsics) -> tuple | None:
     """``((fx, fy, cx, cy), source)`` in pixels of ``image`` (shape (H, W)), or None: ``intrinsics``
     (``--intrinsics``), else those of the dataset folder the image is in (``<root>/rgb/<image>``;
@@ -610,7 +621,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
         meta = {"video": str(path), "frames": n, "expected_frames": expected, "ended_early": early,
                 **({"frame_count_note": count_note} if count_note else {}),
                 "fps": fps, **({"fps_note": fps_note} if fps_note else {}),
-                "depth": {"kind": kind, **depth_info},
+                "depth": {"kind": kind, "unit": _depth_unit(kind), **depth_info},
                 "per_survey": bool(args.per_survey), "input_encoding": enc, "output": "mp4, 8-bit sRGB",
                 "unrestored_frames": passed,
                 "unrestored_note": "constant frames (all black or saturated): nothing to restore, written as read",
@@ -816,15 +827,17 @@ class RestoreJob(batch.FrameJob):
         res.stats["encoding"] = enc
         med = float(np.median(depth[v]))
         c = res.coefficients
-        meta = {"image": shown, "depth": {**info, "median": round(med, 4), "span_p95_p5_over_median": round(span, 4)},
+        meta = {"image": shown, "depth": {**info, "unit": _depth_unit(kind), "median": round(med, 4),
+                                          "span_p95_p5_over_median": round(span, 4)},
                 "method": "Sea-thru style (Akkaynak & Treibitz 2019) on the revised model; uwprior.seathru",
                 "input_encoding": enc, "output": f"{self.fmt}: " + ("float32 linear light" if self.fmt == "tiff32"
                                                                     else "sRGB-encoded"),
                 "per_survey": self.coefficients is not None,
                 "coefficients": c.to_dict((float(np.percentile(depth[v], 5)), med, float(np.percentile(depth[v], 95)))),
                 "checks": {"jerlov": res.stats["jerlov"], "warnings": res.stats["warnings"]},
-                "clipping": {k2: res.stats[k2] for k2 in ("clipped_low", "gain_capped", "clipped_high",
-                                                          "gain_cap", "filled_fraction", "exposure_scale")},
+                "clipping": {**{k2: res.stats[k2] for k2 in ("clipped_low", "gain_capped", "clipped_high",
+                                                             "gain_cap", "filled_fraction", "exposure_scale")},
+                             "note": CLIPPING_NOTE},
                 "denoise": bool(self.denoise),
                 "white_balance": self.white_balance}
         self._save(frame, rgb, depth, res, meta, overwrite)

@@ -43,6 +43,9 @@ def test_restore_folder_with_depth(data, tmp_path):
     assert meta["input_encoding"] == "linear"  # from dataset.json
     assert meta["coefficients"]["coefficient_unit"] == "1/m"
     assert meta["checks"]["jerlov"]["nearest_jerlov"] is not None
+    # units and meaning of the numbers
+    assert meta["depth"]["unit"] == "m" and "fractions of pixels" in meta["clipping"]["note"]
+    assert "95th percentile (m" in meta["coefficients"]["beta_D_at_depth_note"]
     assert cv2.imread(str(out / "f0_restore_figure.png")).shape[1] > 4 * 96
     # refusing to overwrite; per-survey and a float TIFF on request
     assert main(["restore", str(data / "rgb"), "--depth", str(data / "depth"), "--out", str(out),

@@ -74,7 +74,7 @@ def test_offset_changes_result_and_is_caught(scene):
     bad = st.seathru(I, depth + np.float32(3.0), encoding="linear", white_balance_method="none",
                      gain_cap=1e4)
     assert _psnr(np.clip(bad.J, 0, 1), J) < _psnr(np.clip(good.J, 0, 1), J) - 3
-    assert any("offset" in m for m in bad.coefficients.warnings)
+    assert any("offset" in m and " m (it should vanish" in m for m in bad.coefficients.warnings)
     assert not any("offset" in m for m in good.coefficients.warnings)
     # fitting the offset (what relative depth gets) finds about -3 m and restores like the truth
     fixed = st.fit(I, depth + np.float32(3.0), offset="fit")

@@ -233,6 +233,10 @@ class Coefficients:
             lo, med, hi = (float(v) for v in depth_range)
             zs = np.array([lo, med, hi], np.float32)
             out["beta_D_at_depth"] = {f"{v:.3g}": _r(at.beta(self.normalise(np.array(v)))[()] / s) for v in zs}
+            out["beta_D_at_depth_note"] = (f"keys: the given depth's 5th percentile, median and 95th percentile "
+                                           f"({'m' if self.depth_kind == 'metric' else 'depth units'}, before "
+                                           "depth_offset_added); values: beta_D (R, G, B) there, "
+                                           f"{unit}")
         return out
 
 
@@ -795,8 +799,9 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
         else:
             alt, clear = _offset_check(zd, rd, ld, bs, z_min)
             if clear:
+                unit = " m" if depth_kind == "metric" else " (depth units)"
                 warnings.append(f"depth looks offset: the backscatter fits best with range = depth "
-                                f"{alt.z0 * scale:+.3g} (it should vanish at range 0); restoring with the "
+                                f"{alt.z0 * scale:+.3g}{unit} (it should vanish at range 0); restoring with the "
                                 "depth as given (pass offset='fit' / --offset fit to remove it)")
     if shift != 0.0:
         zn = [np.maximum(z + np.float32(shift), 0).astype(np.float32) for z in zn]
