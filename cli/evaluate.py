@@ -14,6 +14,14 @@ For every ``--data`` folder (dataset layout of :mod:`uwprior.io`) it writes, und
 * ``summary.png``: per method the mean abs_rel and Spearman as bars with every image's value,
   sorted by abs_rel, baselines hatched.
 
+Units: ``results.json``'s ``settings.units`` says what every number is in (m, fraction, unitless,
+m per prediction unit; rmse / sq_rel of a relative method under ``--align none`` are in its own
+units); ``results.csv`` holds the same numbers under the same names (its header names no unit,
+so that readers keyed on the column names keep working). An image whose alignment came out with
+a negative scale (the fit reversed the method's depth order; its metrics are left as they are) is
+``"inverted": true`` in ``results.json``, marked † in ``results.md``, and counted per method
+there and on the console.
+
 Methods: a prior of :data:`uwprior.METHODS`, a baseline of :data:`uwprior.baselines.BASELINES`
 ("row", "constant"), "all" (every prior but ais, whose depth is ulad's, and the baselines; may be combined, e.g. "all,fused"), or
 a network method of :func:`uwdepth.refine.methods.evaluation_methods`. This module only parses
@@ -222,7 +230,9 @@ def run(args) -> int:
         scored = f"{report.n_images} image{'s' if report.n_images != 1 else ''} scored"
         if report.skipped:
             scored += f", {len(report.skipped)} skipped: {report.skipped_text(3)} (all in results.md)"
-        print(f"{name}: {scored}\n{report.mean_table()}\n{flicker.lstrip()}"
+        # a method the alignment flipped (negative scale) on some images: counted under the table
+        inverted = "".join(f"{t}\n" for t in report.inverted_text())
+        print(f"{name}: {scored}\n{report.mean_table()}\n{inverted}{flicker.lstrip()}"
               + ("\n" if flicker else "") + f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
         if robust:
             import json

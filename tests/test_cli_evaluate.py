@@ -226,3 +226,25 @@ def test_skip_invalid_lists_the_skipped_images_in_every_report(tmp_path, capsys)
     assert "| image | n_valid | scale | shift | abs_rel ↓ | sq_rel (m) ↓ | rmse (m) ↓ |" in md
     with open(out / "data" / "results.csv") as f:
         assert [r["image"] for r in csv.DictReader(f)] == ["mean", "0000", "0005"]
+
+
+def test_units_and_negative_scale_alignments_are_stated(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["evaluate", "--data", str(SAMPLES), "--methods", "gdcp,row", "--figure-rows", "1",
+                 "--out", str(out)]) == 0
+    # gdcp's lstsq fit has a negative scale on 0000 and 0002: counted on the console below the table
+    printed = capsys.readouterr().out
+    assert ("gdcp: aligned with a negative scale on 2 of 3 images (0000, 0002; its depth order inverted"
+            in printed) and "row: aligned" not in printed
+    doc = json.loads((out / "underwater" / "results.json").read_text())
+    assert [r["inverted"] for r in doc["methods"]["gdcp"]["images"]] == [True, True, False]
+    assert doc["methods"]["gdcp"]["n_inverted"] == 2 and doc["methods"]["row"]["n_inverted"] == 0
+    units = doc["settings"]["units"]
+    assert units["rmse"].startswith("m:") and units["abs_rel"].startswith("fraction")
+    assert units["scale"].startswith("m per prediction unit") and units["shift"] == "m"
+    md = (out / "underwater" / "results.md").read_text()
+    assert "| 0000 | 123093 | -1.478 † |" in md and "\n† negative scale:" in md
+    assert "- † gdcp: aligned with a negative scale on 2 of 3 images" in md
+    with open(out / "underwater" / "results.csv") as f:  # the csv header is the same, its units in the json
+        assert next(csv.reader(f))[:10] == ["method", "image", "kind", "align", "n_valid", "scale", "shift",
+                                            "abs_rel", "sq_rel", "rmse"]

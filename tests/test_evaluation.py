@@ -165,3 +165,60 @@ def test_per_image_tables_carry_units_and_direction():
     assert "| rmse (m) ↓ |" in truth and "| rmse (pred. units) ↓ |" in row and "| sq_rel (pred. units) ↓ |" in row
     assert "| rmse (m / pred. units) ↓ |" in md.split("## Per image")[0]
     assert "prediction's own units for row" in md
+
+
+def test_results_json_states_the_unit_of_every_number():
+    from uwprior.metrics import METRIC_NAMES
+
+    methods = {"truth": Truth(SAMPLES, "metric"), **prior_methods(["row"])}
+    rep = evaluate(SAMPLES, methods, align="lstsq")
+    units = json.loads(rep.to_json())["settings"]["units"]
+    assert set(METRIC_NAMES) | {"n_valid", "scale", "shift", "depth"} <= set(units)
+    assert units["rmse"].startswith("m:") and units["sq_rel"].startswith("m:")
+    assert units["abs_rel"].startswith("fraction") and all(units[a].startswith("fraction") for a in ("a1", "a2", "a3"))
+    assert all(units[k].startswith("unitless") for k in ("rmse_log", "log10", "silog", "si_mse", "pearson", "spearman"))
+    # scale and shift: what the fit maps; a metric method is not fitted under the default --align-metric none
+    assert units["scale"].startswith("1 (not fitted) for truth; m per prediction unit for row")
+    assert units["shift"] == "0 (not fitted) for truth; m for row"
+    # --align none: a relative method's errors are in its own units (as the md headers say)
+    files = units["files"]
+    units = evaluate(SAMPLES, methods, align="none").units()
+    assert units["rmse"].startswith("m for truth; prediction units for row")
+    assert units["scale"] == "1 (not fitted)" and units["shift"] == "0 (not fitted)"
+    assert evaluate(SAMPLES, methods, align="lstsq-disp").units()["shift"] == "0 (not fitted) for truth; 1/m for row"
+    # the csv keeps its header (readers key on the names); md and json say where its units are
+    assert next(csv.reader(io.StringIO(rep.to_csv())))[7:10] == ["abs_rel", "sq_rel", "rmse"]
+    md = rep.to_markdown()
+    assert "`settings.units` in results.json" in md and "results.csv" in files
+    assert "per-image scale: 1 (not fitted) for truth; m per prediction unit for row" in md
+
+
+def test_an_alignment_with_a_negative_scale_is_flagged_not_changed():
+    from uwprior.metrics import evaluate_depth
+
+    # gdcp's lstsq fit on 0000 and 0002 of the samples comes out with a negative scale (-1.478, -0.738)
+    rep = evaluate(SAMPLES, prior_methods(["gdcp", "row"]), align="lstsq")
+    gdcp = rep.methods["gdcp"]
+    assert [r["inverted"] for r in gdcp["images"]] == [r["scale"] < 0 for r in gdcp["images"]] == [True, True, False]
+    assert gdcp["n_inverted"] == 2 and rep.methods["row"]["n_inverted"] == 0
+    assert not any(r["inverted"] for r in rep.methods["row"]["images"])
+    # the metrics are those of the (inverted) lstsq fit, unchanged
+    import uwprior
+
+    s = open_dataset(SAMPLES).load("0000")
+    want = evaluate_depth(uwprior.estimate(s.rgb, "gdcp").depth, s.depth, align="lstsq")
+    assert gdcp["images"][0]["abs_rel"] == want["abs_rel"] and gdcp["images"][0]["scale"] == want["scale"] < 0
+    doc = json.loads(rep.to_json())
+    assert doc["methods"]["gdcp"]["images"][0]["inverted"] is True
+    assert "negative scale" in doc["settings"]["inverted_meaning"]
+    assert rep.inverted_text() == ["gdcp: aligned with a negative scale on 2 of 3 images (0000, 0002; its depth order "
+                                   "inverted, so those images' error metrics score the reversed prediction)"]
+    md = rep.to_markdown()
+    g, row = md.split("### gdcp")[1].split("### row")
+    assert "| 0000 | 123093 | -1.478 † |" in g and "| 0005 | 94362 | 2.857 |" in g
+    assert "\n† negative scale: " in g and "†" not in row
+    assert f"- † {rep.inverted_text()[0]}" in md.split("## Per image")[0]
+    assert "†" not in rep.mean_table()  # the console prints the count lines below the table itself
+    # an inverted relative method (the ground truth negated) is flagged on every image
+    inv = evaluate(SAMPLES, {"inverted": Truth(SAMPLES, "relative")}, align="lstsq").methods["inverted"]
+    assert inv["n_inverted"] == 3

@@ -12,9 +12,12 @@ points (``row, col, depth_m``; depth completion, :class:`CompletionMethod`). Rel
 predictions (larger = farther, any scale) are aligned to the ground truth with ``align``, metric
 ones (metres) with ``align_metric`` (:func:`uwprior.metrics.evaluate_depth`). Scores are the
 **mean over images of the per-image metrics** on pixels with valid ground truth (not pooled over
-all pixels). With ``workers > 1`` the methods are pickled into worker processes, so they must be
-picklable (the :class:`PriorMethod` / :class:`BaselineMethod` here and the network methods of
-``uwdepth.refine.methods`` are).
+all pixels). An image whose alignment comes out with a negative scale (the fit reversed the
+method's depth order) keeps its metrics and is flagged (``"inverted": true``, counted per method;
+:meth:`Report.inverted_text`); the unit of every number is :meth:`Report.units`
+(``settings.units`` of ``results.json``). With ``workers > 1`` the methods are pickled into
+worker processes, so they must be picklable (the :class:`PriorMethod` / :class:`BaselineMethod`
+here and the network methods of ``uwdepth.refine.methods`` are).
 """
 
 from __future__ import annotations
@@ -156,10 +159,13 @@ class Report:
 
     ``n_images``: the images scored (every mean is over these); ``skipped``: the images left out
     by ``on_invalid="skip"``, ``[{"image": stem, "reason": str}]`` in stem order; ``methods``: per
-    method ``{"source", "kind", "align", "n_images", "n_valid", "mean": {metric: value}, "images":
-    [per-image rows]}`` in the order given; ``settings``: how it was scored; ``figure_rows``: the
-    images kept for :meth:`figure` (RGB, ground truth and each method's aligned depth, downsampled
-    to :data:`FIGURE_PANEL`).
+    method ``{"source", "kind", "align", "n_images", "n_valid", "n_inverted", "mean": {metric:
+    value}, "images": [per-image rows]}`` in the order given, each row holding the metrics, ``scale``
+    and ``shift`` of the alignment and ``inverted`` (the fitted scale is < 0: the alignment reversed
+    the method's depth order on that image, so its error metrics are those of the inverted
+    prediction; ``n_inverted`` counts them); ``settings``: how it was scored (:meth:`to_dict` adds
+    ``units``, :meth:`units`); ``figure_rows``: the images kept for :meth:`figure` (RGB, ground
+    truth and each method's aligned depth, downsampled to :data:`FIGURE_PANEL`).
     """
 
     dataset: str
@@ -183,11 +189,75 @@ class Report:
         return dict(self.methods[method]["mean"])
 
     def to_dict(self) -> dict:
+        settings = {**self.settings, "units": self.units(), "inverted_meaning": INVERTED_MEANING}
         out = {"dataset": self.dataset, "root": self.root, "n_images": self.n_images,
-               "skipped": self.skipped, "command": self.command, "settings": self.settings,
+               "skipped": self.skipped, "command": self.command, "settings": settings,
                "methods": self.methods}
         if self.temporal:
             out["temporal"] = self.temporal
+        return out
+
+    def units(self) -> dict:
+        """What every number of the report is in, by key (``results.json``'s ``settings.units``;
+        ``results.csv`` columns of the same names hold the same numbers). Where methods differ
+        (rmse, sq_rel of a relative method under ``--align none``; scale and shift by kind and
+        alignment) the value names the methods of each unit."""
+        s = self.settings
+        depth = {m: "m" if _in_metres(r, s) else "prediction units" for m, r in self.methods.items()}
+        raw = [m for m, u in depth.items() if u != "m"]
+        why = (" (a relative prediction that --align none leaves unaligned, scored as if it were metres)"
+               if raw else "")
+        scale, shift = self._fit_units()
+        out = {
+            "depth": "m: ground truth is metric z-depth along the optical axis (larger = farther); relative "
+                     "predictions (larger = farther, any scale) are aligned to it in m (not under --align none: "
+                     "their own units), metric ones are in m",
+            "abs_rel": "fraction (unitless): mean |pred - gt| / gt",
+            "sq_rel": _per_method(depth) + why + ": mean (pred - gt)^2 / gt",
+            "rmse": _per_method(depth) + why + ": sqrt(mean (pred - gt)^2)",
+            "rmse_log": "unitless (natural log of the depth ratio): sqrt(mean (ln pred - ln gt)^2)",
+            "log10": "unitless (log10 of the depth ratio): mean |log10 pred - log10 gt|",
+            "silog": "unitless (natural log): 10 sqrt(mean d^2 - 0.85 mean(d)^2), d = ln pred - ln gt",
+            "si_mse": "unitless (natural log): 0.5 var(ln pred - ln gt)",
+            **{f"a{k}": f"fraction of the valid pixels, in [0, 1]: max(pred/gt, gt/pred) < 1.25^{k}"
+               for k in (1, 2, 3)},
+            "pearson": "unitless correlation in [-1, 1] of the prediction before alignment (oriented as "
+                       "depth) with gt; < 0 = the method's depth order is inverted",
+            "spearman": "unitless rank correlation in [-1, 1], as pearson",
+            "n_valid": "pixels (valid ground truth scored; a method's mean row: summed over its images)",
+            "scale": scale + ("" if scale == "1 (not fitted)" else
+                              "; < 0 = the alignment inverted the method's depth order on that image (its "
+                              "\"inverted\": true; see inverted_meaning)"),
+            "shift": shift,
+            "max_depth": "m", "min_depth": "m",
+            "files": "results.csv and results.json hold every number in these units (the csv header names "
+                     "none: its columns are these keys); results.md states them in its headers and notes",
+        }
+        if self.temporal:
+            out["flicker"] = ("fraction (unitless): mean over consecutive frames of |D~_{k+1} - D_k| / D_k "
+                              "(temporal.note)")
+        return out
+
+    def _fit_units(self) -> tuple:
+        """(scale unit, shift unit) of the per-image alignments, naming the methods where they differ."""
+        s = self.settings
+        fits = {m: [_fit_units(k, s["align"] if k == "relative" else s["align_metric"], s.get("sparse_fit"))
+                    for k in r["kind"].split("/")] for m, r in self.methods.items()}
+        return tuple(_per_method({m: " or ".join(dict.fromkeys(f[i] for f in v)) for m, v in fits.items()})
+                     for i in (0, 1))
+
+    def inverted_text(self) -> list:
+        """One line per method whose alignment came out with a negative scale on some image (its
+        depth order inverted there; the error metrics of those images score the inverted
+        prediction); empty when none did."""
+        out = []
+        for m, r in self.methods.items():
+            imgs = [row["image"] for row in r["images"] if row.get("inverted", row.get("scale", 0.0) < 0)]
+            if imgs:
+                shown = ", ".join(imgs[:5]) + (f", and {len(imgs) - 5} more" if len(imgs) > 5 else "")
+                out.append(f"{m}: aligned with a negative scale on {len(imgs)} of {_images(len(r['images']))} "
+                           f"({shown}; its depth order inverted, so those images' error metrics score the "
+                           "reversed prediction)")
         return out
 
     def to_json(self) -> str:
@@ -197,6 +267,8 @@ class Report:
         s = self.settings
         # rmse and sq_rel are in metres unless a relative prediction was left unaligned (--align none)
         raw = [m for m, r in self.methods.items() if not _in_metres(r, s)]
+        scale_unit, shift_unit = self._fit_units()
+        inverted = self.inverted_text()
         unit = "m" if not raw else "pred. units" if len(raw) == len(self.methods) else "m / pred. units"
         n_skip = len(self.skipped)
         lines = [
@@ -221,7 +293,12 @@ class Report:
             "↑ higher is better",
             *([f"- rmse, sq_rel: metres, but in the prediction's own units for {', '.join(raw)} (relative "
                "predictions, which `--align none` leaves unaligned)"] if raw and len(raw) < len(self.methods)
-              else []), "",
+              else []),
+            f"- units: abs_rel and a1-a3 are fractions; rmse_log, log10, silog, si_mse, pearson and spearman "
+            f"are unitless; per-image scale: {scale_unit} ({INVERTED_MARK} where < 0); shift: {shift_unit}. "
+            "results.csv and "
+            "results.json hold the same numbers in the units listed under `settings.units` in results.json "
+            "(the csv header names no unit)", "",
             "## Mean over images", "",
             "| method | kind | align | " + " | ".join(_heads(unit)) + " |",
             "|---|---|---|" + "---|" * len(METRIC_NAMES),
@@ -230,14 +307,21 @@ class Report:
             label = f"{m} (baseline)" if r.get("source") == "baseline" else m
             lines.append(f"| {label} | {r['kind']} | {r['align']} | "
                          + " | ".join(_fmt(r["mean"][k]) for k in METRIC_NAMES) + " |")
+        if inverted:  # after a blank line: mean_table() (the console's table) stops before these
+            lines += ["", *(f"- {INVERTED_MARK} {t}" for t in inverted)]
         lines += ["", "## Per image", ""]
         for m, r in self.methods.items():
             heads = _heads("m" if _in_metres(r, s) else "pred. units")
             lines += [f"### {m}", "", "| image | n_valid | scale | shift | " + " | ".join(heads) + " |",
                       "|---|---|---|---|" + "---|" * len(METRIC_NAMES)]
+            flipped = False
             for row in r["images"]:
-                lines.append(f"| {row['image']} | {row['n_valid']} | {row['scale']:.4g} | {row['shift']:.4g} | "
+                mark = f" {INVERTED_MARK}" if row.get("inverted", row["scale"] < 0) else ""
+                flipped |= bool(mark)
+                lines.append(f"| {row['image']} | {row['n_valid']} | {row['scale']:.4g}{mark} | {row['shift']:.4g} | "
                              + " | ".join(_fmt(row[k]) for k in METRIC_NAMES) + " |")
+            if flipped:
+                lines += ["", f"{INVERTED_MARK} {INVERTED_MEANING}"]
             lines.append("")
         if self.temporal:
             lines += _temporal_markdown(self.temporal)
@@ -290,6 +374,39 @@ class Report:
             paths.append(self.figure(folder / "figure.png", overwrite=overwrite))
         paths.append(self.summary(folder / "summary.png", overwrite=overwrite))
         return paths
+
+
+#: Marker of an image aligned with a negative scale in ``results.md``, and what it means.
+INVERTED_MARK = "†"
+INVERTED_MEANING = ("negative scale: the alignment fitted this method's prediction with its direction reversed "
+                    "(its larger values taken as nearer; with lstsq-disp, as farther), so the method's depth "
+                    "order, read as the alignment declares it, is inverted on this image, and its error metrics "
+                    "(abs_rel ... a3, si_mse) are those of the reversed prediction; pearson and spearman, taken "
+                    "before alignment, show the method's own order")
+
+
+def _fit_units(kind: str, align: str, sparse_fit) -> tuple:
+    """(scale unit, shift unit) of the alignment ``align`` of a ``kind`` ("relative"/"metric")
+    prediction (:func:`uwprior.metrics.align`: depth = scale * pred + shift, or 1 / (scale * pred
+    + shift) for lstsq-disp)."""
+    per = "prediction unit" if kind == "relative" else "m of prediction"
+    if align == "none":
+        return "1 (not fitted)", "0 (not fitted)"
+    if align == "lstsq-disp":
+        return f"1/m per {per} (fitted in inverse depth)", "1/m"
+    if align == "median" or (align == "sparse" and sparse_fit == "scale"):
+        return f"m per {per}", "0 (not fitted)"
+    return f"m per {per}", "m"
+
+
+def _per_method(units: dict) -> str:
+    """``{method: unit}`` as one unit when all agree, else ``"unit for a, b; unit2 for c"``."""
+    groups: dict = {}
+    for m, u in units.items():
+        groups.setdefault(u, []).append(m)
+    if len(groups) <= 1:
+        return next(iter(groups), "")
+    return "; ".join(f"{u} for {', '.join(ms)}" for u, ms in groups.items())
 
 
 def _heads(unit: str) -> list:
@@ -460,12 +577,15 @@ def _summaries(per_image: list, methods: dict, sources: dict) -> dict:
     for name, fn in methods.items():
         rows = [{"image": r["stem"], **r["methods"][name]} for r in per_image]
         mean = {k: float(np.mean([r[k] for r in rows])) for k in METRIC_NAMES}
+        # inverted: the fit reversed the method's direction (metrics left as they are; flagged)
+        images = [{**{k: v for k, v in r.items() if k not in ("kind", "align")}, "inverted": bool(r["scale"] < 0)}
+                  for r in rows]
         out[name] = {"source": sources.get(name, getattr(fn, "source", "custom")),
                      "kind": "/".join(sorted({r["kind"] for r in rows})),
                      "align": "/".join(sorted({r["align"] for r in rows})),
                      "n_images": len(rows), "n_valid": int(sum(r["n_valid"] for r in rows)),
-                     "mean": mean,
-                     "images": [{k: v for k, v in r.items() if k not in ("kind", "align")} for r in rows]}
+                     "n_inverted": sum(r["inverted"] for r in images),
+                     "mean": mean, "images": images}
     return out
 
 
