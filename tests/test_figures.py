@@ -86,3 +86,36 @@ def test_inspect_states_spearman_per_prior(tmp_path, monkeypatch):
         rho = spearman(r.depth[valid], gt[valid])
         assert any(t.startswith(f"{m}:") and f"{rho:+.2f}" in t for t in titles), (m, titles)
     assert (tmp_path / "i.png").stat().st_size > 0
+
+
+def test_inspect_ad_panel_uses_the_depth_colours_and_says_which_way_is_far(tmp_path, monkeypatch):
+    import uwprior
+    import uwprior.figures as figures
+    from uwprior.figures import inspection_figure
+    from uwprior.io import read_depth, read_rgb, valid_mask
+
+    rgb = read_rgb(SAMPLES / "rgb" / "0000.png")[::4, ::4]
+    gt = read_depth(SAMPLES / "depth" / "0000.tif")[::4, ::4]
+    results = {"ulad": uwprior.estimate(rgb, "ulad")}
+    panels = {}
+    orig = figures._save
+
+    def grab(fig, *a, **k):
+        for ax in fig.axes:
+            if ax.get_images() and ax.get_images()[0].colorbar is not None:
+                im = ax.get_images()[0]
+                panels[ax.get_title()] = (im.get_cmap().name, im.colorbar.ax.get_ylabel())
+        return orig(fig, *a, **k)
+
+    monkeypatch.setattr(figures, "_save", grab)
+    inspection_figure(rgb, results, tmp_path / "i.png", gt=gt, valid=valid_mask(gt))
+    ad = [t for t in panels if t.startswith("AIS: AD")]
+    assert len(ad) == 1
+    cmap, label = panels[ad[0]]
+    # AD is ULAD's relative depth (larger = farther): near = yellow, far = dark blue, like every depth panel
+    assert cmap == "viridis_r" and "larger = farther" in label
+    depth_like = [t for t in panels if "relative depth" in t or t.startswith("ground truth")]
+    assert len(depth_like) == 3 and {panels[t][0] for t in depth_like} == {"viridis_r"}
+    # the panels that are not depth say what larger means instead
+    others = [t for t in panels if t.startswith("AIS:") and t not in ad]
+    assert len(others) == 2 and all("larger =" in panels[t][1] for t in others)

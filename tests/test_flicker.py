@@ -385,3 +385,20 @@ def test_evaluate_sequence_with_a_skipped_frame_says_its_pairs_span_the_gap(tmp_
     assert [r["image"] for r in rep.skipped] == [ds.stems[1]] and rep.n_images == 3
     assert rep.temporal["methods"]["row"]["n_pairs"] == 2
     assert "1 of 2 pairs span a skipped frame" in rep.temporal["note"]
+
+
+def test_consistency_figure_labels_say_which_way_is_far_and_the_flicker_unit(tmp_path, monkeypatch):
+    import uwprior.figures as figures
+    from uwprior.temporal import consistency_figure
+
+    records = [{"median_raw": 1.0 + 0.1 * k, "median_out": 1.0, "flicker_raw": 0.05, "flicker_out": 0.01}
+               for k in range(4)]
+    labels = []
+    orig = figures._save
+    monkeypatch.setattr(figures, "_save", lambda fig, *a, **k: (labels.extend(ax.get_ylabel() for ax in fig.axes),
+                                                               orig(fig, *a, **k))[1])
+    consistency_figure(records, tmp_path / "c.png")
+    depth, flicker = labels
+    assert "relative depth" in depth and "larger = farther" in depth
+    assert "|ΔD|/D" in flicker and "fraction" in flicker
+    assert (tmp_path / "c.png").stat().st_size > 0

@@ -210,3 +210,19 @@ def test_rgbd_crop_and_mirror_carry_the_rays():
         np.testing.assert_allclose(-img[..., 0] if flipped else img[..., 0], c.rays()[..., 0], atol=2e-3)
         np.testing.assert_allclose(img[..., 1], c.rays()[..., 1], atol=2e-3)
     assert 0 < flips < 8   # mirrored and plain crops among them
+
+
+def test_transmission_note_says_far_pixels_also_read_0_and_depth_is_the_mask(tmp_path):
+    # strong red attenuation: the red transmission of every pixel a few metres off underflows the 16-bit code
+    out = write_dataset(tmp_path / "w", n=1, seed=5, size=SIZE,
+                        water=dict(beta=(2.0, 0.3, 0.2), B_inf=(0.05, 0.3, 0.4)))
+    s = open_dataset(out).load(0)
+    t = read_rgb(out / "transmission" / "000000.png")
+    fm = read_frame_meta(out, "000000")
+    cam = Camera(**{k: fm["intrinsics"][k] for k in ("width", "height", "fx", "fy", "cx", "cy")})
+    beta_r = s.depth * cam.range_per_z() * fm["water"]["beta_per_m"][0]
+    zero_but_surface = (s.depth > 0) & (t[..., 0] == 0)
+    assert zero_but_surface.any() and np.all(beta_r[zero_but_surface] > np.log(2 * 65535))
+    note = json.loads((out / "dataset.json").read_text())["transmission_format"]
+    assert "0 = no surface" in note and "underflows" in note and "depth == 0" in note
+    assert "11.8" in note

@@ -252,8 +252,15 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
             label += f"\nSpearman ρ vs ground truth {spearman(r.depth[valid], gt[valid]):+.2f}"
         im = show(axes.pop(0), r.depth, label, cmap="viridis_r", vmin=lo, vmax=hi)
         fig.colorbar(im, ax=im.axes, fraction=0.04, label="larger = farther (2-98 % of this map)")
-    for i, (name, note) in enumerate((("AD (Eq. 3)", "higher = farther where the prior holds"),
-                                      ("L (CIE-LAB)/100", "lightness"), ("Sobel |∇L| (norm.)", "edges"))):
+    # AD is ULAD's relative depth (larger = farther where the prior holds): the depth colours, as the
+    # prior panels; lightness and edges are not depth-like and keep magma, their bars saying what larger is
+    lo, hi = depth_range(aismap[..., 0])
+    im = show(axes.pop(0), aismap[..., 0], "AIS: AD (Eq. 3), relative depth\n(larger = farther where the prior holds)",
+              cmap="viridis_r", vmin=lo, vmax=hi)
+    fig.colorbar(im, ax=im.axes, fraction=0.04,
+                 label="larger = farther (2-98 % of this map)")
+    for i, (name, note) in enumerate((("L (CIE-LAB)/100", "lightness: larger = lighter"),
+                                      ("Sobel |∇L| (norm.)", "edges: larger = stronger")), 1):
         im = show(axes.pop(0), aismap[..., i], f"AIS: {name}", cmap="magma")
         fig.colorbar(im, ax=im.axes, fraction=0.04, label=note)
 

@@ -7,7 +7,9 @@ Layout (read by :func:`uwprior.io.open_dataset` like any real dataset)::
       rgb/<stem>.png           8-bit RGB, linear light (default) or sRGB-encoded, as stated
       depth/<stem>.tif         float32 z-depth in metres along the optical axis, 0 = no surface
       transmission/<stem>.png  16-bit RGB, value / 65535 = t_c = exp(-beta_c * range), range =
-                               distance along the pixel's ray (m); 0 = no surface
+                               distance along the pixel's ray (m); 0 = no surface, or a far
+                               pixel whose t_c < 0.5 / 65535 (beta_c * range > ln 131070 ~ 11.8)
+                               rounds to 0: the mask of surface pixels is depth > 0, not t > 0
       meta/<stem>.json         per-frame ground truth: water (beta, beta_b, B_inf, type),
                                B_image (= B_inf x exposure gain: the B of this image),
                                effects, intrinsics, pose, seed
@@ -89,7 +91,10 @@ def _describe(kind: str, *, n: int, seed: int, size, encoding: str, water, effec
                        if encoding == "linear" else "8-bit RGB PNG, sRGB-encoded (IEC 61966-2-1) from linear I"),
         "transmission_distance": "range along the pixel's ray (m) = z-depth * |(x, y, 1)|",
         "transmission_format": ("transmission/<stem>.png: 16-bit RGB, value/65535 = t_c = exp(-beta_c * range); "
-                                "0 = no surface" if transmission else None),
+                                "0 = no surface, and also a valid far pixel whose t_c underflows the 16-bit code "
+                                "(t_c < 0.5/65535, i.e. beta_c * range > ln(131070) ~ 11.8): use depth == 0 "
+                                "(depth/<stem>.tif) as the no-surface mask, not transmission == 0"
+                                if transmission else None),
         "image_formation": "I = J t + B_inf (1 - t) (simplified, ULAD-Depth Eq. 1-2) or I = J exp(-beta_D r) + "
                            "B_inf (1 - exp(-beta_B r)) (revised, Akkaynak & Treibitz 2018); per frame in meta/",
         "intrinsics": shared_intr,
