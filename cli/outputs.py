@@ -100,7 +100,7 @@ def _colour_png(r: Rendered):
 def _ply(r: Rendered):
     from uwdepth.refine.infer import ply_writer, point_cloud
 
-    return ply_writer(*point_cloud(r.depth, r.rgb, r.intrinsics, stride=r.ply_stride))
+    return ply_writer(*point_cloud(r.depth, r.rgb, r.intrinsics, stride=r.ply_stride), kind=r.kind)
 
 
 def depth_meta(kind: str, vmin: float, vmax: float, info: dict, *, video: bool = False,
@@ -112,10 +112,21 @@ def depth_meta(kind: str, vmin: float, vmax: float, info: dict, *, video: bool =
            "later frames can exceed 1, see depth_range)" if video else
            "relative (larger = farther, [1e-4, 1], per-image scale)")
     meta = {"kind": kind, "unit": "m" if metric else rel}
+    # dense by construction: the network's bins lie in [1e-4, 1] (the video chain floors at 1e-4)
+    # and every --sparse completion is > 0 and finite (uwprior.completion.complete refuses otherwise)
+    values = ("metres, > 0" if metric else ">= 1e-4, relative" if video else "in [1e-4, 1], relative")
+    dense = f"; dense: every pixel finite and > 0 ({values}), no invalid marker"
     if not video:
-        meta["npy"] = "float32 HxW depth along the optical axis (not disparity)"
+        meta["npy"] = "float32 HxW depth along the optical axis (not disparity)" + dense
     elif frames_npy:
-        meta["npy"] = "<stem>_depth/<frame>.npy: float32 HxW depth along the optical axis (not disparity)"
+        meta["npy"] = ("<stem>_depth/<frame>.npy: float32 HxW depth along the optical axis (not disparity)"
+                       + dense)
+    if video:
+        meta["mp4"] = ("<stem>_depth.mp4: colour-mapped 8-bit RGB frames (mp4v, lossy) with a colour bar, "
+                       "for viewing only: near = yellow, far = dark blue over the fixed png_range (relative "
+                       "depth, the same in every frame), padded to even sizes; the depth values are only in "
+                       + ("the .npy frames (see npy)" if frames_npy else "the .npy frames that --frames writes "
+                          "(<stem>_depth/<frame>.npy; not written by this run)"))
     return {**meta, "png_range": [vmin, vmax], **info}
 
 

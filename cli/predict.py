@@ -93,10 +93,11 @@ def add_arguments(p) -> None:
     p.add_argument("--model", default=None, metavar="PATH",
                    help="checkpoint (default: the shipped fused model inside the package)")
     p.add_argument("--sparse", default=None, metavar="CSV|DIR",
-                   help="known ranges row,col,depth_m (a CSV for one image, or a folder of "
-                        "<stem>.csv): output becomes metric")
+                   help="known depths (z-depth along the optical axis, m; not range along the ray) as "
+                        "a CSV row,col,depth_m at full-resolution pixel coordinates of the image (a CSV "
+                        "for one image, or a folder of <stem>.csv): output becomes metric depth in metres")
     p.add_argument("--sparse-method", default=None, metavar="M",
-                   help="how --sparse ranges become metric depth: spline (default, the best measured: "
+                   help="how --sparse depths become a dense metric map: spline (default, the best measured: "
                         "a robust thin-plate spline of the points in log depth), learned (the "
                         "shipped completion network refines it), local (spline of the points' ratio "
                         "to the network's relative depth, weighted by leave-one-out), affine (one "
@@ -106,8 +107,10 @@ def add_arguments(p) -> None:
                    help="--sparse DIR without <stem>.csv for some images: refuse (default), or write "
                         "those as relative depth with a warning per image")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
-                   help="pinhole intrinsics in pixels of the input image; writes <stem>.ply for "
-                        "images, and is the camera of --temporal-motion camera for videos")
+                   help="pinhole intrinsics in pixels of the input image (at its full resolution); "
+                        "pixel (row i, col j) is centred at (u, v) = (j, i), u right, v down, as uwdepth "
+                        "simulate's dataset.json states; writes <stem>.ply for images, and is the "
+                        "camera of --temporal-motion camera for videos")
     p.add_argument("--ply", action="store_true",
                    help="insist on point clouds: refuse the run unless --intrinsics is given and some "
                         "input is an image (--intrinsics alone already writes <stem>.ply for images)")

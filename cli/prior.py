@@ -150,6 +150,6 @@ def run(args) -> int:
                             threads=threads)
     skipped = f"; {summary.skipped} image(s) skipped (outputs exist)" if summary.skipped else ""
     print(f"wrote {len(methods) * summary.done * len(EXTS)} files for {summary.done} image(s) x {len(methods)} "
-          f"method(s) to {args.out}{skipped}"
+          f"method(s) to {args.out} (relative depth, larger = farther; not metric){skipped}"
           + (f"; {batch.describe(summary, len(frames))}" if summary.failed else ""))
     return 2 if summary.failed else 0

@@ -42,10 +42,27 @@ def point_cloud(depth: np.ndarray, rgb: np.ndarray, intrinsics, *, stride: int =
     return xyz.astype(np.float32), col
 
 
-def ply_writer(xyz: np.ndarray, colors: np.ndarray):
+#: what a PLY's points mean, by the depth's kind (written as ``comment`` lines of its header)
+PLY_UNITS = {"metric": "metres (metric depth)",
+             "relative": "relative depth units, those of the npy (not metres; larger z = farther)"}
+
+
+def ply_comments(kind: str) -> list[str]:
+    """The ``comment`` lines of a point cloud's PLY header: units, axes, relative or metric."""
+    if kind not in PLY_UNITS:
+        raise ValueError(f"kind must be one of {', '.join(PLY_UNITS)}, got {kind!r}")
+    return [f"uwdepth point cloud, {kind} depth",
+            f"units: {PLY_UNITS[kind]}",
+            "axes: camera frame, x right, y down, z forward (depth along the optical axis, not range)",
+            "x = (u - cx) z / fx, y = (v - cy) z / fy, pixel (row i, col j) centred at (u, v) = (j, i)"]
+
+
+def ply_writer(xyz: np.ndarray, colors: np.ndarray, *, kind: str):
     """Writer (for :func:`uwprior.io.atomic_write_set`) of a binary little-endian PLY with float
-    xyz and uchar rgb."""
-    header = ("ply\nformat binary_little_endian 1.0\n"
+    xyz and uchar rgb; ``kind`` (``"metric"``: metres, or ``"relative"``) is stated in the
+    header's ``comment`` lines with the axes (:func:`ply_comments`)."""
+    comments = "".join(f"comment {c}\n" for c in ply_comments(kind))
+    header = ("ply\nformat binary_little_endian 1.0\n" + comments +
               f"element vertex {len(xyz)}\n"
               "property float x\nproperty float y\nproperty float z\n"
               "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
@@ -61,11 +78,12 @@ def ply_writer(xyz: np.ndarray, colors: np.ndarray):
     return w
 
 
-def save_ply(path, xyz: np.ndarray, colors: np.ndarray, *, overwrite: bool = False) -> Path:
-    """Binary little-endian PLY with float xyz and uchar rgb, atomically."""
+def save_ply(path, xyz: np.ndarray, colors: np.ndarray, *, kind: str, overwrite: bool = False) -> Path:
+    """Binary little-endian PLY with float xyz and uchar rgb, atomically; ``kind`` as in
+    :func:`ply_writer`."""
     from uwprior.io import atomic_write
 
-    return atomic_write(path, ply_writer(xyz, colors), overwrite=overwrite)
+    return atomic_write(path, ply_writer(xyz, colors, kind=kind), overwrite=overwrite)
 
 
 class Predictor:

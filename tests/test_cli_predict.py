@@ -1,5 +1,6 @@
 """End-to-end tests of ``uwdepth predict`` with the shipped model (in-process CLI)."""
 
+import json
 import shutil
 
 import cv2
@@ -24,6 +25,9 @@ def test_predict_default_model_writes_relative_depth(tmp_path, capsys):
     png = cv2.imread(str(out / "0000_depth.png"))
     assert png is not None and png.shape[0] == h
     assert '"kind": "relative"' in (out / "0000_depth.json").read_text()
+    assert np.isfinite(d).all() and d.min() > 0  # dense, as the JSON says
+    note = json.loads((out / "0000_depth.json").read_text())["npy"]
+    assert "dense: every pixel finite and > 0 (in [1e-4, 1], relative), no invalid marker" in note
     # refusing to overwrite, then overwriting on request
     assert main(["predict", str(IMAGE), "--out", str(out), "--no-progress"]) == 2
     assert "exists" in capsys.readouterr().err
@@ -53,7 +57,33 @@ def test_predict_sparse_metric_and_ply(tmp_path):
     assert mm.dtype == np.uint16
     np.testing.assert_allclose(mm.astype(np.float64) / 1000.0, d, atol=1e-3)
     assert '"kind": "metric"' in (out / "0000_depth.json").read_text()
-    assert (out / "0000.ply").read_bytes().startswith(b"ply\n")
+    assert np.isfinite(d).all() and d.min() > 0  # the completion is dense, as the JSON says
+    assert "dense: every pixel finite and > 0 (metres, > 0)" in json.loads((out / "0000_depth.json").read_text())["npy"]
+    data = (out / "0000.ply").read_bytes()
+    assert data.startswith(b"ply\n")
+    head, _, body = data.partition(b"end_header\n")
+    lines = head.decode("ascii").splitlines()
+    comments = [ln[len("comment "):] for ln in lines if ln.startswith("comment ")]
+    assert "units: metres (metric depth)" in comments and "uwdepth point cloud, metric depth" in comments
+    assert any("x right, y down, z forward" in c for c in comments)
+    n = int(next(ln for ln in lines if ln.startswith("element vertex")).split()[-1])
+    assert n > 0 and len(body) == n * 15
+    xyz = np.frombuffer(body, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "u1", 3)])
+    assert d.min() - 1e-3 <= xyz["z"].min() and xyz["z"].max() <= d.max() + 1e-3  # z: the metric depth
+
+
+def test_predict_help_states_sparse_and_intrinsics_units(capsys):
+    """--sparse: z-depth in metres (not ranges); --intrinsics: pixels of the input image, with
+    the pixel-centre convention of uwdepth simulate's dataset.json."""
+    assert main(["predict", "-h"]) == 0
+    text = "".join(capsys.readouterr().out.split())  # argparse's wrapping (also at hyphens) undone
+
+    def says(phrase):
+        return "".join(phrase.split()) in text
+    assert says("--sparse CSV|DIR known depths (z-depth along the optical axis, m;")
+    assert not says("known ranges")
+    assert says("pinhole intrinsics in pixels of the input image")
+    assert says("pixel (row i, col j) is centred at (u, v) = (j, i)")
 
 
 def _write_video(path, n, size=(48, 64)):
@@ -75,12 +105,18 @@ def test_predict_video_and_truncated_video(tmp_path, capsys):
     while cap.read()[0]:
         n += 1
     assert n == 4 and len(list((out / "clip_depth").glob("*.npy"))) == 4
-    import json
-
     meta = json.loads((out / "clip_depth.json").read_text())
     assert "whole video" in meta["unit"] and "per-image" not in meta["unit"] and meta["npy"].startswith("<stem>_depth/")
+    assert "dense: every pixel finite and > 0 (>= 1e-4, relative)" in meta["npy"]
+    frames = np.stack([np.load(p) for p in sorted((out / "clip_depth").glob("*.npy"))])
+    assert np.isfinite(frames).all() and frames.min() >= 1e-4 - 1e-7
+    # the mp4 is for viewing; png_range (its colour range) is kept for readers of the old key
+    assert "colour-mapped 8-bit" in meta["mp4"] and "lossy" in meta["mp4"] and "for viewing only" in meta["mp4"]
+    assert "png_range" in meta["mp4"] and len(meta["png_range"]) == 2
     assert main(["predict", str(vid), "--out", str(tmp_path / "nof"), "--no-progress"]) == 0
-    assert "npy" not in json.loads((tmp_path / "nof" / "clip_depth.json").read_text())  # no frames written
+    nof = json.loads((tmp_path / "nof" / "clip_depth.json").read_text())
+    assert "npy" not in nof  # no frames written
+    assert "only in the .npy frames that --frames writes" in nof["mp4"] and "png_range" in nof
     # a video cut short: the frames that could be read are all written
     cut = tmp_path / "cut.avi"
     _write_video(cut, 8)

@@ -27,6 +27,8 @@ def assert_one_line_error(rc, err, needle):
 def test_prior_writes_npy_and_png(tmp_path, capsys):
     rc, out, err = run_cli(capsys, "prior", UW / "rgb" / "0000.png", "--method", "ulad,ais", "--out", tmp_path)
     assert rc == 0, err
+    assert out.startswith("wrote 6 files for 1 image(s) x 2 method(s)")
+    assert "(relative depth, larger = farther; not metric)" in out  # what the maps are, as their JSONs say
     d = np.load(tmp_path / "0000_ulad.npy")
     assert d.dtype == np.float32 and d.shape == (304, 484) and np.isfinite(d).all()
     png = cv2.imread(str(tmp_path / "0000_ulad.png"))

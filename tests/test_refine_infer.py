@@ -35,10 +35,52 @@ def test_point_cloud_plane_and_ply(tmp_path):
     # pixel (row 2, col 3) is the principal point: x = y = 0
     k = np.argmin(np.abs(xyz[:, 0]) + np.abs(xyz[:, 1]))
     assert np.allclose(xyz[k], [0.0, 0.0, 2.0])
-    p = save_ply(tmp_path / "c.ply", xyz, col)
+    p = save_ply(tmp_path / "c.ply", xyz, col, kind="metric")
     data = p.read_bytes()
     head, _, body = data.partition(b"end_header\n")
     assert b"element vertex 23" in head and len(body) == 23 * 15
+    lines = head.decode("ascii").splitlines()
+    assert lines[:2] == ["ply", "format binary_little_endian 1.0"]
+    comments = [ln[len("comment "):] for ln in lines if ln.startswith("comment ")]
+    assert comments[:2] == ["uwdepth point cloud, metric depth", "units: metres (metric depth)"]
+    assert "axes: camera frame, x right, y down, z forward (depth along the optical axis, not range)" in comments
+    assert any("(u, v) = (j, i)" in c for c in comments)
+    # a standard reader (comments skipped) gets the points back
+    vertices = _read_ply(p)
+    np.testing.assert_array_equal(np.stack([vertices["x"], vertices["y"], vertices["z"]], 1), xyz)
+    np.testing.assert_array_equal(np.stack([vertices["red"], vertices["green"], vertices["blue"]], 1), col)
+    rel = _read_ply_header(save_ply(tmp_path / "r.ply", xyz, col, kind="relative"))
+    assert "comment uwdepth point cloud, relative depth" in rel
+    assert "comment units: relative depth units, those of the npy (not metres; larger z = farther)" in rel
+    with pytest.raises(ValueError, match="kind"):
+        save_ply(tmp_path / "bad.ply", xyz, col, kind="disparity")
+    assert not (tmp_path / "bad.ply").exists()
+
+
+def _read_ply_header(path) -> list[str]:
+    return path.read_bytes().partition(b"end_header\n")[0].decode("ascii").splitlines()
+
+
+def _read_ply(path) -> np.ndarray:
+    """A minimal reader of the PLY standard (binary little-endian, one vertex element of scalar
+    properties): ``comment`` and ``obj_info`` lines are skipped, as every reader does."""
+    types = {"float": "<f4", "float32": "<f4", "double": "<f8", "uchar": "u1", "uint8": "u1", "int": "<i4"}
+    head, _, body = path.read_bytes().partition(b"end_header\n")
+    lines = head.decode("ascii").splitlines()
+    assert lines[0] == "ply" and lines[1] == "format binary_little_endian 1.0"
+    n, fields = None, []
+    for ln in lines[2:]:
+        word, *rest = ln.split()
+        if word in ("comment", "obj_info"):
+            continue
+        if word == "element":
+            assert rest[0] == "vertex" and n is None, ln
+            n = int(rest[1])
+        elif word == "property":
+            fields.append((rest[1], types[rest[0]]))
+        else:
+            raise AssertionError(f"not a PLY header line: {ln!r}")
+    return np.frombuffer(body, dtype=np.dtype(fields), count=n)
 
 
 def test_parse_intrinsics():
