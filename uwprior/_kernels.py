@@ -381,24 +381,26 @@ def quadtree_region(key, min_size, variance, largest):
     """Quadtree search (Peng & Cosman 2017's background light): split the region into four quadrants and
     keep the one with the smallest (or largest) mean (or variance) of ``key``, while the region is
     at least 2 * min_size pixels in both directions. Returns [r0, r1, c0, c1] (half-open); on ties
-    (scores within :data:`QUADTREE_TIE` of the best so far, so that rounding cannot decide between
-    equally flat regions) the first quadrant in the order top-left, top-right, bottom-left,
-    bottom-right."""
+    (scores within :data:`QUADTREE_TIE` of the smallest of the four, so that rounding cannot decide
+    between equally flat regions) the first quadrant in the order top-left, top-right, bottom-left,
+    bottom-right. (Within QUADTREE_TIE of the best *so far* differed from the reference when three
+    scores chained within the tolerance.)"""
     r0, r1, c0, c1 = 0, key.shape[0], 0, key.shape[1]
+    scores = np.empty(4, np.float64)
     while (r1 - r0) >= 2 * min_size and (c1 - c0) >= 2 * min_size:
         rm = r0 + (r1 - r0) // 2
         cm = c0 + (c1 - c0) // 2
-        best = 0
-        best_v = 0.0
         for q in range(4):
             a0, a1 = (r0, rm) if q < 2 else (rm, r1)
             b0, b1 = (c0, cm) if q % 2 == 0 else (cm, c1)
             v = _region_stat(key, a0, a1, b0, b1, variance)
-            if largest:
-                v = -v
-            if q == 0 or v < best_v - QUADTREE_TIE:
+            scores[q] = -v if largest else v
+        lowest = scores.min()
+        best = 0
+        for q in range(4):
+            if scores[q] <= lowest + QUADTREE_TIE:
                 best = q
-                best_v = v
+                break
         if best < 2:
             r1 = rm
         else:
