@@ -191,9 +191,16 @@ def run(args) -> int:
                              speed_m=args.speed, sequences=args.sequences, **common)
         n = args.sequence * args.sequences
     else:
-        from uwprior.io import open_dataset
+        from uwprior.io import open_dataset, valid_mask
 
-        n = args.n if args.n is not None else len(open_dataset(args.rgbd, require_depth=True))
+        ds = open_dataset(args.rgbd, require_depth=True)
+        n = args.n if args.n is not None else len(ds)
+        # every frame the render will use, before its progress bar starts: a gray image, 16-bit depth
+        # without depth_scale or an all-invalid depth map is one line naming the file, no render
+        for stem in ds.stems[:n]:
+            sample = ds.load(stem)
+            if not valid_mask(sample.depth).any():
+                raise InputError(f"{ds.depth_paths[stem]}: no valid depth pixel (all 0, NaN, inf or negative)")
         path = write_dataset(out, kind="rgbd", n=n, size=_size(args.size, True), rgbd_dir=args.rgbd, **common)
     print(f"wrote {n} frame(s) to {path}")
     return 0

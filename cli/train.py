@@ -130,11 +130,18 @@ def check_inputs(opts) -> None:
         raise InputError("--device cuda: this torch build or machine has no CUDA device "
                          f"(torch {torch.__version__}); use --device cpu")
     for root in opts.data:
-        open_dataset(root, require_depth=True)
+        # the first frame of each folder: a problem shared by the whole folder (16-bit depth without
+        # a dataset.json depth_scale, gray images, depth of another size) is found before any step
+        ds = open_dataset(root, require_depth=True)
+        ds.load(ds.stems[0])
     if opts.val is not None:
+        from uwprior.io import valid_mask
+
         ds = open_dataset(opts.val, require_depth=True)
-        for stem in ds.stems[:opts.val_max]:  # the images validation will score
-            ds.load(stem)
+        scored = [ds.load(stem) for stem in ds.stems[:opts.val_max]]  # the images validation will score
+        if not any(valid_mask(s.depth).any() for s in scored):  # validation would refuse it after epoch 1
+            raise InputError(f"--val {opts.val}: no image with valid depth to score (every depth pixel of the "
+                             f"first {len(scored)} image(s) is 0, NaN, inf or negative)")
 
 
 def clear_unstarted_run(out: Path) -> bool:
@@ -150,6 +157,35 @@ def clear_unstarted_run(out: Path) -> bool:
     for n in names:
         (out / n).unlink()
     return True
+
+
+def remove_failed_start(out: Path, created: bool) -> None:
+    """After a run that failed before its first checkpoint: remove what it wrote (``options.json``,
+    ``log.jsonl``) and this process's run lock, and the folder itself when this invocation
+    created it, so that bad input leaves no half-made run behind. A folder with a checkpoint, or
+    with any file of someone else's, is left as it is."""
+    import os
+
+    from uwdepth.refine.runs import LOCK
+
+    if not out.is_dir():
+        return
+    names = {p.name for p in out.iterdir()}
+    if not names <= {*PRE_CHECKPOINT_FILES, LOCK}:
+        return
+    for n in names & set(PRE_CHECKPOINT_FILES):
+        (out / n).unlink(missing_ok=True)
+    lock = out / LOCK  # this process's lock (else released at exit): the run is over
+    try:
+        if lock.is_file() and int(lock.read_text().strip() or 0) == os.getpid():
+            lock.unlink()
+    except (OSError, ValueError):
+        pass
+    if created:
+        try:
+            out.rmdir()
+        except OSError:  # not empty (a lock of another process): leave it
+            pass
 
 
 def run(args) -> int:
@@ -252,5 +288,11 @@ def run(args) -> int:
     if rank0 and not args.resume and not args.overwrite and clear_unstarted_run(out):
         print(f"uwdepth train: {out}: removed options.json/log.jsonl of a run that saved no checkpoint",
               file=sys.stderr)
-    train(opts)
+    created = not out.exists()
+    try:
+        train(opts)
+    except BaseException:  # bad input found mid-run (a gray frame, ...), Ctrl-C, ...: no half-made run
+        if rank0 and not args.resume:
+            remove_failed_start(out, created)
+        raise
     return 0

@@ -85,3 +85,33 @@ def test_refuses_overwrite(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err
     assert main(["simulate", "--procedural", "1", "--size", "16x16", "--out", str(tmp_path / "o"),
                  "--overwrite"]) == 0
+
+
+def test_rgbd_bad_frame_one_line_before_rendering(tmp_path, capsys):
+    """--rgbd frames are checked before the render's progress bar starts: 16-bit depth without
+    depth_scale, or an all-NaN depth map, is one line naming the file (not glued to the bar's line,
+    not the nameless 'depth map has no valid pixel'), exit 2, nothing written."""
+    import json
+    import shutil
+
+    import numpy as np
+
+    from uwprior.io import read_rgb
+
+    src = tmp_path / "inair"
+    shutil.copytree(SAMPLES / "inair", src)
+    out = tmp_path / "o"
+    meta = json.loads((src / "dataset.json").read_text())
+    (src / "dataset.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "depth_scale"}))
+
+    def refused(expect):
+        assert main(["simulate", "--rgbd", str(src), "--size", "24x32", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and err.startswith("uwdepth simulate: error:"), err
+        assert expect in err and not out.exists()
+    refused("1.png: integer depth needs a depth_scale")
+    (src / "dataset.json").write_text(json.dumps(meta))
+    h, w = read_rgb(src / "rgb" / "1.png").shape[:2]
+    (src / "depth" / "1.png").unlink()
+    np.save(src / "depth" / "1.npy", np.full((h, w), np.nan, np.float32))
+    refused("1.npy: no valid depth pixel")

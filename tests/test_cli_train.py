@@ -320,3 +320,49 @@ def test_train_time_limit_stops_between_epochs(data, tmp_path, capsys, monkeypat
     monkeypatch.setattr(train_mod.time, "time", time_mod.time)
     assert main(["train", "--data", str(train), "--out", str(out), "--epochs", "5", "--resume", *TINY]) == 0
     assert [json.loads(x)["epoch"] for x in (out / "log.jsonl").read_text().splitlines()] == [1, 2, 3, 4, 5]
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_train_bad_frame_leaves_no_half_made_run(tmp_path, capsys, monkeypatch):
+    """Bad input found only during the first epoch (a gray frame that is not the first one) is one
+    line and exit 2 and leaves no run folder (no options.json / log.jsonl of a run that never saved
+    a checkpoint); a folder that existed before stays, emptied of what the run wrote. A problem of
+    the whole folder (here: a gray first frame) and a --val folder without valid depth are refused
+    before any training step."""
+    import cv2
+    import numpy as np
+
+    import uwdepth.refine.train as train_mod
+
+    data = write_tiny_dataset(tmp_path / "data", 4)
+    rgb = cv2.imread(str(data / "rgb" / "0002.png"))
+    cv2.imwrite(str(data / "rgb" / "0002.png"), cv2.cvtColor(rgb, cv2.COLOR_BGR2GRAY))
+    args = ["train", "--data", str(data), "--epochs", "1", *TINY]
+    args[args.index("--batch") + 1] = "4"  # every frame is loaded in the one step
+    out = tmp_path / "run"
+    assert main([*args, "--out", str(out)]) == 2
+    assert "0002.png: gray image" in _one_line(capsys) and not out.exists()
+    (tmp_path / "mine").mkdir()
+    assert main([*args, "--out", str(tmp_path / "mine")]) == 2
+    _one_line(capsys)
+    assert list((tmp_path / "mine").iterdir()) == []
+
+    def never(opts):
+        raise AssertionError("training started")
+    monkeypatch.setattr(train_mod, "train", never)
+    first = write_tiny_dataset(tmp_path / "first", 2)
+    rgb = cv2.imread(str(first / "rgb" / "0000.png"))
+    cv2.imwrite(str(first / "rgb" / "0000.png"), cv2.cvtColor(rgb, cv2.COLOR_BGR2GRAY))
+    assert main(["train", "--data", str(first), "--out", str(out), "--epochs", "1", *TINY]) == 2
+    assert "0000.png: gray image" in _one_line(capsys) and not out.exists()
+    val = write_tiny_dataset(tmp_path / "val", 2, seed=1)
+    for p in (val / "depth").glob("*.npy"):
+        np.save(p, np.full((48, 64), np.nan, np.float32))
+    good = write_tiny_dataset(tmp_path / "good", 2)
+    assert main(["train", "--data", str(good), "--val", str(val), "--out", str(out), "--epochs", "1", *TINY]) == 2
+    assert "no image with valid depth" in _one_line(capsys) and not out.exists()
