@@ -177,3 +177,22 @@ def test_big_endian_arrays_are_read_as_their_values():
     np.testing.assert_array_equal(as_float_rgb(native.astype(">u2")), as_float_rgb(native))
     f = native.astype(np.float32) / 65535
     np.testing.assert_array_equal(as_float_rgb(f.astype(">f4")), as_float_rgb(f))
+
+
+def test_corrupt_tiff_is_one_error_without_tifffile_log_lines(tmp_path, capfd, caplog):
+    """A TIFF header with no readable page: tifffile logged two lines and returned an empty array,
+    which became "depth must be a single-channel HxW map, got shape (0,)"."""
+    import logging
+
+    from uwprior.io import read_depth
+
+    bad = tmp_path / "x.tif"
+    bad.write_bytes(b"II*\x00garbage")
+    with caplog.at_level(logging.WARNING), pytest.raises(InputError, match=r"x.tif: cannot read TIFF \(corrupt"):
+        read_depth(bad)
+    assert not [r for r in caplog.records if r.name.startswith("tifffile")]
+    out, err = capfd.readouterr()
+    assert "invalid offset" not in out + err
+    import logging as lg
+
+    assert not lg.getLogger("tifffile").disabled  # put back as it was

@@ -142,12 +142,31 @@ def _read_tiff(path: Path) -> np.ndarray:
     import tifffile
 
     try:
-        arr = tifffile.imread(str(path), key=0)
+        with _tifffile_quiet():  # its own log lines on a corrupt file: the one error line says it
+            arr = tifffile.imread(str(path), key=0)
     except Exception as exc:  # tifffile raises many types for corrupt files
         raise InputError(f"{path}: cannot read TIFF ({type(exc).__name__}: {exc})") from None
+    if arr.size == 0:  # a header with no readable page (tifffile logs and returns nothing)
+        raise InputError(f"{path}: cannot read TIFF (corrupt: no readable page)")
     if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
         arr = arr.transpose(1, 2, 0)
     return np.ascontiguousarray(arr)
+
+
+class _tifffile_quiet:
+    """Silence tifffile's logger meanwhile (it logs warnings such as "invalid offset to first page"
+    for corrupt files before returning or raising)."""
+
+    def __enter__(self):
+        import logging
+
+        self._log = logging.getLogger("tifffile")
+        self._was = self._log.disabled
+        self._log.disabled = True
+
+    def __exit__(self, *exc):
+        self._log.disabled = self._was
+        return False
 
 
 def _tiff_layout(path: Path) -> tuple[int, bool]:
@@ -156,7 +175,7 @@ def _tiff_layout(path: Path) -> tuple[int, bool]:
     import tifffile
 
     try:
-        with tifffile.TiffFile(str(path)) as tif:
+        with _tifffile_quiet(), tifffile.TiffFile(str(path)) as tif:
             page = tif.pages[0]
             return int(page.samplesperpixel), int(page.planarconfig) == 2
     except Exception:
