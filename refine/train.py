@@ -363,6 +363,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
             train_ds.size, train_ds.preprocess = size, model.preprocess
         net.train()
         sums: dict = {}
+        n_valid = torch.zeros((), dtype=torch.int64, device=device)  # depth pixels trained on (no sync per step)
         bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{opts.epochs}", unit="step",
                    disable=rank != 0 or not opts.progress, mininterval=2.0, file=sys.stderr)
         for i, batch in zip(range(steps_per_epoch), loader):  # range first: no batch loaded past the last step
@@ -371,6 +372,7 @@ def _train(opts, rank, world, device, distributed) -> dict:
             depth = batch["depth"].to(device)
             image = batch["rgb"].to(device)
             mask = depth > 0
+            n_valid += mask.sum()
             target = relative_target(depth, mask)
             pred = net(rgb, prior)["depth"]
             loss, parts = total_loss(image, pred, target, mask, weights=weights)
@@ -383,6 +385,11 @@ def _train(opts, rank, world, device, distributed) -> dict:
             bar.update(1)
             bar.set_postfix(loss=f"{sums['loss'] / (i + 1):.3f}", refresh=False)
         bar.close()
+        if distributed:
+            dist.all_reduce(n_valid)
+        if int(n_valid) == 0:  # every loss term was 0: nothing was learnt, and a model.pt would say otherwise
+            raise InputError(f"epoch {epoch + 1}: no valid depth pixel (> 0) in any training sample: check the "
+                             "--data depth maps (all 0, NaN, inf or negative?)")
         if distributed:
             _broadcast_buffers(model)
         record = {"epoch": epoch + 1, "step": step, "lr": sched.get_last_lr()[0],

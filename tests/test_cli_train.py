@@ -366,3 +366,16 @@ def test_train_bad_frame_leaves_no_half_made_run(tmp_path, capsys, monkeypatch):
     good = write_tiny_dataset(tmp_path / "good", 2)
     assert main(["train", "--data", str(good), "--val", str(val), "--out", str(out), "--epochs", "1", *TINY]) == 2
     assert "no image with valid depth" in _one_line(capsys) and not out.exists()
+
+
+def test_training_data_without_any_valid_depth_is_refused(tmp_path, capsys):
+    """Depth maps all NaN (read as invalid) trained with loss 0 and wrote a model.pt, exit 0: now
+    one line, exit 2, no run left."""
+    import numpy as np
+
+    data = write_tiny_dataset(tmp_path / "data", 2)
+    for p in (data / "depth").glob("*.npy"):
+        np.save(p, np.full((48, 64), np.nan, np.float32))
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(data), "--out", str(out), "--epochs", "1", *TINY]) == 2
+    assert "no valid depth pixel (> 0) in any training sample" in _one_line(capsys) and not out.exists()
