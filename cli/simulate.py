@@ -75,8 +75,10 @@ def _size(spec: str, allow_native: bool):
         h, w = (int(v) for v in spec.lower().split("x"))
     except ValueError:
         raise InputError(f"--size must be HxW like 240x320, got {spec!r}") from None
-    if h < 8 or w < 8 or h > 4096 or w > 4096:
-        raise InputError(f"--size must be between 8 and 4096 pixels per side, got {spec!r}")
+    from uwprior.io import MIN_SIDE
+
+    if h < MIN_SIDE or w < MIN_SIDE or h > 4096 or w > 4096:  # every other command refuses < MIN_SIDE
+        raise InputError(f"--size must be between {MIN_SIDE} and 4096 pixels per side, got {spec!r}")
     return h, w
 
 

@@ -53,6 +53,7 @@ def test_teach_restore_panel_in_the_first_water_asked_for(tmp_path, capsys, monk
 @pytest.mark.parametrize("args, msg", [
     (["--procedural", "2", "--water", "IV"], "unknown water type"),
     (["--procedural", "2", "--size", "big"], "--size"),
+    (["--procedural", "1", "--size", "12x12"], "between 16 and 4096"),  # below what every command reads
     (["--procedural", "0"], "--procedural: must be >= 1"),
     (["--procedural", "1", "--beta", "0.1,0.2,0.3"], "--beta and --binf"),
     (["--procedural", "1", "--kind", "volcano"], "--kind"),
@@ -115,3 +116,24 @@ def test_rgbd_bad_frame_one_line_before_rendering(tmp_path, capsys):
     (src / "depth" / "1.png").unlink()
     np.save(src / "depth" / "1.npy", np.full((h, w), np.nan, np.float32))
     refused("1.npy: no valid depth pixel")
+
+
+def test_error_mid_render_is_a_line_of_its_own(tmp_path, capsys, monkeypatch):
+    """An error raised while frames render (here the second) was glued onto the progress bar's line."""
+    from uwprior.errors import InputError
+    from uwprior.synth import procedural
+
+    real, calls = procedural.render_procedural, []
+
+    def second_fails(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise InputError("frame 1: cannot render")
+        return real(*a, **k)
+    monkeypatch.setattr(procedural, "render_procedural", second_fails)
+    out = tmp_path / "o"
+    assert main(["simulate", "--procedural", "3", "--size", "24x32", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    last = err.rstrip("\n").split("\n")[-1].split("\r")[-1]
+    assert last == "uwdepth simulate: error: frame 1: cannot render", repr(err[-200:])
+    assert not out.exists()

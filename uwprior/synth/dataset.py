@@ -252,6 +252,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
             bar.close()
         _commit(tmp, out, overwrite)
     except BaseException:
+        if bar is not None:  # ends its line first: the error is then a line of its own
+            bar.close()
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
