@@ -124,7 +124,7 @@ def check_inputs(opts) -> None:
     import torch
 
     from uwprior.errors import InputError
-    from uwprior.io import open_dataset
+    from uwprior.io import check_min_size, open_dataset
 
     if opts.device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: this torch build or machine has no CUDA device "
@@ -133,7 +133,7 @@ def check_inputs(opts) -> None:
         # the first frame of each folder: a problem shared by the whole folder (16-bit depth without
         # a dataset.json depth_scale, gray images, depth of another size) is found before any step
         ds = open_dataset(root, require_depth=True)
-        ds.load(ds.stems[0])
+        check_min_size(ds.load(ds.stems[0]).rgb, name=str(ds.rgb_paths[ds.stems[0]]))
     if opts.val is not None:
         from uwprior.io import valid_mask
 

@@ -29,7 +29,7 @@ import torch
 from torch.utils.data import Dataset
 
 from uwprior.errors import InputError
-from uwprior.io import open_dataset
+from uwprior.io import check_min_size, open_dataset
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,9 @@ class DepthFolders(Dataset):
 
     def __getitem__(self, i: int) -> dict:
         di, stem = self.index[i]
-        s = self.datasets[di].load(stem)
+        ds = self.datasets[di]
+        s = ds.load(stem)
+        check_min_size(s.rgb, name=str(ds.rgb_paths.get(stem, stem)))  # as every command: no tiny frame upscaled
         depth = s.depth.astype(np.float32)
         if self.augment:
             rng = np.random.default_rng((self.seed, self.epoch, i))

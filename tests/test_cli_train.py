@@ -379,3 +379,12 @@ def test_training_data_without_any_valid_depth_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["train", "--data", str(data), "--out", str(out), "--epochs", "1", *TINY]) == 2
     assert "no valid depth pixel (> 0) in any training sample" in _one_line(capsys) and not out.exists()
+
+
+def test_frames_below_the_minimum_size_are_refused(tmp_path, capsys):
+    """8x12 frames were upscaled to the input size and trained on in silence; every other command
+    refuses images under 16 px."""
+    data = write_tiny_dataset(tmp_path / "data", 2, size=(8, 12))
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(data), "--out", str(out), "--epochs", "1", *TINY]) == 2
+    assert "12x8 (width x height) is smaller than the minimum 16x16" in _one_line(capsys) and not out.exists()
