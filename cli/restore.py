@@ -135,22 +135,26 @@ def _pinhole(image: Path, shape: tuple, intrinsics) -> tuple | None:
 
 
 def as_range(depth, kind: str, camera: tuple | None) -> tuple:
-    """``(depth for the model, note)``: metric z-depth made the range along each pixel's ray
-    (:func:`uwprior.seathru.range_from_z`) when ``camera`` (from :func:`_pinhole`) is known;
+    """``(depth for the model, note, warning or None)``: metric z-depth made the range along each
+    pixel's ray (:func:`uwprior.seathru.range_from_z`) when ``camera`` (from :func:`_pinhole`) is
+    known, with a warning when it does not fit the map (:func:`uwprior.io.intrinsics_problem`);
     otherwise, and for relative depth (whose zero is unknown, so no ray factor applies to it), the
     depth as given, and the note says so."""
+    from uwprior.io import intrinsics_problem
     from uwprior.seathru import range_from_z
 
     if kind == "metric" and camera is not None:
         (fx, fy, cx, cy), source = camera
-        return range_from_z(depth, fx, fy, cx, cy), (f"metric z-depth made range along each pixel's ray with "
-                                                     f"the intrinsics of {source} (fx, fy, cx, cy = "
-                                                     f"{fx:.6g}, {fy:.6g}, {cx:.6g}, {cy:.6g} px)")
+        problem = intrinsics_problem(fx, fy, cx, cy, depth.shape)
+        return (range_from_z(depth, fx, fy, cx, cy),
+                f"metric z-depth made range along each pixel's ray with the intrinsics of {source} (fx, fy, "
+                f"cx, cy = {fx:.6g}, {fy:.6g}, {cx:.6g}, {cy:.6g} px)",
+                None if problem is None else f"{source} {problem[1]}: the ranges are skewed")
     if kind == "metric":
         return depth, ("used as the range along each ray as given (no intrinsics: if it is z-depth, pass "
-                       "--intrinsics; corners at a 60 degree field of view are 1.2x farther along their ray)")
+                       "--intrinsics; corners at a 60 degree field of view are 1.2x farther along their ray)"), None
     return depth, ("relative: used as range with its offset fitted (its zero is unknown, so the ray lengths "
-                   "of --intrinsics are not applied)")
+                   "of --intrinsics are not applied)"), None
 
 
 def _candidates(folder: Path, name: str, stem: str, patterns, *, shared: bool = False) -> list:
@@ -505,7 +509,10 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
         d = _frame_depth(depth_dir, i, scale) if depth_dir is not None else predictor(rgb).depth
         if d.shape != rgb.shape[:2]:
             raise InputError(f"{path} frame {i}: depth {d.shape} and frame {rgb.shape[:2]} differ in size")
-        d, depth_info["as_range"] = as_range(d, kind, None if intrinsics is None else (intrinsics, "--intrinsics"))
+        d, depth_info["as_range"], skewed = as_range(d, kind, None if intrinsics is None else (intrinsics, "--intrinsics"))
+        if skewed and "intrinsics_warning" not in depth_info:  # the same for every frame: once
+            depth_info["intrinsics_warning"] = skewed
+            print(f"uwdepth restore: warning: {path.name}: {skewed}", file=sys.stderr)
         return d
 
     probe = cv2.VideoCapture(str(path))
@@ -607,6 +614,7 @@ def _run_video(path: Path, out: Path, args, predictor, gain_cap: float, show: bo
         for note in notes:
             print(f"uwdepth restore: warning: {path.name}: {note}", file=sys.stderr)
             warned += 1
+        warned += "intrinsics_warning" in depth_info  # printed once, at the first frame's depth
         early = expected is not None and n < expected
         unused = sorted(i for i in have if i >= n)  # depth maps of frames the file lost
         if unused:
@@ -804,7 +812,9 @@ class RestoreJob(batch.FrameJob):
         if dp is None and self.depth_kind:
             kind = self.depth_kind
         info["kind"] = kind
-        depth, info["as_range"] = as_range(depth, kind, _pinhole(f, rgb.shape[:2], self.intrinsics))
+        depth, info["as_range"], skewed = as_range(depth, kind, _pinhole(f, rgb.shape[:2], self.intrinsics))
+        if skewed:
+            info["intrinsics_warning"] = skewed
         return rgb, st.linearize(rgb, enc), depth, kind, enc, info
 
     def write(self, predictor, frame, *, overwrite: bool) -> list:
@@ -841,7 +851,8 @@ class RestoreJob(batch.FrameJob):
                 "denoise": bool(self.denoise),
                 "white_balance": self.white_balance}
         self._save(frame, rgb, depth, res, meta, overwrite)
-        return [f"{Path(shown).name}: {w}" for w in res.stats["warnings"]]
+        skewed = [info["intrinsics_warning"]] if "intrinsics_warning" in info else []
+        return [f"{Path(shown).name}: {w}" for w in [*skewed, *res.stats["warnings"]]]
 
     def _save(self, frame, rgb_in, depth, res, meta: dict, overwrite: bool) -> None:
         import numpy as np

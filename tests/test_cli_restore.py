@@ -542,6 +542,12 @@ def test_restore_makes_z_depth_range_with_the_intrinsics(tmp_path, capsys):
     assert d["median"] > 1.05 * float(np.median(z))
     d = restored("given", "--intrinsics", "80,80,47.5,35.5")  # --intrinsics wins over the folder's
     assert "--intrinsics" in d["as_range"] and "80, 80, 47.5, 35.5 px" in d["as_range"]
+    assert "intrinsics_warning" not in d
+    capsys.readouterr()
+    d = restored("swapped", "--intrinsics", "80,80,35.5,80")  # cy beyond the 72-row image: warned, converted
+    assert "principal point" in d["intrinsics_warning"] and "skewed" in d["intrinsics_warning"]
+    warned = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln and "principal point" in ln]
+    assert len(warned) == 1 and "f0.png" in warned[0]
     (data / "meta" / "f0.json").unlink()
     d = restored("none")
     assert "as given (no intrinsics" in d["as_range"] and d["median"] == pytest.approx(float(np.median(z)), rel=1e-3)
@@ -557,8 +563,10 @@ def test_restore_makes_z_depth_range_with_the_intrinsics(tmp_path, capsys):
 def test_restore_video_intrinsics_make_range(tmp_path):
     vid, depth_dir = tmp_path / "dive.avi", tmp_path / "depth"
     write_dive_video(vid, depth_dir, 3, 64, 96)
-    for intr, want in ((None, "as given"), ("60,60,47.5,31.5", "made range")):
-        out = tmp_path / f"v{intr is None}"
+    for intr, want in ((None, "as given"), ("60,60,47.5,31.5", "made range"), ("60,60,47.5,500", "made range")):
+        out = tmp_path / f"v{intr}"
         assert main(["restore", str(vid), "--depth", str(depth_dir), "--encoding", "linear", "--out", str(out),
                      "--no-progress", *(["--intrinsics", intr] if intr else [])]) == 0
-        assert want in json.loads((out / "dive_restore.json").read_text())["depth"]["as_range"]
+        depth = json.loads((out / "dive_restore.json").read_text())["depth"]
+        assert want in depth["as_range"]
+        assert ("intrinsics_warning" in depth) == (intr is not None and intr.endswith(",500"))
