@@ -401,6 +401,7 @@ def video_camera(path: Path, height: int, width: int, intrinsics=None) -> tuple:
     :data:`DEFAULT_VIDEO_FOV_DEG` horizontal field of view centred on the frame."""
     import json
 
+    from uwprior.io import pinhole_from_meta
     from uwprior.temporal import default_camera
 
     if intrinsics is not None:
@@ -412,15 +413,13 @@ def video_camera(path: Path, height: int, width: int, intrinsics=None) -> tuple:
     for meta in metas:
         if meta.is_file():
             try:
-                k = json.loads(meta.read_text()).get("intrinsics") or {}  # a broken file: the default
-                sx = width / float(k.get("width", width))
-                sy = height / float(k.get("height", height))
-                K = np.array([[float(k["fx"]) * sx, 0, (float(k["cx"]) + 0.5) * sx - 0.5],  # pixel centres
-                              [0, float(k["fy"]) * sy, (float(k["cy"]) + 0.5) * sy - 0.5], [0, 0, 1.0]])
-            except (OSError, ValueError, KeyError, TypeError, AttributeError, ZeroDivisionError):
+                doc = json.loads(meta.read_text())  # a broken file: the default
+            except (OSError, ValueError):
                 continue
-            if np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0:
-                return K, str(meta.name)
+            k = pinhole_from_meta(doc.get("intrinsics") if isinstance(doc, dict) else None, (height, width))
+            if k is not None:
+                fx, fy, cx, cy = k
+                return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), str(meta.name)
     return default_camera(height, width, DEFAULT_VIDEO_FOV_DEG), f"default ({DEFAULT_VIDEO_FOV_DEG:g} deg horizontal)"
 
 

@@ -116,7 +116,7 @@ def _pinhole(image: Path, shape: tuple, intrinsics) -> tuple | None:
     (``--intrinsics``), else those of the dataset folder the image is in (``<root>/rgb/<image>``;
     ``dataset.json``'s ``intrinsics``, else ``meta/<stem>.json``'s, as ``uwdepth simulate`` writes
     them), scaled to the image's size when their ``width`` / ``height`` differ."""
-    from uwprior.io import read_dataset_json
+    from uwprior.io import pinhole_from_meta, read_dataset_json
 
     if intrinsics is not None:
         return tuple(float(v) for v in intrinsics), "--intrinsics"
@@ -125,12 +125,9 @@ def _pinhole(image: Path, shape: tuple, intrinsics) -> tuple | None:
         return None
     root = image.parent.parent  # as the user named it (it goes into the JSON)
     for meta in (root / "dataset.json", root / "meta" / f"{image.stem}.json"):
-        k = read_dataset_json(meta).get("intrinsics") if meta.is_file() else None
-        if isinstance(k, dict) and all(isinstance(k.get(n), (int, float)) for n in ("fx", "fy", "cx", "cy")):
-            h, w = shape
-            sx, sy = w / float(k.get("width") or w), h / float(k.get("height") or h)
-            return ((k["fx"] * sx, k["fy"] * sy, (k["cx"] + 0.5) * sx - 0.5, (k["cy"] + 0.5) * sy - 0.5),
-                    str(meta))
+        k = pinhole_from_meta(read_dataset_json(meta).get("intrinsics"), shape) if meta.is_file() else None
+        if k is not None:
+            return k, str(meta)
     return None
 
 

@@ -210,3 +210,15 @@ def test_is_constant_in_the_images_own_units():
     frame = np.full((4, 5, 3), 100, np.uint8)
     frame[0, 0, 0] = 102
     assert is_constant(frame, spread=3) and not is_constant(frame.astype(np.uint16) * 2, spread=3)
+
+
+def test_pinhole_from_meta_scales_with_pixel_centres():
+    from uwprior.io import pinhole_from_meta
+
+    k = {"fx": 100.0, "fy": 90.0, "cx": 79.5, "cy": 59.5, "width": 160, "height": 120}
+    assert pinhole_from_meta(k) == (100.0, 90.0, 79.5, 59.5)
+    assert pinhole_from_meta(k, (120, 160)) == (100.0, 90.0, 79.5, 59.5)
+    fx, fy, cx, cy = pinhole_from_meta(k, (60, 80))  # half size: the centre stays the centre
+    assert (fx, fy) == (50.0, 45.0) and (cx, cy) == (39.5, 29.5)
+    for bad in (None, [], {"fx": 1}, {**k, "fx": -1.0}, {**k, "cy": float("nan")}, {**k, "fy": "x"}):
+        assert pinhole_from_meta(bad, (60, 80)) is None

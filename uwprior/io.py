@@ -833,6 +833,30 @@ def parse_size(text: str, *, name: str = "--size", min_side: int = 1,
     return h, w
 
 
+def pinhole_from_meta(entry, shape: tuple | None = None) -> tuple[float, float, float, float] | None:
+    """``(fx, fy, cx, cy)`` in pixels from a ``dataset.json`` / ``meta/<stem>.json`` ``intrinsics``
+    entry ``{fx, fy, cx, cy[, width, height]}`` (as ``uwdepth simulate`` writes it), or None when
+    ``entry`` is not of that form or not finite with fx, fy > 0.
+
+    ``shape``: the (H, W) of the images as read; when the entry gives the ``width`` and ``height``
+    it was stated for and they differ, the intrinsics are rescaled with pixel centres kept
+    (``u' = (u + 0.5) * W / W0 - 0.5``)."""
+    import math
+
+    if not isinstance(entry, dict):
+        return None
+    try:
+        fx, fy, cx, cy = (float(entry[n]) for n in ("fx", "fy", "cx", "cy"))
+        if shape is not None and entry.get("width") and entry.get("height"):
+            sx, sy = shape[1] / float(entry["width"]), shape[0] / float(entry["height"])
+            fx, fy, cx, cy = fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or not (fx > 0 and fy > 0):
+        return None
+    return fx, fy, cx, cy
+
+
 def parse_intrinsics(text: str, *, name: str = "--intrinsics") -> tuple[float, float, float, float]:
     """``"fx,fy,cx,cy"`` (pinhole intrinsics in pixels) -> four floats, fx and fy > 0, all finite."""
     try:

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from uwprior.errors import InputError
-from uwprior.io import IMAGE_EXTS, check_min_size, is_hidden, natural_key, read_rgb
+from uwprior.io import IMAGE_EXTS, check_min_size, is_hidden, natural_key, pinhole_from_meta, read_rgb
 
 from .flow import flow_pair
 from .geometry import scale_intrinsics
@@ -56,12 +56,12 @@ def intrinsics_from_meta(meta: dict, shape: tuple | None = None) -> np.ndarray |
     if not k:
         return None
     if isinstance(k, dict) and all(n in k for n in ("fx", "fy", "cx", "cy")):
-        K = parse_intrinsics(f"{k['fx']},{k['fy']},{k['cx']},{k['cy']}")
-        if shape is not None and "width" in k and "height" in k:
-            from .geometry import scale_intrinsics
-
-            K = scale_intrinsics(K, from_size=(float(k["height"]), float(k["width"])), to_size=tuple(shape[:2]))
-        return K
+        parse_intrinsics(f"{k['fx']},{k['fy']},{k['cx']},{k['cy']}")  # refuses what is not four numbers, fx, fy > 0
+        got = pinhole_from_meta(k, None if shape is None else tuple(shape[:2]))
+        if got is None:  # e.g. a width or height that is not a number
+            raise InputError(f"dataset.json intrinsics not understood: {k!r}")
+        fx, fy, cx, cy = got
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     if isinstance(k, dict) and "K" in k:
         k = k["K"]
     arr = np.asarray(k, dtype=np.float64)
