@@ -252,7 +252,7 @@ class Report:
         prediction); empty when none did."""
         out = []
         for m, r in self.methods.items():
-            imgs = [row["image"] for row in r["images"] if row.get("inverted", row.get("scale", 0.0) < 0)]
+            imgs = [row["image"] for row in r["images"] if row["inverted"]]
             if imgs:
                 shown = ", ".join(imgs[:5]) + (f", and {len(imgs) - 5} more" if len(imgs) > 5 else "")
                 out.append(f"{m}: aligned with a negative scale on {len(imgs)} of {_images(len(r['images']))} "
@@ -316,7 +316,7 @@ class Report:
                       "|---|---|---|---|" + "---|" * len(METRIC_NAMES)]
             flipped = False
             for row in r["images"]:
-                mark = f" {INVERTED_MARK}" if row.get("inverted", row["scale"] < 0) else ""
+                mark = f" {INVERTED_MARK}" if row["inverted"] else ""
                 flipped |= bool(mark)
                 lines.append(f"| {row['image']} | {row['n_valid']} | {row['scale']:.4g}{mark} | {row['shift']:.4g} | "
                              + " | ".join(_fmt(row[k]) for k in METRIC_NAMES) + " |")
