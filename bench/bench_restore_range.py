@@ -18,19 +18,32 @@ from __future__ import annotations
 import argparse
 
 
+def _pair(sep: str):
+    def parse(text: str) -> tuple[int, int]:
+        try:
+            a, b = (int(v) for v in text.split(sep))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected two integers A{sep}B, got {text!r}") from None
+        if sep == ":" and not 0 <= a < b:
+            raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= first < last")
+        if sep == "x" and min(a, b) < 16:
+            raise argparse.ArgumentTypeError(f"{text!r}: each side at least 16")
+        return a, b
+    return parse
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="5000:5008", help="first:last (exclusive)")
+    ap.add_argument("--seeds", type=_pair(":"), default="5000:5008", help="first:last (exclusive)")
     ap.add_argument("--waters", default="IB,III,1C,3C", help="Jerlov types")
-    ap.add_argument("--size", default="240x320")
+    ap.add_argument("--size", type=_pair("x"), default="240x320", help="HxW")
     args = ap.parse_args()
     import numpy as np
 
     from uwprior import seathru as st
     from uwprior.synth.procedural import render_procedural
 
-    lo, hi = (int(v) for v in args.seeds.split(":"))
-    size = tuple(int(v) for v in args.size.split("x"))
+    (lo, hi), size = args.seeds, args.size
     errs = {"z-depth as range": ([], []), "range from z-depth": ([], [])}
     factors = []
     for water in args.waters.split(","):
@@ -61,4 +74,11 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from uwprior.errors import InputError
+
+    try:
+        main()
+    except InputError as exc:  # e.g. an unknown --waters name: one line, not a traceback
+        sys.exit(f"bench_restore_range.py: error: {exc}")
