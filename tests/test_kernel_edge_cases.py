@@ -305,3 +305,44 @@ def test_public_intermediate_maps_rank_depth_in_a_rendered_scene():
     assert spearman(mip.mip_difference(img), d) <= -0.8  # red left = near
     assert spearman(ibla.blurriness(img), d) <= -0.95  # sharp = near
     assert spearman(gdcp.gradient_map(img), d) <= -0.95  # textured = near
+
+
+def test_bilinear_and_flow_kernels_give_nan_for_nan_coordinates_without_indexing_by_them():
+    """A NaN coordinate (a NaN flow vector) samples NaN, as SciPy's reference does; the kernel
+    used to cast NaN to an integer index (undefined, out of the image), NaN only by luck."""
+    img = RNG.random((40, 50))
+    mx = RNG.uniform(0, 49, (6, 7))
+    my = RNG.uniform(0, 39, (6, 7))
+    mx[1, 2] = np.nan
+    my[3, 4] = np.nan
+    mx[5, 6] = my[5, 6] = np.nan
+    k, r = K.bilinear_clamped(img, mx, my), R.bilinear_clamped(img, mx, my)
+    _eq(k, r, atol=1e-12)
+    assert np.isnan(k[1, 2]) and np.isnan(k[3, 4]) and np.isnan(k[5, 6]) and np.isfinite(k).sum() == 39
+    f = RNG.normal(0.0, 1.0, (40, 50, 2)).astype(np.float32)
+    b = (-f + RNG.normal(0.0, 0.5, f.shape)).astype(np.float32)
+    f[7, 8, 0] = np.nan
+    b[0:20, 0:20] = np.nan  # NaN in the sampled flow, not the coordinate
+    kmx, kmy, kv = K.flow_consistency(f, b, 1.0)
+    rmx, rmy, rv = R.flow_consistency(f, b, 1.0)
+    _eq(kv, rv)
+    assert not kv[7, 8]
+
+
+def test_nan_coordinates_stay_inside_the_image_under_numba_bounds_checking(tmp_path):
+    """The same NaN samples with Numba's bounds checking on (fresh compile): the old cast of NaN
+    to an index raised IndexError there."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np\nfrom uwprior import _kernels as K\n"
+            "img = np.random.default_rng(0).random((30, 40))\n"
+            "mx = np.full((3, 3), 5.5); my = np.full((3, 3), 7.25); mx[1, 1] = np.nan; my[2, 0] = np.nan\n"
+            "out = K.bilinear_clamped(img, mx, my)\n"
+            "assert np.isnan(out[1, 1]) and np.isnan(out[2, 0]) and np.isfinite(out).sum() == 7\n"
+            "f = np.zeros((30, 40, 2), np.float32); f[4, 5, 1] = np.nan\n"
+            "assert not K.flow_consistency(f, f.copy(), 1.0)[2][4, 5]\n")
+    env = dict(os.environ, NUMBA_BOUNDSCHECK="1", NUMBA_CACHE_DIR=str(tmp_path))
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]

@@ -491,12 +491,16 @@ def min_abs_affine(img, ref, scale, offset):
 @nb.njit(cache=True, nogil=True, inline="always")
 def _bilinear_cell(x, y, h, w):
     """The bilinear cell of (column, row) = (x, y) clamped to an h x w image: x0, x1, y0, y1 and
-    the fractions ax, ay (x = x0 + ax)."""
-    x = min(max(x, 0.0), w - 1.0)
-    y = min(max(y, 0.0), h - 1.0)
-    x0 = min(int(x), w - 2) if w > 1 else 0
-    y0 = min(int(y), h - 2) if h > 1 else 0
-    return x0, min(x0 + 1, w - 1), y0, min(y0 + 1, h - 1), x - x0, y - y0
+    the fractions ax, ay (x = x0 + ax). A NaN coordinate gives cell 0 with a NaN fraction (so a
+    NaN sample, as SciPy's reference gives), never an integer cast of NaN (an index out of the
+    image)."""
+    xc = min(max(x, 0.0), w - 1.0) if x == x else 0.0
+    yc = min(max(y, 0.0), h - 1.0) if y == y else 0.0
+    x0 = min(int(xc), w - 2) if w > 1 else 0
+    y0 = min(int(yc), h - 2) if h > 1 else 0
+    ax = xc - x0 if x == x else np.nan
+    ay = yc - y0 if y == y else np.nan
+    return x0, min(x0 + 1, w - 1), y0, min(y0 + 1, h - 1), ax, ay
 
 
 @nb.njit(cache=True, nogil=True)
