@@ -67,25 +67,25 @@ def add_arguments(p) -> None:
     p.add_argument("--geometry", type=nonneg_float, default=DEFAULT_GEOMETRY, metavar="W",
                    help="weight of a term pulling the depth towards what the video's own two-view geometry "
                         "triangulates (essential matrix from the optical flow); default 0: off; 10 gains "
-                        "where the video has much parallax and the network is weak, see the README")
+                        "where the video has much parallax and the network is weak: docs/adaptation-experiments.md")
     p.add_argument("--geometry-gap", type=positive_int, default=2, metavar="N",
                    help="frames between a frame and the two it is triangulated against (default 2)")
     p.add_argument("--geometry-parallax", type=nonneg_float, default=GEOMETRY_PARALLAX, metavar="DEG",
                    help=f"in the geometry term, pixels whose two rays meet at less than about this angle "
                         f"weigh less (their depth is less certain); 0: all alike (default {GEOMETRY_PARALLAX:g}; "
-                        f"5 was measured and not better, see the README)")
+                        f"5 was measured and not better: docs/adaptation-experiments.md)")
     p.add_argument("--geometry-far", type=positive_float, default=GEOMETRY_FAR, metavar="Q",
                    help="in the geometry term, drop each frame's triangulated pixels beyond this quantile of its "
                         f"triangulated depth (far targets are often too near); 1: keep all (default {GEOMETRY_FAR:g}; "
-                        "0.75 was measured and not better, see the README)")
+                        "0.75 was measured and not better: docs/adaptation-experiments.md)")
     from uwprior.metrics import DIS_PRESETS  # numpy only: cheap at parser build
 
     p.add_argument("--geometry-flow", choices=DIS_PRESETS, default=GEOMETRY_FLOW,
                    help="DIS optical-flow preset the geometry targets are triangulated from: medium (default) "
-                        "or full (down to full resolution, ~3x the flow time; see the README)")
+                        "or full (down to full resolution, ~3x the flow time; docs/adaptation-experiments.md)")
     p.add_argument("--geometry-mode", choices=GEOMETRY_MODES, default=GEOMETRY_MODE,
                    help="what the geometry term asks: the targets' log depth up to a scale (shape, default) or only "
-                        "the depth order of pixel pairs whose targets differ by over 10%% (order; see the README)")
+                        "the depth order of pixel pairs whose targets differ by over 10%% (order; docs/adaptation-experiments.md)")
     p.add_argument("--pose-lr", type=positive_float, default=1e-4, help="Adam learning rate of PoseNet (default 1e-4)")
     p.add_argument("--pose-warmup", type=nonneg_int, default=50, metavar="N",
                    help="first N steps train PoseNet only, against the starting network's depth (default 50)")

@@ -94,7 +94,7 @@ KEEP_EPS = 0.01
 #: log depth by 0.1 (10 %) stand where it lowers them by 0.1 or more. 0.1 before: with the network
 #: with coordinate inputs it lost 0.069 Pearson on the wall sequence of bench/bench_adapt.py (seed
 #: 501), beyond the -0.02 the issue allows; 1 kept all three of its sequences within +-0.005
-#: (chosen on those same sequences, the only ones measured: README, "Adapting")
+#: (chosen on those same sequences, the only ones measured: docs/adaptation-experiments.md)
 DEFAULT_KEEP_CLOSE = 1.0
 #: decay of the moving average of the network weights that ``model.pt`` holds (module notes, "Weight
 #: averaging"; 0: the last step's weights, as before). 0.9 from the 6-frame 64x96 sequence of
@@ -111,7 +111,7 @@ POSE_SOURCES = ("posenet", "pnp")
 #: best used with, 10, was chosen on the seed-600 tuning sequences (bench/bench_adapt.py, 5 minutes,
 #: PoseNet: 3 / 10 / 30 gave lateral canyon 0.813 / 0.899 / 0.868, shipped 0.705); on the reported
 #: sequences (seeds 500-502) it gained on the lateral wall (+0.047) but lost Pearson on both
-#: canyons (-0.024 forward, -0.048 lateral), beyond the -0.02 a default may cost: README, "Adapting"
+#: canyons (-0.024 forward, -0.048 lateral), beyond the -0.02 a default may cost: docs/adaptation-experiments.md
 DEFAULT_GEOMETRY = 0.0
 #: frames between a target and each of the two frames its triangulated depth comes from
 #: (:func:`uwprior.temporal.triangulated_depth` of frame t against t - gap and t + gap). 2 from a
@@ -145,7 +145,7 @@ GEOMETRY_PARALLAX = 0.0
 GEOMETRY_MIN_VIDEO_COVER = 0.25
 #: with ``Q < 1`` each target frame's triangulated pixels beyond the ``Q``-quantile of its own
 #: triangulated depth leave the geometry term (1: none leave; default). In the farthest quartile
-#: of the rendered depth the targets are too near on five of six lateral videos (5-25 %; README,
+#: of the rendered depth the targets are too near on five of six lateral videos (5-25 %; docs/adaptation-experiments.md,
 #: "Where the far targets go wrong", bench/bench_video_geometry.py third table) while the nearer
 #: three quartiles are 2-5x more accurate than the network. Measured at 0.75 on the lateral
 #: tuning videos (bench/bench_adapt.py --minutes 5 --seed 613 --mode lateral, --geometry 10, side
@@ -166,14 +166,14 @@ GEOMETRY_MODE = "shape"
 #: pixel pairs of one image in :func:`geometry_order_loss`, drawn anew every step
 GEOMETRY_ORDER_PAIRS = 4096
 #: a pair counts only where its two targets differ by more than this ratio (log 1.1: the targets'
-#: median |log error| is 0.01-0.06 on the three nearer quartiles, README "Where the far targets go wrong")
+#: median |log error| is 0.01-0.06 on the three nearer quartiles, docs/adaptation-experiments.md, "Where the far targets go wrong")
 GEOMETRY_ORDER_RATIO = 0.1
 #: softness of the order hinge, in log depth (:func:`geometry_order_loss`)
 GEOMETRY_ORDER_SOFT = 0.02
 #: DIS preset of the flow the geometry targets are triangulated from (uwprior.metrics.DIS_PRESETS):
 #: ``full`` (down to full resolution) made the farthest quartile of the targets less biased on 8
-#: of the 9 tuning sequences of bench/bench_video_geometry.py --flow dis-full (README, "Where the
-#: far targets go wrong"), but adapting with it did not gain (README, "A finer optical flow for the
+#: of the 9 tuning sequences of bench/bench_video_geometry.py --flow dis-full (docs/adaptation-experiments.md, "Where the
+#: far targets go wrong"), but adapting with it did not gain (docs/adaptation-experiments.md, "A finer optical flow for the
 #: targets"), so ``medium`` (under a third of the flow time) stays the default
 GEOMETRY_FLOW = "medium"
 
