@@ -25,7 +25,8 @@ Methods
     A relative map that predicts the held-out points well gets ``a`` near 1 and contributes its
     detail (edges, objects) between points; one that does not gets ``a`` = 0 and the result is
     ``spline``: a bad relative map cannot do much harm. With a constant relative map it reduces
-    exactly to the points-alone base (``base="spline"``, or ``interp`` with ``base="linear"``).
+    exactly to the points-alone base (``base="spline"``, or ``interp`` with ``base="linear"``):
+    the log-ratio's spline is held within 1.5x of the points' ratios, as ``spline`` holds its own.
     Outliers are judged on that log-ratio at the chosen weight (a correct range on a near object
     the map shows is kept, however much it stands out from the points around it).
 
@@ -99,7 +100,8 @@ class Completion:
     method : str
         The method used.
     info : dict
-        What was used: points given / used / dropped (outside, duplicates, outliers), and per
+        What was used: points given / used / dropped (``n_given`` = ``n_outside`` +
+        ``n_duplicates`` + ``n_outliers`` + ``n_used``; ``n_used`` = ``len(points)``), and per
         method the affine fit, the relative map's weight ``a`` and its leave-one-out error.
     points : ndarray
         (M, 3) the points the result rests on (validated; for ``spline`` and ``local`` without the
@@ -288,6 +290,20 @@ def _robust_sigma(x: np.ndarray) -> float:
     return 1.4826 * float(np.median(np.abs(x - np.median(x))))
 
 
+def _outlier_threshold(e: np.ndarray) -> float:
+    """The residual beyond which a point is a gross outlier, from the leave-one-out residuals
+    ``e`` of the points kept (:data:`OUTLIER_SIGMAS` robust sigmas, at least :data:`OUTLIER_FLOOR`)."""
+    return max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
+
+
+def _hold(logv: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """Log values held within :data:`EXTRAPOLATION_FACTOR` of the ``measured`` ones: a fitted
+    plane extrapolates beyond the points, and with few points, or points in one corner, it can
+    run away."""
+    f = np.log(EXTRAPOLATION_FACTOR)
+    return np.clip(logv, measured.min() - f, measured.max() + f)
+
+
 def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float,
                 combine=None) -> tuple[_Spline, np.ndarray]:
     """Fit, drop gross outliers by their leave-one-out residual, refit (at most twice; the refit
@@ -305,7 +321,7 @@ def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float,
         if keep.sum() <= MIN_POINTS + 1:
             break
         e = sp.loo @ combine(sp.loo)
-        bad = np.abs(e) > max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
+        bad = np.abs(e) > _outlier_threshold(e)
         if not bad.any() or keep.sum() - bad.sum() < MIN_POINTS:
             break
         rest = np.flatnonzero(keep)[~bad]
@@ -319,7 +335,7 @@ def _robust_fit(xy: np.ndarray, values: np.ndarray, smoothing: float,
         e = sp.loo @ c
         dropped = np.flatnonzero(~keep)
         r = (values[dropped] - sp(xy[dropped])) @ c
-        back = np.abs(r) <= max(OUTLIER_SIGMAS * _robust_sigma(e), OUTLIER_FLOOR)
+        back = np.abs(r) <= _outlier_threshold(e)
         if back.any():
             keep[dropped[back]] = True
             sp = _fit_spline(xy[keep], values[keep], smoothing)
@@ -471,23 +487,38 @@ def _complete(pts, info, relative, shape, *, method, base, smoothing, step, weig
     if len(sub) < info["n_used"]:
         info["n_spline"] = len(sub)
     all_pts = pts
+    rest = np.setdiff1d(np.arange(len(all_pts)), sub)
     pts, ld = pts[sub], ld[sub]
     xy = pts[:, :2] / scale
 
-    def inliers(keep):   # every given point except the outliers the spline rejected
+    def inliers(sp, keep, c, values, fields):
+        """Every given point except the outliers: those the spline rejected and, of the points
+        left out of its subsample (never judged by it), those the final fit (``fields``, HxWxK
+        from :func:`_grid_eval`) predicts worse than the outlier threshold (``values(points)``:
+        the fitted (M, K) values, ``c``: how they combine into the residual judged). Also sets
+        ``n_used`` and ``n_outliers``."""
+        from .metrics import sample_at
+
         drop = np.zeros(len(all_pts), bool)
         drop[sub[~keep]] = True
+        if len(rest):
+            q = all_pts[rest]
+            fit = np.column_stack([sample_at(fields[..., k], q[:, 0], q[:, 1]) for k in range(fields.shape[-1])])
+            r = (values(q) - fit) @ c
+            drop[rest[np.abs(r) > _outlier_threshold(sp.loo @ c)]] = True
+        info.update(n_used=int((~drop).sum()), n_outliers=int(drop.sum()))
         return all_pts[~drop]
     if method == "spline":
         sp, keep = _robust_fit(xy, ld[:, None], smoothing)
+        fields = _grid_eval(sp, shape, scale, step)
+        used = inliers(sp, keep, np.ones(1), lambda p: np.log(p[:, 2:3]), fields)
         # outside the points the spline extrapolates its fitted plane; with few points that plane
-        # can run away, so it is held within EXTRAPOLATION_FACTOR of the measured range
-        logd = np.clip(_grid_eval(sp, shape, scale, step)[..., 0], ld.min() - np.log(EXTRAPOLATION_FACTOR),
-                       ld.max() + np.log(EXTRAPOLATION_FACTOR))
+        # can run away, so it is held within EXTRAPOLATION_FACTOR of the measured range (of the
+        # points kept: a rejected outlier measured nothing)
+        logd = _hold(fields[..., 0], ld[keep])
         return Completion(np.exp(logd).astype(np.float32), method,
-                          {**info, "n_outliers": int((~keep).sum()),
-                           "loo_abs_rel": float(np.mean(np.abs(np.expm1(-sp.loo[:, 0]))))},
-                          inliers(keep))
+                          {**info, "loo_abs_rel": float(np.mean(np.abs(np.expm1(-sp.loo[:, 0]))))},
+                          used)
 
     # local: S(ld - a la) + a la = S(ld) - a S(la) + a la, since the smoother is linear in its values
     from .metrics import sample_at
@@ -503,8 +534,9 @@ def _complete(pts, info, relative, shape, *, method, base, smoothing, step, weig
         a = fixed if fixed is not None else float(LOCAL_WEIGHTS[int(np.argmin(_local_errors(loo)))])
         return np.array([1.0, -a])
     sp, keep = _robust_fit(xy, np.column_stack([ld, la_pts]), smoothing, combine=ratio)
-    info["n_outliers"] = int((~keep).sum())
-    used = inliers(keep)
+    fields = _grid_eval(sp, shape, scale, step) if base == "spline" or len(rest) else None
+    used = inliers(sp, keep, ratio(sp.loo), lambda p: np.column_stack(
+        [np.log(p[:, 2]), np.log(sample_at(aff, p[:, 0], p[:, 1], mode="bilinear"))]), fields)
     pts, ld, la_pts = pts[keep], ld[keep], la_pts[keep]
     if fixed is None:
         # leave-one-out error of the log depth at every point, for each candidate weight
@@ -516,8 +548,8 @@ def _complete(pts, info, relative, shape, *, method, base, smoothing, step, weig
         loo = {}
     la = np.log(aff)
     if base == "spline":
-        fields = _grid_eval(sp, shape, scale, step)
-        logd = fields[..., 0] - a * fields[..., 1] + a * la
+        # the log-ratio's spline held like ``spline``'s (a = 0 gives exactly ``spline``)
+        logd = _hold(fields[..., 0] - a * fields[..., 1], ld - a * la_pts) + a * la
     else:
         # ratio interpolated linearly, so that a constant map gives exactly ``interp``
         aa = np.exp(a * la)
