@@ -163,7 +163,7 @@ def _command(args) -> str:
 # ------------------------------------------------------------------------------------- run
 def run(args) -> int:
     from uwprior.errors import InputError
-    from uwprior.evaluation import REPORT_FILES, evaluate
+    from uwprior.evaluation import REPORT_FILES, check_depth_meta, evaluate
     from uwprior.io import check_writable, open_dataset
     from uwprior.metrics import MIN_DEPTH
 
@@ -172,9 +172,11 @@ def run(args) -> int:
     if args.figure_rows < 1:
         raise InputError("--figure-rows must be >= 1")
     min_depth = MIN_DEPTH if args.min_depth is None else args.min_depth
-    if not min_depth > 0 or (args.max_depth is not None and not args.max_depth > min_depth):
-        raise InputError("need 0 < --min-depth < --max-depth")
+    if not 0 < min_depth < float("inf") or (args.max_depth is not None and not args.max_depth > min_depth):
+        raise InputError("need 0 < --min-depth < --max-depth, --min-depth finite")
     datasets = [open_dataset(d) for d in args.data]
+    for ds in datasets:  # ground truth stated in units or a kind the scores would misread: before any work
+        check_depth_meta(ds)
     names = [ds.root.resolve().name for ds in datasets]
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)

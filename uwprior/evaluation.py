@@ -441,20 +441,86 @@ def _temporal_markdown(t: dict) -> list:
     return lines + [""]
 
 
-def sequence_temporal(ds, per_image: list, methods: dict, *, max_depth, min_depth) -> dict:
-    """Flicker (:func:`uwprior.metrics.sequence_flicker`, pose correspondence) of every method on a
-    sequence folder (``poses.txt``, intrinsics in ``dataset.json``), from the per-image rows' kept
-    ``_depth`` maps; ``{}`` for a folder that is not a sequence."""
-    from .metrics import sequence_flicker
+#: ``depth_units`` of a ``dataset.json`` -> the ``depth_scale`` that turns such files into metres
+#: (what :func:`check_depth_meta` checks the stated scale against; other units need a scale)
+DEPTH_UNIT_SCALES = {"m": 1.0, "metre": 1.0, "metres": 1.0, "meter": 1.0, "meters": 1.0, "cm": 100.0,
+                     "mm": 1000.0}
+#: ``depth_kind`` values of a ``dataset.json`` that are z-depth along the optical axis, what every
+#: score assumes (range along the ray, disparity or inverse depth are not)
+Z_DEPTH_KINDS = ("z", "z-depth", "depth")
+
+
+def check_depth_meta(ds) -> None:
+    """Refuse a dataset whose ``dataset.json`` states ground truth the scores would misread
+    (:class:`InputError`, one line): ``depth_units`` other than metres without a ``depth_scale``
+    (the files would be taken as metres), a ``depth_scale`` that contradicts stated units other
+    than metres (e.g. "mm" with 1), or a ``depth_kind`` that is not z-depth (:data:`Z_DEPTH_KINDS`)."""
+    meta = getattr(ds, "meta", None) or {}
+    where = f"{ds.root}/dataset.json"
+    units, scale = meta.get("depth_units"), meta.get("depth_scale")
+    if units is not None:
+        factor = DEPTH_UNIT_SCALES.get(str(units).strip().lower())
+        if scale is None and factor != 1.0:
+            raise InputError(f"{where}: depth_units {units!r} but no depth_scale: the depth files would be read as "
+                             "metres; give the depth_scale that divides them into metres (e.g. 1000 for mm)")
+        # "m" with a scale is left alone: it may name the unit after scaling, which is what the scores take
+        if scale is not None and factor not in (None, 1.0) and float(scale) != factor:
+            raise InputError(f"{where}: depth_units {units!r} and depth_scale {scale:g} disagree (depth in {units} "
+                             f"is divided by {factor:g} to give metres)")
+    kind = meta.get("depth_kind")
+    if kind is not None and str(kind).strip().lower() not in Z_DEPTH_KINDS:
+        raise InputError(f"{where}: depth_kind {kind!r}: the scores need z-depth along the optical axis in metres, "
+                         f"larger = farther (depth_kind {', '.join(map(repr, Z_DEPTH_KINDS))}); convert the "
+                         "ground truth first")
+
+
+def sequence_geometry(ds, shape: tuple):
+    """``(poses, K)`` of a sequence folder: (N, 4, 4) camera-to-world poses of ``poses.txt`` (one per
+    frame) and the 3x3 intrinsics of ``dataset.json`` in pixels of frames of ``shape`` (H, W)
+    (:func:`uwprior.io.pinhole_from_meta`: rescaled when the entry states another ``width`` and
+    ``height``). None when the folder has no ``poses.txt`` or no ``intrinsics`` object; an
+    :class:`InputError` (one line) for a ``poses.txt`` or an intrinsics entry that cannot be used."""
+    from .io import pinhole_from_meta
     from .synth.camera import read_poses
 
     intr = ds.intrinsics if hasattr(ds, "intrinsics") else None
-    if not (ds.root / "poses.txt").is_file() or not isinstance(intr, dict) or len(per_image) < 2:
-        return {}
-    poses = read_poses(ds.root / "poses.txt")
+    path = ds.root / "poses.txt"
+    if not path.is_file() or not isinstance(intr, dict):
+        return None
+    pin = pinhole_from_meta(intr, shape)
+    if pin is None:
+        raise InputError(f"{ds.root}/dataset.json: intrinsics must hold fx, fy, cx, cy in pixels, finite, "
+                         f"fx and fy > 0; got {json.dumps(intr)}")
+    try:
+        with np.errstate(invalid="ignore", divide="ignore"):  # an all-zero quaternion: NaN, refused below
+            poses = read_poses(path)
+    except ValueError as exc:  # a word or a short line: np.loadtxt's own message
+        raise InputError(f"{path}: cannot read the poses ({exc})") from None
+    bad = ~np.isfinite(poses).all(axis=(1, 2))
+    if bad.any():
+        raise InputError(f"{path}: pose {int(np.argmax(bad)) + 1} of {len(poses)} is not a pose (a NaN or inf, "
+                         "or an all-zero quaternion)")
     if len(poses) != len(ds.stems):
-        raise InputError(f"{ds.root}/poses.txt: {len(poses)} poses for {len(ds.stems)} frames")
-    K = np.array([[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1.0]])
+        raise InputError(f"{path}: {len(poses)} poses for {len(ds.stems)} frames")
+    fx, fy, cx, cy = pin
+    return poses, np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def sequence_temporal(ds, per_image: list, methods: dict, *, max_depth, min_depth, align: str = "lstsq") -> dict:
+    """Flicker (:func:`uwprior.metrics.sequence_flicker`, pose correspondence) of every method on a
+    sequence folder (``poses.txt``, intrinsics in ``dataset.json``; :func:`sequence_geometry`), from
+    the per-image rows' kept ``_depth`` maps; ``{}`` for a folder that is not a sequence. ``align``:
+    the alignment of relative predictions; under "lstsq-disp" they are disparity-like and the one
+    sequence fit is in inverse depth, as the per-image one."""
+    from .metrics import sequence_flicker
+
+    if len(per_image) < 2:
+        return {}
+    shape = next(iter(per_image[0]["methods"].values()))["_depth"].shape  # resized to the ground truth's
+    geometry = sequence_geometry(ds, shape)
+    if geometry is None:
+        return {}
+    poses, K = geometry
     index = {s: i for i, s in enumerate(ds.stems)}
     P = poses[[index[r["stem"]] for r in per_image]]
     gts = [ds.load(r["stem"]).depth for r in per_image]
@@ -463,7 +529,9 @@ def sequence_temporal(ds, per_image: list, methods: dict, *, max_depth, min_dept
                    "depth at the point where frame k's pixel lands (from frame k's ground-truth depth and the "
                    "poses; occluded and moving pixels dropped) times the true depth change z_k / z_{k+1}; "
                    "relative predictions get ONE least-squares scale and shift for the whole sequence "
-                   "(so per-frame scale changes count; a constant map does not score 0)"}
+                   + ("in inverse depth (lstsq-disp: disparity-like predictions; scale and shift in 1/m) "
+                      if align == "lstsq-disp" else "")
+                   + "(so per-frame scale changes count; a constant map does not score 0)"}
     steps = np.diff([index[r["stem"]] for r in per_image])
     if (steps > 1).any():  # frames skipped (on_invalid="skip"): their neighbours are paired across the gap
         out["note"] += (f"; {int((steps > 1).sum())} of {len(steps)} pairs span a skipped frame (the poses "
@@ -472,7 +540,8 @@ def sequence_temporal(ds, per_image: list, methods: dict, *, max_depth, min_dept
     for name in methods:
         depths = [r["methods"][name]["_depth"] for r in per_image]
         kind = "metric" if per_image[0]["methods"][name]["kind"] == "metric" else "relative"
-        r = sequence_flicker(depths, gts, poses=P, K=K, kind=kind, max_depth=max_depth, min_depth=min_depth)
+        r = sequence_flicker(depths, gts, poses=P, K=K, kind=kind, max_depth=max_depth, min_depth=min_depth,
+                             disparity=align == "lstsq-disp")
         out["methods"][name] = {k: r[k] for k in ("flicker", "n_pairs", "scale", "shift", "per_pair")}
     return out
 
@@ -635,9 +704,10 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
         raise ValueError(f"on_invalid must be 'error' or 'skip', got {on_invalid!r}")
     if workers < 1:
         raise InputError("workers must be >= 1")
-    if not min_depth > 0 or (max_depth is not None and not max_depth > min_depth):
-        raise InputError("need 0 < min_depth < max_depth")
+    if not 0 < min_depth < np.inf or (max_depth is not None and not max_depth > min_depth):
+        raise InputError("need 0 < min_depth < max_depth, min_depth finite")
     ds = dataset if hasattr(dataset, "stems") and hasattr(dataset, "load") else open_dataset(dataset)
+    check_depth_meta(ds)
     align_metric = align if align_metric == "same" else align_metric
     stems = ds.stems if max_images is None else ds.stems[:max_images]
     if "sparse" in (align, align_metric):
@@ -651,13 +721,15 @@ def evaluate(dataset, methods: dict, *, align: str = "lstsq", align_metric: str 
     if figure_rows > 0:
         shown = set(np.unique(np.linspace(0, len(stems) - 1, min(figure_rows, len(stems))).round().astype(int)))
     config["keep_depth"] = (ds.root / "poses.txt").is_file()
+    if config["keep_depth"] and stems:  # a poses.txt or intrinsics that cannot be used: refused before the scoring
+        sequence_geometry(ds, ds.load(stems[0]).depth.shape)
     tasks = [(s, j in shown) for j, s in enumerate(stems)]
     results = _run(str(ds.root), methods, config, tasks, workers=workers, progress=progress)
     per_image = [results[s] for s in stems if "skipped" not in results[s]]
     skipped = [{"image": s, "reason": results[s]["skipped"]} for s in stems if "skipped" in results[s]]
     if not per_image:
         raise InputError(f"{ds.root}: no image with valid depth to score; skipped {skipped_text(skipped, 3)}")
-    temporal = (sequence_temporal(ds, per_image, methods, max_depth=max_depth, min_depth=min_depth)
+    temporal = (sequence_temporal(ds, per_image, methods, max_depth=max_depth, min_depth=min_depth, align=align)
                 if config["keep_depth"] else {})
     for r in per_image:
         for m in r["methods"].values():

@@ -229,12 +229,16 @@ class Alignment:
 def lstsq_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Least-squares y ~ s x + t over flat arrays -> (s, t). For constant x: s = 0, t = mean(y).
 
+    x counts as constant when its spread is at rounding level (RMS deviation <= 1e-12 of max |x|,
+    far below float32 resolution): a constant map read through bilinear interpolation differs by
+    ~1e-16, which would otherwise give a scale of +-1e15 of either sign.
+
     The one scale-and-shift fit of the project (alignment here, the fusion rule of
     :mod:`uwdepth.refine.fusion`); pass float64 for sums over many pixels."""
     mx, my = x.mean(), y.mean()
     dx = x - mx
     sxx = float(np.sum(dx * dx))
-    if not sxx > 0.0:
+    if not sxx > x.size * (1e-12 * float(np.max(np.abs(x), initial=0.0))) ** 2:
         return 0.0, float(my)
     s = float(np.sum(dx * (y - my)) / sxx)
     return s, float(my - s * mx)
@@ -699,7 +703,7 @@ def pair_flicker(depth_k, depth_next, map_x, map_y, valid, *, ratio=None, floor:
 
 
 def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: str = "relative",
-                     max_depth: float | None = None, min_depth: float = MIN_DEPTH) -> dict:
+                     max_depth: float | None = None, min_depth: float = MIN_DEPTH, disparity: bool = False) -> dict:
     """Flicker of a depth sequence: :func:`pair_flicker` of every consecutive pair, and its mean.
 
     Parameters
@@ -723,6 +727,11 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
         unknown and counts as flicker. With ground truth, either way only pixels whose ground truth
         is valid and <= ``max_depth`` in frame k are scored.
     kind : {"relative", "metric"}
+    disparity : bool
+        For a relative sequence with ground truth: the depths are disparity-like (larger = nearer)
+        and the one fit is in inverse depth, as :func:`align`'s "lstsq-disp": ``depth = 1 / (s d +
+        t)``, the inverse depth clipped to ``[1 / max_depth, 1 / min_depth]`` (``max_depth``
+        defaulting to the deepest valid ground truth); ``scale`` and ``shift`` are then in 1/m.
 
     Returns
     -------
@@ -747,9 +756,14 @@ def sequence_flicker(depths, gts=None, *, poses=None, K=None, rgbs=None, kind: s
             y = np.concatenate([g[m] for g, m in zip(gs, ms)])
             if x.size < 2:
                 raise InputError("flicker: no valid ground-truth pixel to align the sequence to")
-            scale, shift = lstsq_fit(x, y)
-            hi = max_depth if max_depth is not None else np.inf
-            ds = [np.clip(scale * d + shift, min_depth, hi) for d in ds]
+            if disparity:  # as align "lstsq-disp": one fit in inverse depth, depth = 1 / (s d + t)
+                scale, shift = lstsq_fit(x, 1.0 / y)
+                cap = max_depth if max_depth is not None else float(y.max())
+                ds = [1.0 / np.clip(scale * d + shift, 1.0 / cap, 1.0 / min_depth) for d in ds]
+            else:
+                scale, shift = lstsq_fit(x, y)
+                hi = max_depth if max_depth is not None else np.inf
+                ds = [np.clip(scale * d + shift, min_depth, hi) for d in ds]
             floor = min_depth  # pixels the fit put at or below min_depth are clipped, not depth
     if poses is not None:
         if gts is None or K is None:
