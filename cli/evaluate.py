@@ -70,7 +70,7 @@ def add_arguments(p) -> None:
                    help="patch size for the priors that take one (default: each prior's own)")
     p.add_argument("--smooth", "--refine", dest="smooth", choices=("none", "guided", "fast"), default=None,
                    help="guided-filter smoothing of transmission/depth for the priors that take it "
-                        "(default: each prior's own; the reference table in data/README.md is unsmoothed, "
+                        "(default: each prior's own; the FLSea reference table in the README's Results is unsmoothed, "
                         "none); --refine is its deprecated old name")
     p.add_argument("--sparse-robustness", action="store_true",
                    help="also score the sparse-* completion methods with random subsets of 300 / 100 / "
@@ -237,8 +237,7 @@ def run(args) -> int:
         print(f"{name}: {scored}\n{report.mean_table()}\n{inverted}{flicker.lstrip()}"
               + ("\n" if flicker else "") + f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
         if robust:
-            import json
-
+            from uwprior.evaluation import json_text
             from uwprior.io import atomic_write
 
             md = (f"# {name}: sparse completion with fewer / noisier points\n\n"
@@ -247,6 +246,6 @@ def run(args) -> int:
                   + "\n\n" + robust[i]["markdown"])
             atomic_write(folder / "robustness.md", lambda t: Path(t).write_text(md), overwrite=args.overwrite)
             atomic_write(folder / "robustness.json", lambda t: Path(t).write_text(
-                json.dumps(robust[i]["rows"], indent=1)), overwrite=args.overwrite)
+                json_text(robust[i]["rows"])), overwrite=args.overwrite)
             print(robust[i]["markdown"] + f"wrote {folder / 'robustness.md'}")
     return 0

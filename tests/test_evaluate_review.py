@@ -169,3 +169,27 @@ def test_a_perfect_disparity_scores_the_flicker_of_a_perfect_depth_under_lstsq_d
     assert disp.temporal["methods"]["m"]["flicker"] < 1.5 * floor
     assert disp.temporal["methods"]["m"]["scale"] == pytest.approx(0.5, rel=1e-4)  # 1/z = 0.5 d - 0.05
     assert "inverse depth" in disp.temporal["note"] and "inverse depth" not in depth.temporal["note"]
+
+
+def _strict(text):
+    def refuse(token):
+        raise ValueError(f"non-standard JSON token {token}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_results_json_is_standard_json_with_an_uncapped_max_depth(tmp_path, capsys):
+    """``--max-depth inf`` (no cap) was written as ``Infinity``, which strict JSON readers refuse:
+    non-finite numbers are null."""
+    out = tmp_path / "out"
+    assert main(["evaluate", "--data", str(SAMPLES / "underwater"), "--methods", "row",
+                 "--max-depth", "inf", "--out", str(out)]) == 0
+    capsys.readouterr()
+    doc = _strict((out / "underwater" / "results.json").read_text())
+    assert doc["settings"]["max_depth"] is None
+
+
+def test_report_json_writes_nan_as_null():
+    from uwprior.evaluation import json_text
+
+    doc = _strict(json_text({"a": float("nan"), "b": [np.float32(np.inf), 1.5], "c": {"d": np.float64(2.0)}}))
+    assert doc == {"a": None, "b": [None, 1.5], "c": {"d": 2.0}}

@@ -17,8 +17,8 @@ def image_row(image: np.ndarray) -> PriorResult:
     """'Farther = higher in the frame': depth = H - 1 - row.
 
     A forward-looking camera above a seabed sees the ground recede towards the top of the frame,
-    so the row index alone ranks depth well on such scenes (the reference table in
-    ``data/README.md`` gives it Spearman 0.69 on FLSea, above every physics prior).
+    so the row index alone ranks depth well on such scenes (the FLSea reference
+    table, README "Results", gives it Spearman 0.69, above every physics prior).
 
     Returns a :class:`PriorResult` whose ``depth`` is float32 HxW, 0 at the bottom row and H - 1 at
     the top row, the same in every column.

@@ -261,7 +261,10 @@ class Report:
         return out
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=1) + "\n"
+        """The report as standard JSON: a NaN or infinite number (a flicker with no pair, an
+        uncapped ``max_depth``) is written as ``null``, never as ``NaN`` / ``Infinity``, which
+        strict JSON readers refuse."""
+        return json_text(self.to_dict())
 
     def to_markdown(self) -> str:
         s = self.settings
@@ -448,6 +451,22 @@ DEPTH_UNIT_SCALES = {"m": 1.0, "metre": 1.0, "metres": 1.0, "meter": 1.0, "meter
 #: ``depth_kind`` values of a ``dataset.json`` that are z-depth along the optical axis, what every
 #: score assumes (range along the ray, disparity or inverse depth are not)
 Z_DEPTH_KINDS = ("z", "z-depth", "depth")
+
+
+def _finite_or_null(v):
+    """``v`` with every NaN or infinite float (also NumPy scalars) replaced by None, recursively."""
+    if isinstance(v, dict):
+        return {k: _finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_or_null(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    return v
+
+
+def json_text(obj) -> str:
+    """``obj`` as standard JSON text (indent 1, a trailing newline); non-finite numbers as null."""
+    return json.dumps(_finite_or_null(obj), indent=1, allow_nan=False) + "\n"
 
 
 def check_depth_meta(ds) -> None:

@@ -11,7 +11,7 @@ Conventions
   only the pixels to score (``pred[valid]``, ``gt[valid]``) in metres; log metrics need pred > 0,
   which :func:`evaluate_depth` ensures by clipping the aligned prediction to ``[min_depth, ...]``.
 * Every metric is the value for **one image**. Means over a dataset are means of the per-image
-  values (this is what reproduces the reference table in ``data/README.md``; pooling all pixels
+  values (this is what reproduces the FLSea reference table, README "Results"; pooling all pixels
   of all images does not).
 
 References
