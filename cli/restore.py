@@ -225,8 +225,8 @@ def _sequence_depth_files(folder: Path, names: list, images: list) -> dict:
 
 
 def _sparse_files(spec: str | None, images: list) -> dict:
-    """``{image: sparse points}`` for ``(path, name)`` pairs, from ``--sparse CSV|DIR`` (read here,
-    so that a bad CSV is refused before any work)."""
+    """``{image: (sparse points, their CSV)}`` for ``(path, name)`` pairs, from ``--sparse CSV|DIR``
+    (read here, so that a bad CSV is refused before any work)."""
     from uwprior.errors import InputError
     from uwprior.io import read_sparse
 
@@ -243,11 +243,11 @@ def _sparse_files(spec: str | None, images: list) -> dict:
                 raise InputError(f"{p}: no sparse ranges for '{name}' (expected {name}.csv"
                                  + (f"; several inputs are named {img.stem}, so {img.stem}.csv is not used)"
                                     if img.stem in shared else ")"))
-            found[img] = read_sparse(hit)
+            found[img] = (read_sparse(hit), str(hit))
         return found
     if len(images) != 1:
         raise InputError("--sparse CSV applies to one image; pass a folder of <stem>.csv for several")
-    return {images[0][0]: read_sparse(p)}
+    return {images[0][0]: (read_sparse(p), str(p))}
 
 
 def metric_from_sparse(depth, points, *, name: str = "sparse points"):
@@ -699,11 +699,12 @@ def unpack_coefficients(text: str):
 class RestoreJob(batch.FrameJob):
     """``restore`` for one image (the per-frame job of :mod:`uwdepth.cli.batch`).
 
-    A frame's ``data`` is ``(image as given, depth file or None, sparse points or None)``: the
-    image's path as the user named it (it goes into the JSON, as before the batch layer), its
-    ``--depth`` map (``None``: depth from the network, loaded once per worker by :meth:`load`)
-    and its ``--sparse`` ranges. ``coefficients``: the ``--per-survey`` fit
-    (:func:`pack_coefficients`), the same for every frame, or ``None`` (each frame fitted alone).
+    A frame's ``data`` is ``(image as given, depth file or None, sparse points or None, their
+    CSV or None)``: the image's path as the user named it (it goes into the JSON, as before the
+    batch layer), its ``--depth`` map (``None``: depth from the network, loaded once per worker by
+    :meth:`load`) and its ``--sparse`` ranges (named by their CSV in messages). ``coefficients``:
+    the ``--per-survey`` fit (:func:`pack_coefficients`), the same for every frame, or ``None``
+    (each frame fitted alone).
     ``depth_cache``: a folder where the ``--per-survey`` fit left the depth it computed per frame
     (network and/or ``--sparse``; :meth:`cache_depth`), read instead of computing it again.
     """
@@ -774,7 +775,7 @@ class RestoreJob(batch.FrameJob):
         from uwprior.errors import InputError
         from uwprior.io import check_min_size, read_depth, read_rgb
 
-        shown, dp, points = frame.data
+        shown, dp, points, csv = frame.data
         f = Path(frame.path)
         enc = self.encoding
         if enc == "auto":
@@ -803,7 +804,7 @@ class RestoreJob(batch.FrameJob):
         if depth.shape != rgb.shape[:2]:
             raise InputError(f"{shown}: depth {depth.shape} and image {rgb.shape[:2]} differ in size")
         if points is not None:
-            depth, fit = metric_from_sparse(depth, points)
+            depth, fit = metric_from_sparse(depth, points, name=csv)
             kind = "metric"
             info["sparse_fit"] = fit
         if dp is None and self.depth_kind:
@@ -966,7 +967,8 @@ def run(args) -> int:
                      gain_cap=gain_cap, denoise=args.denoise, depth_kind=args.depth_kind,
                      depth_scale=args.depth_scale, intrinsics=intrinsics)
     frames = [batch.Frame(str(f.absolute()), names[f],
-                          (str(f), str(depth_files[f]) if f in depth_files else None, sparse.get(f)))
+                          (str(f), str(depth_files[f]) if f in depth_files else None,
+                           *sparse.get(f, (None, None))))
               for f in images]
     if args.per_survey and not (args.overwrite or args.skip_existing):
         # refuse existing outputs before the (long) fit, as the job would after it

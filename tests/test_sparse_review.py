@@ -138,3 +138,52 @@ def test_predict_json_counts_the_points_used(tmp_path):
     meta = json.loads((out / "0000_depth.json").read_text())
     assert meta["n_outliers"] >= 3
     assert meta["n_used"] == meta["n_given"] - meta["n_outside"] - meta["n_duplicates"] - meta["n_outliers"]
+
+
+def _bad_csv(tmp_path, rows):
+    csv = tmp_path / "bad.csv"
+    csv.write_text("row,col,depth_m\n" + "".join(f"{r}\n" for r in rows))
+    return csv
+
+
+@pytest.mark.parametrize("depth", ["1e300", "1e-300"])
+def test_predict_absurd_sparse_depth_refused_by_value(tmp_path, capsys, depth):
+    """A finite but absurd depth (an export or unit error) passed the check and failed later as
+    'too few or degenerate points'; it is refused up front, naming the CSV, value and range."""
+    csv = _bad_csv(tmp_path, ["10,10,1.5", "20,20,2", f"30,30,{depth}", "40,40,2.5"])
+    out = tmp_path / "o"
+    assert main(["predict", str(SAMPLES / "underwater" / "rgb" / "0000.png"), "--sparse", str(csv),
+                 "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert str(csv) in err and "line 4" in err and f"{float(depth):g}" in err, err
+    assert "[1e-06, 100000]" in err and "degenerate" not in err, err
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize("row, cols", [("20,nan,2", "col"), ("inf,20,2", "row"), ("nan,inf,2", "row and col")])
+def test_predict_non_finite_sparse_coordinate_named_not_depth(tmp_path, capsys, row, cols):
+    """A NaN or inf row/col was reported as 'depth_m must be metres > 0' (the wrong column)."""
+    csv = _bad_csv(tmp_path, ["10,10,1.5", row, "30,30,2", "40,40,2.5"])
+    out = tmp_path / "o"
+    assert main(["predict", str(SAMPLES / "underwater" / "rgb" / "0000.png"), "--sparse", str(csv),
+                 "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert str(csv) in err and "line 3" in err and f"{cols} not finite" in err, err
+    assert "depth_m must" not in err and "depth <= 0" not in err, err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_restore_sparse_error_names_the_csv(tmp_path, capsys):
+    """``restore --sparse CSV``: a CSV that reads but cannot be completed (2 points) was reported
+    as 'sparse points: ...', not by its path as ``predict --sparse`` does."""
+    csv = _bad_csv(tmp_path, ["10,10,1.5", "20,20,2"])
+    out = tmp_path / "o"
+    u = SAMPLES / "underwater"
+    assert main(["restore", str(u / "rgb" / "0000.png"), "--depth", str(u / "depth" / "0000.tif"),
+                 "--sparse", str(csv), "--out", str(out), "--no-progress", "--no-figure"]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and "needs >= 3" in err, err
+    assert str(csv) in err and "sparse points" not in err, err
+    assert not out.exists() or not list(out.glob("0000_restored*"))

@@ -137,9 +137,10 @@ def prepare_points(points, shape: tuple, *, name: str = "sparse points") -> tupl
     Raises
     ------
     InputError
-        Not (N, 3); NaN, inf or <= 0 depth or non-finite coordinates; every point outside the
-        image (typically a CSV for another image size); one pixel given two different depths;
-        fewer than :data:`MIN_POINTS` usable points.
+        Not (N, 3); NaN, inf, <= 0 or implausible depth (:func:`uwprior.io.check_sparse_values`)
+        or non-finite coordinates; every point outside the image (typically a CSV for another
+        image size); one pixel given two different depths; fewer than :data:`MIN_POINTS` usable
+        points.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:

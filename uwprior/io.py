@@ -360,6 +360,11 @@ def check_depth(depth: np.ndarray, *, name: str = "depth") -> np.ndarray:
 
 #: the columns of a sparse-range CSV, in the order :func:`read_sparse` returns them
 SPARSE_COLUMNS = ("row", "col", "depth_m")
+#: the plausible range of a sparse ``depth_m`` (metres): a micrometre to 100 km (deeper than any
+#: ocean, farther than any underwater range sensor sees). Beyond it a value is a unit or export
+#: error (e.g. 1e-300 or 1e300), refused by name instead of failing later as "degenerate points".
+SPARSE_DEPTH_MIN_M = 1e-6
+SPARSE_DEPTH_MAX_M = 1e5
 
 
 def read_sparse(path: str | os.PathLike) -> np.ndarray:
@@ -370,8 +375,9 @@ def read_sparse(path: str | os.PathLike) -> np.ndarray:
     metres > 0. The header names the columns (any order; returned as row, col, depth_m); a
     missing header, other names (``x,y,z`` would be read transposed), another number of
     columns, or any row with NaN, inf or
-    depth <= 0 is refused (:class:`InputError` naming the first bad row): a range that cannot be
-    read is an error, not something to drop silently. Exact duplicates are merged later, by
+    depth <= 0 (or beyond [:data:`SPARSE_DEPTH_MIN_M`, :data:`SPARSE_DEPTH_MAX_M`]) is refused
+    (:class:`InputError` naming the first bad row): a range that cannot be read is an error, not
+    something to drop silently. Exact duplicates are merged later, by
     :func:`uwprior.completion.prepare_points`.
     """
     path = Path(path)
@@ -402,14 +408,29 @@ def read_sparse(path: str | os.PathLike) -> np.ndarray:
 
 
 def check_sparse_values(points: np.ndarray, *, name: str, first_line: int = 1) -> np.ndarray:
-    """Refuse sparse ``row, col, depth_m`` rows with NaN, inf or depth <= 0 (one
-    :class:`InputError` naming the first bad row, numbered from ``first_line``)."""
-    bad = ~np.isfinite(points).all(axis=1) | ~(points[:, 2] > 0)
-    if bad.any():
+    """Refuse sparse ``row, col, depth_m`` rows with a NaN or inf coordinate, NaN, inf or
+    depth <= 0, or a depth outside [:data:`SPARSE_DEPTH_MIN_M`, :data:`SPARSE_DEPTH_MAX_M`]
+    (one :class:`InputError` naming the first bad row, numbered from ``first_line``)."""
+    def rows(bad):  # ("2 of 5 rows", index of the first, "first: line 7: 20, nan, 2")
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{name}: {int(bad.sum())} of {len(points)} rows have NaN, inf or depth <= 0 "
-                         f"(first: line {i + first_line}: {', '.join(f'{v:g}' for v in points[i])}); "
-                         "depth_m must be metres > 0")
+        return (f"{int(bad.sum())} of {len(points)} rows", i,
+                f"first: line {i + first_line}: {', '.join(f'{v:g}' for v in points[i])}")
+
+    bad_rc = ~np.isfinite(points[:, :2])
+    if bad_rc.any():
+        n, i, first = rows(bad_rc.any(axis=1))
+        cols = " and ".join(c for c, b in zip(SPARSE_COLUMNS[:2], bad_rc[i]) if b)
+        raise InputError(f"{name}: {n} have a NaN or inf coordinate ({first}: {cols} not finite); "
+                         "row and col must be finite pixel coordinates")
+    bad = ~(np.isfinite(points[:, 2]) & (points[:, 2] > 0))
+    if bad.any():
+        n, _, first = rows(bad)
+        raise InputError(f"{name}: {n} have NaN, inf or depth <= 0 ({first}); depth_m must be metres > 0")
+    bad = (points[:, 2] < SPARSE_DEPTH_MIN_M) | (points[:, 2] > SPARSE_DEPTH_MAX_M)
+    if bad.any():
+        n, i, first = rows(bad)
+        raise InputError(f"{name}: {n} have an implausible depth ({first}: depth_m {points[i, 2]:g} m); "
+                         f"depth_m must be metres in [{SPARSE_DEPTH_MIN_M:g}, {SPARSE_DEPTH_MAX_M:g}]")
     return points
 
 
