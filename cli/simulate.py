@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._args import positive_float, positive_int
+from ._args import nonneg_int, positive_float, positive_int
 
 HELP = "render synthetic underwater data (procedural seabed, sequences, RGB-D) or a teaching figure"
 
@@ -32,7 +32,7 @@ def add_arguments(p) -> None:
     p.add_argument("--beta", metavar="R,G,B", help="custom attenuation (1/m); needs --binf, replaces --water")
     p.add_argument("--binf", metavar="R,G,B", help="custom background light B_inf in [0, 1]")
     p.add_argument("--n", type=positive_int, default=None, help="--rgbd: number of frames (default: every frame once)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; everything is reproducible (default 0)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed; everything is reproducible (default 0)")
     p.add_argument("--size", default="240x320", help="HxW of the frames (default 240x320; --rgbd: 'native' keeps it)")
     p.add_argument("--effects", default="random", choices=("random", "none", "default"),
                    help="camera/water effects: random per frame (default), none, or the defaults "

@@ -73,6 +73,8 @@ def render_revised(J: np.ndarray, depth: np.ndarray, beta_d, beta_b, B_inf) -> n
     saturating with ``beta_b`` (Akkaynak & Treibitz 2018, Eq. 3). Same units as :func:`render`."""
     J = as_float_rgb(J, name="J")
     t_d = transmission(depth, beta_d)
+    if t_d.shape[:2] != J.shape[:2]:
+        raise InputError(f"depth {t_d.shape[:2]} and image {J.shape[:2]} differ in size")
     t_b = transmission(depth, beta_b)
     B_inf = _vec3(B_inf, "B_inf")
     return (J * t_d + B_inf * (1.0 - t_b)).astype(np.float32)

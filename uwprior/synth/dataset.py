@@ -113,17 +113,33 @@ def _describe(kind: str, *, n: int, seed: int, size, encoding: str, water, effec
     return desc
 
 
-def check_replaceable(out: Path) -> None:
+def _is_sequences_folder(out: Path) -> bool:
+    """Whether ``out`` is a multi-sequence output of :func:`write_dataset` (``sequences.json``)."""
+    import json
+
+    try:
+        return json.loads((out / "sequences.json").read_text()).get("kind") == "sequences"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def check_replaceable(out: Path, sources=()) -> None:
     """Raise :class:`InputError` unless ``--overwrite`` may replace the existing ``out``: a dataset
-    folder (it has ``dataset.json``) or an empty folder, and neither the working directory nor a
-    folder holding it. Replacing removes the old folder whole, so any other folder (a user's own
-    files) is refused rather than deleted."""
+    folder (it has ``dataset.json``), a multi-sequence output (``sequences.json``) or an empty
+    folder, and neither the working directory, nor one of ``sources`` (the folders the run reads:
+    ``rgbd_dir``, ``crops_dir``), nor a folder holding one of them. Replacing removes the old
+    folder whole, so any other folder (a user's own files, the in-air source) is refused rather
+    than deleted."""
     if not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
     here = Path.cwd().resolve()
     if out.resolve() == here or out.resolve() in here.parents:
         raise InputError(f"{out}: is the working folder or holds it; write the dataset to a new folder")
-    if not (out / "dataset.json").is_file() and any(out.iterdir()):
+    for src in (Path(p) for p in sources if p is not None):
+        if out.resolve() == src.resolve() or out.resolve() in src.resolve().parents:
+            raise InputError(f"{out}: is the source folder {src} or holds it; --overwrite would delete the "
+                             "input: write the dataset to a new folder")
+    if not (out / "dataset.json").is_file() and not _is_sequences_folder(out) and any(out.iterdir()):
         raise InputError(f"{out}: exists and is not a dataset folder (no dataset.json); --overwrite only "
                          "replaces a dataset written before, never other files: choose another --out")
 
@@ -161,7 +177,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         random, mirrored crops; ``size=None`` keeps their size); or camera
         sequences of ``n`` frames with ``poses.txt``.
     seed : int
-        Everything is reproducible from it; sample i of a run has seed ``sample_seed(seed, i)``.
+        Everything is reproducible from it (>= 0); sample i of a run has seed
+        ``sample_seed(seed, i)``.
     size : (H, W)
     water : "random", a Jerlov type name, or dict(beta=..., B_inf=...)
     effects : "random", "none", "default", dict or Effects
@@ -205,6 +222,8 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
         raise InputError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if int(n) < 1:
         raise InputError(f"need at least 1 frame, got n={n}")
+    if int(seed) < 0:  # numpy's SeedSequence takes non-negative integers only
+        raise InputError(f"seed must be >= 0, got {seed}")
     if int(views_per_scene) < 1 or int(sequences) < 1:
         raise InputError(f"views_per_scene and sequences must be >= 1, got {views_per_scene}, {sequences}")
     if sequences > 1 and kind != "sequence":
@@ -219,7 +238,7 @@ def write_dataset(out_dir, kind: str = "procedural", n: int = 10, seed: int = 0,
     if out.exists() and not overwrite:
         raise InputError(f"{out}: exists (pass --overwrite to replace it)")
     if out.exists():
-        check_replaceable(out)
+        check_replaceable(out, sources=(rgbd_dir, crops_dir))
     if kind == "rgbd" and rgbd_dir is None:
         raise InputError("kind='rgbd' needs rgbd_dir (an in-air dataset folder)")
     src = RGBDSource(rgbd_dir) if kind == "rgbd" else None

@@ -74,12 +74,22 @@ def _fit(rgb: np.ndarray, depth: np.ndarray, cam: Camera, size, *, rng=None,
 
 def camera_for(meta_intrinsics: dict | None, shape) -> tuple[Camera, bool]:
     """Camera from a dataset.json ``intrinsics`` dict, or an assumed 60-degree one.
-    Returns (camera, assumed?)."""
+    Returns (camera, assumed?).
+
+    The entry is read as everywhere else (:func:`uwprior.io.pinhole_from_meta`): ``fx, fy, cx,
+    cy`` in pixels, rescaled to frames of ``shape`` (H, W) when it states the ``width`` and
+    ``height`` it was given for; an entry that is not of that form is an :class:`InputError`.
+    """
+    from ..io import pinhole_from_meta
+
     h, w = shape
     if meta_intrinsics:
-        k = meta_intrinsics
-        return Camera(width=w, height=h, fx=float(k["fx"]), fy=float(k["fy"]), cx=float(k["cx"]),
-                      cy=float(k["cy"])), False
+        pin = pinhole_from_meta(meta_intrinsics, (h, w))
+        if pin is None:
+            raise InputError(f"dataset.json: intrinsics must hold fx, fy, cx, cy in pixels, finite, fx and fy "
+                             f"> 0; got {meta_intrinsics!r}")
+        fx, fy, cx, cy = pin
+        return Camera(width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy), False
     return Camera.from_fov((h, w), ASSUMED_FOV_DEG), True
 
 
@@ -147,8 +157,14 @@ class RGBDSource:
     """In-air frames of one dataset folder, loaded lazily and cycled through."""
 
     def __init__(self, root):
+        from ..io import pinhole_from_meta
+
         self.dataset = open_dataset(root, require_depth=True)
         self.root = self.dataset.root
+        intr = self.dataset.intrinsics
+        if intr and pinhole_from_meta(intr) is None:  # refused before any frame is rendered
+            raise InputError(f"{self.root}/dataset.json: intrinsics must hold fx, fy, cx, cy in pixels, "
+                             f"finite, fx and fy > 0; got {intr!r}")
 
     def __len__(self) -> int:
         return len(self.dataset)
