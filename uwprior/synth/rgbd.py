@@ -1,9 +1,13 @@
 """Underwater renderings of in-air RGB-D frames (any dataset folder: rgb/, depth/, dataset.json).
 
 The in-air depth is mapped by a random scale and offset, d' = a d + b, so that indoor scenes
-(0.5-5 m) land between 0.5 and 20 m; a pure scale keeps the geometry similar, the offset (at
-most 3 m) moves it away from the camera without changing the image. Holes in the in-air depth
-are filled from the nearest valid pixel for rendering only; the depth written keeps them at 0.
+(0.5-5 m) land between 0.5 and 20 m; a pure scale is the same scene made larger (its image
+unchanged), the offset (at most 3 m) adds the same z to every pixel with the image and the
+intrinsics unchanged: not a rigid move of the scene (that would shrink it in the image) but a
+scene stretched in depth, relative depth differences compressed, which no camera would see
+exactly; it widens the range of depths the renders cover. Holes in the in-air depth are filled
+from the nearest valid pixel for rendering only; the depth written keeps them at 0 (unknown,
+and transmission 0 there likewise means unknown, not open water).
 """
 
 from __future__ import annotations
