@@ -30,6 +30,14 @@ def positive_int(text: str) -> int:
     return _bounded(int, text, 1, strict=False)
 
 
+def positive_odd_int(text: str) -> int:
+    """An odd integer >= 1 (a prior's square patch has a centre pixel)."""
+    value = _number(int, text)
+    if value < 1 or value % 2 == 0:
+        raise argparse.ArgumentTypeError(f"must be a positive odd integer, got {text}")
+    return value
+
+
 def nonneg_int(text: str) -> int:
     """An integer >= 0."""
     return _bounded(int, text, 0, strict=False)

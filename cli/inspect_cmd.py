@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ._args import positive_float
+from ._args import positive_float, positive_odd_int
 
 HELP = "one inspection figure: image, every prior, AIS channels, background-light pixels, beta check"
 
@@ -25,7 +25,7 @@ def add_arguments(p) -> None:
                    help="divide integer depth by this to get metres (e.g. 1000 for mm; default: the "
                         "dataset.json depth_scale of the folder the depth file is in)")
     p.add_argument("--methods", default="all", help="comma-separated priors, or 'all' (default)")
-    p.add_argument("--patch", type=int, default=15, help="patch size (default 15)")
+    p.add_argument("--patch", type=positive_odd_int, default=15, help="patch side in pixels, odd (default 15)")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
     p.add_argument("--overwrite", action="store_true", help="replace an existing figure")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import batch
-from ._args import positive_int
+from ._args import positive_odd_int
 
 HELP = "physics-prior relative depth (ULAD, UDCP, MIP, ...; larger = farther) for images or folders"
 
@@ -27,8 +27,8 @@ def add_arguments(p) -> None:
                    help=f"comma-separated methods ({', '.join(uwprior.METHODS)}), or 'all' = every one "
                         "but ais, whose depth is ULAD's AD, identical to ulad (default: ulad)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--patch", type=positive_int, default=None,
-                   help="patch size for patch-based priors (default: each method's)")
+    p.add_argument("--patch", type=positive_odd_int, default=None,
+                   help="patch side in pixels for patch-based priors, odd (default: each method's)")
     p.add_argument("--gray", choices=("error", "replicate"), default="error",
                    help="gray input: refuse (default) or copy into R, G, B")
     batch.add_arguments(p, progress=False, threads_help=(
@@ -73,6 +73,7 @@ def prior_meta(path: str, res, lo: float, hi: float) -> dict:
     return {"input": path, "method": res.method,
             "npy": "float32 HxW relative depth: larger = farther, arbitrary scale and offset "
                    "(not metric, not disparity)",
+            "png": "the same map colourised for viewing: near = yellow, far = dark blue over png_range",
             "png_range": [lo, hi], "png_range_note": "2-98 percentiles of this map (per image)",
             "background_light_rgb": b,
             "background_light_note": "B of I = J t + B (1 - t): R, G, B in [0, 1] in the input's own encoding (the priors "
@@ -95,7 +96,10 @@ def process_image(path: str, outputs: list[Path], methods, patch: int | None, gr
     check_min_size(rgb, name=path)
     if is_constant(rgb):
         raise InputError(f"{path}: image is constant (all black or saturated); no prior can read depth from it")
-    notes = [colourless_note(path)] if gray != "replicate" and colourless(rgb) else []
+    # as predict: a gray file copied into R, G, B is said so in the JSON; gray stored as colour is warned about
+    replicated = gray == "replicate" and bool((rgb[..., 0] == rgb[..., 1]).all() and (rgb[..., 1] == rgb[..., 2]).all())
+    notes = [colourless_note(path)] if not replicated and colourless(rgb) else []
+    extra = {"input_note": "gray, copied into R, G, B (--gray replicate): no colour, so no attenuation cue"} if replicated else {}
     items = []
     for m, (npy, png, meta) in zip(methods, _groups(outputs)):
         opts = {} if patch is None or m in ("rmi",) else {"patch": patch}
@@ -107,7 +111,7 @@ def process_image(path: str, outputs: list[Path], methods, patch: int | None, gr
         lo, hi = depth_range(depth)
         items += [(npy, npy_writer(depth.astype("float32"))),
                   (png, image_writer(depth_png(depth, vmin=lo, vmax=hi, label=f"{m}\nrelative\ndepth"), ".png")),
-                  (meta, json_writer({**prior_meta(path, res, lo, hi),
+                  (meta, json_writer({**prior_meta(path, res, lo, hi), **extra,
                                       **({"warnings": notes} if notes else {})}))]
     atomic_write_set(items, overwrite=overwrite)  # all of this image's files, or none
     return notes

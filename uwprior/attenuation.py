@@ -45,11 +45,21 @@ def beta_ratio_maps(image: np.ndarray, background, *, index: np.ndarray | None =
     """ULAD-Depth Eq. 8 at the pixels ``index`` (flat; default all): [beta^{G,R}, beta^{B,R}].
 
     Returns float32 (K, 2); NaN where a ratio is not positive or its denominator is below ``eps``
-    (the pixel has no J = 0 explanation).
+    (the pixel has no J = 0 explanation). InputError for a ``background`` that is not 3 finite
+    values or an ``index`` outside the image (the kernel does not check bounds).
     """
     flat = np.ascontiguousarray(image, dtype=np.float32).reshape(-1, 3)
-    idx = np.arange(flat.shape[0], dtype=np.int64) if index is None else np.asarray(index, np.int64)
-    return _kernels.beta_ratio_maps(flat, idx, np.asarray(background, np.float32), np.float32(eps))
+    B = np.asarray(background, np.float32)
+    if B.shape != (3,) or not np.all(np.isfinite(B)):
+        raise InputError(f"background must be 3 finite values (R, G, B), got {background!r}")
+    if index is None:
+        idx = np.arange(flat.shape[0], dtype=np.int64)
+    else:
+        idx = np.ascontiguousarray(index, dtype=np.int64).ravel()
+        if idx.size and (idx.min() < 0 or idx.max() >= flat.shape[0]):
+            raise InputError(f"pixel indices must lie in [0, {flat.shape[0]}), "
+                             f"got [{idx.min()}, {idx.max()}]")
+    return _kernels.beta_ratio_maps(flat, idx, B, np.float32(eps))
 
 
 def far_pixels(image: np.ndarray, depth: np.ndarray, *, fraction: float = FAR_FRACTION,

@@ -15,9 +15,13 @@ from .errors import InputError
 
 
 def _check_patch(image: np.ndarray, patch: int) -> int:
-    patch = int(patch)
-    if patch < 1 or patch % 2 == 0:
+    try:  # 3.5 is refused, not truncated; NaN, inf, None are not integers either
+        whole = not isinstance(patch, bool) and int(patch) == patch
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or patch < 1 or patch % 2 == 0:
         raise InputError(f"patch must be a positive odd integer, got {patch}")
+    patch = int(patch)
     h, w = image.shape[:2]
     if h < patch or w < patch:
         raise InputError(f"image {w}x{h} (width x height) is smaller than the {patch}x{patch} patch")

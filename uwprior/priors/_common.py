@@ -49,7 +49,11 @@ def exp_transmission(d: np.ndarray, beta) -> np.ndarray:
 
 def check_patch(image: np.ndarray, patch: int) -> int:
     """The patch as an int; InputError unless it is odd, positive and fits in the image."""
-    if isinstance(patch, bool) or int(patch) != patch or patch < 1 or patch % 2 == 0:
+    try:  # NaN, inf, None: not an integer (int() would raise ValueError, OverflowError, TypeError)
+        whole = not isinstance(patch, bool) and int(patch) == patch
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or patch < 1 or patch % 2 == 0:
         raise InputError(f"patch must be a positive odd integer, got {patch}")
     h, w = image.shape[:2]
     if h < patch or w < patch:

@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import _kernels
 from ..background import top_fraction
+from ..errors import InputError
 from ..filters import smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, exp_transmission, prepare
@@ -82,6 +83,8 @@ def nearest_point(image: np.ndarray, B: np.ndarray) -> float:
     The peer's bug (an image row used as a channel, d_0 = 0) is not reproduced."""
     img = np.ascontiguousarray(image, dtype=np.float32)
     B = np.asarray(B, np.float32)
+    if img.ndim != 3 or img.shape[2] != 3 or B.shape != (3,):  # the kernel reads 3 channels, unchecked
+        raise InputError(f"nearest_point needs an HxWx3 image and 3 values of B, got {img.shape}, {B.shape}")
     scale = (1.0 / np.maximum(np.maximum(B, 1.0 - B), 1e-6)).astype(np.float32)
     return float(1.0 - _kernels.max_abs_diff_scaled(img, B, scale).max())
 
