@@ -222,3 +222,43 @@ def test_pinhole_from_meta_scales_with_pixel_centres():
     assert (fx, fy) == (50.0, 45.0) and (cx, cy) == (39.5, 29.5)
     for bad in (None, [], {"fx": 1}, {**k, "fx": -1.0}, {**k, "cy": float("nan")}, {**k, "fy": "x"}):
         assert pinhole_from_meta(bad, (60, 80)) is None
+
+
+def _png_bytes(tmp_path):
+    img = (np.random.default_rng(0).random((40, 50, 3)) * 255).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "ok.png"), img)
+    return bytearray((tmp_path / "ok.png").read_bytes())
+
+
+@pytest.mark.parametrize("damage", ["idat_bits", "ihdr_crc", "truncated"])
+def test_damaged_png_is_one_error_without_libpng_output(tmp_path, capfd, damage):
+    """libpng printed its own "libpng error: ..." line to stderr (below OpenCV's log level) before
+    the one error line; the PNG's chunks are now checked first and the error says what is wrong."""
+    d = _png_bytes(tmp_path)
+    if damage == "idat_bits":
+        i = d.index(b"IDAT") + 20
+        d[i:i + 30] = bytes(b ^ 0x5A for b in d[i:i + 30])
+    elif damage == "ihdr_crc":
+        d[16] ^= 0xFF
+    else:
+        d = d[: len(d) // 2]
+    p = tmp_path / "bad.png"
+    p.write_bytes(bytes(d))
+    capfd.readouterr()
+    with pytest.raises(InputError, match="bad.png: not a readable image .*(damaged|truncated)"):
+        read_rgb(p)
+    assert "libpng" not in capfd.readouterr().err
+
+
+def test_png_with_a_damaged_ancillary_chunk_still_reads(tmp_path):
+    """Only critical chunks (IHDR, PLTE, IDAT, IEND) are refused, as libpng does; a bad CRC in an
+    ancillary chunk (text, here) is libpng's warning, not an unreadable image."""
+    import zlib
+
+    d = _png_bytes(tmp_path)
+    body = b"tEXt" + b"Comment\x00hello"
+    chunk = len(body[4:]).to_bytes(4, "big") + body + ((zlib.crc32(body) ^ 1) & 0xFFFFFFFF).to_bytes(4, "big")
+    i = d.index(b"IDAT") - 4
+    p = tmp_path / "anc.png"
+    p.write_bytes(bytes(d[:i]) + chunk + bytes(d[i:]))
+    assert read_rgb(p).shape == (40, 50, 3)

@@ -137,6 +137,32 @@ def _decode(data: np.ndarray, flags: int, *, quiet: bool) -> np.ndarray | None:
         cv2.utils.logging.setLogLevel(level)
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_problem(data: bytes) -> str | None:
+    """What is wrong with the chunk structure of PNG file bytes ``data`` (a chunk running past the
+    end, a CRC mismatch in a critical chunk, no IEND), or None. Checked before decoding because libpng prints its own
+    "libpng error: ..." line straight to stderr on such a file (OpenCV's log level does not reach
+    it); the one error line says it instead. ~1 ms per MB (zlib's CRC-32)."""
+    import zlib
+
+    pos, n = len(PNG_SIGNATURE), len(data)
+    while pos + 12 <= n:
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 12 + length
+        if end > n:
+            return f"truncated in its {kind.decode('latin-1')!r} chunk"
+        critical = kind[:1].isupper()  # IHDR, PLTE, IDAT, IEND: libpng refuses these (ancillary: warns)
+        if critical and zlib.crc32(data[pos + 4:pos + 8 + length]) != int.from_bytes(data[pos + 8 + length:end], "big"):
+            return f"damaged: CRC error in its {kind.decode('latin-1')!r} chunk"
+        if kind == b"IEND":
+            return None
+        pos = end
+    return "truncated (no IEND chunk)"
+
+
 def _read_tiff(path: Path) -> np.ndarray:
     """First page of a TIFF with tifffile (RGB order); planar (3|4, H, W) becomes (H, W, 3|4)."""
     import tifffile
@@ -204,6 +230,10 @@ def _imread_unchanged(path: Path) -> np.ndarray:
         samples, planar = _tiff_layout(path)
         if planar and samples > 1:
             return _read_tiff(path)
+    if data[:8].tobytes() == PNG_SIGNATURE:
+        problem = _png_problem(data.tobytes())
+        if problem:
+            raise InputError(f"{path}: not a readable image (PNG {problem})")
     arr = _decode(data, flags, quiet=is_tiff)
     if is_tiff and (arr is None or (arr.ndim == 2 and samples > 1)):
         # OpenCV's libtiff reads LZW/Deflate and float TIFFs; tifffile covers the rest, and gives
