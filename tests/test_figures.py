@@ -119,3 +119,18 @@ def test_inspect_ad_panel_uses_the_depth_colours_and_says_which_way_is_far(tmp_p
     # the panels that are not depth say what larger means instead
     others = [t for t in panels if t.startswith("AIS:") and t not in ad]
     assert len(others) == 2 and all("larger =" in panels[t][1] for t in others)
+
+
+def test_inspect_beta_check_without_ulad_uses_the_figures_patch(monkeypatch, tmp_path):
+    """Without --depth and without ulad among the methods, the beta check's ULAD depth was computed
+    at patch 15 whatever --patch said (the AIS panel beside it used --patch)."""
+    import uwprior
+    import uwprior.figures as figures
+    from uwprior.io import read_rgb
+
+    rgb = read_rgb(SAMPLES / "rgb" / "0000.png")[::4, ::4]
+    seen = []
+    orig = uwprior.estimate
+    monkeypatch.setattr(uwprior, "estimate", lambda img, m, **kw: (seen.append((m, kw.get("patch"))), orig(img, m, **kw))[1])
+    figures.inspection_figure(rgb, {"udcp": orig(rgb, "udcp", patch=7)}, tmp_path / "i.png", patch=7)
+    assert ("ulad", 7) in seen, seen

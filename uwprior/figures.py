@@ -209,7 +209,9 @@ def inspection_figure(rgb: np.ndarray, results: dict, path, *, gt: np.ndarray | 
     if gt is not None:
         check_depth, check_src = gt, "ground-truth depth"
     else:
-        check_depth = results["ulad"].depth if "ulad" in results else uwprior.estimate(rgb, "ulad").depth
+        # the figure's own patch, as the AIS panel beside it, whether or not ulad is among its methods
+        check_depth = (results["ulad"].depth if "ulad" in results
+                       else uwprior.estimate(rgb, "ulad", patch=patch).depth)
         check_src = "ULAD AD (no --depth given)"
     bc = beta_check(rgb, check_depth, valid=valid)
 
