@@ -115,3 +115,12 @@ def test_a_patch_that_is_not_a_number_is_an_input_error(method, patch):
     img, _, _ = scene("dark")
     with pytest.raises(InputError, match="patch must be a positive odd integer"):
         uwprior.estimate(img, method, patch=patch)
+
+
+def test_rmi_records_no_patch_since_it_uses_none():
+    """RMI is per pixel: its params said patch 15 (the default it ignores), now None."""
+    import uwprior
+
+    img = np.random.default_rng(3).random((20, 24, 3)).astype(np.float32)
+    assert uwprior.estimate(img, "rmi").params["patch"] is None
+    assert uwprior.estimate(img, "rmi", patch=7).params["patch"] is None

@@ -41,7 +41,7 @@ def rmi(image: np.ndarray, *, patch: int = 15, smooth: str | None = None) -> Pri
         HxWx3 RGB, float32 in [0, 1] (uint8/uint16 converted).
     patch : int
         Not used (the projection is per pixel); accepted so that every prior takes the same
-        options. Not checked against the image size.
+        options. Not checked against the image size; ``params["patch"]`` is None.
     smooth : {None, "none", "guided", "fast"}
         Refinement of the projection: None (default), "guided" (colour guided filter r=50,
         eps=1e-3) or "fast" (the same at 1/4 resolution). UDepth guided-filters its output.
@@ -59,4 +59,4 @@ def rmi(image: np.ndarray, *, patch: int = 15, smooth: str | None = None) -> Pri
     depth = _kernels.affine_clip(np.ascontiguousarray(q, np.float32), np.float32(1.0),
                                  np.float32(-1.0), np.float32(-np.inf), np.float32(np.inf))
     return PriorResult("rmi", depth, extras={"rmi": m, "projection": p},
-                       params={"patch": patch, "smooth": smooth})
+                       params={"patch": None, "smooth": smooth})  # per pixel: no patch was used
