@@ -70,7 +70,7 @@ def frame_rate(text: str) -> float:
 
 
 def add_arguments(p) -> None:
-    p.add_argument("inputs", nargs="*", metavar="IMAGE|DIR|VIDEO")
+    p.add_argument("inputs", nargs="*", metavar="IMAGE|DIR|LIST.txt|VIDEO")
     p.add_argument("--sequence", action="append", default=[], metavar="DIR",
                    help="a folder of frames (or a dataset folder's rgb/) as one video, frames in natural "
                         "name order (frame_2 before frame_10): written like a video, <DIR name>_depth.mp4 (repeatable)")

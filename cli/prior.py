@@ -20,7 +20,8 @@ HELP = "physics-prior relative depth (ULAD, UDCP, MIP, ...; larger = farther) fo
 
 
 def add_arguments(p) -> None:
-    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR", help="image files and/or folders of images")
+    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR|LIST.txt",
+                   help="image files, folders of images and/or .txt/.lst lists of image paths (one per line)")
     import uwprior
 
     p.add_argument("--method", default="ulad",

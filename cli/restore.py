@@ -50,7 +50,7 @@ SURVEY_FRAMES = 30
 
 
 def add_arguments(p) -> None:
-    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR|VIDEO")
+    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR|LIST.txt|VIDEO")
     p.add_argument("--out", required=True, help="output folder")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--depth", metavar="FILE|DIR",
@@ -65,7 +65,8 @@ def add_arguments(p) -> None:
                         "metric for --depth unless its <stem>_depth.json says relative, relative for the "
                         "network without --sparse")
     p.add_argument("--sparse", metavar="CSV|DIR", default=None,
-                   help="known depths row,col,depth_m (z-depth): scale and shift of the depth fitted to them (metric)")
+                   help="known depths row,col,depth_m (z-depth, metres): the depth completed from them (uwprior.completion "
+                        "'local': the points, with the detail of the --depth map or the network's depth between them) is metric")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
                    help="pinhole intrinsics in pixels of the inputs: metric z-depth (distance along the "
                         "optical axis, what predict, simulate and FLSea write) becomes the range along each "

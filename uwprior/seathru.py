@@ -802,7 +802,7 @@ def fit(images, depths, *, valids=None, depth_kind: str = "metric", attenuation:
                 unit = " m" if depth_kind == "metric" else " (depth units)"
                 warnings.append(f"depth looks offset: the backscatter fits best with range = depth "
                                 f"{alt.z0 * scale:+.3g}{unit} (it should vanish at range 0); restoring with the "
-                                "depth as given (pass offset='fit' / --offset fit to remove it)")
+                                "depth as given (to remove it: `uwdepth restore --offset fit`, or offset='fit' in Python)")
     if shift != 0.0:
         zn = [np.maximum(z + np.float32(shift), 0).astype(np.float32) for z in zn]
     zd = zd + shift
