@@ -232,7 +232,7 @@ def restoration_panel(rgb_srgb: np.ndarray, depth_m: np.ndarray, out_png, *, wat
         a.set_title(name if name.startswith("in air") else f"{name}\n{score}", fontsize=8)
     beta_b = ", ".join(f"{v:.2f}" for v in w.beta_b)
     fig.suptitle("Revised model (Akkaynak & Treibitz), Jerlov "
-                 f"{w.name} (backscatter beta_b {beta_b} 1/m). Top: inverting the water with its true "
+                 f"{w.name} (backscatter beta_b {beta_b} 1/m).\nTop: inverting the water with its true "
                  "coefficients; bottom: coefficients estimated from the image (uwprior.seathru, which "
                  "assumes the scene's average colour does not change with range)", fontsize=8)
     out = Path(out_png)
