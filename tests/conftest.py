@@ -42,6 +42,20 @@ def textured_radiance(h: int, w: int, *, seed: int = 0, dark_every: int = 8) -> 
     return J
 
 
+def procedural_sparse_scene(n: int):
+    """The bundled procedural rendering (120x160), its exact depth (capped at 30 m, 0 = none) and
+    ``n`` exact keypoint ranges (row, col, depth_m): the sparse-completion tests' scene."""
+    import uwprior
+    from uwprior.synth.sparse import simulate_sparse
+
+    root = SAMPLES / "synthetic" / "procedural"
+    rgb = uwprior.read_rgb(root / "rgb" / "000001.png")
+    depth = uwprior.read_depth(root / "depth" / "000001.tif")
+    depth = np.where(depth > 0, np.minimum(depth, 30.0), 0).astype(np.float32)
+    pts = simulate_sparse(rgb, depth, np.random.default_rng(0), n=n, noise=0.0, outliers=0.0)
+    return rgb, depth, pts
+
+
 def write_dive_video(vid: Path, depth_dir: Path, n: int, h: int, w: int) -> None:
     """An MJPG video of ``n`` frames rendered in Jerlov 1C water (the revised model) with each
     frame's metric depth as ``depth_dir/<index:06d>.tif`` (the layout ``restore VIDEO --depth``

@@ -1,28 +1,23 @@
 """uwprior.completion: metric depth from sparse ranges, on renderings with known depth."""
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.interpolate import griddata
 
+from conftest import procedural_sparse_scene
 import uwprior
 from uwprior import completion as C
 from uwprior.errors import InputError
 from uwprior.synth.sparse import simulate_sparse
 
-SAMPLES = Path(__file__).resolve().parents[1] / "data_samples" / "synthetic" / "procedural"
 
 
 @pytest.fixture(scope="module")
 def scene():
     """A bundled procedural rendering (120x160) with its exact depth and keypoint ranges."""
-    rgb = uwprior.read_rgb(SAMPLES / "rgb" / "000001.png")
-    depth = uwprior.read_depth(SAMPLES / "depth" / "000001.tif")
-    depth = np.where(depth > 0, np.minimum(depth, 30.0), 0).astype(np.float32)
-    pts = simulate_sparse(rgb, depth, np.random.default_rng(0), n=150, noise=0.0, outliers=0.0)
-    return rgb, depth, pts
+    return procedural_sparse_scene(150)
 
 
 def _abs_rel(pred, gt):

@@ -8,24 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import procedural_sparse_scene
 import uwprior
 from uwdepth.cli.main import main
 from uwprior import completion as C
 from uwprior.io import read_sparse
-from uwprior.synth.sparse import simulate_sparse
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
-PROCEDURAL = SAMPLES / "synthetic" / "procedural"
 
 
 @pytest.fixture(scope="module")
 def scene():
     """The bundled procedural rendering (120x160), its exact depth and 300 exact keypoint ranges."""
-    rgb = uwprior.read_rgb(PROCEDURAL / "rgb" / "000001.png")
-    depth = uwprior.read_depth(PROCEDURAL / "depth" / "000001.tif")
-    depth = np.where(depth > 0, np.minimum(depth, 30.0), 0).astype(np.float32)
-    pts = simulate_sparse(rgb, depth, np.random.default_rng(0), n=300, noise=0.0, outliers=0.0)
-    return rgb, depth, pts
+    return procedural_sparse_scene(300)
 
 
 def _corner(pts, shape):
