@@ -94,7 +94,9 @@ class Predictor:
     no code from the file runs), and its header's ``kind`` decides what it is. A checkpoint written
     by ``uwdepth train-ssl`` runs through :func:`uwdepth.refine.ssl.depthnet_from_checkpoint`; its
     depth (1 / disparity, arbitrary scale) is divided by the frame's maximum so that it shares the
-    [0, 1] relative range of the supervised models.
+    [0, 1] relative range of the supervised models. A sparse-completion checkpoint (kind
+    ``completion``, ``weights/sparse.pt``) is refused with :class:`InputError`: it is no depth
+    network, and runs as ``sparse_method="learned"``.
 
     ``flip_tta=True``: horizontal-flip test-time averaging of the relative depth (the network sees
     the image and its mirror image; :meth:`DepthNet.infer` ``flip``); off by default.
@@ -109,7 +111,15 @@ class Predictor:
 
         self.path = Path(path) if path is not None else DEFAULT_WEIGHTS
         ck = read_checkpoint(self.path)
-        self.ssl = depthnet_from_checkpoint(ck) if ck["kind"] == CHECKPOINT_KIND else None
+        if ck["kind"] == "completion":
+            raise InputError(f"{self.path}: a sparse-completion checkpoint (metric depth from known ranges), "
+                             "not a depth network: it runs as uwdepth predict --sparse CSV --sparse-method learned; "
+                             "--model takes a depth network (a shipped fused/rgb/prior.pt or a RUN/model.pt)")
+        try:
+            self.ssl = depthnet_from_checkpoint(ck) if ck["kind"] == CHECKPOINT_KIND else None
+        except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()] or [type(exc).__name__]
+            raise InputError(f"{self.path}: invalid train-ssl checkpoint ({lines[-1][:200]})") from None
         if self.ssl is None:
             self.model, self.preprocess = model_from_checkpoint(ck, path=self.path, device=device)
         self.variant = "ssl-depthnet" if self.ssl is not None else self.model.config.variant

@@ -330,14 +330,17 @@ def model_from_checkpoint(obj: dict, *, path: str | os.PathLike = "checkpoint", 
         raise InputError(f"{path}: checkpoint was trained with another config ({diff})")
     model = DepthNet(ck_config)
     sd = obj.get("state_dict")
-    if not isinstance(sd, dict):
-        raise InputError(f"{path}: checkpoint holds no state_dict")
+    if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
+        raise InputError(f"{path}: checkpoint holds no state_dict (a dict of tensors)")
     sd = {k: v.float() if v.is_floating_point() else v for k, v in sd.items()}
     try:
         model.load_state_dict(sd, strict=True)
     except RuntimeError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputError(f"{path}: weights do not match the checkpoint's config ({first})") from None
+        # torch's first line only names the class; the second says which keys or shapes differ
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()] or [type(exc).__name__]
+        what = lines[1] if len(lines) > 1 else lines[0]
+        what = what if len(what) <= 200 else what[:200] + "..."
+        raise InputError(f"{path}: weights do not match the checkpoint's config ({what})") from None
     model.to(device).eval()
     return model, model.preprocess
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from pathlib import Path
 
 import torch
@@ -68,10 +69,15 @@ def read_checkpoint(path: str | os.PathLike, *, kinds: tuple | None = None) -> d
     set (also for files older than the header).
     """
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: a folder, not a checkpoint file (a run folder's network is "
+                         f"{path / 'model.pt'})")
     if not path.is_file():
         raise InputError(f"{path}: no such checkpoint file")
     try:
-        obj = torch.load(str(path), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about foreign pickles before refusing them
+            warnings.simplefilter("ignore")
+            obj = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for truncated, foreign or unsafe files
         raise InputError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
     kind = checkpoint_kind(obj)
@@ -261,8 +267,17 @@ class RunFolder:
         self.mkdir()
         return save_checkpoint_file(self.path / name, obj)
 
-    def load_resume(self, *, kinds: tuple | None = None) -> dict:
-        return read_checkpoint(self.path / self.resume_file, kinds=kinds)
+    def load_resume(self, *, kinds: tuple | None = None, needs: tuple = ()) -> dict:
+        """Read ``resume_file`` (:func:`read_checkpoint`); a file of the right kind that lacks one
+        of the keys ``needs`` (a model file copied over it: no optimiser or step) raises
+        :class:`InputError`."""
+        path = self.path / self.resume_file
+        obj = read_checkpoint(path, kinds=kinds)
+        missing = [k for k in needs if k not in obj]
+        if missing:
+            raise InputError(f"{path}: holds no training state to resume (no {', '.join(missing)}): a "
+                             f"model file, not the {self.resume_file} a run writes; start a new run instead")
+        return obj
 
 
 # -------------------------------------------------------------------------------- lr schedules

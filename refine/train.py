@@ -263,8 +263,12 @@ def _train(opts, rank, world, device, distributed) -> dict:
         raise InputError(f"invalid model options: {exc}") from None
     state = None
     if opts.resume:
-        state = run.load_resume(kinds=("refine-depthnet",))
-        ck_cfg = ModelConfig.from_dict(state["config"])
+        state = run.load_resume(kinds=("refine-depthnet",),
+                                needs=("config", "state_dict", "optimizer", "scheduler", "train"))
+        try:
+            ck_cfg = ModelConfig.from_dict(state["config"])
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{out / 'last.pt'}: invalid model config in checkpoint ({exc})") from None
         if ck_cfg != cfg:
             diff = ", ".join(f"{k}: {a!r} in the run vs {b!r} now" for k, (a, b) in ck_cfg.diff(cfg).items())
             raise InputError(f"{out / 'last.pt'}: run was trained with another config ({diff})")

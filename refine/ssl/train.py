@@ -415,7 +415,8 @@ def train(triplets, cfg: TrainConfig, out_dir: str | Path, *, resume: bool = Fal
     optimizer = torch.optim.Adam(params, lr=cfg.lr)
     step = 0
     if resume:
-        ck = run.load_resume(kinds=(CHECKPOINT_KIND,))
+        ck = run.load_resume(kinds=(CHECKPOINT_KIND,),
+                             needs=("config", "step", "depth_state", "pose_state", "optim_state", "torch_rng"))
         old = dict(ck["config"]["train"])
         new = cfg.to_dict()
         old.pop("steps"), new.pop("steps")
