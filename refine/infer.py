@@ -120,6 +120,12 @@ class Predictor:
         except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
             lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()] or [type(exc).__name__]
             raise InputError(f"{self.path}: invalid train-ssl checkpoint ({lines[-1][:200]})") from None
+        if self.ssl is not None and "optim_state" in ck:  # train-ssl's resume file, not its model.pt
+            import warnings
+
+            warnings.warn(f"{self.path}: a train-ssl resume checkpoint (its BatchNorm statistics track the last "
+                          f"few batches only); {self.path.with_name('model.pt')} holds the network to predict "
+                          "with (BatchNorm recomputed)", stacklevel=2)
         if self.ssl is None:
             self.model, self.preprocess = model_from_checkpoint(ck, path=self.path, device=device)
         self.variant = "ssl-depthnet" if self.ssl is not None else self.model.config.variant

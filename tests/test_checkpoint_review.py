@@ -94,3 +94,23 @@ def test_train_ssl_resume_from_a_model_file_is_refused(tmp_path):
     save_checkpoint_file(run / "checkpoint.pt", checkpoint_dict(depth_net, pose_net, None, cfg, 1, full=False))
     with pytest.raises(InputError, match="no training state"):
         train(None, cfg, run, resume=True, progress=False)
+
+
+def test_predicting_with_a_train_ssl_resume_checkpoint_warns_to_use_model_pt(tmp_path):
+    """train-ssl's checkpoint.pt keeps the running BatchNorm averages of the last batches (its
+    model.pt has them recomputed); predicting with it was silent."""
+    from uwdepth.refine.infer import Predictor
+    from uwdepth.refine.ssl.train import TrainConfig, build_models, checkpoint_dict
+
+    cfg = TrainConfig(height=64, width=96, batch_size=1, steps=2)
+    depth_net, pose_net = build_models(cfg)
+    opt = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=1e-4)
+    save_checkpoint_file(tmp_path / "checkpoint.pt", checkpoint_dict(depth_net, pose_net, opt, cfg, 1, full=True))
+    save_checkpoint_file(tmp_path / "model.pt", checkpoint_dict(depth_net, pose_net, opt, cfg, 1, full=False))
+    with pytest.warns(UserWarning, match="model.pt holds the network to predict with"):
+        Predictor(tmp_path / "checkpoint.pt")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Predictor(tmp_path / "model.pt")
