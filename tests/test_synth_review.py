@@ -89,3 +89,16 @@ def test_render_revised_refuses_another_size():
             render(J, depth, 0.2, 0.3)
         with pytest.raises(InputError, match="differ in size"):
             render_revised(J, depth, 0.2, 0.1, 0.3)
+
+
+def test_overwrite_never_replaces_a_dataset_simulate_did_not_write(tmp_path):
+    """A real dataset folder (its dataset.json from elsewhere, e.g. the bundled FLSea frames) was
+    replaced by ``--overwrite`` like any rendering; only renderings are replaced now."""
+    real = tmp_path / "real"
+    shutil.copytree(SAMPLES / "underwater", real)
+    files = sorted(p.relative_to(real) for p in real.rglob("*"))
+    with pytest.raises(InputError, match="did not write"):
+        write_dataset(real, kind="procedural", n=1, size=SIZE, overwrite=True)
+    assert sorted(p.relative_to(real) for p in real.rglob("*")) == files
+    write_dataset(tmp_path / "sim", kind="procedural", n=1, size=SIZE)
+    write_dataset(tmp_path / "sim", kind="procedural", n=1, size=SIZE, overwrite=True, seed=3)

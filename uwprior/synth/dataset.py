@@ -123,9 +123,21 @@ def _is_sequences_folder(out: Path) -> bool:
         return False
 
 
+def _written_by_simulate(meta: Path) -> bool:
+    """Whether the ``dataset.json`` at ``meta`` is one :func:`write_dataset` wrote (its
+    ``generator`` names ``uwprior.synth``)."""
+    import json
+
+    try:
+        return str(json.loads(meta.read_text()).get("generator", "")).startswith("uwprior.synth")
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def check_replaceable(out: Path, sources=()) -> None:
     """Raise :class:`InputError` unless ``--overwrite`` may replace the existing ``out``: a dataset
-    folder (it has ``dataset.json``), a multi-sequence output (``sequences.json``) or an empty
+    folder this module wrote (its ``dataset.json`` names the ``uwprior.synth`` generator; a real
+    dataset's never is), a multi-sequence output (``sequences.json``) or an empty
     folder, and neither the working directory, nor one of ``sources`` (the folders the run reads:
     ``rgbd_dir``, ``crops_dir``), nor a folder holding one of them. Replacing removes the old
     folder whole, so any other folder (a user's own files, the in-air source) is refused rather
@@ -139,7 +151,12 @@ def check_replaceable(out: Path, sources=()) -> None:
         if out.resolve() == src.resolve() or out.resolve() in src.resolve().parents:
             raise InputError(f"{out}: is the source folder {src} or holds it; --overwrite would delete the "
                              "input: write the dataset to a new folder")
-    if not (out / "dataset.json").is_file() and not _is_sequences_folder(out) and any(out.iterdir()):
+    if (out / "dataset.json").is_file():
+        if not _written_by_simulate(out / "dataset.json"):
+            raise InputError(f"{out}: a dataset folder that uwdepth simulate did not write (its dataset.json names "
+                             "no uwprior.synth generator: real data?); --overwrite only replaces a rendering "
+                             "written before: choose another --out")
+    elif not _is_sequences_folder(out) and any(out.iterdir()):
         raise InputError(f"{out}: exists and is not a dataset folder (no dataset.json); --overwrite only "
                          "replaces a dataset written before, never other files: choose another --out")
 
