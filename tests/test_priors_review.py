@@ -124,3 +124,15 @@ def test_rmi_records_no_patch_since_it_uses_none():
     img = np.random.default_rng(3).random((20, 24, 3)).astype(np.float32)
     assert uwprior.estimate(img, "rmi").params["patch"] is None
     assert uwprior.estimate(img, "rmi", patch=7).params["patch"] is None
+
+
+@pytest.mark.parametrize("patch", [float("nan"), float("inf"), None, 3.5, True, 4, 0])
+def test_gdcp_transmission_filter_refuses_a_bad_patch_as_input_error(patch):
+    """GDCP's median filter cast the patch with int() first: NaN gave ValueError, inf
+    OverflowError, None TypeError. It shares the priors' one patch check now."""
+    from uwprior.errors import InputError
+    from uwprior.priors.gdcp import transmission_filter
+
+    raw = np.random.default_rng(0).random((20, 20)).astype(np.float32)
+    with pytest.raises(InputError, match="positive odd integer"):
+        transmission_filter(raw, patch)

@@ -14,14 +14,21 @@ import numpy as np
 from .errors import InputError
 
 
-def _check_patch(image: np.ndarray, patch: int) -> int:
-    try:  # 3.5 is refused, not truncated; NaN, inf, None are not integers either
+def odd_patch(patch) -> int:
+    """``patch`` as an int; :class:`InputError` unless it is a positive odd integer (3.5 is refused,
+    not truncated; NaN, inf, None and bools are not integers either)."""
+    try:
         whole = not isinstance(patch, bool) and int(patch) == patch
     except (TypeError, ValueError, OverflowError):
         whole = False
     if not whole or patch < 1 or patch % 2 == 0:
         raise InputError(f"patch must be a positive odd integer, got {patch}")
-    patch = int(patch)
+    return int(patch)
+
+
+def check_patch(image: np.ndarray, patch: int) -> int:
+    """The patch as an int (:func:`odd_patch`); :class:`InputError` also unless it fits in the image."""
+    patch = odd_patch(patch)
     h, w = image.shape[:2]
     if h < patch or w < patch:
         raise InputError(f"image {w}x{h} (width x height) is smaller than the {patch}x{patch} patch")
@@ -30,14 +37,14 @@ def _check_patch(image: np.ndarray, patch: int) -> int:
 
 def min_filter(image: np.ndarray, patch: int) -> np.ndarray:
     """Square ``patch``x``patch`` minimum filter of an HxW or HxWxC float32 array, per channel."""
-    patch = _check_patch(image, patch)
+    patch = check_patch(image, patch)
     k = cv2.getStructuringElement(cv2.MORPH_RECT, (patch, patch))
     return cv2.erode(np.ascontiguousarray(image, dtype=np.float32), k)
 
 
 def max_filter(image: np.ndarray, patch: int) -> np.ndarray:
     """Square ``patch``x``patch`` maximum filter of an HxW or HxWxC float32 array, per channel."""
-    patch = _check_patch(image, patch)
+    patch = check_patch(image, patch)
     k = cv2.getStructuringElement(cv2.MORPH_RECT, (patch, patch))
     return cv2.dilate(np.ascontiguousarray(image, dtype=np.float32), k)
 

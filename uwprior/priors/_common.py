@@ -6,6 +6,7 @@ import numpy as np
 
 from .. import _kernels
 from ..errors import InputError
+from ..filters import check_patch  # the one patch check (uwprior.filters), also for the priors
 from ..io import as_float_rgb, check_contrast
 
 
@@ -45,20 +46,6 @@ def exp_transmission(d: np.ndarray, beta) -> np.ndarray:
                              (-np.asarray(beta, np.float64)).astype(np.float32))
     np.exp(e, out=e)
     return e
-
-
-def check_patch(image: np.ndarray, patch: int) -> int:
-    """The patch as an int; InputError unless it is odd, positive and fits in the image."""
-    try:  # NaN, inf, None: not an integer (int() would raise ValueError, OverflowError, TypeError)
-        whole = not isinstance(patch, bool) and int(patch) == patch
-    except (TypeError, ValueError, OverflowError):
-        whole = False
-    if not whole or patch < 1 or patch % 2 == 0:
-        raise InputError(f"patch must be a positive odd integer, got {patch}")
-    h, w = image.shape[:2]
-    if h < patch or w < patch:
-        raise InputError(f"image {w}x{h} (width x height) is smaller than the {patch}x{patch} patch")
-    return int(patch)
 
 
 def check_range(name: str, value: float, lo: float, hi: float) -> float:

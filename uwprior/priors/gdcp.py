@@ -21,7 +21,7 @@ from .. import _kernels
 from ..background import mean_of, top_fraction
 from ..colour import LUMA_BT601
 from ..errors import InputError
-from ..filters import max_filter, min_filter, smooth_alias, smooth_map
+from ..filters import max_filter, min_filter, odd_patch, smooth_alias, smooth_map
 from ..result import PriorResult
 from ._common import check_range, neg_log, prepare
 
@@ -138,7 +138,5 @@ def transmission_filter(raw: np.ndarray, patch: int, kind: str = "median") -> np
     ``"max"``: patch maximum (the transmission as written in the paper)."""
     if kind == "max":
         return np.clip(max_filter(raw, patch), 0.0, 1.0).astype(np.float32)
-    if isinstance(patch, bool) or int(patch) != patch or patch < 1 or patch % 2 == 0:
-        raise InputError(f"patch must be a positive odd integer, got {patch}")
-    q = _kernels.median_u8(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), int(patch))
+    q = _kernels.median_u8(_kernels.quantize_u8(np.ascontiguousarray(raw, np.float32)), odd_patch(patch))
     return q.astype(np.float32) * np.float32(1.0 / 255.0)
