@@ -110,6 +110,7 @@ class Predictor:
         from .ssl import CHECKPOINT_KIND, depthnet_from_checkpoint
 
         self.path = Path(path) if path is not None else DEFAULT_WEIGHTS
+        self.given = path is not None  # a user's file: its path goes into the JSON (two runs' model.pt differ)
         ck = read_checkpoint(self.path)
         if ck["kind"] == "completion":
             raise InputError(f"{self.path}: a sparse-completion checkpoint (metric depth from known ranges), "
@@ -159,7 +160,8 @@ class Predictor:
         from uwprior.io import as_float_rgb
 
         rgb = as_float_rgb(rgb)
-        info = {"model": self.path.name, "variant": self.variant, **({"flip_tta": True} if self.flip_tta else {})}
+        info = {"model": self.path.name, **({"model_path": str(self.path)} if self.given else {}),
+                "variant": self.variant, **({"flip_tta": True} if self.flip_tta else {})}
         if sparse is None:
             return Prediction(self.relative(rgb), "relative", info)
         pts = np.array(sparse, dtype=np.float64, copy=True)

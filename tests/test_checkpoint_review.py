@@ -114,3 +114,21 @@ def test_predicting_with_a_train_ssl_resume_checkpoint_warns_to_use_model_pt(tmp
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Predictor(tmp_path / "model.pt")
+
+
+def test_prediction_json_names_the_model_path_of_a_users_checkpoint(tmp_path, capsys):
+    """The JSON's ``model`` was only the file name (``model.pt``), the same for every run; a
+    user's checkpoint is now also named by its path (the shipped default by its name only)."""
+    import json
+
+    img = "data_samples/underwater/rgb/0000.png"
+    run = tmp_path / "runA"
+    run.mkdir()
+    save_checkpoint(run / "model.pt", create_model(config_for("prior"))[0])
+    assert main(["predict", img, "--model", str(run / "model.pt"), "--out", str(tmp_path / "o1")]) == 0
+    assert main(["predict", img, "--out", str(tmp_path / "o2")]) == 0
+    capsys.readouterr()
+    mine = json.loads((tmp_path / "o1" / "0000_depth.json").read_text())
+    shipped = json.loads((tmp_path / "o2" / "0000_depth.json").read_text())
+    assert mine["model"] == "model.pt" and mine["model_path"] == str(run / "model.pt")
+    assert shipped["model"] == "fused.pt" and "model_path" not in shipped
