@@ -85,6 +85,9 @@ def main() -> None:
     cpu = 1000.0 * (statistics.median(c for _, c in many) - statistics.median(c for _, c in one)) / n
     print(f"uwdepth predict, 480x640 frames, {args.threads} threads, {args.repeats} repeats"
           + (f", extra options: {' '.join(args.extra)}" if args.extra else ""))
+    from uwdepth.cli._runtime import cpu_description
+
+    print(f"CPU: {cpu_description()}")
     print(f"load average before {load0[0]:.2f} / {load0[1]:.2f}, after {load1[0]:.2f} / {load1[1]:.2f} "
           "(1 / 5 min)")
     print(f"1 frame:   median {m_one:.2f} s  (all: {', '.join(f'{t:.2f}' for t in t_one)})")

@@ -59,6 +59,9 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     rgb = cv2.resize(read_rgb(IMAGE), (640, 480), interpolation=cv2.INTER_LINEAR)
+    from uwdepth.cli._runtime import cpu_description
+
+    print(f"CPU: {cpu_description()}")
     print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average "
           f"{os.getloadavg()[0]:.2f} (other processes on the machine)")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, input 480x640 "

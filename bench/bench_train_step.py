@@ -104,6 +104,9 @@ def main() -> None:
                 for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0, time.process_time() - c0)):
                     parts[k].append(1000.0 * v)
     n_par = sum(p.numel() for p in model.parameters())
+    from uwdepth.cli._runtime import cpu_description
+
+    print(f"CPU: {cpu_description()}")
     print(f"one training step, {args.variant} ({n_par / 1e6:.3f} M parameters; {fields or 'preset'}), batch {args.batch}, {cfg.input_size[0]}x{cfg.input_size[1]}, {args.layout}, "
           f"{torch.get_num_threads()} threads, median of {args.steps}; load average {os.getloadavg()[0]:.2f}")
     for k, v in parts.items():

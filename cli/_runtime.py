@@ -36,3 +36,25 @@ def set_torch_threads(threads: int) -> int:
     if threads > 0:
         torch.set_num_threads(threads)
     return torch.get_num_threads()
+
+
+def cpu_description() -> str:
+    """The CPU's model name, clock and widest vector extension, from ``/proc/cpuinfo`` (Linux;
+    else :func:`platform.processor`), for benchmark output: timings of torch's kernels depend on
+    the CPU more than on anything else (one project machine ran the network 5x slower on an AVX2
+    host than the numbers measured before on another)."""
+    import platform
+
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return platform.processor() or platform.machine()
+    field = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        field.setdefault(key.strip(), value.strip())
+    flags = field.get("flags", "").split()
+    vec = next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), "no AVX")
+    mhz = field.get("cpu MHz")
+    return ", ".join(x for x in (field.get("model name") or platform.machine(),
+                                 f"{float(mhz):.0f} MHz" if mhz else "", vec, f"{os.cpu_count()} cores") if x)

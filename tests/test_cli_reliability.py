@@ -453,3 +453,17 @@ def test_output_folder_inside_the_inputs_is_not_read_back(tmp_path, capsys, recu
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file()) == first
     assert not (src / "out" / "out").exists() and not list(src.rglob("*_ulap_ulap*"))
     capsys.readouterr()
+
+
+def test_cpu_description_names_the_vector_extension_and_cores():
+    """Benchmarks print the CPU (its model, clock, widest vector extension, cores): the same
+    commands ran 3-5x slower on an AVX2 host than on the one the README's numbers came from."""
+    import os
+
+    from uwdepth.cli._runtime import cpu_description
+
+    text = cpu_description()
+    assert isinstance(text, str) and text
+    if os.path.exists("/proc/cpuinfo"):
+        assert f"{os.cpu_count()} cores" in text
+        assert any(v in text for v in ("avx512f", "avx2", "avx", "sse4_2", "no AVX"))
