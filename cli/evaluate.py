@@ -237,7 +237,7 @@ def run(args) -> int:
         print(f"{name}: {scored}\n{report.mean_table()}\n{inverted}{flicker.lstrip()}"
               + ("\n" if flicker else "") + f"wrote {', '.join(str(folder / f) for f in REPORT_FILES)}")
         if robust:
-            from uwprior.evaluation import json_text
+            from uwprior.io import json_text
             from uwprior.io import atomic_write
 
             md = (f"# {name}: sparse completion with fewer / noisier points\n\n"

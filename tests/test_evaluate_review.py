@@ -189,7 +189,7 @@ def test_results_json_is_standard_json_with_an_uncapped_max_depth(tmp_path, caps
 
 
 def test_report_json_writes_nan_as_null():
-    from uwprior.evaluation import json_text
+    from uwprior.io import json_text
 
     doc = _strict(json_text({"a": float("nan"), "b": [np.float32(np.inf), 1.5], "c": {"d": np.float64(2.0)}}))
     assert doc == {"a": None, "b": [None, 1.5], "c": {"d": 2.0}}

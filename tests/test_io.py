@@ -262,3 +262,18 @@ def test_png_with_a_damaged_ancillary_chunk_still_reads(tmp_path):
     p = tmp_path / "anc.png"
     p.write_bytes(bytes(d[:i]) + chunk + bytes(d[i:]))
     assert read_rgb(p).shape == (40, 50, 3)
+
+
+def test_json_writer_writes_non_finite_numbers_as_null(tmp_path):
+    """Every command's JSON goes through ``json_writer``; it wrote ``NaN`` / ``Infinity`` tokens
+    (e.g. a NaN statistic), which strict JSON readers refuse."""
+    import json
+
+    from uwprior.io import json_writer
+
+    json_writer({"a": float("nan"), "b": [1.0, np.float32(-np.inf)], "c": "x"})(str(tmp_path / "o.json"))
+
+    def refuse(token):
+        raise ValueError(token)
+
+    assert json.loads((tmp_path / "o.json").read_text(), parse_constant=refuse) == {"a": None, "b": [1.0, None], "c": "x"}

@@ -25,7 +25,6 @@ from __future__ import annotations
 import csv
 import inspect
 import io
-import json
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -264,6 +263,8 @@ class Report:
         """The report as standard JSON: a NaN or infinite number (a flicker with no pair, an
         uncapped ``max_depth``) is written as ``null``, never as ``NaN`` / ``Infinity``, which
         strict JSON readers refuse."""
+        from .io import json_text
+
         return json_text(self.to_dict())
 
     def to_markdown(self) -> str:
@@ -453,22 +454,6 @@ DEPTH_UNIT_SCALES = {"m": 1.0, "metre": 1.0, "metres": 1.0, "meter": 1.0, "meter
 Z_DEPTH_KINDS = ("z", "z-depth", "depth")
 
 
-def _finite_or_null(v):
-    """``v`` with every NaN or infinite float (also NumPy scalars) replaced by None, recursively."""
-    if isinstance(v, dict):
-        return {k: _finite_or_null(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite_or_null(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    return v
-
-
-def json_text(obj) -> str:
-    """``obj`` as standard JSON text (indent 1, a trailing newline); non-finite numbers as null."""
-    return json.dumps(_finite_or_null(obj), indent=1, allow_nan=False) + "\n"
-
-
 def check_depth_meta(ds) -> None:
     """Refuse a dataset whose ``dataset.json`` states ground truth the scores would misread
     (:class:`InputError`, one line): ``depth_units`` other than metres without a ``depth_scale``
@@ -499,17 +484,14 @@ def sequence_geometry(ds, shape: tuple):
     (:func:`uwprior.io.pinhole_from_meta`: rescaled when the entry states another ``width`` and
     ``height``). None when the folder has no ``poses.txt`` or no ``intrinsics`` object; an
     :class:`InputError` (one line) for a ``poses.txt`` or an intrinsics entry that cannot be used."""
-    from .io import pinhole_from_meta
+    from .io import pinhole_or_error
     from .synth.camera import read_poses
 
     intr = ds.intrinsics if hasattr(ds, "intrinsics") else None
     path = ds.root / "poses.txt"
     if not path.is_file() or not isinstance(intr, dict):
         return None
-    pin = pinhole_from_meta(intr, shape)
-    if pin is None:
-        raise InputError(f"{ds.root}/dataset.json: intrinsics must hold fx, fy, cx, cy in pixels, finite, "
-                         f"fx and fy > 0; got {json.dumps(intr)}")
+    pin = pinhole_or_error(intr, shape, where=f"{ds.root}/dataset.json")
     try:
         with np.errstate(invalid="ignore", divide="ignore"):  # an all-zero quaternion: NaN, refused below
             poses = read_poses(path)

@@ -822,12 +822,28 @@ def depth_png16_writer(depth_m: np.ndarray) -> Callable[[str], None]:
     return image_writer(np.clip(mm, 0, 65535).astype(np.uint16), ".png")
 
 
+def _finite_or_null(v):
+    """``v`` with every NaN or infinite float (also NumPy scalars) replaced by None, recursively."""
+    if isinstance(v, dict):
+        return {k: _finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_or_null(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    return v
+
+
+def json_text(obj) -> str:
+    """``obj`` as standard JSON text (indent 1, keys in insertion order, a trailing newline): a NaN
+    or infinite number is written as null, never as the ``NaN`` / ``Infinity`` tokens strict JSON
+    readers refuse."""
+    return json.dumps(_finite_or_null(obj), indent=1, allow_nan=False) + "\n"
+
+
 def json_writer(obj) -> Callable[[str], None]:
-    """Writer of JSON (indented, keys in insertion order)."""
+    """Writer of :func:`json_text` (every JSON file the commands write)."""
     def w(tmp):
-        with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
+        Path(tmp).write_text(json_text(obj))
     return w
 
 
@@ -906,6 +922,16 @@ def pinhole_from_meta(entry, shape: tuple | None = None) -> tuple[float, float, 
     if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or not (fx > 0 and fy > 0):
         return None
     return fx, fy, cx, cy
+
+
+def pinhole_or_error(entry, shape: tuple | None = None, *, where: str) -> tuple[float, float, float, float]:
+    """:func:`pinhole_from_meta`, or :class:`InputError` (one line naming ``where``, e.g. the
+    ``dataset.json``) for an entry that is not of that form."""
+    pin = pinhole_from_meta(entry, shape)
+    if pin is None:
+        raise InputError(f"{where}: intrinsics must hold fx, fy, cx, cy in pixels, finite, fx and fy > 0; "
+                         f"got {json.dumps(entry, default=str)}")
+    return pin
 
 
 def parse_intrinsics(text: str, *, name: str = "--intrinsics") -> tuple[float, float, float, float]:

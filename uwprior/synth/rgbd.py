@@ -84,15 +84,11 @@ def camera_for(meta_intrinsics: dict | None, shape) -> tuple[Camera, bool]:
     cy`` in pixels, rescaled to frames of ``shape`` (H, W) when it states the ``width`` and
     ``height`` it was given for; an entry that is not of that form is an :class:`InputError`.
     """
-    from ..io import pinhole_from_meta
+    from ..io import pinhole_or_error
 
     h, w = shape
     if meta_intrinsics:
-        pin = pinhole_from_meta(meta_intrinsics, (h, w))
-        if pin is None:
-            raise InputError(f"dataset.json: intrinsics must hold fx, fy, cx, cy in pixels, finite, fx and fy "
-                             f"> 0; got {meta_intrinsics!r}")
-        fx, fy, cx, cy = pin
+        fx, fy, cx, cy = pinhole_or_error(meta_intrinsics, (h, w), where="dataset.json")
         return Camera(width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy), False
     return Camera.from_fov((h, w), ASSUMED_FOV_DEG), True
 
@@ -161,14 +157,12 @@ class RGBDSource:
     """In-air frames of one dataset folder, loaded lazily and cycled through."""
 
     def __init__(self, root):
-        from ..io import pinhole_from_meta
+        from ..io import pinhole_or_error
 
         self.dataset = open_dataset(root, require_depth=True)
         self.root = self.dataset.root
-        intr = self.dataset.intrinsics
-        if intr and pinhole_from_meta(intr) is None:  # refused before any frame is rendered
-            raise InputError(f"{self.root}/dataset.json: intrinsics must hold fx, fy, cx, cy in pixels, "
-                             f"finite, fx and fy > 0; got {intr!r}")
+        if self.dataset.intrinsics:  # refused before any frame is rendered
+            pinhole_or_error(self.dataset.intrinsics, where=f"{self.root}/dataset.json")
 
     def __len__(self) -> int:
         return len(self.dataset)
